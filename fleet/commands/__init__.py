@@ -1,0 +1,1 @@
+"""One module per `tello-fleet` subcommand; each defines `register(subparsers)` and keeps heavy imports in its run function."""

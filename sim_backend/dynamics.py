@@ -1,0 +1,70 @@
+"""Batched robot dynamics for the simulators: the paper's double integrator and a Tello-like velocity tracker.
+
+State arrays are (N, D) in the world frame (D = 2 for the planar batch simulator, 3 or 4 with altitude/yaw).
+Each step function is pure: it returns new arrays and never mutates its inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+
+def clip_norm(x: Array, limit: float | Array) -> Array:
+    """Scale each row of x (…, D) down so that its Euclidean norm is at most `limit`."""
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    lim = np.asarray(limit, dtype=float)
+    if lim.ndim:
+        lim = lim[..., None]
+    scale = np.minimum(1.0, lim / np.maximum(norm, 1e-12))
+    return x * scale
+
+
+def double_integrator_step(p: Array, v: Array, u: Array, dt: float, v_max: float, u_max: float) -> tuple[Array, Array]:
+    """ṗ = v, v̇ = u (eq. dynamics) over dt with ‖u‖ ≤ u_max and ‖v‖ ≤ v_max; exact for constant u."""
+    u = clip_norm(u, u_max)
+    v_new = clip_norm(v + u * dt, v_max)
+    p_new = p + 0.5 * (v + v_new) * dt
+    return p_new, v_new
+
+
+def first_order_lag_step(v: Array, v_cmd: Array, dt: float, tau: float | Array, a_max: float | Array) -> Array:
+    """Velocity tracking v̇ = (v_cmd − v)/τ with ‖v̇‖ ≤ a_max, integrated exactly for the lag then limited."""
+    tau_arr = np.asarray(tau, dtype=float)
+    if tau_arr.ndim:
+        tau_arr = tau_arr[..., None]
+    decay = np.exp(-dt / tau_arr)
+    dv = (v_cmd - v) * (1.0 - decay)
+    dv = clip_norm(dv, np.asarray(a_max, dtype=float) * dt)
+    return v + dv
+
+
+@dataclass(frozen=True)
+class DoubleIntegrator:
+    """The paper's model (eq. dynamics): the planner's acceleration is applied directly."""
+
+    v_max: float
+    u_max: float
+
+    def step(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float) -> tuple[Array, Array]:
+        return double_integrator_step(p, v, u, dt, self.v_max, self.u_max)
+
+
+@dataclass(frozen=True)
+class VelocityTracking:
+    """What a Tello is: it tracks a velocity command through a first-order lag τ with an acceleration limit.
+
+    The command is clipped to v_max; the planner's acceleration output is ignored (eq. velocity command).
+    """
+
+    v_max: float
+    tau: float = 0.35
+    a_max: float = 1.5
+
+    def step(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float) -> tuple[Array, Array]:
+        v_new = first_order_lag_step(v, clip_norm(v_cmd, self.v_max), dt, self.tau, self.a_max)
+        return p + 0.5 * (v + v_new) * dt, v_new
