@@ -1,0 +1,426 @@
+"""Regions of interest for shape formation: a bitmap of square cells in the shape's own frame, and its pose.
+
+A `Shape` lives in its local frame: origin at the centroid of its cells, x along the shape's heading (a text
+reads along +x), y to its left (the text's up), metres. Bitmap row 0 is the top (largest y), so cell (r, c) has
+its centre at ((c − c0)·l, (r0 − r)·l) with (r0, c0) the mean row and column of the cells and l the cell size.
+A `RegionView` places a shape in the world at a centre, heading and velocity (the paper's "initial position and
+speed sequence of the region", read from a trajectory at time t).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
+from PIL import Image, ImageDraw, ImageFont
+from scipy.spatial import cKDTree
+
+from planner.energies import raised_cosine
+from planner.errors import InputError
+
+if TYPE_CHECKING:
+    from planner.trajectory import Trajectory
+
+Array = npt.NDArray[np.float64]
+Mask = npt.NDArray[np.bool_]
+
+_DEFAULT_RES = 100  # cells across the largest extent when neither `cells` nor `cell_size` is given
+_OVERSAMPLE = 4  # rendered pixels per cell (at least) before box-filtering down to the grid
+_MAX_RENDER_PX = 8192
+_MAX_TABLE_BYTES = 512 * 2**20
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class Shape:
+    """A region as a bitmap: mask (H, W) bool of cells (row 0 on top), cell_size l [m]; local frame (module doc)."""
+
+    mask: Mask
+    cell_size: float
+
+    def __post_init__(self) -> None:
+        mask = np.array(self.mask, dtype=bool)
+        if mask.ndim != 2 or not mask.any():
+            raise InputError(f"shape mask must be a 2-D bitmap with at least one cell, got shape {mask.shape}")
+        if not (math.isfinite(self.cell_size) and self.cell_size > 0):
+            raise InputError(f"shape cell_size must be a positive number of metres, got {self.cell_size!r}")
+        mask.setflags(write=False)
+        object.__setattr__(self, "mask", mask)
+        object.__setattr__(self, "cell_size", float(self.cell_size))
+
+    def __repr__(self) -> str:
+        return f"Shape({self.n} cells of {self.cell_size * 100:.2f} cm, {self.size:.2f} m across)"
+
+    @cached_property
+    def origin(self) -> tuple[float, float]:
+        """(r0, c0): the centroid of the cells in (row, column) index units — the local origin."""
+        rows, cols = np.nonzero(self.mask)
+        return float(rows.mean()), float(cols.mean())
+
+    @cached_property
+    def cells(self) -> Array:
+        """(n, 2) local cell centres [m]."""
+        rows, cols = np.nonzero(self.mask)
+        r0, c0 = self.origin
+        out = np.stack([(cols - c0) * self.cell_size, (r0 - rows) * self.cell_size], axis=1)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        """KD-tree over `cells` (local frame), built once."""
+        return cKDTree(self.cells)
+
+    @property
+    def n(self) -> int:
+        """Number of cells."""
+        return int(np.count_nonzero(self.mask))
+
+    @property
+    def size(self) -> float:
+        """Largest extent of the bitmap [m]."""
+        return max(self.mask.shape) * self.cell_size
+
+    @property
+    def area(self) -> float:
+        """Total cell area n·l² [m²]."""
+        return self.n * self.cell_size**2
+
+    def index(self, local: Array) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """(row, column) of the cell containing each local point (..., 2); may fall outside the bitmap."""
+        local = np.asarray(local, dtype=float)
+        r0, c0 = self.origin
+        big = 4.0 * 2**40  # keeps far (or non-finite) points far, without integer overflow
+        col = np.clip(np.nan_to_num(local[..., 0] / self.cell_size + c0, nan=-big), -big, big)
+        row = np.clip(np.nan_to_num(r0 - local[..., 1] / self.cell_size, nan=-big), -big, big)
+        return np.rint(row).astype(np.int64), np.rint(col).astype(np.int64)
+
+    def contains(self, local: Array) -> npt.NDArray[np.bool_]:
+        """Whether each local point (..., 2) lies in a cell of the shape (bitmap lookup)."""
+        row, col = self.index(local)
+        h, w = self.mask.shape
+        ok = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        out = np.zeros(row.shape, dtype=bool)
+        out[ok] = self.mask[row[ok], col[ok]]
+        return out
+
+    def sized_for(self, robots: int, spacing: float) -> "Shape":
+        """A copy rescaled so its area equals `robots` discs of diameter `spacing` [m] (Sun 2023's cell-size rule)."""
+        if int(robots) != robots or robots < 1:
+            raise InputError(f"sized_for robots must be a positive integer, got {robots!r}")
+        if not (math.isfinite(spacing) and spacing > 0):
+            raise InputError(f"sized_for spacing must be a positive number of metres, got {spacing!r}")
+        target = robots * math.pi * (spacing / 2.0) ** 2
+        return Shape(self.mask, self.cell_size * math.sqrt(target / self.area))
+
+    @classmethod
+    def from_text(
+        cls, text: str, size: float, *, cells: int | None = None, cell_size: float | None = None, font: str | None = None
+    ) -> "Shape":
+        """Text rendered with Pillow (its scalable default font, or the TrueType/OpenType file `font`), cropped to ink.
+
+        size [m] is the largest extent; the grid has `cells` cells (±~1 %), or cells of `cell_size` [m], or 100
+        cells across the largest extent when neither is given.
+        """
+        if not isinstance(text, str) or not text:
+            raise InputError(f"shape text must be a non-empty string, got {text!r}")
+        if font is not None and not Path(font).is_file():
+            raise InputError(f"shape font {font!r} is not a readable font file")
+
+        def render(px: int) -> Mask:
+            try:
+                face = ImageFont.load_default(size=px) if font is None else ImageFont.truetype(font, px)
+            except OSError as exc:
+                raise InputError(f"shape font {font!r} cannot be loaded: {exc}") from exc
+            left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=face)
+            margin = px // 8 + 2
+            img = Image.new("L", (right - left + 2 * margin, bottom - top + 2 * margin), 0)
+            ImageDraw.Draw(img).text((margin - left, margin - top), text, fill=255, font=face)
+            return np.asarray(img) >= 128
+
+        return _rendered(render, size, cells, cell_size, f"shape text {text!r}")
+
+    @classmethod
+    def from_image(
+        cls, path: str | Path, size: float, *, cells: int | None = None, cell_size: float | None = None, threshold: float = 0.5
+    ) -> "Shape":
+        """Dark pixels (luminance < threshold, transparent pixels count as white) of an image file, cropped to them."""
+        if not (0.0 < threshold <= 1.0):
+            raise InputError(f"shape image threshold must be in (0, 1], got {threshold!r}")
+        try:
+            with Image.open(path) as img:
+                img.load()
+                rgba = img.convert("RGBA")
+        except (OSError, ValueError, Image.DecompressionBombError) as exc:
+            raise InputError(f"shape image {str(path)!r} cannot be read as an image: {exc}") from exc
+        white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+        gray = np.asarray(Image.alpha_composite(white, rgba).convert("L"), dtype=float) / 255.0
+        return _fit(gray < threshold, size, cells, cell_size, f"shape image {str(path)!r}")
+
+    @classmethod
+    def butterfly(cls, size: float = 4.4, cells: int | None = 9752) -> "Shape":
+        """The paper's Sim 2 region: the filled outline of Fay's butterfly curve, upright (head +y), `size` m across.
+
+        The curve r(t) = e^{cos t} − 2 cos 4t − sin⁵(t/12), point r·(sin t, cos t), t ∈ [0, 24π], loops over itself;
+        the region is its star-shaped envelope: in each direction φ the largest radius the curve reaches there.
+        """
+        phi = np.linspace(0.0, 2.0 * np.pi, 2048, endpoint=False)
+        t = phi[:, None] + 2.0 * np.pi * np.arange(12)[None, :]
+
+        def r(t: Array) -> Array:
+            return np.exp(np.cos(t)) - 2.0 * np.cos(4.0 * t) - np.sin(t / 12.0) ** 5
+
+        rho = np.maximum(np.maximum(r(t), -r(t + np.pi)).max(axis=1), 0.0)
+        xy = rho[:, None] * np.stack([np.sin(phi), np.cos(phi)], axis=1)
+        lo, span = xy.min(axis=0), float((xy.max(axis=0) - xy.min(axis=0)).max())
+
+        def render(px: int) -> Mask:
+            q = (xy - lo) / span * (px - 1)
+            img = Image.new("L", (px, px), 0)
+            ImageDraw.Draw(img).polygon([(float(a), float(px - 1 - b)) for a, b in q], fill=255)
+            return np.asarray(img) >= 128
+
+        return _rendered(render, size, cells, None, "butterfly")
+
+
+def _resolution(ink: Mask, size: float, cells: int | None, cell_size: float | None, what: str) -> int:
+    """Grid cells across the largest extent of `ink` for the requested cell count or cell size."""
+    if not (isinstance(size, (int, float)) and math.isfinite(size) and size > 0):
+        raise InputError(f"{what}: size must be a positive number of metres, got {size!r}")
+    if cells is not None and cell_size is not None:
+        raise InputError(f"{what}: give cells or cell_size, not both")
+    if cell_size is not None:
+        if not (math.isfinite(cell_size) and 0 < cell_size <= size):
+            raise InputError(f"{what}: cell_size must be in (0, size], got {cell_size!r}")
+        return max(1, round(size / cell_size))
+    if cells is not None:
+        if int(cells) != cells or cells < 1:
+            raise InputError(f"{what}: cells must be a positive integer, got {cells!r}")
+        fill = np.count_nonzero(ink) / max(ink.shape) ** 2
+        return max(1, round(math.sqrt(cells / fill)))
+    return _DEFAULT_RES
+
+
+def _rendered(render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str) -> "Shape":
+    """Render at a trial scale, re-render finely enough for the grid (≥ _OVERSAMPLE px per cell), then fit."""
+    px = 256
+    ink = _crop(render(px))
+    if not ink.any():
+        raise InputError(f"{what} renders to nothing (no ink)")
+    need = _OVERSAMPLE * _resolution(ink, size, cells, cell_size, what)
+    if max(ink.shape) < need:
+        ink = _crop(render(min(_MAX_RENDER_PX, math.ceil(px * need / max(ink.shape)))))
+    return _fit(ink, size, cells, cell_size, what)
+
+
+def _crop(mask: Mask) -> Mask:
+    """The bounding box of the True pixels (an empty array when there are none)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return mask[:0, :0]
+    return mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+
+
+def _fit(ink: Mask, size: float, cells: int | None, cell_size: float | None, what: str) -> Shape:
+    """Box-filter a fine ink bitmap down to the grid and binarise it, so the count matches `cells` (±~1 %).
+
+    The grid has `res` cells across the largest extent; a cell is inside when its ink coverage reaches 0.5, or —
+    to land on `cells` — the coverage of the cells-th most covered cell, kept within [0.25, 0.75] (a sub-cell
+    shift of the outline); `res` is re-estimated from the count until it is within 0.5 % (≤ 5 tries, the best
+    kept). The cell size is then size / (largest extent in cells), or `cell_size` if given.
+    """
+    ink = _crop(ink)
+    if not ink.any():
+        raise InputError(f"{what} has no dark pixels")
+    res = _resolution(ink, size, cells, cell_size, what)
+    mask = best = _binarise(ink, res, cells)
+    for _ in range(5):  # cells ∝ res²: re-estimate res from the count, keep the best
+        count = np.count_nonzero(mask)
+        if cells is None or abs(count / cells - 1.0) <= 0.005:
+            break
+        step = round(res * math.sqrt(cells / max(1, count))) - res
+        res += step if step else (1 if count < cells else -1)
+        if res < 1:
+            break
+        mask = _binarise(ink, res, cells)
+        if abs(np.count_nonzero(mask) - cells) < abs(np.count_nonzero(best) - cells):
+            best = mask
+    mask = best
+    if not mask.any():
+        raise InputError(f"{what} leaves no cell at {res} cells across; ask for more cells or smaller cells")
+    return Shape(mask, cell_size if cell_size is not None else size / max(mask.shape))
+
+
+def _binarise(ink: Mask, res: int, cells: int | None) -> Mask:
+    """The ink's coverage on a grid `res` cells across, thresholded as `_fit` says and cropped."""
+    scale = res / max(ink.shape)
+    grid = (max(1, round(ink.shape[1] * scale)), max(1, round(ink.shape[0] * scale)))
+    coverage = np.asarray(Image.fromarray(ink.astype(np.uint8) * 255).resize(grid, Image.Resampling.BOX), dtype=float) / 255.0
+    threshold = 0.5
+    if cells is not None:
+        ranked = np.sort(coverage, axis=None)[::-1]
+        threshold = float(np.clip(ranked[min(int(cells), ranked.size) - 1], 0.25, 0.75))
+    return _crop(coverage >= threshold - 1e-9)
+
+
+@dataclass(frozen=True, eq=False)
+class RegionView:
+    """A shape placed in the world: centre (2,) [m], heading [rad] of the local x axis, velocity (2,) [m/s]."""
+
+    shape: Shape
+    centre: Array = field(default_factory=lambda: np.zeros(2))
+    heading: float = 0.0
+    velocity: Array = field(default_factory=lambda: np.zeros(2))
+
+    def __post_init__(self) -> None:
+        for name in ("centre", "velocity"):
+            value = np.array(getattr(self, name), dtype=float)
+            if value.shape != (2,) or not np.all(np.isfinite(value)):
+                raise InputError(f"RegionView.{name} must be a finite (2,) vector, got {getattr(self, name)!r}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        if not math.isfinite(self.heading):
+            raise InputError(f"RegionView.heading must be finite, got {self.heading!r}")
+        object.__setattr__(self, "heading", float(self.heading))
+
+    def to_local(self, points: Array) -> Array:
+        """World points (..., 2) -> the shape's local frame (..., 2)."""
+        d = np.asarray(points, dtype=float) - self.centre
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        return np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], axis=-1)
+
+    def to_world(self, local: Array) -> Array:
+        """Local points (..., 2) -> world (..., 2)."""
+        q = np.asarray(local, dtype=float)
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        return np.stack([c * q[..., 0] - s * q[..., 1], s * q[..., 0] + c * q[..., 1]], axis=-1) + self.centre
+
+    def cells_world(self) -> Array:
+        """(n, 2) world cell centres."""
+        return self.to_world(self.shape.cells)
+
+    def inside(self, points: Array) -> npt.NDArray[np.bool_]:
+        """(P,) whether each world point (P, 2) lies in a region cell (bitmap lookup, O(P))."""
+        return self.shape.contains(self.to_local(_points(points, "points")))
+
+    def nearest_cell(self, points: Array) -> Array:
+        """(P, 2) world centre of the region cell nearest to each world point (P, 2) (KD-tree, O(P log n))."""
+        _, idx = self.shape.tree.query(self.to_local(_points(points, "points")))
+        return self.to_world(self.shape.cells[idx])
+
+    def mean_shift_target(
+        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
+    ) -> Array:
+        """p_ms of eq. msVs for each robot: the f(‖p_i − p_j‖/r_sen)-weighted mean of the free region cells within r_sen.
+
+        points (P, 2) world robot positions; others (P, K, 2) world positions of the robots each one perceives,
+        others_valid (P, K) marks the real ones. A cell is occupied for robot i when it lies within r_occ [m] of one
+        of its valid others (the paper takes r_occ = r_a). Returns (P, 2) world targets; p_i itself where no free
+        cell is in range. Evaluated on the grid: p_i and its others are snapped to their cells' centres (an error
+        of at most l/√2 in each distance), so one precomputed stencil of bit-packed cell offsets serves all robots.
+        """
+        p = _points(points, "points")
+        others = np.asarray(others, dtype=float)
+        valid = np.asarray(others_valid, dtype=bool)
+        if others.ndim != 3 or others.shape[0] != len(p) or others.shape[2] != 2:
+            raise InputError(f"mean_shift_target others must have shape ({len(p)}, K, 2), got {others.shape}")
+        if valid.shape != others.shape[:2]:
+            raise InputError(f"mean_shift_target others_valid must have shape {others.shape[:2]}, got {valid.shape}")
+        tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
+        h, w = self.shape.mask.shape
+        row, col = self.shape.index(self.to_local(p))
+        on_grid = (row >= -tab.radius) & (row < h + tab.radius) & (col >= -tab.radius) & (col < w + tab.radius)
+        pos = np.where(on_grid, (row + tab.radius) * (w + 2 * tab.radius) + col + tab.radius, len(tab.patches) - 1)
+        o_row, o_col = self.shape.index(self.to_local(others))
+        d_row, d_col, reach = o_row - row[:, None], o_col - col[:, None], tab.reach
+        near = valid & (np.abs(d_row) <= reach) & (np.abs(d_col) <= reach)
+        occ_idx = np.where(near, (d_row + reach) * (2 * reach + 1) + d_col + reach, len(tab.occupied) - 1)
+        free = tab.patches[pos] & ~np.bitwise_or.reduce(tab.occupied[occ_idx], axis=1)
+        byte_index = free.astype(np.intp) + 256 * np.arange(free.shape[1])
+        w_sum, w_row, w_col = np.take(tab.byte_sums, byte_index, axis=1).sum(axis=2)
+        has = w_sum > 0
+        shift = np.stack([w_row, w_col], axis=1) / np.where(has, w_sum, 1.0)[:, None]
+        r0, c0 = self.shape.origin
+        l = self.shape.cell_size
+        local = np.stack([(col - c0 + shift[:, 1]) * l, (r0 - row - shift[:, 0]) * l], axis=1)
+        return np.where(has[:, None], self.to_world(local), p)
+
+
+class _Stencil(NamedTuple):
+    """Bit-packed mean-shift tables for one (shape, r_sen, r_occ); S stencil offsets packed into B bytes.
+
+    radius  : stencil half-width R [cells]; patches (P_grid + 1, B) uint8: the shape cells under the stencil for
+              every robot cell within R of the bitmap (row-major over the grid padded by R), last row empty
+    reach   : largest |offset| of another robot that can occupy a stencil cell [cells]; occupied ((2·reach + 1)² + 1,
+              B) uint8: the stencil cells within r_occ of another robot at each (d_row, d_col), last row empty
+    byte_sums : (3, B·256) for byte b holding value v: the sums over its set bits of the stencil weights f(‖s‖·l/r_sen),
+              f·d_row and f·d_col — so a robot's weighted sums are B lookups, not an (S,)-long dot product
+    """
+
+    radius: int
+    patches: npt.NDArray[np.uint8]
+    reach: int
+    occupied: npt.NDArray[np.uint8]
+    byte_sums: Array
+
+
+@lru_cache(maxsize=16)
+def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
+    """Build the `_Stencil` of a shape once per (r_sen, r_occ)."""
+    if not (math.isfinite(r_sen) and r_sen > 0):
+        raise InputError(f"mean shift r_sen must be a positive number of metres, got {r_sen!r}")
+    if not (math.isfinite(r_occ) and r_occ >= 0):
+        raise InputError(f"mean shift r_occ must be a non-negative number of metres, got {r_occ!r}")
+    l = shape.cell_size
+    radius = int(math.floor(r_sen / l))
+    span = np.arange(-radius, radius + 1)
+    d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
+    keep = np.hypot(d_row, d_col) * l < r_sen
+    d_row, d_col = d_row[keep], d_col[keep]
+    f = raised_cosine(np.hypot(d_row, d_col) * l / r_sen)
+    n_bytes = (len(f) + 7) // 8
+    h, w = shape.mask.shape
+    grid = (h + 2 * radius) * (w + 2 * radius)
+    if grid * n_bytes > _MAX_TABLE_BYTES:
+        raise InputError(f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {l:.3g} m: too large a stencil")
+    padded = np.pad(shape.mask, 2 * radius)
+    windows = sliding_window_view(padded, (2 * radius + 1, 2 * radius + 1))  # [a, b] centred on cell (a − R, b − R)
+    patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
+    rows_per_chunk = max(1, 2**24 // max(1, (w + 2 * radius) * len(f)))
+    for a in range(0, h + 2 * radius, rows_per_chunk):
+        chunk = windows[a : a + rows_per_chunk][:, :, d_row + radius, d_col + radius]
+        start = a * (w + 2 * radius)
+        patches[start : start + chunk.shape[0] * chunk.shape[1]] = np.packbits(chunk.reshape(-1, len(f)), axis=1)
+    reach = radius + int(math.ceil(r_occ / l)) + 1
+    around = np.arange(-reach, reach + 1)
+    o_row, o_col = (a.ravel() for a in np.meshgrid(around, around, indexing="ij"))
+    dist = np.hypot(d_row[None] - o_row[:, None], d_col[None] - o_col[:, None]) * l
+    occupied = np.zeros((len(o_row) + 1, n_bytes), dtype=np.uint8)
+    occupied[:-1] = np.packbits(dist <= r_occ, axis=1)
+    weights = np.zeros((n_bytes * 8, 3))
+    weights[: len(f)] = np.stack([f, f * d_row, f * d_col], axis=1)
+    bits = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1)  # (256, 8), same bit order as packbits
+    byte_sums = np.einsum("vj,bjc->cbv", bits, weights.reshape(n_bytes, 8, 3)).reshape(3, n_bytes * 256)
+    for table in (patches, occupied, byte_sums):
+        table.setflags(write=False)
+    return _Stencil(radius, patches, reach, occupied, byte_sums)
+
+
+def _points(points: Array, name: str) -> Array:
+    """Validate world points as (P, 2) floats."""
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError(f"{name} must have shape (P, 2), got {p.shape}")
+    return p
+
+
+def region_at(shape: Shape, trajectory: "Trajectory", t: float) -> RegionView:
+    """The region `shape` posed by `trajectory` at time t [s]."""
+    centre, heading, velocity = trajectory.pose(t)
+    return RegionView(shape, centre, heading, velocity)

@@ -1,0 +1,112 @@
+"""How a region moves: a pose (centre, heading, velocity) as a function of time, world frame, metres and seconds.
+
+Moving paths are polylines traversed at constant speed along their arc length (precomputed once); the region
+translates with a fixed heading and stops at the end of its path. Before t = 0 it waits at the start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from planner.errors import InputError
+
+Array = npt.NDArray[np.float64]
+Pose = tuple[Array, float, Array]
+
+_SCURVE_SAMPLES = 4097  # chord error of one sine period with amplitude A over length L: ≈ A·(2π/4096)²/8 ≪ 1 mm
+
+
+class Trajectory(Protocol):
+    """Anything that poses a region at time t [s]: centre (2,) [m], heading [rad], velocity (2,) [m/s]."""
+
+    def pose(self, t: float) -> Pose: ...
+
+
+@dataclass(frozen=True, eq=False)
+class Static:
+    """A region that stays at `centre` (2,) [m] with `heading` [rad]."""
+
+    centre: Array
+    heading: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "centre", _vector(self.centre, "Static centre"))
+
+    def pose(self, t: float) -> Pose:
+        return self.centre.copy(), float(self.heading), np.zeros(2)
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """Piecewise-linear path through waypoints (W, 2) [m] at constant `speed` [m/s]; stops at the last waypoint."""
+
+    waypoints: Array
+    speed: float
+    heading: float = 0.0
+    _arc: Array = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.waypoints, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+            raise InputError(f"route waypoints must be finite (W, 2) positions, got shape {pts.shape}")
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise InputError(f"route speed must be a positive number of m/s, got {self.speed!r}")
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 0])
+        pts = pts[keep]
+        if len(pts) < 2:
+            raise InputError("route waypoints must contain at least 2 distinct positions")
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        for a in (pts, arc):
+            a.setflags(write=False)
+        object.__setattr__(self, "waypoints", pts)
+        object.__setattr__(self, "_arc", arc)
+
+    @property
+    def length(self) -> float:
+        """Path length [m]."""
+        return float(self._arc[-1])
+
+    @property
+    def duration(self) -> float:
+        """Time to reach the end [s]."""
+        return self.length / self.speed
+
+    def pose(self, t: float) -> Pose:
+        s = min(max(float(t), 0.0) * self.speed, self.length)
+        centre = np.array([np.interp(s, self._arc, self.waypoints[:, k]) for k in range(2)])
+        if not 0.0 <= t < self.duration:
+            return centre, float(self.heading), np.zeros(2)
+        seg = min(int(np.searchsorted(self._arc, s, side="right")) - 1, len(self._arc) - 2)
+        step = self.waypoints[seg + 1] - self.waypoints[seg]
+        return centre, float(self.heading), step / np.linalg.norm(step) * self.speed
+
+
+def SCurve(start: Array, end: Array, speed: float, amplitude: float, heading: float = 0.0) -> Route:
+    """One sine period of `amplitude` [m] across the start→end line (positive first to the line's left), as a Route.
+
+    Sim 2 moves the butterfly along such a curve at 0.12 m/s. Sampled finely enough to be exact to ≪ 1 mm.
+    """
+    a, b = _vector(start, "SCurve start"), _vector(end, "SCurve end")
+    line = b - a
+    length = float(np.linalg.norm(line))
+    if length == 0:
+        raise InputError("SCurve start and end must differ")
+    if not math.isfinite(amplitude):
+        raise InputError(f"SCurve amplitude must be a finite number of metres, got {amplitude!r}")
+    u = np.linspace(0.0, 1.0, _SCURVE_SAMPLES)
+    normal = np.array([-line[1], line[0]]) / length
+    pts = a + u[:, None] * line + (amplitude * np.sin(2.0 * np.pi * u))[:, None] * normal
+    return Route(pts, speed, heading)
+
+
+def _vector(value: Array, name: str) -> Array:
+    v = np.array(value, dtype=float)
+    if v.shape != (2,) or not np.all(np.isfinite(v)):
+        raise InputError(f"{name} must be a finite (x, y) position, got {value!r}")
+    v.setflags(write=False)
+    return v

@@ -1,0 +1,179 @@
+"""Shapes as cell bitmaps: constructors, frames, lookups and the mean-shift target of eq. msVs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from PIL import Image, ImageDraw
+
+from planner.errors import InputError
+from planner.shapes import RegionView, Shape, region_at
+from planner.trajectory import Static
+
+
+def disc_shape(radius_cells: int = 20, cell: float = 0.025) -> Shape:
+    r = np.arange(-radius_cells, radius_cells + 1)
+    return Shape(np.hypot(*np.meshgrid(r, r, indexing="ij")) <= radius_cells, cell)
+
+
+def test_square_shape_frame_and_sizes():
+    s = Shape(np.ones((3, 3), dtype=bool), 0.1)
+    assert s.n == 9 and s.size == pytest.approx(0.3) and s.area == pytest.approx(0.09)
+    assert s.origin == (1.0, 1.0)
+    # row 0 is the top (largest y); columns grow along +x
+    assert s.cells[0] == pytest.approx([-0.1, 0.1]) and s.cells[-1] == pytest.approx([0.1, -0.1])
+    assert np.allclose(s.cells.mean(axis=0), 0.0)
+
+
+def test_region_frames_inside_and_nearest_cell():
+    s = Shape(np.ones((3, 5), dtype=bool), 0.1)  # 0.5 m along local x, 0.3 m along y
+    view = RegionView(s, centre=[2.0, -1.0], heading=math.pi / 2, velocity=[0.0, 0.1])
+    pts = np.array([[2.0, -0.8], [2.2, -1.0], [2.0, -1.24], [5.0, 5.0]])
+    assert np.allclose(view.to_world(view.to_local(pts)), pts)
+    # local +x points along world +y: 0.2 m along world y is inside, 0.2 m along world x is not (half-height 0.15)
+    assert view.inside(pts).tolist() == [True, False, True, False]
+    assert view.nearest_cell(np.array([[2.0, 1.0]]))[0] == pytest.approx([2.0, -0.8])
+    assert view.cells_world().shape == (15, 2)
+    assert np.allclose(view.cells_world().mean(axis=0), [2.0, -1.0])
+
+
+def brute_mean_shift(view: RegionView, p, others, valid, r_sen, r_occ):
+    """Eq. msVs by a loop over robots and cells, with p_i and its others snapped to cell centres."""
+    s, l = view.shape, view.shape.cell_size
+    out = []
+    for i in range(len(p)):
+        r, c = s.index(view.to_local(p[i]))
+        q = np.array([(c - s.origin[1]) * l, (s.origin[0] - r) * l])
+        snapped = []
+        for k in np.flatnonzero(valid[i]):
+            rk, ck = s.index(view.to_local(others[i, k]))
+            snapped.append([(ck - s.origin[1]) * l, (s.origin[0] - rk) * l])
+        num, den = np.zeros(2), 0.0
+        for cell in s.cells:
+            d = np.linalg.norm(cell - q)
+            if d >= r_sen or any(np.linalg.norm(cell - o) <= r_occ for o in snapped):
+                continue
+            w = 0.5 * (1 + math.cos(math.pi * d / r_sen))
+            num, den = num + w * cell, den + w
+        out.append(view.to_world(num / den) if den > 0 else p[i])
+    return np.array(out)
+
+
+def test_mean_shift_matches_brute_force_on_rotated_blob():
+    rng = np.random.default_rng(3)
+    mask = np.zeros((30, 40), dtype=bool)
+    mask[5:25, 3:20] = True
+    mask[12:18, 20:37] = True
+    view = RegionView(Shape(mask, 0.05), centre=[1.0, 2.0], heading=0.7)
+    p = view.to_world(rng.uniform(-1.3, 1.3, (25, 2)))
+    others = p[rng.integers(0, 25, (25, 3))] + rng.normal(0, 0.1, (25, 3, 2))
+    valid = rng.random((25, 3)) < 0.7
+    got = view.mean_shift_target(p, others, valid, r_sen=0.5, r_occ=0.3)
+    want = brute_mean_shift(view, p, others, valid, 0.5, 0.3)
+    assert np.abs(got - want).max() < 1e-5
+    moved = np.linalg.norm(got - p, axis=1) > 0
+    assert 5 < moved.sum() < 25  # some robots have free cells in range, the far ones do not
+
+
+def test_mean_shift_centre_robot_on_a_disc_stays_put_and_flees_an_occupier():
+    view = RegionView(disc_shape(), centre=[3.0, 4.0])
+    p = np.array([[3.0, 4.0]])
+    none = view.mean_shift_target(p, np.zeros((1, 3, 2)), np.zeros((1, 3), dtype=bool), 0.4, 0.2)
+    assert none == pytest.approx(p, abs=1e-9)
+    occupier = np.array([[[3.2, 4.0], [0.0, 0.0], [0.0, 0.0]]])
+    valid = np.array([[True, False, False]])
+    fled = view.mean_shift_target(p, occupier, valid, 0.4, 0.2)
+    assert fled[0, 0] < 3.0 - 0.02  # away from the occupier on +x ...
+    assert fled[0, 1] == pytest.approx(4.0, abs=1e-9)  # ... and symmetric about the x axis
+
+
+def test_mean_shift_far_outside_returns_the_point():
+    view = RegionView(disc_shape(), centre=[0.0, 0.0])
+    p = np.array([[5.0, 0.0], [0.0, -0.7]])
+    got = view.mean_shift_target(p, np.zeros((2, 0, 2)), np.zeros((2, 0), dtype=bool), 0.4, 0.2)
+    assert got[0] == pytest.approx(p[0])
+    assert 0.0 > got[1, 1] > -0.5  # 0.2 m outside the disc edge: pulled towards the cells in range
+
+
+def test_text_shape_has_cells_and_a_letter_aspect():
+    s = Shape.from_text("S", 2.0, cells=2000)
+    h, w = s.mask.shape
+    assert abs(s.n / 2000 - 1) < 0.01
+    assert s.size == pytest.approx(2.0)
+    assert 1.2 < h / w < 2.0  # an S is taller than wide
+    assert s.area == pytest.approx(s.n * s.cell_size**2)
+    wide = Shape.from_text("HELLO", 3.0, cell_size=0.03)
+    assert wide.cell_size == 0.03 and abs(wide.size - 3.0) < 0.06 and wide.mask.shape[1] > 3 * wide.mask.shape[0]
+
+
+def test_image_round_trip(tmp_path):
+    path = tmp_path / "bar.png"
+    img = Image.new("RGB", (100, 80), "white")
+    ImageDraw.Draw(img).rectangle([20, 25, 79, 54], fill="black")  # 60 × 30 px
+    img.save(path)
+    s = Shape.from_image(path, 3.0, cell_size=0.1)
+    assert s.mask.shape == (15, 30) and s.mask.all() and s.n == 450
+    assert s.size == pytest.approx(3.0)
+    clear = tmp_path / "alpha.png"
+    rgba = Image.new("RGBA", (200, 200), (0, 0, 0, 0))  # transparent black counts as white
+    ImageDraw.Draw(rgba).ellipse([0, 0, 199, 199], fill=(0, 0, 0, 255))
+    rgba.save(clear)
+    disc = Shape.from_image(clear, 1.0, cells=500)
+    assert abs(disc.n / 500 - 1) < 0.015  # a disc's boundary cells tie in groups of 4 or 8
+    assert disc.area == pytest.approx(math.pi / 4, rel=0.03)
+
+
+def test_butterfly_matches_the_paper_and_is_symmetric():
+    b = Shape.butterfly()
+    assert abs(b.n / 9752 - 1) < 0.01
+    assert b.size == pytest.approx(4.4)
+    assert 0.02 < b.cell_size < 0.04
+    assert np.mean(b.mask != b.mask[:, ::-1]) < 0.01  # wings mirror each other about the body (local y)
+
+
+def test_sized_for_uses_the_robot_disc_area():
+    b = Shape.butterfly(cells=2000).sized_for(10, 0.5)
+    assert b.area == pytest.approx(10 * math.pi * 0.25**2)
+    assert b.n == Shape.butterfly(cells=2000).n
+
+
+def test_region_at_poses_the_shape():
+    view = region_at(disc_shape(), Static([1.0, 2.0], heading=0.3), 7.0)
+    assert view.centre == pytest.approx([1.0, 2.0]) and view.heading == 0.3 and view.velocity == pytest.approx([0, 0])
+
+
+@pytest.mark.parametrize(
+    "build, culprit",
+    [
+        (lambda tmp: Shape.from_text(" ", 1.0), "' '"),
+        (lambda tmp: Shape.from_text("S", 1.0, font=str(tmp / "nope.ttf")), "nope.ttf"),
+        (lambda tmp: Shape.from_text("S", -1.0), "size"),
+        (lambda tmp: Shape.from_text("S", 1.0, cells=100, cell_size=0.1), "not both"),
+        (lambda tmp: Shape.from_text("S", 1.0, cells=0), "cells"),
+        (lambda tmp: Shape.from_image(tmp / "missing.png", 1.0), "missing.png"),
+        (lambda tmp: Shape.from_image(tmp / "notes.txt", 1.0), "notes.txt"),
+        (lambda tmp: Shape.from_image(tmp / "white.png", 1.0), "no dark pixels"),
+        (lambda tmp: Shape.from_image(tmp / "white.png", 1.0, threshold=0.0), "threshold"),
+        (lambda tmp: Shape(np.zeros((4, 4), dtype=bool), 0.1), "mask"),
+        (lambda tmp: disc_shape().sized_for(0, 0.5), "robots"),
+        (lambda tmp: RegionView(disc_shape(), centre=[0.0, np.nan]), "centre"),
+    ],
+)
+def test_bad_inputs_name_the_culprit(tmp_path, build, culprit):
+    (tmp_path / "notes.txt").write_text("not an image")
+    Image.new("L", (10, 10), 255).save(tmp_path / "white.png")
+    with pytest.raises(InputError, match=culprit):
+        build(tmp_path)
+
+
+def test_mean_shift_bad_shapes_and_radii():
+    view = RegionView(disc_shape())
+    p = np.zeros((2, 2))
+    with pytest.raises(InputError, match="others"):
+        view.mean_shift_target(p, np.zeros((3, 1, 2)), np.ones((3, 1), dtype=bool), 0.4, 0.2)
+    with pytest.raises(InputError, match="others_valid"):
+        view.mean_shift_target(p, np.zeros((2, 1, 2)), np.ones((2, 2), dtype=bool), 0.4, 0.2)
+    with pytest.raises(InputError, match="r_sen"):
+        view.mean_shift_target(p, np.zeros((2, 1, 2)), np.ones((2, 1), dtype=bool), 0.0, 0.2)
