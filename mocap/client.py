@@ -1,0 +1,292 @@
+"""A NatNet client: handshake, model definitions, and frames of data in the world frame on a receive thread.
+
+Unicast (multicast_group None): frames arrive on the command socket that sent NAT_CONNECT, and the client sends
+NAT_KEEPALIVE every `keepalive_s` so the server keeps streaming. Multicast: a data socket bound to
+(multicast_group, data_port) joins the group on the interface of `local_ip`. One receive thread, started by
+connect() and joined by close(), reads both sockets; requests wait for their replies from it, and start()
+attaches the frame callback. Malformed packets are counted by kind and skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import cast
+
+from mocap import natnet
+from mocap.axes import check_up_axis, frame_to_world
+from planner.errors import InputError
+
+log = logging.getLogger(__name__)
+
+Callback = Callable[[natnet.FrameOfData, int], None]
+_RESEND_S = 0.5  # a request is sent again after this long without a reply
+
+
+@dataclass(frozen=True)
+class ClientStats:
+    """Counters since the client was made: datagrams, decoded frames, malformed packets by kind, frame-number
+    gaps and the frames they missed, packets ignored (replies nobody waits for, frames before connect())."""
+
+    packets: int = 0
+    frames: int = 0
+    malformed: dict[str, int] = field(default_factory=dict)
+    gaps: int = 0
+    missed_frames: int = 0
+    ignored: int = 0
+    callback_errors: int = 0
+
+
+@dataclass
+class _Pending:
+    """A request waiting for the reply with message id `reply_id`."""
+
+    reply_id: int
+    done: threading.Event = field(default_factory=threading.Event)
+    value: object = None
+    recv_ns: int = 0
+
+
+class NatNetClient:
+    """Receives rigid bodies from Motive (or the fake server) and hands them on in the Z-up world frame."""
+
+    def __init__(
+        self,
+        server_ip: str = "127.0.0.1",
+        *,
+        local_ip: str = "127.0.0.1",
+        command_port: int = natnet.DEFAULT_COMMAND_PORT,
+        data_port: int = natnet.DEFAULT_DATA_PORT,
+        multicast_group: str | None = None,
+        up_axis: str = "y",
+        keepalive_s: float = 1.0,
+    ) -> None:
+        natnet.parse_ipv4(server_ip, "server_ip")
+        natnet.parse_ipv4(local_ip, "local_ip")
+        if multicast_group is not None:
+            natnet.parse_ipv4(multicast_group, "multicast_group", multicast=True)
+        if not (keepalive_s > 0 and math.isfinite(keepalive_s)):
+            raise InputError(f"keepalive_s must be positive and finite, got {keepalive_s}")
+        self._server = (server_ip, command_port)
+        self._multicast = multicast_group is not None
+        self._up_axis = check_up_axis(up_axis)
+        self._keepalive_s = keepalive_s
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pending: dict[int, _Pending] = {}
+        self._callback: Callback | None = None
+        self._latest: tuple[natnet.FrameOfData, int] | None = None
+        self._last_number: int | None = None
+        self._counts: Counter[str] = Counter()
+        self._malformed: Counter[str] = Counter()
+        self._callback_failed = False
+        self._info: natnet.ServerInfo | None = None
+        self._version: natnet.Version | None = None
+        self._command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._data: socket.socket | None = None
+        try:
+            self._command.bind((local_ip, 0))
+            if multicast_group is not None:
+                self._data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self._data.bind((multicast_group, data_port))
+                membership = socket.inet_aton(multicast_group) + socket.inet_aton(local_ip)
+                self._data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+        except OSError as exc:
+            self._close_sockets()
+            raise InputError(f"local_ip {local_ip}: cannot open the NatNet sockets: {exc}") from None
+
+    # ------------------------------------------------------------ public
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """(ip, port) of the command socket, where unicast frames arrive."""
+        host, port = self._command.getsockname()
+        return str(host), int(port)
+
+    @property
+    def server_info(self) -> natnet.ServerInfo | None:
+        return self._info
+
+    def connect(self, timeout: float = 2.0) -> natnet.ServerInfo:
+        """NAT_CONNECT -> NAT_SERVERINFO (starting the receive thread); TimeoutError if the server stays silent."""
+        self._ensure_thread()
+        reply, _ = self._request(natnet.encode_connect(natnet.SUPPORTED_VERSIONS[-1]), natnet.NAT_SERVERINFO, timeout)
+        info = cast(natnet.ServerInfo, reply)
+        if info.version < (3, 0):
+            raise InputError(f"{info.name} speaks NatNet {info.version[0]}.{info.version[1]}; 3.0 or newer needed")
+        if info.version > natnet.SUPPORTED_VERSIONS[-1]:
+            log.warning("NatNet %d.%d is newer than 4.1; decoding frames with the 4.1 layout", *info.version)
+        if info.is_multicast != self._multicast:
+            modes = ("unicast", "multicast")
+            log.warning("%s streams %s; this client listens %s", info.name, modes[info.is_multicast],
+                        modes[self._multicast])
+        with self._lock:
+            self._info, self._version = info, info.version
+        return info
+
+    def model_definitions(self, timeout: float = 2.0) -> dict[int, str]:
+        """NAT_REQUEST_MODELDEF -> {rigid body id: name}."""
+        self._require_connected()
+        reply, _ = self._request(natnet.encode_packet(natnet.NAT_REQUEST_MODELDEF), natnet.NAT_MODELDEF, timeout)
+        return {b.id: b.name for b in cast(tuple[natnet.RigidBodyDescription, ...], reply)}
+
+    def echo(self, timeout: float = 1.0) -> tuple[int, int, int]:
+        """NAT_ECHOREQUEST round trip: (sent, server clock [ticks], received); sent and received are monotonic ns."""
+        self._require_connected()
+        sent = time.monotonic_ns()
+        reply, recv_ns = self._request(natnet.encode_echo_request(sent), natnet.NAT_ECHORESPONSE, timeout)
+        _, ticks = cast(tuple[int, int], reply)
+        return sent, ticks, recv_ns
+
+    def start(self, callback: Callback) -> None:
+        """Call `callback(frame, recv_ns)` from the receive thread for every frame (world frame, monotonic ns)."""
+        self._require_connected()
+        self._callback = callback
+
+    def latest(self) -> tuple[natnet.FrameOfData, int] | None:
+        """The newest frame (world frame) and its receive time [monotonic ns], None before the first."""
+        return self._latest
+
+    @property
+    def stats(self) -> ClientStats:
+        with self._lock:
+            return ClientStats(malformed=dict(self._malformed), **self._counts)
+
+    def latency_s(self, frame: natnet.FrameOfData) -> float:
+        """Server-side latency [s]: camera mid-exposure to transmit; NaN without a clock or stamps."""
+        frequency = self._info.clock_frequency if self._info else 0
+        if frequency <= 0 or not 0 < frame.camera_mid_exposure <= frame.transmit_timestamp:
+            return math.nan
+        return (frame.transmit_timestamp - frame.camera_mid_exposure) / frequency
+
+    def close(self) -> None:
+        """Tell a unicast server goodbye, stop and join the receive thread, close the sockets."""
+        if self._thread is not None:
+            if self._version is not None and not self._multicast:
+                self._send(natnet.encode_packet(natnet.NAT_DISCONNECT))
+            self._stop.set()
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self._close_sockets()
+
+    def __enter__(self) -> NatNetClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ requests
+
+    def _require_connected(self) -> None:
+        if self._version is None:
+            raise RuntimeError("NatNetClient: call connect() first")
+
+    def _ensure_thread(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
+            self._thread.start()
+
+    def _send(self, packet: bytes) -> None:
+        try:
+            self._command.sendto(packet, self._server)
+        except OSError as exc:
+            log.debug("send to %s:%d failed: %s", *self._server, exc)
+
+    def _request(self, packet: bytes, reply_id: int, timeout: float) -> tuple[object, int]:
+        """Send `packet` (again every _RESEND_S) until the reply arrives; (decoded reply, receive ns)."""
+        pending = _Pending(reply_id)
+        with self._lock:
+            self._pending[reply_id] = pending
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                self._send(packet)
+                left = deadline - time.monotonic()
+                if pending.done.wait(max(0.0, min(_RESEND_S, left))):
+                    return pending.value, pending.recv_ns
+                if left <= _RESEND_S:
+                    name = natnet.MESSAGE_NAMES[reply_id]
+                    raise TimeoutError(f"no {name} from {self._server[0]}:{self._server[1]} within {timeout} s")
+        finally:
+            with self._lock:
+                self._pending.pop(reply_id, None)
+
+    # ------------------------------------------------------------ receive thread
+
+    def _close_sockets(self) -> None:
+        for sock in (self._command, self._data):
+            if sock is not None:
+                sock.close()
+
+    def _run(self) -> None:
+        sockets = [s for s in (self._command, self._data) if s is not None]
+        next_keepalive = time.monotonic() + self._keepalive_s
+        while not self._stop.is_set():
+            readable, _, _ = select.select(sockets, [], [], 0.05)
+            for sock in readable:
+                try:
+                    packet = sock.recv(65536)
+                except OSError:  # e.g. ICMP port-unreachable while the server is down
+                    continue
+                self._handle(packet, time.monotonic_ns())
+            if not self._multicast and self._version is not None and time.monotonic() >= next_keepalive:
+                self._send(natnet.encode_keepalive())
+                next_keepalive = time.monotonic() + self._keepalive_s
+
+    def _handle(self, packet: bytes, recv_ns: int) -> None:
+        with self._lock:
+            self._counts["packets"] += 1
+        try:
+            message_id, payload = natnet.decode_header(packet)
+            if message_id == natnet.NAT_FRAMEOFDATA:
+                if self._version is None:
+                    self._count("ignored")
+                else:
+                    self._on_frame(natnet.decode_frame(payload, self._version), recv_ns)
+                return
+            with self._lock:
+                pending = self._pending.get(message_id)
+            if pending is None:
+                self._count("ignored")
+                return
+            pending.value = natnet.decode_payload(message_id, payload, self._version)
+            pending.recv_ns = recv_ns
+            pending.done.set()
+        except natnet.NatNetDecodeError as exc:
+            with self._lock:
+                self._malformed[exc.kind] += 1
+            log.debug("malformed packet: %s", exc)
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] += n
+
+    def _on_frame(self, frame: natnet.FrameOfData, recv_ns: int) -> None:
+        frame = frame_to_world(frame, self._up_axis)
+        with self._lock:
+            last = self._last_number
+            if last is not None and frame.frame_number > last + 1:
+                self._counts["gaps"] += 1
+                self._counts["missed_frames"] += frame.frame_number - last - 1
+            self._last_number = frame.frame_number
+            self._counts["frames"] += 1
+            self._latest = (frame, recv_ns)
+            callback = self._callback
+        if callback is None:
+            return
+        try:
+            callback(frame, recv_ns)
+        except Exception:
+            self._count("callback_errors")
+            if not self._callback_failed:
+                self._callback_failed = True
+                log.exception("NatNetClient callback failed (further failures are only counted)")
