@@ -1,0 +1,137 @@
+"""StatePublisher on a real loopback zenoh hub, fed synthetic mocap frames: mapping, filter, unknowns, preflight."""
+
+from __future__ import annotations
+
+import logging
+import time
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+import zenoh
+
+from fleet import bus
+from fleet.messages import DroneState, MocapHealth, SwarmState, WatchdogKind, decode
+from fleet.state_publisher import DroneMap, StatePublisher
+from planner.errors import InputError
+
+HZ = 120.0
+
+
+def test_drone_map_checks_and_resolves():
+    dm = DroneMap.from_pairs([("t0", "cf_a"), ("t1", 12), ("t2", "ghost")])
+    assert dm.drones == ("t0", "t1", "t2") and len(dm) == 3
+    assert dm.resolve({3: "cf_a", 12: "whatever", 4: "other"}) == {3: 0, 12: 1}
+    for pairs, culprit in [
+        ([], "empty"),
+        ([("t0", "a"), ("t0", "b")], "'t0' appears twice"),
+        ([("t0", "a"), ("t1", "a")], "mapped to both 't0' and 't1'"),
+        ([("t/0", "a")], "drone name 't/0'"),
+        ([("t0", 1.5)], "drone 't0': rigid body"),
+        ([("t0", True)], "drone 't0': rigid body"),
+    ]:
+        with pytest.raises(InputError, match=culprit):
+            DroneMap.from_pairs(pairs)
+    with pytest.raises(InputError, match="'a' and 'b' both resolve to rigid body id 5"):
+        DroneMap.from_pairs([("a", "x"), ("b", 5)]).resolve({5: "x"})
+
+
+@pytest.fixture()
+def sessions():
+    ep = bus.free_endpoint()
+    hub = bus.open_hub(ep)
+    pub, sub = bus.open_client(ep), bus.open_client(ep)
+    yield pub, sub
+    for s in (sub, pub, hub):
+        s.close()
+
+
+def frame(k: int, bodies) -> NS:
+    return NS(frame_number=k, timestamp=k / HZ, rigid_bodies=tuple(NS(id=i, position=p, quaternion=q, tracking_valid=v)
+                                                                   for i, p, q, v in bodies))
+
+
+def drain(ch, want: int, timeout: float = 3.0) -> list:
+    out, deadline = [], time.monotonic() + timeout
+    while len(out) < want and time.monotonic() < deadline:
+        s = ch.try_recv()
+        out.append(decode(s.payload)) if s is not None else time.sleep(0.005)
+    return out
+
+
+def test_publishes_mapped_filtered_states(sessions, caplog):
+    pub_s, sub_s = sessions
+    swarm = sub_s.declare_subscriber(bus.KEY_SWARM, zenoh.handlers.FifoChannel(1024))
+    one = sub_s.declare_subscriber(bus.key_state("b"), zenoh.handlers.FifoChannel(1024))
+    events = sub_s.declare_subscriber(bus.KEY_WATCHDOG_MOCAP, zenoh.handlers.FifoChannel(64))
+    health = sub_s.declare_subscriber(bus.KEY_HEALTH_MOCAP, zenoh.handlers.FifoChannel(64))
+    time.sleep(0.1)
+    dm = DroneMap.from_pairs([("a", "body_a"), ("b", 7), ("never", "ghost")])
+    names = {3: "body_a", 7: "b7", 99: "stranger"}
+    sp = StatePublisher(pub_s, dm, model_defs=names, latency_s=lambda f: 0.004)
+    yaw_b = 0.7
+    q_b = (0.0, 0.0, np.sin(yaw_b / 2), np.cos(yaw_b / 2))
+    caplog.set_level(logging.INFO, logger="fleet.state_publisher")
+    sent_ns = []
+    for k in range(240):
+        fn = k + 5 * (k >= 100)  # five mocap frames lost upstream
+        t = fn / HZ
+        b_tracked = not 150 <= k < 160
+        sent_ns.append(time.monotonic_ns())
+        sp.on_frame(frame(fn, [
+            (3, (0.5 * t, 0.0, 1.0), (0, 0, 0, 1), True),
+            (7, (1.0, -0.25 * t, 1.5) if b_tracked else (0.0, 0.0, 0.0), q_b, b_tracked),
+            (99, (9.0, 9.0, 9.0), (0, 0, 0, 1), True),
+        ]), sent_ns[-1])
+        time.sleep(0.001)  # 1 kHz, 8x the mocap rate; an unpaced burst can overrun zenoh's DROP queue (by design)
+    got = drain(swarm, 240)
+    assert len(got) == 240 and all(isinstance(m, SwarmState) for m in got)
+    assert [m.frame for m in got] == [k + 5 * (k >= 100) for k in range(240)][: len(got)]
+    last = got[-1]
+    np.testing.assert_array_equal(last.drone_id, [0, 1, 2])
+    np.testing.assert_allclose(last.position[:2], [[0.5 * 244 / HZ, 0, 1], [1, -0.25 * 244 / HZ, 1.5]])
+    np.testing.assert_allclose(last.velocity[:2], [[0.5, 0, 0], [0, -0.25, 0]], atol=0.01)
+    assert np.isnan(last.position[2]).all() and np.isnan(last.velocity[2]).all()
+    np.testing.assert_array_equal(last.tracking, [True, True, False])
+    assert last.yaw[1] == pytest.approx(yaw_b) and last.yaw[0] == 0.0
+    assert last.capture_ns == sent_ns[-1] - 4_000_000 and last.publish_ns >= sent_ns[-1]
+    lost = got[152]  # b untracked: position held at its last tracked value (frame 154)
+    assert not lost.tracking[1] and lost.position[1, 1] == pytest.approx(-0.25 * 154 / HZ)
+
+    per_drone = drain(one, 240)
+    assert len(per_drone) == 240 and all(isinstance(m, DroneState) and m.drone_id == 1 for m in per_drone)
+    assert per_drone[-1] == last.drone(1)
+
+    st = sp.stats
+    assert (st.frames_received, st.frames_published, st.frames_lost, st.unknown_bodies) == (240, 240, 5, (99,))
+    unknown_logs = [r for r in caplog.records if "not in the drone map" in r.getMessage()]
+    assert len(unknown_logs) == 1 and "stranger" in unknown_logs[0].getMessage()
+
+    assert sp.preflight(0.05) == ["ghost"]
+    evs = sp.check(sent_ns[-1] + 50_000_000)
+    assert [(e.kind, e.subject) for e in evs] == [(WatchdogKind.BODY_AGE, 2)]  # 'never': age since stream start
+    published_events = drain(events, 2)
+    assert [(e.kind, e.subject, e.active) for e in published_events] == [
+        (WatchdogKind.UNKNOWN_BODY, 99, True), (WatchdogKind.BODY_AGE, 2, True)]
+    h = drain(health, 1)[0]
+    assert isinstance(h, MocapHealth)
+    assert (h.frames_received, h.frames_published, h.frames_lost, h.unknown_bodies) == (240, 240, 5, 1)
+    assert h.latency_s == pytest.approx(0.004) and np.isnan(h.rate_hz)  # fed faster than real time: < 1 window
+    assert h.max_age_s == pytest.approx(evs[0].value) and evs[0].value > 0.05
+    sp.close()
+
+
+def test_preflight_waits_for_every_body(sessions):
+    pub_s, _ = sessions
+    dm = DroneMap.from_pairs([("a", 1), ("b", 2)])
+    with StatePublisher(pub_s, dm, latency_s=lambda f: 0.0) as sp:
+        sp.on_frame(frame(0, [(1, (0, 0, 1), (0, 0, 0, 1), True), (2, (0, 0, 0), (0, 0, 0, 1), False)]), 1)
+        t0 = time.monotonic()
+        assert sp.preflight(0.2) == ["2"]  # an untracked body does not count as seen
+        assert time.monotonic() - t0 >= 0.2
+        sp.on_frame(frame(1, [(1, (0, 0, 1), (0, 0, 0, 1), True), (2, (1, 0, 1), (0, 0, 0, 0), True)]), 2)
+        assert sp.preflight(0.01) == ["2"]  # a zero quaternion is not a pose
+        sp.on_frame(frame(2, [(2, (1, 0, 1), (0, 0, 0, 1), True)]), 3)
+        t0 = time.monotonic()
+        assert sp.preflight(5.0) == []
+        assert time.monotonic() - t0 < 0.1
