@@ -1,0 +1,82 @@
+"""k-nearest-neighbour perception (the paper's neighbour set) and the batched Observation built from it."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from planner.errors import InputError
+from planner.types import Observation
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+def _query(tree: cKDTree, points: Array, rows: IntArray, k: int, exclude_self: bool) -> tuple[IntArray, BoolArray]:
+    """k nearest tree points to points (R, 2) (the tree's rows `rows`), dropping each row itself if asked."""
+    n = tree.n
+    want = k + 1 if exclude_self else k
+    if want == 0 or n == 0:
+        return np.zeros((len(points), k), dtype=np.int64), np.zeros((len(points), k), dtype=bool)
+    dist, idx = tree.query(points, k=want)
+    dist, idx = dist.reshape(len(points), want), idx.reshape(len(points), want)
+    keep = np.isfinite(dist)
+    if exclude_self:
+        not_self = idx != rows[:, None]
+        # Coincident points may push the row itself out of the answer: then drop the farthest instead.
+        not_self[not_self.all(axis=1), -1] = False
+        order = np.argsort(~not_self, axis=1, kind="stable")[:, :k]
+        idx, keep = np.take_along_axis(idx, order, 1), np.take_along_axis(keep, order, 1)
+    idx = np.where(keep, idx, 0).astype(np.int64)
+    return idx, keep
+
+
+def _rows_of(value: npt.ArrayLike, n: int, name: str) -> Array:
+    """A (2,) or (N, 2) argument as (N, 2) rows."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape not in ((2,), (n, 2)):
+        raise InputError(f"observe: {name} must have shape (2,) or ({n}, 2), got {arr.shape}")
+    return np.broadcast_to(arr, (n, 2))
+
+
+def knn(points: Array, k: int, exclude_self: bool = True) -> tuple[IntArray, BoolArray]:
+    """Indices (N, k) of each point's k nearest others (cKDTree), nearest first, and a valid mask (N, k).
+
+    With fewer than k others a row is padded with index 0 and valid False. points (N, 2) [m].
+    """
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InputError(f"knn points must have shape (N, 2), got {pts.shape}")
+    if k < 0:
+        raise InputError(f"knn k must be non-negative, got {k}")
+    return _query(cKDTree(pts), pts, np.arange(len(pts)), k, exclude_self)
+
+
+def observe(
+    p: Array, v: Array, u_last: Array, v_d: Array, goal: Array, k: int, rows: npt.ArrayLike | None = None,
+) -> Observation:
+    """The Observation of robots `rows` (default all) from the whole swarm's arrays.
+
+    p, v, u_last (N, 2): positions [m], velocities [m/s], last applied accelerations [m/s²] of every robot;
+    v_d, goal: (N, 2) or (2,) desired velocity [m/s] and navigation target [m]; k neighbours each (k-NN).
+    """
+    p, v, u_last = (np.asarray(a, dtype=float) for a in (p, v, u_last))
+    n = len(p)
+    for name, arr in (("p", p), ("v", v), ("u_last", u_last)):
+        if arr.shape != (n, 2):
+            raise InputError(f"observe: {name} must have shape ({n}, 2), got {arr.shape}")
+    sel = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
+    if sel.size and (sel.min() < 0 or sel.max() >= n):
+        raise InputError(f"observe: rows must index the {n} robots, got {sel.min()}..{sel.max()}")
+    if k < 0:
+        raise InputError(f"observe: k must be non-negative, got {k}")
+    idx, valid = _query(cKDTree(p), p[sel], sel, k, exclude_self=True)
+    vd, gl = (_rows_of(a, n, name)[sel] for a, name in ((v_d, "v_d"), (goal, "goal")))
+    zero = ~valid[..., None]
+    return Observation(
+        p=p[sel], v=v[sel], u_last=u_last[sel], v_d=vd, goal=gl,
+        nbr_p=np.where(zero, 0.0, p[idx]), nbr_v=np.where(zero, 0.0, v[idx]), nbr_u=np.where(zero, 0.0, u_last[idx]),
+        nbr_valid=valid,
+    )
