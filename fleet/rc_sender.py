@@ -1,0 +1,138 @@
+"""The planner's own rc socket: `rc a b c d` datagrams to one drone, rate limited, sent only while enabled.
+
+rc has no reply, so each per-drone planner process sends rc over its own ephemeral UDP socket while the one
+drone-link process owns djitellopy (ports 8889/8890) for the session commands. Anything the drone answers on
+this socket (e.g. `error Not joystick` for rc while landed) is drained and counted, never mixed into the
+drone link's reply queue.
+
+The `enabled` gate is set by the planner from the fleet's mode messages (flying and under planner control).
+A Tello keeps executing its last rc, so closing the gate sends one `rc 0 0 0 0` if the last rc sent moved
+the drone.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from planner.errors import InputError
+from sim_backend.tello_sdk import format_rc
+
+log = logging.getLogger(__name__)
+
+MAX_DRAIN = 16  # replies read per send
+
+
+@dataclass
+class RcStats:
+    """Counters of one sender."""
+
+    sent: int = 0
+    rate_limited: int = 0  # dropped: closer than 1/max_rate_hz to the previous datagram
+    gated: int = 0  # dropped: the gate was closed
+    replies: int = 0  # datagrams the drone sent back (rc normally gets none)
+    last_reply: str = ""
+
+
+class RcSender:
+    """Sends one drone's rc sticks from the planner process.
+
+    address     : the drone's (host, port) — a real Tello's 8889 or a simulated drone's endpoint
+    max_rate_hz : at most this many datagrams per second; faster calls are dropped (the next one goes out)
+    bind_host   : local address; default 127.0.0.1 for a loopback drone, else all interfaces (Wi-Fi)
+    """
+
+    def __init__(
+        self,
+        address: tuple[str, int],
+        max_rate_hz: float = 30.0,
+        bind_host: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not 0 < max_rate_hz <= 1000:
+            raise InputError(f"RcSender max_rate_hz must be within (0, 1000], got {max_rate_hz}")
+        try:
+            loopback = ipaddress.ip_address(address[0]).is_loopback
+        except ValueError:
+            raise InputError(f"RcSender address must be an IP literal, got {address[0]!r}") from None
+        self.address = (address[0], int(address[1]))
+        self.min_interval = 1.0 / max_rate_hz
+        self.stats = RcStats()
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._enabled = False
+        self._last_sent_at = -float("inf")
+        self._last_rc: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((bind_host if bind_host is not None else ("127.0.0.1" if loopback else ""), 0))
+            self._sock.setblocking(False)
+        except OSError:
+            self._sock.close()
+            raise
+
+    def __enter__(self) -> RcSender:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the gate (sending a final zero rc if needed) and the socket."""
+        try:
+            self.set_enabled(False)
+        finally:
+            self._sock.close()
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    def set_enabled(self, flag: bool) -> None:
+        """Open or close the gate; closing it after a moving rc sends `rc 0 0 0 0` at once."""
+        with self._lock:
+            if self._enabled and not flag and any(self._last_rc):
+                self._send_locked((0, 0, 0, 0))
+            self._enabled = bool(flag)
+
+    def send(self, rc: Sequence[int]) -> bool:
+        """Send sticks a b c d (each −100…100) if the gate is open and the rate allows; True if sent."""
+        values = tuple(int(v) for v in rc)
+        if len(values) != 4 or any(not -100 <= v <= 100 for v in values):
+            raise InputError(f"rc sticks must be 4 integers within −100..100, got {tuple(rc)}")
+        with self._lock:
+            self._drain_locked()
+            if not self._enabled:
+                self.stats.gated += 1
+                return False
+            if self._clock() - self._last_sent_at < self.min_interval:
+                self.stats.rate_limited += 1
+                return False
+            return self._send_locked(values)  # type: ignore[arg-type]
+
+    def _send_locked(self, values: tuple[int, int, int, int]) -> bool:
+        try:
+            self._sock.sendto(format_rc(*values), self.address)
+        except OSError as exc:
+            log.warning("rc to %s:%d failed: %s", *self.address, exc)
+            return False
+        self._last_sent_at = self._clock()
+        self._last_rc = values
+        self.stats.sent += 1
+        return True
+
+    def _drain_locked(self) -> None:
+        for _ in range(MAX_DRAIN):
+            try:
+                data = self._sock.recv(1024)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP errors of an earlier datagram
+                continue
+            self.stats.replies += 1
+            self.stats.last_reply = data[:64].decode("ascii", "replace")

@@ -1,0 +1,260 @@
+"""Simulated Tellos on UDP: one socket per drone on its own loopback address, SDK 2.0 text, state at 10 Hz.
+
+Each drone i listens on (127.0.0.(2+i), base_port + i) (or an ephemeral port when base_port is 0), answers the
+sender of each command from that socket, and sends its state string from the same socket to the host's state
+port (default 127.0.0.1:8890) once it received `command` — so unmodified djitellopy, pointed at the drone with
+`Tello(host)` and `t.address = (host, port)`, matches replies and state by source address as it does for real
+Tellos. One thread runs a selector loop over all sockets and the world's physics (`SimTellos.serve`).
+
+Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
+start when the drone stops answering and sending state, as if out of Wi-Fi range; it keeps flying its last rc
+until the command timeout lands it) and a start `battery` level.
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.errors import InputError
+from sim_backend.tello_model import Await
+from sim_backend.tello_sdk import MAX_DATAGRAM, parse_command
+from sim_backend.world import World
+
+log = logging.getLogger(__name__)
+
+STATE_PERIOD = 0.1  # s, the Tello's 10 Hz state stream
+MAX_READS_PER_WAKE = 64  # datagrams read from one socket before physics gets its turn
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults injected into one simulated drone."""
+
+    loss: float = 0.0  # probability that a received datagram is dropped
+    silent_after: float | None = None  # s after the start when the drone stops answering (None: never)
+    battery: float = 100.0  # start battery [%]
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss <= 1.0:
+            raise InputError(f"fault loss must be within 0..1, got {self.loss}")
+        if self.silent_after is not None and not self.silent_after >= 0:
+            raise InputError(f"fault silent_after must be ≥ 0 s, got {self.silent_after}")
+        if not 0.0 <= self.battery <= 100.0:
+            raise InputError(f"fault battery must be within 0..100 %, got {self.battery}")
+
+
+def parse_fault(text: str) -> tuple[str, Faults]:
+    """`NAME:key=value[,key=value]` (keys loss, silent_after, battery) -> (drone name, Faults)."""
+    name, sep, spec = text.partition(":")
+    if not sep or not name or not spec:
+        raise InputError(f"fault {text!r} is not of the form NAME:key=value[,key=value]")
+    known = {"loss", "silent_after", "battery"}
+    values: dict[str, float] = {}
+    for item in spec.split(","):
+        key, eq, raw = item.partition("=")
+        if not eq or key not in known:
+            raise InputError(f"fault {text!r}: {item!r} is not key=value with key in {sorted(known)}")
+        try:
+            values[key] = float(raw)
+        except ValueError:
+            raise InputError(f"fault {text!r}: {key} must be a number, got {raw!r}") from None
+    return name, Faults(**values)
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """Where a simulated drone listens."""
+
+    name: str
+    host: str
+    port: int
+
+
+@dataclass
+class DroneCounters:
+    """What one simulated drone saw (mutated by the server thread only)."""
+
+    received: int = 0
+    lost: int = 0  # dropped by the loss fault or while silent
+    malformed: int = 0  # answered `error`, nothing changed
+    replies: int = 0
+    states: int = 0
+
+
+def drone_host(i: int) -> str:
+    """Loopback address of drone i (127.0.0.2, 127.0.0.3, …)."""
+    if not 0 <= i < 253:
+        raise InputError(f"at most 253 simulated drones fit on 127.0.0.2..254, got index {i}")
+    return f"127.0.0.{2 + i}"
+
+
+class SimTellos:
+    """The UDP endpoints of a `World`'s drones. Use as a context manager; `serve` runs the loop."""
+
+    def __init__(
+        self,
+        world: World,
+        base_port: int = 0,
+        state_addr: tuple[str, int] = ("127.0.0.1", 8890),
+        faults: Mapping[str, Faults] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        seed: int = 0,
+    ) -> None:
+        faults = dict(faults or {})
+        unknown = set(faults) - set(world.names)
+        if unknown:
+            raise InputError(f"faults given for unknown drones {sorted(unknown)} (have {list(world.names)})")
+        if not 0 <= base_port <= 65535 - len(world.names):
+            raise InputError(f"base_port must be within 0..{65535 - len(world.names)}, got {base_port}")
+        self.world = world
+        self.state_addr = state_addr
+        self.faults = [faults.get(name, Faults()) for name in world.names]
+        self.counters = [DroneCounters() for _ in world.names]
+        self._clock = clock
+        self._t0 = clock() - world.t  # server clock -> world time offset
+        self._rng = np.random.default_rng(seed)
+        self._base_port = base_port
+        self._socks: list[socket.socket] = []
+        self._selector: selectors.BaseSelector | None = None
+        self._sdk = [False] * len(world.names)
+        self._waiting: list[tuple[tuple[str, int], Await] | None] = [None] * len(world.names)
+        self._next_state = 0.0
+        self.endpoints: list[Endpoint] = []
+
+    # --- lifetime ---
+    def __enter__(self) -> SimTellos:
+        self._selector = selectors.DefaultSelector()
+        try:
+            for i, name in enumerate(self.world.names):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._socks.append(sock)
+                port = self._base_port + i if self._base_port else 0
+                try:
+                    sock.bind((drone_host(i), port))
+                except OSError as exc:
+                    raise InputError(f"simulated drone {name!r}: cannot bind {drone_host(i)}:{port}: {exc}") from None
+                sock.setblocking(False)
+                self._selector.register(sock, selectors.EVENT_READ, i)
+                self.endpoints.append(Endpoint(name, *sock.getsockname()))
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._selector is not None:
+            self._selector.close()
+            self._selector = None
+        for sock in self._socks:
+            sock.close()
+        self._socks = []
+
+    def now(self) -> float:
+        """World time for the server clock's present."""
+        return self._clock() - self._t0
+
+    def serve(self, stop: threading.Event) -> None:
+        """Run until `stop` is set: datagrams, physics, state stream (the event is checked every physics period)."""
+        if self._selector is None:
+            raise RuntimeError("SimTellos.serve called outside its context")
+        while not stop.is_set():
+            self.serve_once()
+
+    def serve_once(self) -> None:
+        """One turn of the loop: wait at most one physics period for datagrams, then catch physics up."""
+        assert self._selector is not None
+        timeout = max(0.0, self.world.t + self.world.dt - self.now())
+        for key, _ in self._selector.select(timeout):
+            self._drain(key.fileobj, key.data)  # type: ignore[arg-type]
+        self.world.step_to(self.now())
+        self._settle()
+        if self.world.t >= self._next_state:
+            self._next_state += STATE_PERIOD
+            if self._next_state <= self.world.t:  # fell behind (or first state): restart the 10 Hz grid from now
+                self._next_state = self.world.t + STATE_PERIOD
+            self._send_states()
+
+    # --- internals ---
+    def _silent(self, i: int) -> bool:
+        after = self.faults[i].silent_after
+        return after is not None and self.now() >= after
+
+    def _drain(self, sock: socket.socket, i: int) -> None:
+        for _ in range(MAX_READS_PER_WAKE):
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM + 1)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # e.g. ICMP port unreachable reported on the socket
+                log.debug("drone %s: recv error %s", self.world.names[i], exc)
+                continue
+            self._handle(sock, i, data, addr)
+
+    def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        counters = self.counters[i]
+        counters.received += 1
+        if self._silent(i) or self._rng.random() < self.faults[i].loss:
+            counters.lost += 1
+            return
+        try:
+            cmd = parse_command(data)
+        except InputError as exc:
+            counters.malformed += 1
+            log.debug("drone %s: refused %r: %s", self.world.names[i], data[:64], exc)
+            self._reply(sock, i, "error", addr)
+            return
+        self.world.step_to(self.now())
+        reply = self.world.command(i, cmd)
+        if cmd.word == "command":
+            self._sdk[i] = True
+        if isinstance(reply, Await):
+            self._waiting[i] = (addr, reply)
+        elif reply is not None:
+            self._reply(sock, i, reply, addr)
+
+    def _reply(self, sock: socket.socket, i: int, text: str, addr: tuple[str, int]) -> None:
+        try:
+            sock.sendto(text.encode("ascii"), addr)
+            self.counters[i].replies += 1
+        except OSError as exc:
+            log.debug("drone %s: reply to %s failed: %s", self.world.names[i], addr, exc)
+
+    def _settle(self) -> None:
+        for i, waiting in enumerate(self._waiting):
+            if waiting is None:
+                continue
+            addr, kind = waiting
+            reply = self.world.settle(i, kind)
+            if reply is not None:
+                self._waiting[i] = None
+                if not self._silent(i):
+                    self._reply(self._socks[i], i, reply, addr)
+
+    def _send_states(self) -> None:
+        for i, sock in enumerate(self._socks):
+            if not self._sdk[i] or self._silent(i):
+                continue
+            try:
+                sock.sendto(self.world.report(i).encode(), self.state_addr)
+                self.counters[i].states += 1
+            except OSError as exc:
+                log.debug("drone %s: state to %s failed: %s", self.world.names[i], self.state_addr, exc)
+
+
+def start_in_thread(sim: SimTellos) -> tuple[threading.Thread, threading.Event]:
+    """Serve an opened `SimTellos` from a daemon thread; set the event and join the thread to stop it."""
+    stop = threading.Event()
+    thread = threading.Thread(target=sim.serve, args=(stop,), name="sim-tellos", daemon=True)
+    thread.start()
+    return thread, stop
