@@ -74,7 +74,7 @@ def main() -> None:
     args = parser.parse_args()
     reps_single, reps_batch = (200, 5) if args.quick else (3000, 40)
     report: dict[str, object] = {}
-    for name in ("sim2", "calibrated"):
+    for name in ("sim2", "sim2-cal"):
         params = preset(name)
         entry: dict[str, object] = {"single_m1_k3_c25": single(params, reps_single)}
         for shaped in (False, True):

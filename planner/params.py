@@ -157,12 +157,24 @@ PRESETS: dict[str, GRFParams] = {
     # ψ_vel ×14 so that a lone robot picks up v_d (with k_vel = 0.07 no candidate's gain pays its ψ_acc);
     # region attraction linear beyond 1 m so that far robots do not arrive fast and crowd the boundary.
     # A first guess (paper_notes "A warning"); to be tuned with the batch simulator.
-    "calibrated": dataclasses.replace(_SIM2, t_eval=0.5, k_a=7.0, k_acc=1.0, k_vel=1.0, ro_lin=1.0),
 }
 
 
+def calibrated(base: GRFParams) -> GRFParams:
+    """The calibrated reading of a Table I column: energies judged 0.5 s ahead instead of t_p, so that the
+    position energies can tell candidates apart (over t_p = 0.15 s they differ by ≤ 8 mm, and u = 0 always
+    wins); repulsion strong enough to outweigh the shape's pull (k_a 30) and smoothness rescaled to match
+    (k_acc 1, k_vel 1); region attraction softened (k_ro 8) and linear beyond 1 m, so far robots do not
+    arrive at full speed and crowd the boundary; obstacles perceived from 0.3 m instead of 0.2 m (at 0.2 m a
+    robot braking at u_max from v_max stops only ≈ 0.11 m later). Measured in the batch simulator (README)."""
+    return dataclasses.replace(base, t_eval=0.5, k_a=30.0, k_acc=1.0, k_vel=1.0, k_ro=8.0, ro_lin=1.0, d_beta=0.3)
+
+
+PRESETS.update({f"{name}-cal": calibrated(PRESETS[name]) for name in ("sim1", "sim2", "real")})
+
+
 def preset(name: str) -> GRFParams:
-    """The named preset ("sim1", "sim2", "real" = Table I; "calibrated"); InputError names the known ones."""
+    """The named preset ("sim1", "sim2", "real" = Table I; "sim1-cal", "sim2-cal", "real-cal"); InputError names the known ones."""
     try:
         return PRESETS[name]
     except KeyError:

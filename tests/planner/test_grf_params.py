@@ -25,15 +25,17 @@ def test_presets_are_table_one(column, name):
     assert p.t_eval is None and p.horizon == p.t_p and p.ro_lin == float("inf")
 
 
-def test_calibrated_differs_only_where_documented():
-    sim2, cal = preset("sim2"), preset("calibrated")
-    changed = {f.name for f in dataclasses.fields(GRFParams) if getattr(sim2, f.name) != getattr(cal, f.name)}
-    assert changed <= {"t_eval", "k_a", "k_acc", "k_vel", "ro_lin"}
-    assert cal.horizon > cal.t_p  # judged at a longer look-ahead; the velocity command keeps t_p
+@pytest.mark.parametrize("column", ["sim1", "sim2", "real"])
+def test_calibrated_differs_only_where_documented(column):
+    base, cal = preset(column), preset(f"{column}-cal")
+    changed = {f.name for f in dataclasses.fields(GRFParams) if getattr(base, f.name) != getattr(cal, f.name)}
+    assert changed == {"t_eval", "k_a", "k_acc", "k_vel", "k_ro", "ro_lin", "d_beta"}
+    assert cal.horizon == 0.5 > cal.t_p  # judged at a longer look-ahead; the velocity command keeps t_p
+    assert (cal.t_p, cal.r_a, cal.alpha) == (base.t_p, base.r_a, base.alpha)
 
 
 def test_unknown_preset_names_the_known_ones():
-    with pytest.raises(InputError, match="unknown GRF preset 'nope'.*sim1, sim2, real, calibrated"):
+    with pytest.raises(InputError, match="unknown GRF preset 'nope'.*sim1, sim2, real, sim1-cal, sim2-cal, real-cal"):
         preset("nope")
 
 

@@ -1,0 +1,149 @@
+"""Metrics of a batch run: one row per control step (metrics.csv) and the run's summary (summary.json)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+
+from planner import metrics
+from planner.neighbours import knn
+from planner.params import preset as grf_preset
+from sim_backend.batch import Trace
+from sim_backend.scenarios import Scenario
+
+Array = npt.NDArray[np.float64]
+
+ORDER_THRESHOLD = 0.9  # order convergence: first time it stays at or above this ...
+ORDER_HOLD_S = 2.0  # ... for this long
+ENTER_THRESHOLD = 0.9  # a shape is "entered" once this fraction of robots is inside
+
+
+def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]:
+    """Per-step metric columns, each (T,): the paper's order and distance metrics, obstacle clearance,
+    collisions (pairs in contact), Sun 2023's shape metrics (NaN without a shape) and planner cost."""
+    ref = grf_preset(scenario.grf_preset)
+    steps = len(trace.t)
+    cols: dict[str, Array] = {name: np.full(steps, np.nan) for name in COLUMNS}
+    cols["t"] = trace.t
+    cols["phase"] = trace.phase.astype(float)
+    du = np.linalg.norm(np.diff(trace.u, axis=0, prepend=np.zeros((1, *trace.u.shape[1:]))), axis=-1)
+    cols["mean_abs_du"] = du.mean(axis=1)
+    cols["plan_ms"] = trace.plan_s * 1e3
+    cols["sweeps_mean"] = trace.sweeps.mean(axis=1)
+    for s in range(steps):
+        p, v = trace.p[s], trace.v[s]
+        idx, valid = knn(p, k)
+        cols["order"][s] = metrics.order(v, idx, valid)
+        cols["d_min"][s], cols["d_avg"][s], cols["d_max"][s] = metrics.nn_distances(p)
+        cols["collisions"][s] = metrics.collisions(p, scenario.r_coll)
+        if scenario.obstacles.count:
+            cols["obstacle_d"][s] = metrics.obstacle_clearance(p, scenario.obstacles)
+            cols["obstacle_contacts"][s] = metrics.obstacle_contacts(p, scenario.obstacles, scenario.r_body)
+        cols["polarisation"][s] = metrics.polarisation(v)
+        region = scenario.region(trace.t[s] - scenario.dt)
+        if region is not None:
+            cols["entering_rate"][s] = metrics.entering_rate(p, region)
+            cols["coverage_rate"][s] = metrics.coverage_rate(p, region, ref.r_a)
+            cols["distance_variance"][s] = metrics.distance_variance(p, ref.r_sen)
+            cols["region_energy"][s] = metrics.region_attraction_energy(p, region, ref.k_ro)
+    return cols
+
+
+COLUMNS = (
+    "t", "phase", "order", "d_min", "d_avg", "d_max", "obstacle_d", "collisions", "obstacle_contacts",
+    "polarisation", "entering_rate", "coverage_rate", "distance_variance", "region_energy", "mean_abs_du",
+    "plan_ms", "sweeps_mean",
+)
+
+
+def collision_pairs(trace: Trace, r_coll: float) -> set[tuple[int, int]]:
+    """Distinct robot pairs that came closer than r_coll at any control step."""
+    pairs: set[tuple[int, int]] = set()
+    for p in trace.p:
+        pairs |= cKDTree(p).query_pairs(r_coll)
+    return pairs
+
+
+def _tail_mean(x: Array, frac: float = 0.1) -> float | None:
+    tail = x[-max(1, int(len(x) * frac)):]
+    return None if np.all(np.isnan(tail)) else float(np.nanmean(tail))
+
+
+def _finite(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def phase_summary(scenario: Scenario, table: Mapping[str, Array]) -> list[dict[str, Any]]:
+    """Per shape phase: the entering and coverage rates reached and when entering first reached 0.9."""
+    out = []
+    for i, phase in enumerate(scenario.phases):
+        sel = table["phase"] == i
+        if not np.any(sel):
+            continue
+        t, enter, cover = table["t"][sel], table["entering_rate"][sel], table["coverage_rate"][sel]
+        hit = np.flatnonzero(enter >= ENTER_THRESHOLD)
+        out.append(
+            {
+                "label": phase.label,
+                "t_start": float(phase.t_start),
+                "t_end": _finite(min(phase.t_end, scenario.duration)),
+                "entering_rate_max": float(np.nanmax(enter)),
+                "entering_rate_final": _tail_mean(enter, 0.1),
+                "coverage_rate_max": float(np.nanmax(cover)),
+                "coverage_rate_final": _tail_mean(cover, 0.1),
+                "distance_variance_final": _tail_mean(table["distance_variance"][sel], 0.1),
+                "time_to_enter_s": float(t[hit[0]] - phase.t_start) if hit.size else None,
+            }
+        )
+    return out
+
+
+def summarise(scenario: Scenario, method_name: str, trace: Trace, table: Mapping[str, Array]) -> dict[str, Any]:
+    """summary.json: the issue's keys plus convergence, smoothness and cost figures."""
+    has_shape = bool(scenario.phases)
+    order_conv = metrics.convergence_time(table["t"], table["order"], ORDER_THRESHOLD, ORDER_HOLD_S)
+    obstacle_d = table["obstacle_d"]
+    return {
+        "scenario": scenario.name,
+        "method": method_name,
+        "seed": scenario.seed,
+        "robots": scenario.n,
+        "duration_s": float(scenario.duration),
+        "model": scenario.model,
+        "collisions": len(collision_pairs(trace, scenario.r_coll)),
+        "collision_steps": int(np.nansum(table["collisions"])),
+        "r_coll": scenario.r_coll,
+        "d_min": float(np.nanmin(table["d_min"])),
+        "d_avg_mean": float(np.nanmean(table["d_avg"])),
+        "d_max_mean": float(np.nanmean(table["d_max"])),
+        "d_band_mean": float(np.nanmean(table["d_max"] - table["d_min"])),
+        "obstacle_d_min": None if np.all(np.isnan(obstacle_d)) else float(np.nanmin(obstacle_d)),
+        "obstacle_contacts": int(np.nansum(table["obstacle_contacts"])) if scenario.obstacles.count else 0,
+        "order_final": _tail_mean(table["order"]),
+        "order_convergence_s": _finite(order_conv) if order_conv is not None else None,
+        "entering_rate_final": _tail_mean(table["entering_rate"]) if has_shape else None,
+        "coverage_rate_final": _tail_mean(table["coverage_rate"]) if has_shape else None,
+        "distance_variance_final": _tail_mean(table["distance_variance"]) if has_shape else None,
+        "region_energy_final": _tail_mean(table["region_energy"]) if has_shape else None,
+        "phases": phase_summary(scenario, table),
+        "mean_abs_du": float(metrics.mean_abs_du(trace.u)),
+        "rms_jerk": float(metrics.rms_jerk(trace.u, scenario.dt)),
+        "plan_ms_median": float(np.median(trace.plan_s) * 1e3),
+        "wall_s": float(trace.wall_s),
+        "realtime_factor": float(scenario.duration / trace.wall_s) if trace.wall_s > 0 else None,
+    }
+
+
+def write_csv(path: Path, table: Mapping[str, Array]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(COLUMNS)
+        for row in zip(*(table[c] for c in COLUMNS)):
+            writer.writerow(["" if np.isnan(x) else f"{x:.6g}" for x in row])
