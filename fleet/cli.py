@@ -13,6 +13,10 @@ from planner.errors import InputError
 COMMANDS: dict[str, str] = {
     "sim": "fleet.commands.sim",
     "compare": "fleet.commands.compare",
+    "fake-mocap": "fleet.commands.fake_mocap",
+    "sim-tellos": "fleet.commands.sim_tellos",
+    "calibrate": "fleet.commands.calibrate",
+    "init": "fleet.commands.init",
 }
 
 
