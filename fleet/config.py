@@ -218,7 +218,7 @@ class PlannerConfig:
     """GRF planner: a planner.params preset with `overrides` (GRFParams field → value), the planning rate
     [Hz] and k of the k-nearest-neighbour graph (GRFParams.k_neighbours)."""
 
-    preset: str = "real"
+    preset: str = "real-cal"
     overrides: Mapping[str, object] = field(default_factory=dict)
     rate_hz: float = 20.0
     k_neighbours: int = 3

@@ -39,7 +39,7 @@ def test_example_loads_with_the_dataclass_defaults():
     assert [d.body for d in cfg.drones[:2]] == ["tello1", "tello2"]
     assert cfg.failsafe == FailsafeConfig() and cfg.zenoh == ZenohConfig() and cfg.rc == RcGains()
     assert cfg.mocap == MocapConfig() and cfg.mocap.group is None
-    assert cfg.planner == PlannerConfig() and cfg.planner.params == preset("real")
+    assert cfg.planner == PlannerConfig() and cfg.planner.params == preset("real-cal")
     assert cfg.arena == ArenaConfig(x=(-1.0, 4.0), y=(-1.0, 5.5))
     fence = cfg.arena.geofence
     assert fence.lo[:2] == pytest.approx((-0.7, -0.7)) and fence.hi == pytest.approx((3.7, 5.2, 2.5))
@@ -100,7 +100,7 @@ BAD = [
     ("rate_hz = 20.0", 'rate_hz = "fast"', "planner.rate_hz: must be a number, got a string ('fast')"),
     ("rate_hz = 20.0", "rate_hz = -5.0", "planner.rate_hz: must be positive, got -5.0"),
     ("rate_hz = 20.0", "rate_hz = inf", "planner.rate_hz: must be finite, got inf"),
-    ('preset = "real"', 'preset = "fast"', "planner.preset: unknown GRF preset 'fast'; known: sim1, sim2, real"),
+    ('preset = "real-cal"', 'preset = "fast"', "planner.preset: unknown GRF preset 'fast'; known: sim1, sim2, real"),
     ("# v_max = 0.3", "k_zz = 1.0", "planner.overrides.k_zz: unknown GRF parameter 'k_zz'; known:"),
     ("# v_max = 0.3", "delta_u = 5.0", "planner.overrides.delta_u: GRF parameter 'delta_u' must not exceed u_max"),
     ("# v_max = 0.3", "k_neighbours = 5", "planner.overrides.k_neighbours: set k_neighbours in [planner] itself"),
