@@ -19,7 +19,11 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from fleet.modes import Mode
 from planner.errors import InputError
+from planner.obstacles import Obstacles
+from planner.plan import TERMS
+from planner.shapes import Shape
 
 HEADER = struct.Struct("<BB")  # type id, layout version
 
@@ -340,3 +344,297 @@ class SwarmState:
             int(self.drone_id[i]), self.frame, self.capture_ns, self.position[i], self.quaternion[i],
             self.yaw[i], self.velocity[i], self.tracking[i], self.publish_ns,
         )
+
+
+# --- fleet manager <-> planner messages -------------------------------------------------------------------------
+PHASE_KINDS = ("takeoff", "form", "hold", "route", "land")  # MissionState.phase_kind = index here (mission.step_kind)
+
+
+@register(5)
+@dataclass(frozen=True)
+class DroneMode(FixedMessage):
+    """One drone's mode as the manager commands it, on fleet/mode/<drone>; the planner sends rc only in PLANNER.
+
+    drone_id : index of the drone in the lab's drone map (= its SwarmState drone_id)
+    mode     : fleet.modes.Mode (its one-byte code on the wire)
+    seq      : the manager's counter of mode messages for this drone
+    stamp_ns : when the manager sent it [ns, monotonic]
+    """
+
+    LAYOUT: ClassVar = (("drone_id", "H"), ("mode", "B"), ("seq", "I"), ("stamp_ns", "Q"))
+    drone_id: int
+    mode: Mode
+    seq: int
+    stamp_ns: int
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        try:
+            object.__setattr__(self, "mode", Mode(self.mode))
+        except ValueError:
+            raise InputError(f"DroneMode: field 'mode' is {self.mode}, not one of {[m.value for m in Mode]}") from None
+
+
+@register(6)
+@dataclass(frozen=True)
+class MissionState(FixedMessage):
+    """What the swarm does now, on fleet/mission, ≥ 10 Hz (world frame, planar, metres, seconds, radians).
+
+    seq           : the manager's counter; t_mission : mission time [s] (< 0 during the take-off)
+    phase_index   : the step's index in the mission (−1 before the mission starts); phase_kind index into
+                    PHASE_KINDS
+    shape_id      : the ShapeDef on fleet/shape that is the region (0 = no region)
+    centre, heading, region_velocity : the region's pose (2,) [m], heading [rad], velocity (2,) [m/s]
+    goal          : navigation target (γ-agent) (2,) [m] (NaN when none); v_d : desired velocity (2,) [m/s]
+    height        : flight height the drones hold [m]; mean_shift : ψ_ri pulls to the mean-shift target
+    """
+
+    LAYOUT: ClassVar = (
+        ("seq", "I"),
+        ("t_mission", "d"),
+        ("phase_index", "h"),
+        ("phase_kind", "B"),
+        ("shape_id", "I"),
+        ("centre", "2d"),
+        ("heading", "d"),
+        ("region_velocity", "2d"),
+        ("goal", "2d"),
+        ("v_d", "2d"),
+        ("height", "d"),
+        ("mean_shift", "?"),
+    )
+    seq: int
+    t_mission: float
+    phase_index: int
+    phase_kind: int
+    shape_id: int
+    centre: tuple[float, float]
+    heading: float
+    region_velocity: tuple[float, float]
+    goal: tuple[float, float]
+    v_d: tuple[float, float]
+    height: float
+    mean_shift: bool
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 <= self.phase_kind < len(PHASE_KINDS):
+            raise InputError(f"MissionState: field 'phase_kind' is {self.phase_kind}, not an index of {PHASE_KINDS}")
+
+    @property
+    def kind(self) -> str:
+        """The phase's name (PHASE_KINDS)."""
+        return PHASE_KINDS[self.phase_kind]
+
+
+class _Reader:
+    """Bounds-checked little-endian reads from one message's bytes; errors name the message and field."""
+
+    def __init__(self, buf: bytes, what: str) -> None:
+        self.buf, self.at, self.what = buf, HEADER.size, what
+
+    def take(self, fmt: str, field_name: str) -> tuple[Any, ...]:
+        s = struct.Struct("<" + fmt)
+        if self.at + s.size > len(self.buf):
+            raise InputError(f"{self.what}: field 'size' is {len(self.buf)} bytes, too short for '{field_name}'")
+        out = s.unpack_from(self.buf, self.at)
+        self.at += s.size
+        return out
+
+    def array(self, dtype: str, count: int, field_name: str) -> npt.NDArray[Any]:
+        n = np.dtype(dtype).itemsize * count
+        if self.at + n > len(self.buf):
+            raise InputError(f"{self.what}: field 'size' is {len(self.buf)} bytes, too short for '{field_name}'")
+        out = np.frombuffer(self.buf, dtype, count=count, offset=self.at)
+        self.at += n
+        return out
+
+    def end(self) -> None:
+        if self.at != len(self.buf):
+            raise InputError(f"{self.what}: field 'size' is {len(self.buf)} bytes, expected {self.at}")
+
+
+_SHAPE_HEAD = struct.Struct("<BBIdHH")  # type, version, shape_id, cell_size, H, W
+
+
+@register(7)
+@dataclass(frozen=True, eq=False)
+class ShapeDef:
+    """A region bitmap, on fleet/shape (1 Hz): header then the (H, W) mask row-major as np.packbits bytes.
+
+    shape_id : ≥ 1, the id MissionState.shape_id refers to; cell_size [m]; mask (H, W) bool, row 0 on top
+    (planner.shapes.Shape's frame). `shape()` rebuilds the Shape.
+    """
+
+    TYPE_ID: ClassVar[int]
+    VERSION: ClassVar[int] = 1
+    shape_id: int
+    cell_size: float
+    mask: npt.NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        mask = np.asarray(self.mask, dtype=bool)
+        if mask.ndim != 2 or not 0 < mask.shape[0] <= 0xFFFF or not 0 < mask.shape[1] <= 0xFFFF:
+            raise InputError(f"ShapeDef.mask must be (H, W) with 1 ≤ H, W ≤ 65535, got shape {mask.shape}")
+        if not 0 < int(self.shape_id) <= 0xFFFFFFFF:
+            raise InputError(f"ShapeDef.shape_id must be within 1..2**32-1 (0 means no shape), got {self.shape_id}")
+        object.__setattr__(self, "mask", mask)
+        object.__setattr__(self, "shape_id", int(self.shape_id))
+        object.__setattr__(self, "cell_size", float(self.cell_size))
+
+    @classmethod
+    def of(cls, shape_id: int, shape: Shape) -> ShapeDef:
+        """The definition of planner.shapes.Shape `shape` under `shape_id`."""
+        return cls(shape_id, shape.cell_size, shape.mask)
+
+    def shape(self) -> Shape:
+        """The planner.shapes.Shape (InputError if the mask is empty or the cell size not positive)."""
+        return Shape(self.mask, self.cell_size)
+
+    @property
+    def size(self) -> int:
+        """Encoded size [bytes]."""
+        return _SHAPE_HEAD.size + (self.mask.size + 7) // 8
+
+    def encode(self) -> bytes:
+        """The wire bytes: header then the packed mask bits."""
+        h, w = self.mask.shape
+        return _SHAPE_HEAD.pack(self.TYPE_ID, self.VERSION, self.shape_id, self.cell_size, h, w) + \
+            np.packbits(self.mask, axis=None).tobytes()
+
+    @classmethod
+    def decode(cls, payload: Any) -> ShapeDef:
+        """Parse wire bytes; InputError on the wrong type, version or size."""
+        buf = _as_bytes(payload)
+        _check_header(buf, cls)
+        r = _Reader(buf, cls.__name__)
+        shape_id, cell_size, h, w = r.take("IdHH", "shape_id")
+        bits = r.array("u1", (h * w + 7) // 8, "mask")
+        r.end()
+        return cls(shape_id, cell_size, np.unpackbits(bits, count=h * w).reshape(h, w).astype(bool))
+
+
+@register(8)
+@dataclass(frozen=True, eq=False)
+class ObstacleSet:
+    """The mission's obstacles, on fleet/obstacles (1 Hz; world frame, metres).
+
+    circles (C, 3) rows (x, y, r); polylines: P vertex arrays (V_p, 2), closed (P,) bool (True: a polygon,
+    False: an open wall). Wire: header, C u16, P u16, C × 3 f64, P × (V_p u16, closed u8), then all vertices f64.
+    Lost drones' last poses are not here: planners see them in SwarmState.
+    """
+
+    TYPE_ID: ClassVar[int]
+    VERSION: ClassVar[int] = 1
+    circles: Array
+    polylines: tuple[Array, ...]
+    closed: tuple[bool, ...]
+
+    def __post_init__(self) -> None:
+        circles = np.asarray(self.circles, dtype=float).reshape(-1, 3) if np.size(self.circles) else np.zeros((0, 3))
+        lines = tuple(np.asarray(v, dtype=float) for v in self.polylines)
+        closed = tuple(bool(c) for c in self.closed)
+        if len(lines) != len(closed):
+            raise InputError(f"ObstacleSet: {len(lines)} polylines but {len(closed)} closed flags")
+        if len(circles) > 0xFFFF or len(lines) > 0xFFFF:
+            raise InputError(f"ObstacleSet holds at most 65535 circles and polylines, got {len(circles)}, {len(lines)}")
+        for i, (v, c) in enumerate(zip(lines, closed)):
+            if v.ndim != 2 or v.shape[1] != 2 or not (3 if c else 2) <= len(v) <= 0xFFFF:
+                raise InputError(f"ObstacleSet.polylines[{i}] must be (V, 2) with V ≥ {3 if c else 2}, got {v.shape}")
+        object.__setattr__(self, "circles", circles)
+        object.__setattr__(self, "polylines", lines)
+        object.__setattr__(self, "closed", closed)
+
+    @classmethod
+    def of(cls, obstacles: Obstacles) -> ObstacleSet:
+        """The set of planner.obstacles.Obstacles (its segments joined back into vertex lists)."""
+        n_c = len(obstacles.radii)
+        lines = []
+        for j, is_closed in enumerate(obstacles.closed):
+            seg = obstacles.segments[obstacles.owner == n_c + j]
+            lines.append(seg[:, 0] if is_closed else np.concatenate([seg[:, 0], seg[-1:, 1]]))
+        return cls(np.column_stack([obstacles.centres, obstacles.radii]), tuple(lines), tuple(obstacles.closed))
+
+    def obstacles(self) -> Obstacles:
+        """As planner.obstacles.Obstacles (circles, then polygons and walls)."""
+        polygons = [v for v, c in zip(self.polylines, self.closed) if c]
+        walls = [v for v, c in zip(self.polylines, self.closed) if not c]
+        try:
+            return Obstacles.build([tuple(c) for c in self.circles], polygons, walls)
+        except ValueError as exc:
+            raise InputError(f"ObstacleSet: {exc}") from None
+
+    @property
+    def size(self) -> int:
+        """Encoded size [bytes]."""
+        return HEADER.size + 4 + 24 * len(self.circles) + sum(3 + 16 * len(v) for v in self.polylines)
+
+    def encode(self) -> bytes:
+        """The wire bytes (class docstring)."""
+        table = np.array([(len(v), c) for v, c in zip(self.polylines, self.closed)], dtype=[("n", "<u2"), ("closed", "u1")])
+        verts = np.concatenate(self.polylines) if self.polylines else np.zeros((0, 2))
+        return b"".join([
+            struct.pack("<BBHH", self.TYPE_ID, self.VERSION, len(self.circles), len(self.polylines)),
+            self.circles.astype("<f8").tobytes(), table.tobytes(), verts.astype("<f8").tobytes(),
+        ])
+
+    @classmethod
+    def decode(cls, payload: Any) -> ObstacleSet:
+        """Parse wire bytes; InputError on the wrong type, version or size."""
+        buf = _as_bytes(payload)
+        _check_header(buf, cls)
+        r = _Reader(buf, cls.__name__)
+        n_c, n_p = r.take("HH", "counts")
+        circles = r.array("<f8", 3 * n_c, "circles").reshape(n_c, 3)
+        table = r.array("u1", 3 * n_p, "polylines").reshape(n_p, 3)
+        counts = table[:, 0].astype(np.int64) | (table[:, 1].astype(np.int64) << 8)
+        verts = r.array("<f8", 2 * int(counts.sum()), "vertices").reshape(-1, 2)
+        r.end()
+        return cls(circles, tuple(np.split(verts, np.cumsum(counts)[:-1])) if n_p else (), tuple(table[:, 2] != 0))
+
+
+@register(9)
+@dataclass(frozen=True)
+class PlannerDiag(FixedMessage):
+    """One planner tick, on fleet/diag/<drone> (world frame, m/s, m/s²).
+
+    drone_id, seq  : the drone's index and the planner's tick counter; stamp_ns : when sent [ns, monotonic]
+    frame          : mocap frame of the SwarmState used (0 before any)
+    state_age_ms   : age of that state at the tick [ms]; compute_us : time in planner.plan.plan [µs]
+    choice, sweeps : PlanResult's (−1 and 0 when no plan ran); u_star, v_cmd (2,) : PlanResult's
+    rc             : the sticks a b c d of this tick (zeros when stale)
+    terms          : the chosen candidate's energy terms in TERMS order (planner.plan.TERMS)
+    stale, enabled : inputs were stale; the rc gate was open (mode PLANNER)
+    """
+
+    TERMS: ClassVar = TERMS
+    LAYOUT: ClassVar = (
+        ("drone_id", "H"),
+        ("seq", "I"),
+        ("stamp_ns", "Q"),
+        ("frame", "I"),
+        ("state_age_ms", "f"),
+        ("compute_us", "f"),
+        ("choice", "h"),
+        ("sweeps", "H"),
+        ("u_star", "2f"),
+        ("v_cmd", "2f"),
+        ("rc", "4h"),
+        ("terms", f"{len(TERMS)}f"),
+        ("stale", "?"),
+        ("enabled", "?"),
+    )
+    drone_id: int
+    seq: int
+    stamp_ns: int
+    frame: int
+    state_age_ms: float
+    compute_us: float
+    choice: int
+    sweeps: int
+    u_star: tuple[float, float]
+    v_cmd: tuple[float, float]
+    rc: tuple[int, int, int, int]
+    terms: tuple[float, ...]
+    stale: bool
+    enabled: bool

@@ -171,6 +171,9 @@ def calibrated(base: GRFParams) -> GRFParams:
 
 
 PRESETS.update({f"{name}-cal": calibrated(PRESETS[name]) for name in ("sim1", "sim2", "real")})
+# Route following (Simulation 1) also needs a stronger pull towards v_d (k_vel 3): at k_vel 1 a robot whose
+# v_d points past an obstacle settles where ψ_vel's gain no longer pays for ψ_o's rise (a local minimum).
+PRESETS["sim1-cal"] = dataclasses.replace(PRESETS["sim1-cal"], k_vel=3.0)
 
 
 def preset(name: str) -> GRFParams:

@@ -86,6 +86,20 @@ class Route:
         return centre, float(self.heading), step / np.linalg.norm(step) * self.speed
 
 
+    def project(self, points: Array) -> tuple[Array, Array, Array]:
+        """Nearest point of the path to each of points (P, 2): (closest (P, 2), unit tangent (P, 2), arc length (P,))."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        a, b = self.waypoints[:-1], self.waypoints[1:]
+        seg = b - a
+        seg_len = np.diff(self._arc)
+        f = np.clip(np.einsum("psk,sk->ps", pts[:, None, :] - a[None], seg) / seg_len**2, 0.0, 1.0)
+        foot = a[None] + f[..., None] * seg[None]
+        best = np.argmin(np.linalg.norm(pts[:, None, :] - foot, axis=-1), axis=1)
+        rows = np.arange(len(pts))
+        tangent = seg[best] / seg_len[best, None]
+        return foot[rows, best], tangent, self._arc[best] + f[rows, best] * seg_len[best]
+
+
 def SCurve(start: Array, end: Array, speed: float, amplitude: float, heading: float = 0.0) -> Route:
     """One sine period of `amplitude` [m] across the start→end line (positive first to the line's left), as a Route.
 

@@ -55,7 +55,8 @@ class Scenario:
     phases: tuple[ShapePhase, ...]
     grf_preset: str
     cruise: float = 0.3  # leader speed along the route [m/s]
-    k_nav: float = 0.6  # pull of v_d towards the leader [1/s]
+    k_nav: float = 0.6  # pull of v_d towards the leader and the route [1/s]
+    lat_max: float = 0.15  # largest pull of v_d towards the route line [m/s]
     dt: float = 0.05  # control period [s] (20 Hz, the lab's rate)
     substeps: int = 10  # physics steps per control step (200 Hz)
     r_coll: float = 0.2  # two centres closer than this collide [m]
@@ -84,18 +85,25 @@ class Scenario:
     def navigation(self, t: float, p: Array, region: RegionView | None, v_max: float) -> tuple[Array, Array]:
         """Per-robot navigation target (γ-agent) and desired velocity v_d, both (N, 2).
 
-        Along a route: v_d = v_leader + k_nav (leader − p), capped at 0.9 v_max. With a shape: the shape's
-        centre and its own velocity (the paper's moving-shape v_d).
+        Along a route (path following): v_d = s_dot·tangent + lateral, where the speed along the route
+        s_dot = cruise + k_nav·(leader's arc length − robot's) keeps the flock with the virtual leader and the
+        lateral pull k_nav·(closest route point − p) is capped at lat_max, so that progress along the route
+        dominates and a robot beside an obstacle slides past it instead of being pulled into it; capped at
+        0.9 v_max. The goal is the leader. With a shape: the shape's centre and its velocity
+        (the paper's moving-shape v_d).
         """
         if region is not None:
             goal = np.broadcast_to(region.centre, p.shape).copy()
             return goal, np.broadcast_to(region.velocity, p.shape).copy()
         if self.route is None:
             return p.copy(), np.zeros_like(p)
-        centre, _, v_lead = self.route.pose(t)
-        goal = np.broadcast_to(centre, p.shape).copy()
-        v_d = clip_norm(np.asarray(v_lead)[None] + self.k_nav * (goal - p), 0.9 * v_max)
-        return goal, v_d
+        leader, _, _ = self.route.pose(t)
+        s_leader = min(max(t, 0.0) * self.route.speed, self.route.length)
+        closest, tangent, s = self.route.project(p)
+        s_dot = np.clip(self.route.speed + self.k_nav * (s_leader - s), 0.0, 0.9 * v_max)
+        lateral = clip_norm(self.k_nav * (closest - p), self.lat_max)
+        v_d = clip_norm(s_dot[:, None] * tangent + lateral, 0.9 * v_max)
+        return np.broadcast_to(leader, p.shape).copy(), v_d
 
 
 def _grid_start(n: int, spacing: float, rows: int, origin: tuple[float, float]) -> Array:

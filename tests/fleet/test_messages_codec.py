@@ -56,8 +56,13 @@ def _same(a: object, b: object) -> bool:
     return True
 
 
-def test_every_registered_type_is_in_the_table():
-    assert {type(p.values[0]) for p in CASES} == set(message_types().values())
+# manager <-> planner messages, round-tripped in test_messages_fleet.py
+FLEET_TYPES = {"DroneMode", "MissionState", "ShapeDef", "ObstacleSet", "PlannerDiag"}
+
+
+def test_every_registered_type_is_tested():
+    tested = {type(p.values[0]).__name__ for p in CASES} | FLEET_TYPES
+    assert tested == {t.__name__ for t in message_types().values()}
 
 
 @pytest.mark.parametrize(("msg", "size"), CASES)

@@ -1,0 +1,378 @@
+"""One drone's planner process: latest swarm state + mission in, GRF plan for M = 1, rc out, diagnostics back.
+
+Pure core (`PlannerCore.tick`) and an I/O shell (`PlannerNode`): a zenoh client of the hub reading every input
+through a `RingChannel(1)` (the newest sample only, polled once per tick — no Python callback per sample),
+an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
+
+Neighbours: every other record of SwarmState is a neighbour candidate, tracked or not — the manager keeps
+publishing a lost or landed drone's last pose there, so the k nearest by position always include it and the
+planner keeps clear of it. Its velocity counts as zero when it is not tracked.
+
+Staleness: a swarm state is judged by its publish stamp against this host's monotonic clock, corrected by the
+smallest (receive − publish) offset seen so far, so the same rule works when the planner runs on another lab
+machine (a different monotonic clock) and equals the plain stamp age on one host up to the minimum transport
+latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
+mission's shape not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
+from fleet.modes import Mode
+from fleet.rc import RcGains, rc_command
+from planner.errors import InputError
+from planner.obstacles import Obstacles
+from planner.params import GRFParams
+from planner.plan import TERMS, plan
+from planner.shapes import RegionView, Shape
+from planner.types import Observation, PlanResult, Scene
+from sim_backend.dynamics import clip_norm
+
+log = logging.getLogger(__name__)
+
+Array = npt.NDArray[np.float64]
+KEY_SHAPE = "fleet/shape"  # ShapeDef (the contract's key; belongs in fleet/bus.py)
+KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet (likewise)
+MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
+K_NAV = 0.6  # route phases: v_d = v_leader + K_NAV (goal − p) capped at 0.9 v_max [1/s] (sim_backend.scenarios)
+ZERO_RC = (0, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one tick decided: sticks, whether inputs were stale, the plan (None when stale) and its cost.
+
+    frame, age_ms : the mocap frame used and its age [ms] (0 / NaN when there was none)
+    """
+
+    rc: tuple[int, int, int, int]
+    stale: bool
+    result: PlanResult | None
+    frame: int
+    age_ms: float
+    compute_us: float
+
+
+class ClockOffset:
+    """Age of a remote stamp on this host's clock: min over samples of (receive − publish) is the offset [ns]."""
+
+    def __init__(self) -> None:
+        self.offset_ns: int | None = None
+
+    def update(self, publish_ns: int, receive_ns: int) -> None:
+        d = receive_ns - publish_ns
+        self.offset_ns = d if self.offset_ns is None else min(self.offset_ns, d)
+
+    def age_ms(self, publish_ns: int, now_ns: int) -> float:
+        """now − (publish + offset) [ms]; +inf before any sample."""
+        if self.offset_ns is None:
+            return math.inf
+        return (now_ns - publish_ns - self.offset_ns) / 1e6
+
+
+def observation(
+    swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: Array, v_max: float
+) -> Observation:
+    """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
+
+    u_last (2,) own last acceleration [m/s²]; neighbours' u are unknown (zeros); untracked records are kept
+    at their last pose with zero velocity. v_d: mission.v_d, and on route phases pulled to the goal (K_NAV).
+    """
+    p_all = np.asarray(swarm.position[:, :2], dtype=float)
+    v_all = np.where(swarm.tracking[:, None], np.nan_to_num(swarm.velocity[:, :2]), 0.0)
+    others = np.flatnonzero(np.arange(len(swarm)) != me)
+    p = p_all[me]
+    if others.size:
+        d = np.linalg.norm(p_all[others] - p, axis=1)
+        nearest = others[np.argsort(d, kind="stable")[:k]]
+    else:
+        nearest = others
+    valid = np.zeros((1, k), dtype=bool)
+    nbr_p, nbr_v = np.zeros((1, k, 2)), np.zeros((1, k, 2))
+    valid[0, : nearest.size] = True
+    nbr_p[0, : nearest.size], nbr_v[0, : nearest.size] = p_all[nearest], v_all[nearest]
+    goal = np.asarray(mission.goal, dtype=float)
+    v_d = np.asarray(mission.v_d, dtype=float)
+    if mission.kind == "route" and np.all(np.isfinite(goal)):
+        v_d = clip_norm(v_d + K_NAV * (goal - p), 0.9 * v_max)
+    return Observation(
+        p=p[None], v=v_all[me][None], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d.reshape(1, 2),
+        goal=(goal if np.all(np.isfinite(goal)) else p).reshape(1, 2),
+        nbr_p=nbr_p, nbr_v=nbr_v, nbr_u=np.zeros((1, k, 2)), nbr_valid=valid,
+    )
+
+
+def scene(mission: MissionState, shape: Shape | None, obstacles: Obstacles) -> Scene:
+    """The Scene of a mission state: its region (the shape posed at centre/heading/velocity) and obstacles."""
+    region = None
+    if mission.shape_id and shape is not None:
+        region = RegionView(shape, np.asarray(mission.centre), mission.heading, np.asarray(mission.region_velocity))
+    return Scene(obstacles=obstacles, region=region, mean_shift=mission.mean_shift)
+
+
+@dataclass
+class PlannerCore:
+    """One drone's planning state, no I/O: own last input, held yaw, shape cache, latest mission and obstacles.
+
+    params, k, gains : GRF parameters, neighbours perceived, rc gains; stale_ms : swarm age limit [ms]
+    """
+
+    params: GRFParams
+    k: int = 3
+    gains: RcGains = field(default_factory=RcGains)
+    stale_ms: float = 200.0
+    u_last: Array = field(default_factory=lambda: np.zeros(2))
+    yaw_ref: float | None = None
+    shapes: dict[int, Shape] = field(default_factory=dict)
+    obstacles: Obstacles = field(default_factory=Obstacles.empty)
+
+    def __post_init__(self) -> None:
+        if self.k < 0:
+            raise InputError(f"planner k (neighbours) must be ≥ 0, got {self.k}")
+        if not self.stale_ms > 0:
+            raise InputError(f"planner stale_ms must be positive, got {self.stale_ms}")
+
+    def add_shape(self, shape_def: ShapeDef) -> None:
+        """Cache a ShapeDef's Shape by id (rebuilt only for a new id)."""
+        if shape_def.shape_id not in self.shapes:
+            self.shapes[shape_def.shape_id] = shape_def.shape()
+
+    def tick(
+        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        mission_age_s: float,
+    ) -> Tick:
+        """Plan one step for drone `drone_id` (its SwarmState drone_id; None while unknown).
+
+        age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
+        """
+        frame = swarm.frame if swarm is not None else 0
+        rows = np.flatnonzero(swarm.drone_id == drone_id) if swarm is not None and drone_id is not None else ()
+        shape = self.shapes.get(mission.shape_id) if mission is not None else None
+        if (
+            len(rows) == 0 or not swarm.tracking[rows[0]] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+        ):
+            self.u_last = np.zeros(2)
+            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0)
+        me = int(rows[0])
+        assert swarm is not None
+        yaw = float(swarm.yaw[me])
+        if self.yaw_ref is None:
+            self.yaw_ref = yaw
+        t0 = time.perf_counter()
+        obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max)
+        result = plan(obs, scene(mission, shape, self.obstacles), self.params)
+        compute_us = (time.perf_counter() - t0) * 1e6
+        self.u_last = result.u[0].copy()
+        rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
+                        self.yaw_ref, self.gains)[0]
+        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us)  # type: ignore[arg-type]
+
+
+def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> PlannerDiag:
+    """The PlannerDiag of one tick."""
+    r = tick.result
+    if r is None:
+        choice, sweeps, u_star, v_cmd, terms = -1, 0, (0.0, 0.0), (0.0, 0.0), (0.0,) * len(TERMS)
+    else:
+        choice, sweeps = int(r.choice[0]), int(r.sweeps[0])
+        u_star, v_cmd = tuple(r.u_star[0]), tuple(r.v_cmd[0])
+        terms = tuple(float(r.terms[name][0]) for name in TERMS)
+    age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
+    return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
+                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled)
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """How to run one planner process.
+
+    drone   : the drone's name (its zenoh key chunk); hub : the hub's zenoh endpoint
+    address : the drone's (host, port) for rc datagrams; rate_hz : control rate [Hz]
+    """
+
+    drone: str
+    hub: str
+    address: tuple[str, int]
+    params: GRFParams
+    rate_hz: float = 20.0
+    k: int = 3
+    stale_ms: float = 200.0
+    gains: RcGains = field(default_factory=RcGains)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.rate_hz <= 200:
+            raise InputError(f"planner rate must be within (0, 200] Hz, got {self.rate_hz}")
+
+
+class PlannerNode:
+    """The planner process's I/O: zenoh inputs, the rc sender and the diagnostics publisher (see module doc).
+
+    Open with `with PlannerNode(cfg) as node: node.run(stop)`; `stop` (a threading.Event) ends the loop.
+    """
+
+    def __init__(self, cfg: NodeConfig) -> None:
+        from fleet import bus
+        from fleet.rc_sender import RcSender
+
+        self.cfg = cfg
+        self.core = PlannerCore(cfg.params, cfg.k, cfg.gains, cfg.stale_ms)
+        self.drone_id: int | None = None
+        self.mode = Mode.DISCONNECTED
+        self.swarm: SwarmState | None = None
+        self.mission: MissionState | None = None
+        self.mission_at = -math.inf
+        self.clock = ClockOffset()
+        self.malformed = 0
+        self.ticks = 0
+        self._closers: list = []
+        try:
+            self.session = bus.open_client(cfg.hub)
+            self._closers.append(self.session.close)
+            self.token = self.session.liveliness().declare_token(bus.key_alive(cfg.drone))
+            self._closers.append(self.token.undeclare)
+            self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz))
+            self._closers.append(self.rc.close)
+            self.diag_pub = self.session.declare_publisher(bus.key_diag(cfg.drone))
+            self._closers.append(self.diag_pub.undeclare)
+            self.subs = {
+                name: self.session.declare_subscriber(key, _ring())
+                for name, key in (("swarm", bus.KEY_SWARM), ("mission", bus.KEY_MISSION), ("shape", KEY_SHAPE),
+                                  ("obstacles", KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
+            }
+            self._closers.extend(s.undeclare for s in self.subs.values())
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> PlannerNode:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Gate closed (a final rc 0 0 0 0 if it moved), subscribers and token undeclared, session closed."""
+        while self._closers:
+            closer = self._closers.pop()
+            try:
+                closer()
+            except Exception as exc:  # keep closing the rest
+                log.warning("planner %s: closing failed: %s", self.cfg.drone, exc)
+
+    def _poll(self, name: str, cls: type) -> object | None:
+        sample = self.subs[name].try_recv()
+        if sample is None:
+            return None
+        try:
+            return cls.decode(sample.payload)
+        except InputError as exc:
+            self.malformed += 1
+            log.warning("planner %s: skipped a malformed %s: %s", self.cfg.drone, name, exc)
+            return None
+
+    def poll(self) -> None:
+        """Take the newest sample of every input (each at most once)."""
+        now = time.monotonic_ns()
+        swarm = self._poll("swarm", SwarmState)
+        if swarm is not None:
+            self.swarm = swarm  # type: ignore[assignment]
+            self.clock.update(self.swarm.publish_ns, now)  # type: ignore[union-attr]
+        mission = self._poll("mission", MissionState)
+        if mission is not None:
+            self.mission, self.mission_at = mission, now / 1e9  # type: ignore[assignment]
+        shape = self._poll("shape", ShapeDef)
+        if shape is not None:
+            try:
+                self.core.add_shape(shape)  # type: ignore[arg-type]
+            except InputError as exc:
+                self.malformed += 1
+                log.warning("planner %s: skipped shape: %s", self.cfg.drone, exc)
+        obstacles = self._poll("obstacles", ObstacleSet)
+        if obstacles is not None:
+            try:
+                self.core.obstacles = obstacles.obstacles()  # type: ignore[attr-defined]
+            except InputError as exc:
+                self.malformed += 1
+                log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
+        mode = self._poll("mode", DroneMode)
+        if mode is not None:
+            self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
+
+    def step(self) -> Tick:
+        """One control tick: poll, gate by mode, plan, send rc, publish the diagnostics."""
+        self.poll()
+        now = time.monotonic_ns()
+        age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
+        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+        enabled = self.mode == Mode.PLANNER
+        self.rc.set_enabled(enabled)
+        if enabled:
+            self.rc.send(tick.rc)
+        else:  # the drone is not flying these plans: its applied acceleration is zero
+            self.core.u_last = np.zeros(2)
+        if self.drone_id is not None:
+            self.diag_pub.put(diag(self.drone_id, self.ticks, time.monotonic_ns(), tick, enabled).encode())
+        self.ticks += 1
+        return tick
+
+    def run(self, stop: threading.Event) -> int:
+        """Tick at cfg.rate_hz on a monotonic schedule (no drift; late ticks skip ahead) until `stop` is set."""
+        period = 1.0 / self.cfg.rate_hz
+        start = time.monotonic()
+        n = 0
+        while not stop.is_set():
+            self.step()
+            n += 1
+            now = time.monotonic()
+            due = start + n * period
+            if due < now:  # more than a period late: resume the grid from the next slot
+                n = math.floor((now - start) / period) + 1
+                due = start + n * period
+            stop.wait(due - now)
+        return n
+
+
+def _ring():
+    import zenoh
+
+    return zenoh.handlers.RingChannel(1)
+
+
+def parse_address(text: str, default_port: int = 8889) -> tuple[str, int]:
+    """'HOST[:PORT]' → (host, port); InputError naming the text when the port is not 1..65535."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = text, str(default_port)
+    try:
+        number = int(port)
+    except ValueError:
+        raise InputError(f"drone address {text!r} must look like HOST[:PORT]") from None
+    if not host or not 0 < number <= 65535:
+        raise InputError(f"drone address {text!r} must look like HOST[:PORT] with a port in 1..65535")
+    return host, number
+
+
+def parse_gains(items: list[str]) -> RcGains:
+    """['k_v=50', 'k_z=150', …] (or comma-joined) → RcGains; InputError naming an unknown or bad gain."""
+    known = {"k_v": float, "k_z": float, "k_yaw": float, "rc_max": int}
+    values: dict[str, float | int] = {}
+    for item in (part for text in items for part in text.split(",") if part.strip()):
+        name, sep, raw = item.partition("=")
+        name = name.strip()
+        if not sep or name not in known:
+            raise InputError(f"rc gain {item!r} must be NAME=VALUE with NAME one of {', '.join(known)}")
+        try:
+            values[name] = known[name](raw)
+        except ValueError:
+            raise InputError(f"rc gain {name!r}: cannot read {raw!r} as a number") from None
+    return RcGains(**values)  # type: ignore[arg-type]

@@ -1,0 +1,320 @@
+"""The planner process end to end: a real hub and a fake fleet in this process, `tello-fleet planner` as a
+subprocess, and a UDP socket standing in for the drone. Loopback only; every wait is bounded."""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import zenoh
+
+from fleet import bus
+from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
+from fleet.modes import Mode
+from fleet.planner_node import KEY_OBSTACLES, KEY_SHAPE, ClockOffset, PlannerCore, observation, parse_address, parse_gains
+from fleet.rc import RcGains
+from planner.errors import InputError
+from planner.obstacles import Obstacles
+from planner.params import preset
+from planner.shapes import Shape
+
+pytestmark = pytest.mark.timeout(60)
+
+DRONE = "t1"
+ME = 2  # the drone's index in the (fake) lab map
+PARAMS = preset("real-cal")
+
+
+def _swarm(me_pos, me_yaw, others=(), tracking=True, frame=1, publish_ns=None) -> SwarmState:
+    pos = np.array([[*me_pos]] + [list(o) for o in others], dtype=float).reshape(-1, 3)
+    n = len(pos)
+    yaw = np.zeros(n)
+    yaw[0] = me_yaw
+    track = np.ones(n, bool)
+    track[0] = tracking
+    return SwarmState(frame, 0, time.monotonic_ns() if publish_ns is None else publish_ns,
+                      np.arange(ME, ME + n), pos, np.tile([0.0, 0, 0, 1], (n, 1)), yaw, np.zeros((n, 3)), track)
+
+
+def _mission(v_d=(0.3, 0.0), height=1.0, shape_id=0, kind=2) -> MissionState:
+    return MissionState(1, 5.0, 1, kind, shape_id, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), v_d, height, True)
+
+
+class FakeFleet:
+    """The manager's side: swarm at 50 Hz, mission, shape and obstacles at 10 Hz, the drone's mode at 10 Hz."""
+
+    def __init__(self, session: zenoh.Session, yaw: float) -> None:
+        self.session, self.yaw = session, yaw
+        self.mode = Mode.HOVER
+        self.publish_swarm = True
+        self.tracking = True
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        obstacles = ObstacleSet.of(Obstacles.empty()).encode()
+        i = 0
+        while not self._stop.wait(0.02):
+            i += 1
+            if self.publish_swarm:
+                self.session.put(bus.KEY_SWARM, _swarm((0.0, 0.0, 1.0), self.yaw, [(3.0, 3.0, 1.0)],
+                                                       self.tracking, frame=i).encode())
+            if i % 5 == 0:
+                self.session.put(bus.KEY_MISSION, _mission().encode())
+                self.session.put(KEY_OBSTACLES, obstacles)
+                self.session.put(bus.key_mode(DRONE), DroneMode(ME, self.mode, i, time.monotonic_ns()).encode())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+@dataclass
+class Rig:
+    hub: zenoh.Session
+    fleet: FakeFleet
+    drone: socket.socket
+    proc: subprocess.Popen
+    diags: object
+
+    def collect(self, seconds: float) -> list[tuple[float, tuple[int, ...]]]:
+        """(arrival time, sticks) of every rc datagram within `seconds`."""
+        out = []
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.drone.settimeout(left)
+            try:
+                data = self.drone.recv(256)
+            except TimeoutError:
+                break
+            words = data.decode().split()
+            assert words[0] == "rc" and len(words) == 5, data
+            out.append((time.monotonic(), tuple(int(w) for w in words[1:])))
+        return out
+
+    def settle(self, seconds: float = 0.4) -> None:
+        self.collect(seconds)
+        while self.diags.try_recv() is not None:
+            pass
+
+
+def _alive(session: zenoh.Session) -> bool:
+    replies = list(session.liveliness().get(bus.key_alive(DRONE), timeout=1.0))
+    return any(r.ok is not None for r in replies)
+
+
+def _wait(cond, seconds: float) -> bool:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+def _start_rig(yaw: float):
+    endpoint = bus.free_endpoint()
+    hub = bus.open_hub(endpoint)
+    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    drone.bind(("127.0.0.1", 0))
+    fleet = FakeFleet(hub, yaw)
+    diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(4096))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint,
+         "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20", "--stale-ms", "200"],
+        stderr=subprocess.PIPE, text=True,
+    )
+    return Rig(hub, fleet, drone, proc, diags)
+
+
+def _stop_rig(rig: Rig) -> None:
+    if rig.proc.poll() is None:
+        rig.proc.kill()
+    rig.proc.wait(5)
+    rig.proc.stderr.close()
+    rig.fleet.close()
+    rig.diags.undeclare()
+    rig.hub.close()
+    rig.drone.close()
+
+
+@pytest.fixture(scope="module")
+def rig():
+    r = _start_rig(yaw=0.0)
+    try:
+        assert _wait(lambda: _alive(r.hub), 10.0), "the planner's liveliness token never appeared"
+        yield r
+    finally:
+        _stop_rig(r)
+
+
+def _expected_rc(yaw: float, ticks: int = 30) -> tuple[int, ...]:
+    core = PlannerCore(PARAMS, 3, RcGains(), 200.0)
+    for _ in range(ticks):
+        tick = core.tick(ME, _swarm((0.0, 0.0, 1.0), yaw, [(3.0, 3.0, 1.0)]), 5.0, _mission(), 0.05)
+    return tick.rc
+
+
+def _heading_error(rc, yaw: float) -> float:
+    """Angle [rad] between v_d (+x) and the world velocity the sticks a (right), b (forward) command at yaw."""
+    forward, left = rc[1], -rc[0]
+    vx, vy = math.cos(yaw) * forward - math.sin(yaw) * left, math.sin(yaw) * forward + math.cos(yaw) * left
+    return abs(math.atan2(vy, vx))
+
+
+def test_rc_at_the_rate_while_planner_and_matches_the_plan(rig):
+    rig.fleet.mode = Mode.PLANNER
+    rig.settle()
+    got = rig.collect(2.0)
+    rates = len(got) / 2.0
+    assert 17.0 <= rates <= 22.0, rates
+    gaps = np.diff([t for t, _ in got])
+    assert np.median(gaps) == pytest.approx(0.05, abs=0.01)
+    sticks = np.array([rc for _, rc in got])
+    # facing +x, v_d = 0.3 m/s along +x (the other drone 4.2 m away): mostly forward stick, height and yaw held
+    assert _heading_error(sticks[-1], 0.0) < math.radians(35) and sticks[-1][1] > 3
+    assert tuple(sticks[-1][2:]) == (0, 0) and tuple(sticks[-1]) == _expected_rc(0.0)
+    diags = []
+    while (s := rig.diags.try_recv()) is not None:
+        diags.append(PlannerDiag.decode(s.payload))
+    fresh = [m for m in diags if not m.stale]
+    assert len(fresh) >= 30 and all(m.enabled and m.drone_id == ME for m in fresh)
+    assert fresh[-1].rc == tuple(sticks[-1]) and fresh[-1].v_cmd[0] > 0.05 and fresh[-1].choice >= 0
+    assert 0 < np.median([m.compute_us for m in fresh]) < 50_000
+    assert 0 <= np.median([m.state_age_ms for m in fresh]) < 60
+    assert np.all(np.diff([m.seq for m in diags]) > 0)
+
+
+def test_no_rc_unless_the_mode_is_planner(rig):
+    rig.fleet.mode = Mode.PLANNER
+    rig.settle()
+    rig.fleet.mode = Mode.HOVER
+    got = rig.collect(1.0)
+    # the gate closes: at most the ticks before the mode arrived, then one explicit zero, then silence
+    assert got and got[-1][1] == (0, 0, 0, 0)
+    assert all(t <= got[-1][0] for t, _ in got)
+    assert rig.collect(0.8) == []
+    rig.fleet.mode = Mode.LANDED
+    assert rig.collect(0.6) == []
+
+
+@pytest.mark.parametrize("fault", ["swarm silent", "own drone untracked"])
+def test_stale_inputs_send_zero_sticks_at_the_rate(rig, fault):
+    rig.fleet.mode = Mode.PLANNER
+    rig.settle()
+    assert any(rc != (0, 0, 0, 0) for _, rc in rig.collect(0.3))
+    if fault == "swarm silent":
+        rig.fleet.publish_swarm = False
+    else:
+        rig.fleet.tracking = False
+    try:
+        rig.collect(0.35)  # the 200 ms stale limit passes
+        got = rig.collect(1.0)
+        assert 16 <= len(got) <= 22 and all(rc == (0, 0, 0, 0) for _, rc in got)
+        stale = [PlannerDiag.decode(s.payload) for s in iter(rig.diags.try_recv, None)][-10:]
+        assert len(stale) == 10 and all(m.stale and m.enabled and m.rc == (0, 0, 0, 0) for m in stale)
+    finally:
+        rig.fleet.publish_swarm, rig.fleet.tracking = True, True
+    rig.collect(0.3)
+    assert any(rc != (0, 0, 0, 0) for _, rc in rig.collect(0.5))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_liveliness_appears_and_goes_with_the_process(sig):
+    rig = _start_rig(yaw=math.pi / 2)
+    watch = rig.hub.liveliness().declare_subscriber(bus.key_alive(DRONE), zenoh.handlers.FifoChannel(64), history=True)
+    try:
+        assert _wait(lambda: _alive(rig.hub), 10.0)
+        rig.fleet.mode = Mode.PLANNER
+        rig.collect(0.5)
+        got = rig.collect(0.5)
+        # facing +y, v_d along +x is to the drone's right: mostly stick a > 0; yaw held at the start yaw
+        assert got and got[-1][1] == _expected_rc(math.pi / 2) and got[-1][1][0] > 3
+        assert _heading_error(got[-1][1], math.pi / 2) < math.radians(35) and got[-1][1][3] == 0
+        t0 = time.monotonic()
+        rig.proc.send_signal(sig)
+        code = rig.proc.wait(5)
+        assert _wait(lambda: not _alive(rig.hub), 3.0)
+        kinds = [s.kind for s in iter(watch.try_recv, None)]
+        assert kinds[0] == zenoh.SampleKind.PUT and kinds[-1] == zenoh.SampleKind.DELETE
+        if sig == signal.SIGTERM:
+            assert code == 0, rig.proc.stderr.read()
+            assert rig.collect(0.3)[-1][1] == (0, 0, 0, 0)  # the gate closed with an explicit zero
+        else:
+            assert code == -signal.SIGKILL
+            assert time.monotonic() - t0 < 2.5  # the 1 s lease declares it gone
+    finally:
+        watch.undeclare()
+        _stop_rig(rig)
+
+
+def test_hub_missing_is_a_one_line_error():
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", bus.free_endpoint(),
+         "--address", "127.0.0.1:9"], capture_output=True, text=True, timeout=30,
+    )
+    assert proc.returncode == 2 and "no zenoh hub answered" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+# --- the pure core ----------------------------------------------------------------------------------------------
+def test_observation_keeps_k_nearest_including_untracked_last_poses():
+    others = [(5.0, 0.0, 1.0), (0.5, 0.0, 0.0), (-1.0, 0.0, 1.0), (0.0, 2.0, 1.0)]
+    sw = _swarm((0.0, 0.0, 1.0), 0.0, others)
+    sw = SwarmState(sw.frame, 0, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw,
+                    np.full((5, 3), 0.2), np.array([True, True, False, True, True]))
+    obs = observation(sw, 0, _mission(), 3, np.zeros(2), PARAMS.v_max)
+    assert obs.nbr_valid.tolist() == [[True, True, True]]
+    assert obs.nbr_p[0].tolist() == [[0.5, 0.0], [-1.0, 0.0], [0.0, 2.0]]  # a landed drone still counts
+    assert obs.nbr_v[0].tolist() == [[0.0, 0.0], [0.2, 0.2], [0.2, 0.2]]  # untracked: velocity zero
+    few = observation(sw, 0, _mission(), 6, np.zeros(2), PARAMS.v_max)
+    assert few.nbr_valid[0].tolist() == [True] * 4 + [False] * 2 and np.all(few.nbr_p[0, 4:] == 0)
+
+
+def test_route_phase_pulls_v_d_to_the_goal():
+    m = MissionState(1, 1.0, 2, 3, 0, (0, 0), 0.0, (0, 0), (2.0, 0.0), (0.1, 0.0), 1.0, True)
+    obs = observation(_swarm((0.0, 1.0, 1.0), 0.0), 0, m, 3, np.zeros(2), 0.4)
+    want = np.array([0.1, 0.0]) + 0.6 * np.array([2.0, -1.0])
+    want *= min(1.0, 0.36 / np.linalg.norm(want))
+    assert np.allclose(obs.v_d[0], want) and np.isclose(np.linalg.norm(obs.v_d[0]), 0.36)
+    assert obs.goal[0].tolist() == [2.0, 0.0]
+
+
+def test_core_is_stale_without_inputs_or_shape_and_plans_in_a_region():
+    core = PlannerCore(PARAMS)
+    sw = _swarm((0.0, 0.0, 1.0), 0.0)
+    assert core.tick(ME, sw, 5.0, None, 0.0).stale
+    assert core.tick(None, sw, 5.0, _mission(), 0.0).stale
+    assert core.tick(ME, sw, 250.0, _mission(), 0.0).stale
+    assert core.tick(ME, sw, 5.0, _mission(), 1.5).stale
+    assert core.tick(ME + 7, sw, 5.0, _mission(), 0.0).stale
+    assert core.tick(ME, sw, 5.0, _mission(shape_id=4), 0.0).stale  # shape not received yet
+    shape = Shape(np.ones((5, 5), bool), 0.2)
+    core.add_shape(ShapeDef.decode(ShapeDef.of(4, shape).encode()))
+    m = MissionState(1, 1.0, 1, 1, 4, (2.0, 0.0), 0.0, (0.0, 0.0), (2.0, 0.0), (0.0, 0.0), 1.2, True)
+    tick = core.tick(ME, sw, 5.0, m, 0.0)
+    assert not tick.stale and tick.result.terms["region_out"][0] > 0
+    assert tick.result.u_star[0, 0] > 0 and tick.rc[1] > 0 and tick.rc[2] == round(150 * 0.2)
+
+
+def test_clock_offset_and_argument_parsing():
+    clock = ClockOffset()
+    assert clock.age_ms(0, 10) == math.inf
+    clock.update(1_000_000_000, 5_000_300_000)  # another host: 4 s ahead, 0.3 ms latency
+    clock.update(1_100_000_000, 5_100_100_000)  # a faster sample: 0.1 ms
+    assert clock.age_ms(1_100_000_000, 5_300_100_000) == pytest.approx(200.0)
+    assert parse_address("192.168.10.1") == ("192.168.10.1", 8889)
+    assert parse_address("127.0.0.5:12001") == ("127.0.0.5", 12001)
+    with pytest.raises(InputError, match="HOST"):
+        parse_address("127.0.0.1:x")
+    assert parse_gains(["k_v=50,k_z=100", "rc_max=80"]) == RcGains(k_v=50.0, k_z=100.0, rc_max=80)
+    with pytest.raises(InputError, match="'k_w=1'"):
+        parse_gains(["k_w=1"])
