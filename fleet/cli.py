@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "sim-tellos": "fleet.commands.sim_tellos",
     "calibrate": "fleet.commands.calibrate",
     "init": "fleet.commands.init",
+    "planner": "fleet.commands.planner",
 }
 
 
