@@ -107,3 +107,27 @@ def plot_bands(path: Path, t: Array, runs: Mapping[str, tuple[Array, Array]], yl
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_phase_snapshots(path: Path, snapshots: Sequence[tuple[str, Array, Array, Array]], title: str = "") -> None:
+    """One panel per shape phase: (label, cells (n, 2) world, trail (T, N, 2) of its last seconds, heading (N, 2))."""
+    cols = min(4, len(snapshots))
+    rows = int(np.ceil(len(snapshots) / cols))
+    panel = 3.2 if cols >= 3 else 5.0
+    fig, axes = plt.subplots(rows, cols, figsize=(panel * cols, (panel + 0.2) * rows), dpi=110, squeeze=False)
+    for ax, (label, cells, trail, heading) in zip(axes.flat, snapshots):
+        ax.scatter(cells[:, 0], cells[:, 1], s=1.5, color="tab:purple", alpha=0.3, lw=0, rasterized=True)
+        for i in range(trail.shape[1]):
+            ax.plot(trail[:, i, 0], trail[:, i, 1], color="0.6", lw=0.6)
+        end = trail[-1]
+        ax.scatter(end[:, 0], end[:, 1], s=14, color="k", zorder=3)
+        ax.quiver(end[:, 0], end[:, 1], heading[:, 0], heading[:, 1], color="tab:red", scale=8, width=0.006, zorder=4)
+        ax.set_title(label)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(snapshots):]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

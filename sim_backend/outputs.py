@@ -36,6 +36,17 @@ def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np
     if scenario.phases:
         paths.append(out / "region_energy.png")
         plots.plot_series(paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title)
+        paths.append(out / "shapes.png")
+        snaps = []
+        for i, phase in enumerate(scenario.phases):
+            sel = np.flatnonzero(trace.phase == i)
+            if sel.size:
+                last = sel[-1]
+                trail = trace.p[max(sel[0], last - int(5.0 / scenario.dt)) : last + 1]
+                speed = np.linalg.norm(trace.v[last], axis=1, keepdims=True)
+                heading = np.where(speed > 1e-3, trace.v[last] / np.maximum(speed, 1e-9), 0.0)
+                snaps.append((phase.label, scenario.region(trace.t[last] - scenario.dt).cells_world(), trail, heading))
+        plots.plot_phase_snapshots(paths[-1], snaps, title)
         paths.append(out / "shape_rates.png")
         plots.plot_series(
             paths[-1], t, {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},

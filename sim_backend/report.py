@@ -110,6 +110,8 @@ def summarise(scenario: Scenario, method_name: str, trace: Trace, table: Mapping
     has_shape = bool(scenario.phases)
     order_conv = metrics.convergence_time(table["t"], table["order"], ORDER_THRESHOLD, ORDER_HOLD_S)
     obstacle_d = table["obstacle_d"]
+    t_last = trace.t[-1] - scenario.dt
+    goal, _ = scenario.navigation(t_last, trace.p[-1], scenario.region(t_last), 1.0)
     return {
         "scenario": scenario.name,
         "method": method_name,
@@ -133,6 +135,7 @@ def summarise(scenario: Scenario, method_name: str, trace: Trace, table: Mapping
         "distance_variance_final": _tail_mean(table["distance_variance"]) if has_shape else None,
         "region_energy_final": _tail_mean(table["region_energy"]) if has_shape else None,
         "phases": phase_summary(scenario, table),
+        "goal_distance_final_max": float(np.max(np.linalg.norm(trace.p[-1] - goal, axis=1))),
         "mean_abs_du": float(metrics.mean_abs_du(trace.u)),
         "rms_jerk": float(metrics.rms_jerk(trace.u, scenario.dt)),
         "plan_ms_median": float(np.median(trace.plan_s) * 1e3),

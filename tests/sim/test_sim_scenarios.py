@@ -45,8 +45,9 @@ def test_passage_twenty_seeds_no_collision_no_obstacle_contact(passage_runs):
     assert [r["obstacle_contacts"] for r in passage_runs] == [0] * len(SEEDS)
     assert min(r["obstacle_d_min"] for r in passage_runs) > 0.1  # centre stays a body radius off every obstacle
     assert min(r["d_min"] for r in passage_runs) >= 0.2
-    # the flock really goes through the gap: it ends past the blocks, aligned
-    assert min(r["order_final"] for r in passage_runs) > 0.8
+    # the whole flock goes through the gap and keeps up with the route's virtual leader, aligned
+    assert max(r["goal_distance_final_max"] for r in passage_runs) < 2.0
+    assert min(r["order_final"] for r in passage_runs) > 0.9
 
 
 def test_butterfly_twenty_seeds_enters_without_collision(butterfly_runs):
