@@ -18,6 +18,9 @@ COMMANDS: dict[str, str] = {
     "calibrate": "fleet.commands.calibrate",
     "init": "fleet.commands.init",
     "planner": "fleet.commands.planner",
+    "dryrun": "fleet.commands.dryrun",
+    "fly": "fleet.commands.fly",
+    "replay": "fleet.commands.replay",
 }
 
 

@@ -1,10 +1,13 @@
-"""The one module that imports rerun: recordings of batch runs (and, later, flights) with a blueprint.
+"""The one module that imports rerun: recordings of batch runs and of flights (written by fleet.flight_log,
+read back by fleet.replay), each with a blueprint, and the rerun CLI (`rrd verify`).
 
 Time series are sent as whole columns (`send_columns`), static things (obstacles, styling) once.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -98,3 +101,124 @@ def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]
 def close(rec: rr.RecordingStream) -> None:
     rec.flush(timeout_sec=10.0)
     rec.disconnect()
+
+
+# --- flights (fleet.flight_log writes, fleet.replay reads) -----------------------------------------------------
+FLIGHT_TIME = "flight_time"  # timeline of flights: seconds since the manager started [duration]
+
+
+def flight_blueprint() -> rrb.Blueprint:
+    """World (drones, region, geofence) | metrics over mode/command series and the event log."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="world"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/metrics", name="metrics"),
+                rrb.TimeSeriesView(origin="/modes", name="modes"),
+                rrb.TimeSeriesView(origin="/commands", name="commands"),
+                rrb.TextLogView(origin="/events", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def open_flight(path: Path, recording_id: str, viewer: bool = False) -> rr.RecordingStream:
+    """A flight recording saving to `path` with the flight blueprint; `viewer` also spawns a viewer and streams to it."""
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    if viewer:
+        rr.spawn(connect=False, recording=rec)
+        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(), default_blueprint=flight_blueprint())
+    else:
+        rec.save(str(path), default_blueprint=flight_blueprint())
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    return rec
+
+
+def _times(t_ns: npt.ArrayLike) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn(FLIGHT_TIME, duration=np.asarray(t_ns, dtype="timedelta64[ns]"))]
+
+
+def send_frames(rec: rr.RecordingStream, t_ns: npt.ArrayLike, p: Array, v: Array, labels: Sequence[str]) -> None:
+    """Drone positions p and velocity arrows v (F, N, 3) at flight times t_ns (F,) [ns], two column batches."""
+    f, n = p.shape[:2]
+    if f == 0:
+        return
+    rec.log("world/drones", rr.Points3D.from_fields(radii=0.08, labels=list(labels)), static=True)
+    flat_p = p.reshape(-1, 3)
+    rec.send_columns("world/drones", indexes=_times(t_ns), columns=rr.Points3D.columns(positions=flat_p).partition([n] * f))
+    rec.send_columns("world/drones/velocity", indexes=_times(t_ns),
+                     columns=rr.Arrows3D.columns(origins=flat_p, vectors=v.reshape(-1, 3)).partition([n] * f))
+
+
+def send_series(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, values: npt.ArrayLike, names: Sequence[str] = ()) -> None:
+    """Scalar rows (T,) or (T, K) at flight times t_ns (T,) [ns] as one column batch; `names` label the K series once."""
+    data = np.asarray(values, dtype=float)
+    if len(data) == 0:
+        return
+    if names:
+        rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
+    rec.send_columns(entity, indexes=_times(t_ns), columns=rr.Scalars.columns(scalars=data))
+
+
+def log_text(rec: rr.RecordingStream, t_ns: int, level: str, text: str, entity: str = "events") -> None:
+    """One text line at flight time t_ns [ns]; level 'INFO', 'WARN', 'ERROR' or 'CRITICAL'."""
+    rec.set_time(FLIGHT_TIME, duration=np.timedelta64(int(t_ns), "ns"))
+    rec.log(entity, rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
+
+
+def log_region_cells(rec: rr.RecordingStream, t_ns: int, cells: Array, z: float) -> None:
+    """The region's world cells (n, 2) at flight time t_ns [ns] (at most 4000 points shown)."""
+    pts = cells[:: max(1, len(cells) // 4000)]
+    rec.set_time(FLIGHT_TIME, duration=np.timedelta64(int(t_ns), "ns"))
+    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200]))
+
+
+def log_shape(rec: rr.RecordingStream, shape_id: int, mask: npt.NDArray[np.bool_], cell_size: float, label: str) -> None:
+    """A region shape, static, under mission/shapes/<id>: packed mask bits, H, W, cell size [m], label."""
+    h, w = mask.shape
+    rec.log(f"mission/shapes/{shape_id}", rr.AnyValues(mask=np.packbits(mask, axis=None), height=h, width=w,
+                                                        cell_size=float(cell_size), label=label), static=True)
+
+
+def log_static_values(rec: rr.RecordingStream, entity: str, **values: object) -> None:
+    """Static AnyValues (names, counters, settings) under `entity`."""
+    rec.log(entity, rr.AnyValues(**values), static=True)
+
+
+def log_geofence(rec: rr.RecordingStream, lo: Sequence[float], hi: Sequence[float]) -> None:
+    """The geofence box lo..hi [m] (an infinite floor is drawn at z = 0)."""
+    lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo])
+    hi3 = np.asarray(hi, dtype=float)
+    rec.log("world/geofence", rr.Boxes3D(centers=[(lo3 + hi3) / 2], half_sizes=[(hi3 - lo3) / 2], colors=[200, 60, 60]), static=True)
+
+
+def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
+    """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list[dict[str, list]]] = {}
+    for chunk in RrdReader(str(path)).store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        cols = {}
+        for name in batch.schema.names:
+            col = batch.column(name)
+            if str(col.type).startswith(("duration", "timestamp")):
+                col = col.cast("int64")
+            cols[name] = col.to_pylist()
+        out.setdefault(str(chunk.entity_path), []).append(cols)
+    return out
+
+
+def rerun_cli() -> str:
+    """The native rerun binary (not the Python wrapper, which does not pass signals on)."""
+    import rerun_cli
+
+    return os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+
+
+def verify_rrd(path: Path) -> tuple[bool, str]:
+    """`rerun rrd verify FILE`: (passed, its output)."""
+    res = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    return res.returncode == 0, (res.stdout + res.stderr).strip()

@@ -1,0 +1,471 @@
+"""The fleet manager: hub of the zenoh bus, owner of the drone link, the mission clock and the failsafes.
+
+`Manager(cfg, options).run()` opens the hub, streams mocap into drone states (StatePublisher), connects every
+drone (djitellopy through fleet.drone_link), starts one planner process per drone (fleet.supervisor), runs
+the pre-flight checks (a pass/fail table), takes off, then ticks at TICK_HZ until every drone is down:
+read (mocap, planners, link) → decide (fleet.failsafe.decide) → act (mode messages, hover sticks, land,
+emergency) → publish the mission (MissionState every tick, ShapeDef and ObstacleSet at 1 Hz) → log
+(fleet.flight_log, flushed at 1 Hz). SIGINT / SIGTERM land every drone; a second one is an emergency.
+
+A lost or landed drone keeps its last pose in SwarmState (the state publisher holds it while untracked), and
+planners treat every drone in SwarmState as a neighbour, so the others keep avoiding it. The manager sends
+rc 0 0 0 0 itself (its own socket, fleet.rc_sender) to a drone in HOVER, so a dead planner cannot leave its
+drone drifting. Link age is the age of djitellopy's latest state packet of the drone (10 Hz).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet import bus, failsafe
+from fleet.config import LabConfig
+from fleet.mission import Form, Hold
+from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, ShapeDef, SwarmState
+from fleet.modes import Mode, transition
+
+log = logging.getLogger(__name__)
+
+TICK_HZ = 20.0
+PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
+SHAPE_EVERY = 5  # ticks between ShapeDefs: the current phase's and the next of the mission's, alternately
+_DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENCY, Mode.LOST})
+
+
+@dataclass(frozen=True)
+class ManagerOptions:
+    """out_dir: where flight-<time>.rrd goes; viewer: also stream to a spawned viewer; planner_args: more
+    arguments for every planner; frame_filter(frame, recv_ns) -> frame or None (dry-run fault injection);
+    on_tick(manager, t_mission) called every tick (dry-run fault injection); timeouts in seconds."""
+
+    out_dir: Path
+    viewer: bool = False
+    planner_args: tuple[str, ...] = ()
+    frame_filter: Callable[[Any, int], Any] | None = None
+    on_tick: Callable[[Manager, float], None] | None = None
+    planner_start_s: float = 30.0
+    preflight_s: float = 2.0
+    tail_s: float = 30.0  # after the mission's end, drones still in the air are landed within this
+
+
+@dataclass
+class FlightResult:
+    """What a run leaves: its recording, the exit code, counters end to end and the pre-flight table."""
+
+    rrd: Path
+    code: int = 0
+    preflight: list[failsafe.CheckResult] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    data: Any = None  # fleet.flight_report.FlightData
+    resources: dict[str, Any] = field(default_factory=dict)
+
+
+def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[str]]:
+    """Each drone's `tello-fleet planner` arguments after --drone/--hub: address, rate, preset, overrides, k, gains."""
+    p = cfg.planner
+    common = ["--rate", f"{p.rate_hz:g}", "--preset", p.preset, "--k", str(p.k_neighbours)]
+    for name, value in p.overrides.items():
+        common += ["--param", f"{name}={value}"]
+    out = {}
+    for d in cfg.drones:
+        g = d.rc
+        out[d.name] = ["--address", d.address, *common, "--gains",
+                       f"k_v={g.k_v:g},k_z={g.k_z:g},k_yaw={g.k_yaw:g},rc_max={g.rc_max}", *extra]
+    return out
+
+
+class _LinkAges:
+    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet."""
+
+    def __init__(self, hosts: dict[str, str], clock: Callable[[], float]) -> None:
+        from djitellopy import tello as dj
+
+        self._dj, self._hosts, self._clock = dj, hosts, clock
+        self._last: dict[str, tuple[int, float]] = {n: (0, -math.inf) for n in hosts}
+
+    def age(self, name: str) -> float:
+        state = self._dj.drones.get(self._hosts[name], {}).get("state")
+        now = self._clock()
+        ident, at = self._last[name]
+        if state and id(state) != ident:
+            self._last[name] = (id(state), now)
+            return 0.0
+        return now - at
+
+
+class Manager:
+    """One flight of the lab in `cfg` (see the module docstring)."""
+
+    def __init__(self, cfg: LabConfig, options: ManagerOptions) -> None:
+        self.cfg, self.opt = cfg, options
+        self.names = cfg.names
+        self.modes: dict[str, Mode] = dict.fromkeys(self.names, Mode.DISCONNECTED)
+        self.signals = 0
+        self._mode_seq = 0
+        self._lock = threading.Lock()
+        self._pos = np.full((len(self.names), 3), np.nan)
+        self._tracked = np.zeros(len(self.names), bool)
+        self._seen_ns = np.full(len(self.names), -1, dtype=np.int64)  # last tracked [ns]
+        self._frame_ns: list[int] = []  # receipt times of the last second of mocap frames
+        self._last_frame_ns = -1
+        self.states_received = 0
+        self.frames_filtered = 0
+        self.supervisor: Any = None
+        self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
+        self._logged_shapes: set[int] = set()
+        self.link: Any = None
+
+    # --- callbacks (other threads) -----------------------------------------------------------------------------
+    def _on_frame(self, frame: Any, recv_ns: int) -> None:
+        if self.opt.frame_filter is not None:
+            frame = self.opt.frame_filter(frame, recv_ns)
+            if frame is None:
+                self.frames_filtered += 1
+                return
+        with self._lock:
+            self._last_frame_ns = recv_ns
+            self._frame_ns.append(recv_ns)
+            if len(self._frame_ns) > 400:
+                del self._frame_ns[:200]
+        self._publisher.on_frame(frame, recv_ns)
+
+    def _on_swarm(self, sample: Any) -> None:
+        now = time.monotonic_ns()
+        try:
+            state = SwarmState.decode(sample.payload)
+        except ValueError as exc:
+            log.warning("swarm state skipped: %s", exc)
+            return
+        with self._lock:
+            self.states_received += 1
+            ok = np.asarray(state.tracking, bool)
+            self._pos[ok] = state.position[ok]
+            self._tracked = ok.copy()
+            self._seen_ns[ok] = now
+        self.flight_log.on_swarm(state, now)
+
+    # --- the run -----------------------------------------------------------------------------------------------
+    def run(self) -> FlightResult:
+        """Fly the mission; returns a FlightResult (code 0: flown and landed, 3: pre-flight failed)."""
+        from fleet.drone_link import DroneAddress, DroneLink
+        from fleet.flight_log import FlightLog
+        from fleet.rc_sender import RcSender
+        from fleet.state_publisher import DroneMap, StatePublisher
+        from fleet.supervisor import PlannerSupervisor
+        from mocap.client import NatNetClient
+
+        cfg = self.cfg
+        self.t0_ns = time.monotonic_ns()
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+        self.opt.out_dir.mkdir(parents=True, exist_ok=True)
+        result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
+        self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms)
+        closers: list[Callable[[], object]] = [hub.close]
+        try:
+            r_cover = cfg.planner.params.r_a
+            self.flight_log = FlightLog(result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover,
+                                        viewer=self.opt.viewer)
+            closers.append(self.flight_log.close)
+            self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
+            self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
+            self._pub_shape = hub.declare_publisher("fleet/shape")
+            self._pub_obstacles = hub.declare_publisher("fleet/obstacles")
+            self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
+            swarm_sub = hub.declare_subscriber(bus.KEY_SWARM, self._on_swarm)
+            closers.append(swarm_sub.undeclare)
+
+            m = cfg.mocap
+            client = NatNetClient(m.server, local_ip=m.interface, command_port=m.command_port, data_port=m.data_port,
+                                  multicast_group=m.group, up_axis=m.up_axis)
+            closers.append(client.close)
+            client.connect()
+            model_defs = client.model_definitions()
+            self._publisher = StatePublisher(
+                hub, DroneMap.from_pairs((d.name, d.body) for d in cfg.drones), model_defs=model_defs,
+                latency_s=client.latency_s, malformed=lambda: sum(client.stats.malformed.values()))
+            closers.insert(closers.index(client.close), self._publisher.close)  # the client stops first
+            client.start(self._on_frame)
+
+            self.link = DroneLink([DroneAddress(d.name, d.host, d.port) for d in cfg.drones])
+            closers.append(self.link.close)
+            self._ages = _LinkAges({d.name: d.host for d in cfg.drones}, time.monotonic)
+            self._hover = {d.name: RcSender((d.host, d.port)) for d in cfg.drones}
+            closers += [s.close for s in self._hover.values()]
+            self.link.connect()
+            for n in self.names:
+                self._set_mode(n, Mode.CONNECTED)
+
+            self.supervisor = PlannerSupervisor(hub, planner_args(cfg, self.opt.planner_args), cfg.zenoh.endpoint,
+                                                log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag)
+            closers.append(self.supervisor.close)
+            self.supervisor.start()
+            missing = self.supervisor.wait_alive(self.opt.planner_start_s)
+            if missing:
+                log.error("planners not alive after %.0f s: %s", self.opt.planner_start_s, ", ".join(missing))
+
+            result.preflight = self._preflight()
+            table = failsafe.format_table(result.preflight)
+            print(table, file=sys.stderr, flush=True)
+            for line in table.splitlines():
+                self.flight_log.event(time.monotonic_ns(), logging.INFO, line)
+            if not all(r.ok for r in result.preflight) or self.signals:
+                result.code = 3
+                return result
+            self._fly()
+            result.code = 0 if self.signals == 0 else 130
+            return result
+        finally:
+            for close in reversed(closers):
+                try:
+                    close()
+                except Exception as exc:  # noqa: BLE001 - every resource gets its turn
+                    log.error("closing: %s", exc)
+            for s, h in self._old_handlers.items():
+                signal.signal(s, h)
+            stats = getattr(self, "_publisher", None)
+            stats = stats.stats if stats is not None else None
+            if "client" in locals():
+                cs = client.stats
+                result.counts = {
+                    "mocap_frames_received": cs.frames, "mocap_frames_missed": cs.missed_frames,
+                    "mocap_frames_sent": cs.frames + cs.missed_frames, "mocap_frames_filtered": self.frames_filtered,
+                    "states_published": stats.frames_published if stats else 0,
+                    "states_received": self.states_received,
+                }
+            result.resources = getattr(self, "resources", {})
+            if hasattr(self, "flight_log"):
+                result.data = self.flight_log.data()
+                result.counts["states_logged"] = len(result.data.t_ns)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.signals += 1
+        log.warning("signal %d (%d so far)", signum, self.signals)
+
+    # --- health ------------------------------------------------------------------------------------------------
+    def _health(self) -> failsafe.FleetHealth:
+        now = time.monotonic_ns()
+        with self._lock:
+            pos, tracked, seen, last = self._pos.copy(), self._tracked.copy(), self._seen_ns.copy(), self._last_frame_ns
+        drones = {}
+        status = self.link.status()
+        for i, name in enumerate(self.names):
+            bat = status[name].battery
+            drones[name] = failsafe.DroneHealth(
+                position=tuple(pos[i]), tracked=bool(tracked[i]) and last >= 0 and now - last < 5e8,
+                pose_age_s=(now - seen[i]) / 1e9 if seen[i] >= 0 else math.inf,
+                planner_alive=self.supervisor.alive(name), planner_age_s=self.supervisor.command_age_s(name),
+                link_age_s=self._ages.age(name), battery_pct=math.nan if bat is None else float(bat))
+        mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
+        return failsafe.FleetHealth(drones, mocap_age, self.signals)
+
+    def mocap_rate_hz(self) -> float:
+        """Frames received over the last second [Hz]."""
+        now = time.monotonic_ns()
+        with self._lock:
+            return float(sum(1 for t in self._frame_ns if now - t <= 1e9))
+
+    def _preflight(self) -> list[failsafe.CheckResult]:
+        deadline = time.monotonic() + self.opt.preflight_s
+        while time.monotonic() < deadline and not self.signals:
+            health = self._health()
+            results = failsafe.preflight(health, self.mocap_rate_hz(), self.cfg.failsafe, self.cfg.arena.geofence)
+            if all(r.ok for r in results):
+                return results
+            time.sleep(0.1)
+        return failsafe.preflight(self._health(), self.mocap_rate_hz(), self.cfg.failsafe, self.cfg.arena.geofence)
+
+    # --- modes and actions -------------------------------------------------------------------------------------
+    def _set_mode(self, name: str, mode: Mode, *, force: bool = False) -> None:
+        old = self.modes[name]
+        if mode != old or force:
+            self.modes[name] = transition(old, mode, name)
+            self._mode_seq += 1
+            i = self.names.index(name)
+            now = time.monotonic_ns()
+            self._pub_mode[name].put(DroneMode(i, mode, self._mode_seq, now).encode())
+            if mode != old:
+                self.flight_log.mode(now, i, mode)
+                log.info("%s: %s → %s", name, old.name, mode.name)
+
+    def _act(self, name: str, action: failsafe.Action) -> None:
+        if action is failsafe.Action.HOVER:
+            self._hover[name].set_enabled(True)
+            self._hover[name].send((0, 0, 0, 0))
+        elif action is failsafe.Action.LAND:
+            self._landings[name] = self._pool.submit(self.link.land, name)
+        else:
+            try:
+                self.link.emergency(name)
+            except Exception as exc:  # noqa: BLE001 - logged, the drone stays in EMERGENCY
+                log.error("%s: emergency: %s", name, exc)
+
+    # --- flight ------------------------------------------------------------------------------------------------
+    def _fly(self) -> None:
+        plan = self.cfg.mission
+        self._pool = ThreadPoolExecutor(max_workers=len(self.names) + 1, thread_name_prefix="manager")
+        self._landings: dict[str, Future] = {}
+        state = failsafe.FailsafeState()
+        for n in self.names:
+            self._set_mode(n, Mode.TAKING_OFF)
+        takeoff = self._pool.submit(self.link.takeoff)
+        mission_t0: float | None = None
+        self.mission_t0 = None
+        period = 1.0 / TICK_HZ
+        next_tick = time.monotonic()
+        last_static = last_flush = -math.inf
+        seq = 0
+        landing_phase = False
+        try:
+            while True:
+                now = time.monotonic()
+                if mission_t0 is None and takeoff.done():
+                    self._after_takeoff(takeoff)
+                    mission_t0 = self.mission_t0 = now
+                t_mission = -1.0 if mission_t0 is None else now - mission_t0
+                phase = plan.phase_at(min(t_mission, plan.duration + 1.0) if mission_t0 is not None else -1.0)
+                if phase.kind == "land" and not landing_phase:
+                    landing_phase = True
+                    for n, mode in self.modes.items():
+                        if mode in (Mode.PLANNER, Mode.HOVER):
+                            self._set_mode(n, Mode.LANDING)
+                            self._act(n, failsafe.Action.LAND)
+                seq += 1
+                self._publish_mission(seq, t_mission, phase, now - last_static >= PUBLISH_STATIC_S)
+                if now - last_static >= PUBLISH_STATIC_S:
+                    last_static = now
+                    for n in self.names:
+                        self._set_mode(n, self.modes[n], force=True)
+                decision = failsafe.decide(now, self.modes, self._health(), self.cfg.failsafe, state,
+                                           geofence=self.cfg.arena.geofence)
+                state = decision.state
+                for event in decision.events:
+                    log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
+                    self.flight_log.event(time.monotonic_ns(), event.level,
+                                          f"{event.drone}: {event.text}" if event.drone else event.text)
+                for n, mode in decision.modes.items():
+                    self._set_mode(n, mode)
+                for n, actions in decision.actions.items():
+                    for a in actions:
+                        self._act(n, a)
+                self._tick_hover_and_landings()
+                self._publisher.check()
+                if self.opt.on_tick is not None:
+                    self.opt.on_tick(self, t_mission)
+                if now - last_flush >= 1.0:
+                    last_flush = now
+                    self.flight_log.flush()
+                if mission_t0 is not None and all(m in _DOWN for m in self.modes.values()) and not self._busy():
+                    break
+                if mission_t0 is not None and t_mission > plan.duration + self.opt.tail_s:
+                    log.error("drones still up %.0f s after the mission: %s", self.opt.tail_s,
+                              {n: m.name for n, m in self.modes.items() if m not in _DOWN})
+                    break
+                next_tick += period
+                time.sleep(max(0.0, next_tick - time.monotonic()))
+        finally:
+            self._pool.shutdown(wait=True)
+            self.resources = self._resources()
+
+    def _resources(self) -> dict[str, Any]:
+        """CPU [% of one core, since start] and memory [MB RSS] of this process and of each planner."""
+        import psutil
+
+        wall = (time.monotonic_ns() - self.t0_ns) / 1e9
+        me = psutil.Process()
+        out: dict[str, Any] = {"manager_cpu_pct": 100 * sum(me.cpu_times()[:2]) / wall,
+                               "manager_rss_mb": me.memory_info().rss / 2**20, "planner_cpu_pct": {}}
+        for name, proc in self.supervisor.procs.items():
+            try:
+                p = psutil.Process(proc.pid)
+                out["planner_cpu_pct"][name] = 100 * sum(p.cpu_times()[:2]) / (time.time() - p.create_time())
+            except psutil.Error:
+                out["planner_cpu_pct"][name] = None
+        lat = np.array(self.flight_log.latency_ms)
+        if len(lat):
+            out["state_to_rc_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                                     "n": int(len(lat))}
+        return out
+
+    def _busy(self) -> bool:
+        return any(not f.done() for f in self._landings.values())
+
+    def _after_takeoff(self, takeoff: Future) -> None:
+        """Take-off done: drones still TAKING_OFF go to PLANNER (those that failed land)."""
+        failed = getattr(takeoff.exception(), "failures", {}) if takeoff.exception() else {}
+        for n in self.names:
+            if self.modes[n] != Mode.TAKING_OFF:
+                continue
+            if n in failed:
+                log.error("%s: take-off failed: %s", n, failed[n])
+                self._set_mode(n, Mode.LANDING)
+                self._act(n, failsafe.Action.LAND)
+            else:
+                self._set_mode(n, Mode.PLANNER)
+
+    def _tick_hover_and_landings(self) -> None:
+        for n, mode in self.modes.items():
+            if mode == Mode.HOVER:
+                self._hover[n].set_enabled(True)
+                self._hover[n].send((0, 0, 0, 0))
+            else:
+                self._hover[n].set_enabled(False)
+        for n, fut in list(self._landings.items()):
+            if fut.done():
+                del self._landings[n]
+                if fut.exception() is not None:
+                    log.error("%s: land: %s", n, fut.exception())
+                elif self.modes[n] == Mode.LANDING:
+                    self._set_mode(n, Mode.LANDED)
+
+    def _publish_mission(self, seq: int, t_mission: float, phase: Any, statics: bool) -> None:
+        """MissionState now; with `statics` the phase's ShapeDef and ObstacleSet too."""
+        region = phase.region
+        shape_id = self._shape_id(phase.index) if region is not None else 0
+        centre = tuple(region.centre) if region is not None else (math.nan, math.nan)
+        heading = region.heading if region is not None else 0.0
+        goal = tuple(phase.target) if phase.target is not None else (math.nan, math.nan)
+        vel = tuple(phase.velocity)
+        msg = MissionState(seq, t_mission, phase.index if t_mission >= 0 else -1, PHASE_KINDS.index(phase.kind),
+                           shape_id, centre if region is not None else (0.0, 0.0), heading, vel, goal, vel,
+                           self.cfg.arena.flight_height, region is not None)
+        self._pub_mission.put(msg.encode())
+        now = time.monotonic_ns()
+        self.flight_log.mission(now, phase.index, shape_id, centre, heading)
+        if region is not None and shape_id not in self._logged_shapes:
+            self._logged_shapes.add(shape_id)
+            step = self.cfg.mission.steps[shape_id - 1]
+            self.flight_log.shape(shape_id, region.shape, step.shape.text or str(step.shape.image))
+            self.flight_log.region_cells(now, region.cells_world(), self.cfg.arena.flight_height)
+        if statics:
+            self._pub_obstacles.put(ObstacleSet.of(phase.obstacles).encode())
+        ids = self._mission_shapes()
+        if seq % SHAPE_EVERY == 0 and ids:  # the current shape and, in turn, every other one (planners keep the newest)
+            pick = shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]
+            self._pub_shape.put(ShapeDef.of(pick, self._form_shape(pick)).encode())
+
+    def _mission_shapes(self) -> list[int]:
+        return [i + 1 for i, s in enumerate(self.cfg.mission.steps) if isinstance(s, Form)]
+
+    def _form_shape(self, shape_id: int) -> Any:
+        return self.cfg.mission.steps[shape_id - 1].shape.shape
+
+    def _shape_id(self, index: int) -> int:
+        """The shape id of the region at step `index`: 1 + the index of the Form step it comes from."""
+        steps = self.cfg.mission.steps
+        j = index
+        while j > 0 and isinstance(steps[j], Hold):
+            j -= 1
+        return j + 1

@@ -1,0 +1,62 @@
+"""A short dry run end to end (3 drones, letter S): real processes and sockets on loopback, then its replay."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from fleet.dryrun import mission_of, spawned_dry_run as dry_run
+from fleet.flight_report import write_report
+from fleet.recording import verify_rrd
+from fleet.replay import load_flight
+
+pytestmark = pytest.mark.timeout(150)
+NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dryrun")
+    summary = dry_run(3, out, mission=mission_of("S", 3, hold_s=20.0))
+    return out, summary
+
+
+def test_short_dry_run_lands_every_drone_without_collision(flight):
+    out, s = flight
+    assert s["exit_code"] == 0 and s["sim_exit_code"] == 0
+    assert s["collisions"] == 0 and s["d_min"] > 0.2
+    assert s["modes"] == {f"tello{k}": NORMAL for k in (1, 2, 3)}
+    assert s["failsafe_events"] == []
+    assert all(row["ok"] for row in s["preflight"]) and len(s["preflight"]) == 1 + 5 * 3
+    assert 20.0 <= s["duration_s"] < 60.0
+    (shape,) = s["shapes"]
+    assert shape["label"] == "S" and shape["entering_rate_max"] >= 0.9 and shape["time_to_enter_s"] < 20.0
+    assert json.loads((out / "summary.json").read_text())["collisions"] == 0
+    assert {"trajectories.png", "metrics.png", "shapes.png"} <= {p.name for p in out.iterdir()}
+
+
+def test_nothing_is_lost_end_to_end(flight):
+    _, s = flight
+    assert s["mocap_frames_received"] > 100 * s["duration_s"]  # 120 Hz stream
+    assert s["mocap_frames_missed"] == 0
+    assert s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert s["frames_logged"] == s["states_logged"]
+
+
+def test_recording_verifies(flight):
+    out, s = flight
+    ok, text = verify_rrd(out / s["rrd"])
+    assert ok, text
+
+
+def test_replay_report_matches_the_live_summary(flight, tmp_path):
+    out, live = flight
+    data = load_flight(out / live["rrd"])
+    again = write_report(tmp_path, data, data.extra["r_cover"])
+    for key in ("drones", "names", "duration_s", "frames_logged", "collisions", "d_min", "order_max", "modes"):
+        assert again[key] == live[key], key
+    for a, b in zip(again["shapes"], live["shapes"], strict=True):
+        for key in ("entering_rate_max", "entering_rate_final", "coverage_rate_max", "coverage_rate_final"):
+            assert a[key] == pytest.approx(b[key], abs=1e-12), key
+    assert (tmp_path / "summary.json").is_file() and (tmp_path / "trajectories.png").is_file()
