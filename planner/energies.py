@@ -109,13 +109,22 @@ def psi_vel(v: ArrayLike, v_d: ArrayLike, k_vel: float, k_v: float) -> Array:
 
 def psi_ro(p: ArrayLike, p_target: ArrayLike, k_ro: float, ro_lin: float = math.inf) -> Array:
     """Region attraction ψ_ro = k_ro(exp(‖p − p_target‖) − 1) (eq. ψ_ro); linear (C¹) beyond ro_lin [m]."""
-    d = norm(np.asarray(p, dtype=float) - np.asarray(p_target, dtype=float))
+    return psi_ro_at(norm(np.asarray(p, dtype=float) - np.asarray(p_target, dtype=float)), k_ro, ro_lin)
+
+
+def psi_ro_at(d: Array, k_ro: float, ro_lin: float = math.inf) -> Array:
+    """ψ_ro at the distance d = ‖p − p_target‖ ≥ 0 [m] (any shape)."""
     return k_ro * _exp_lin(d, ro_lin)
 
 
 def psi_ri(p: ArrayLike, p_ms: ArrayLike, k_ri: float) -> Array:
     """Mean-shift exploration ψ_ri = k_ri(exp(‖p − p_ms‖) − 1) (eq. ψ_ri)."""
-    return k_ri * np.expm1(norm(np.asarray(p, dtype=float) - np.asarray(p_ms, dtype=float)))
+    return psi_ri_at(norm(np.asarray(p, dtype=float) - np.asarray(p_ms, dtype=float)), k_ri)
+
+
+def psi_ri_at(d: Array, k_ri: float) -> Array:
+    """ψ_ri at the distance d = ‖p − p_ms‖ ≥ 0 [m] (any shape)."""
+    return k_ri * np.expm1(d)
 
 
 def raised_cosine(z: ArrayLike) -> Array:

@@ -38,6 +38,15 @@ TABLE_DTYPE = np.float32
 """The C × C tables are float32: half the memory traffic of float64, and numpy vectorises float32 sin/exp."""
 
 
+FLUSH_BELOW = -80.0
+"""softmin floors exponents at −80: no Q falls below e^−80 ≈ 2e-35 of its largest entry, where float32 would hold
+subnormal numbers (< 1.2e-38) on which arithmetic runs many times slower (the sweeps' products)."""
+
+
+COMPACT_FROM = 16
+"""Smallest working set of cliques that mean_field compacts to its active ones (see there)."""
+
+
 class Scratch:
     """Reusable work buffers by name: big tables allocated once per shape instead of page-faulted every call.
 
@@ -93,23 +102,9 @@ def pair_tables(
     """
     nodes, c, m = speed.shape
     shape = (nodes - 1, c, c, m)
-    # |Δθ| ∈ [0, π] between robot i's candidate a and neighbour j's candidate b (0 if either is at rest).
-    th = theta.astype(TABLE_DTYPE)
-    dtheta = np.subtract(th[:1, :, None, :], th[1:, None, :, :], out=_empty(scratch, "psi_j", shape))
-    np.abs(dtheta, out=dtheta)
-    spare = np.subtract(TABLE_DTYPE(2.0 * np.pi), dtheta, out=_empty(scratch, "psi_i", shape))
-    np.minimum(dtheta, spare, out=dtheta)
-    moving = speed > EPS
-    if not moving.all():
-        dtheta *= moving[:1, :, None, :] & moving[1:, None, :, :]
-    gain = (speed * (t / k_l)).astype(TABLE_DTYPE)
-    psi_i = np.multiply(dtheta, gain[:1, :, None, :], out=spare)
-    np.exp(psi_i, out=psi_i)
-    psi_i *= TABLE_DTYPE(k_align)
-    psi_j = np.multiply(dtheta, gain[1:, None, :, :], out=dtheta)
-    np.exp(psi_j, out=psi_j)
-    psi_j *= TABLE_DTYPE(k_align)
-
+    # Robot i's per-candidate values are spread over b first ((C, C, M), contiguous): every table-sized pass then
+    # broadcasts only over the outer axes j (and a, for the neighbours' values) and runs (C·M)-long inner loops.
+    # Three table buffers: repulsion first (psi_j's buffer as its scratch), then Δθ and the two ψ_inter tables.
     gap = np.hypot(pos[0, 1:] - pos[0, :1], pos[1, 1:] - pos[1, :1]) - reach[1:] - reach[:1]
     near = (valid & (gap < r_a)).any(axis=0)
     if 2 * np.count_nonzero(near) >= m:  # mostly packed: all robots, in place (0 where none is near)
@@ -118,12 +113,29 @@ def pair_tables(
         cols = np.flatnonzero(near)
         x = pp[..., cols].astype(TABLE_DTYPE)
     rep_shape = shape[:3] + (len(cols),)
-    d2 = np.subtract(x[0, :1, :, None, :], x[0, 1:, None, :, :], out=_empty(scratch, "rep", rep_shape))
+    d2 = np.subtract(_spread(x[0, 0], c), x[0, 1:, None], out=_empty(scratch, "rep", rep_shape))
     np.square(d2, out=d2)
-    dy = np.subtract(x[1, :1, :, None, :], x[1, 1:, None, :, :], out=_empty(scratch, "dy", rep_shape))
+    dy = np.subtract(_spread(x[1, 0], c), x[1, 1:, None], out=_empty(scratch, "psi_j", shape)[..., : len(cols)])
     np.square(dy, out=dy)
     d2 += dy
     rep = psi_a(np.sqrt(d2, out=d2), k_a, r_a, out=d2)
+
+    th = theta.astype(TABLE_DTYPE)
+    # |Δθ| ∈ [0, π] between robot i's candidate a and neighbour j's candidate b (0 if either is at rest).
+    dtheta = np.subtract(_spread(th[0], c), th[1:, None], out=_empty(scratch, "psi_j", shape))
+    np.abs(dtheta, out=dtheta)
+    spare = np.subtract(TABLE_DTYPE(2.0 * np.pi), dtheta, out=_empty(scratch, "psi_i", shape))
+    np.minimum(dtheta, spare, out=dtheta)
+    moving = speed > EPS
+    if not moving.all():
+        dtheta *= _spread(moving[0], c) & moving[1:, None]
+    gain = (speed * (t / k_l)).astype(TABLE_DTYPE)
+    psi_i = np.multiply(dtheta, _spread(gain[0], c), out=spare)
+    np.exp(psi_i, out=psi_i)
+    psi_i *= TABLE_DTYPE(k_align)
+    psi_j = np.multiply(dtheta, gain[1:, None], out=dtheta)
+    np.exp(psi_j, out=psi_j)
+    psi_j *= TABLE_DTYPE(k_align)
     if len(cols) == m:
         psi_i += rep
         psi_j += rep
@@ -133,10 +145,20 @@ def pair_tables(
     return PairTables(psi_i, psi_j, cols.astype(np.int64), rep)
 
 
-def softmin(energy: Array) -> Array:
-    """Q ∝ exp(−energy) over the candidate axis (−2), normalised; stable for large energies."""
-    q = np.exp(energy.min(axis=-2, keepdims=True) - energy)
-    q /= q.sum(axis=-2, keepdims=True)
+def _spread(own: np.ndarray, c: int) -> np.ndarray:
+    """Robot i's values (C, M) per candidate a, repeated over the neighbours' candidates b: (C, C, M) contiguous."""
+    return np.repeat(own[:, None, :], c, axis=1)
+
+
+def softmin(energy: Array, out: Array | None = None) -> Array:
+    """Q ∝ exp(−energy) over the candidate axis (−2), normalised; stable for large energies (see FLUSH_BELOW).
+
+    With `out` (energy's shape) Q is written there; energy may itself be `out`.
+    """
+    q = np.subtract(np.minimum.reduce(energy, axis=-2, keepdims=True), energy, out=out)
+    np.maximum(q, FLUSH_BELOW, out=q)
+    np.exp(q, out=q)
+    q /= np.add.reduce(q, axis=-2, keepdims=True)
     return q
 
 
@@ -148,36 +170,65 @@ def mean_field(
 
     unary_i (C, M), unary_j (k, C, M): each node's unary energy per candidate; w_i (M,), w_j (k, M): the
     nodes' obstacle weights w_o; valid (k, M) neighbour mask; tol on max|ΔQ|; max_sweeps ≥ 1.
+
+    The sweeps run on a working set of cliques (all, at first): once three quarters of a working set of at least
+    COMPACT_FROM cliques have converged, the rest is gathered into smaller arrays, so that late sweeps cost what
+    their active cliques cost (below that size a sweep is cheaper than the gathering).
     """
     c, m = unary_i.shape
     dt = tables.psi_i.dtype  # the sweeps run in the tables' precision, on unaries shifted to a 0 minimum
     unary_i, unary_j = ((a - a.min(axis=-2, keepdims=True)).astype(dt) for a in (unary_i, unary_j))
-    w_i, w_j = w_i.astype(dt), w_j.astype(dt)
+    weighted = not ((w_i == 1.0).all() and (w_j == 1.0).all())  # w_o ≡ 1 without obstacles: skip the products
+    padded = not valid.all()
     mask = valid[:, None, :].astype(dt)
     active = valid.any(axis=0)
-    q_i = np.where(active, dt.type(1.0 / c), softmin(unary_i))
-    q_j = mask / dt.type(c)  # Q_j of a padded (invalid) neighbour is kept at 0: it contributes nothing
+    # q[0] = Q_i, q[1:] = Q_j, one (1+k, C, M) array so that ΔQ and the freeze of converged cliques are one pass.
+    q = np.empty((1 + len(valid), c, m), dtype=dt)
+    q[0] = dt.type(1.0 / c)
+    if not active.all():
+        q[0] = np.where(active, q[0], softmin(unary_i))
+    np.divide(mask, dt.type(c), out=q[1:])  # Q_j of a padded (invalid) neighbour is kept at 0: it contributes nothing
     sweeps = np.zeros(m, dtype=np.int64)
-    for sweep in range(1, max_sweeps + 1):
+    # The working set (rows of the cliques, None = all) and its arrays; q and sweeps are written back on compaction.
+    rows: IntArray | None = None
+    psi_i, psi_j, w_i, w_j, work, done = tables.psi_i, tables.psi_j, w_i.astype(dt), w_j.astype(dt)[:, None], q, sweeps
+    new = np.empty_like(work)
+    for _ in range(max_sweeps):
         count = np.count_nonzero(active)
         if not count:
             break
-        # Sweeping all cliques beats gathering the tables of the active ones, unless few are left.
-        sub = slice(None) if 4 * count > m else np.flatnonzero(active)
-        e_i = np.einsum("jabm,jbm->am", tables.psi_i[..., sub], q_j[..., sub])
-        qi_new = softmin(unary_i[:, sub] + w_i[sub] * e_i)
-        e_j = np.einsum("jabm,am->jbm", tables.psi_j[..., sub], qi_new)
-        qj_new = softmin(unary_j[..., sub] + w_j[:, None, sub] * e_j)
-        qj_new *= mask[..., sub]
-        change = np.maximum(np.abs(qi_new - q_i[:, sub]).max(axis=0),
-                            np.abs(qj_new - q_j[..., sub]).max(axis=(0, 1)))
-        if isinstance(sub, slice):
-            q_i = np.where(active, qi_new, q_i)
-            q_j = np.where(active, qj_new, q_j)
-            sweeps[active] = sweep
-            active &= change >= tol
+        if 4 * count <= len(active) and len(active) >= COMPACT_FROM:  # compact the working set to its active cliques
+            keep = np.flatnonzero(active)
+            if rows is None:  # done is sweeps itself so far; work may be q's twin buffer
+                np.copyto(q, work)
+                rows = keep
+            else:
+                q[..., rows], sweeps[rows] = work, done
+                rows = rows[keep]
+            psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active = (
+                a[..., keep] for a in (psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active))
+            new = np.empty_like(work)
+        e_i = np.einsum("jabm,jbm->am", psi_i, work[1:])
+        if weighted:
+            e_i *= w_i
+        e_i += unary_i
+        softmin(e_i, out=new[0])
+        e_j = np.einsum("jabm,am->jbm", psi_j, new[0])
+        if weighted:
+            e_j *= w_j
+        e_j += unary_j
+        softmin(e_j, out=new[1:])
+        if padded:
+            new[1:] *= mask
+        change = np.maximum.reduce(np.abs(new - work), axis=(0, 1))
+        if count == len(active):
+            work, new = new, work
         else:
-            q_i[:, sub], q_j[..., sub] = qi_new, qj_new
-            sweeps[sub] = sweep
-            active[sub[change < tol]] = False
-    return MeanField(q_i, q_j, sweeps)
+            np.copyto(work, new, where=active)
+        done += active
+        active &= change >= tol
+    if rows is None:
+        q = work
+    else:
+        q[..., rows], sweeps[rows] = work, done
+    return MeanField(q[0], q[1:], sweeps)

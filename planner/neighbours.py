@@ -23,6 +23,8 @@ def _query(tree: cKDTree, points: Array, rows: IntArray, k: int, exclude_self: b
     dist, idx = tree.query(points, k=want)
     dist, idx = dist.reshape(len(points), want), idx.reshape(len(points), want)
     keep = np.isfinite(dist)
+    if exclude_self and len(points) and (idx[:, 0] == rows).all() and keep[:, 0].all():
+        return np.where(keep[:, 1:], idx[:, 1:], 0).astype(np.int64), keep[:, 1:]  # each row came back first
     if exclude_self:
         not_self = idx != rows[:, None]
         # Coincident points may push the row itself out of the answer: then drop the farthest instead.
@@ -68,15 +70,18 @@ def observe(
         if arr.shape != (n, 2):
             raise InputError(f"observe: {name} must have shape ({n}, 2), got {arr.shape}")
     sel = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
-    if sel.size and (sel.min() < 0 or sel.max() >= n):
+    if rows is not None and sel.size and (sel.min() < 0 or sel.max() >= n):
         raise InputError(f"observe: rows must index the {n} robots, got {sel.min()}..{sel.max()}")
     if k < 0:
         raise InputError(f"observe: k must be non-negative, got {k}")
-    idx, valid = _query(cKDTree(p), p[sel], sel, k, exclude_self=True)
+    own = np.stack([p, v, u_last])  # (3, N, 2)
+    mine = own[:, sel]
+    idx, valid = _query(cKDTree(p), mine[0], sel, k, exclude_self=True)
     vd, gl = (_rows_of(a, n, name)[sel] for a, name in ((v_d, "v_d"), (goal, "goal")))
-    zero = ~valid[..., None]
+    nbr = own[:, idx]  # (3, R, k, 2)
+    if not valid.all():
+        nbr[:, ~valid] = 0.0
     return Observation(
-        p=p[sel], v=v[sel], u_last=u_last[sel], v_d=vd, goal=gl,
-        nbr_p=np.where(zero, 0.0, p[idx]), nbr_v=np.where(zero, 0.0, v[idx]), nbr_u=np.where(zero, 0.0, u_last[idx]),
+        p=mine[0], v=mine[1], u_last=mine[2], v_d=vd, goal=gl, nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2],
         nbr_valid=valid,
     )

@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.candidates import candidate_inputs, clip_speed, predict
-from planner.energies import EPS, phi_beta, psi_o, psi_ri, psi_ro, w_o
+from planner.energies import EPS, phi_beta, psi_o, psi_ri_at, psi_ro_at, w_o
 from planner.inference import PairTables, Scratch, mean_field, pair_tables
 from planner.params import GRFParams
 from planner.types import Observation, PlanResult, Scene
@@ -107,20 +107,17 @@ class _Clique:
     reach: Array
 
 
-def _nodes(own: Array, nbr: Array) -> Array:
-    """Component-first node array (2, 1+k, M) from robot rows (M, 2) and neighbour rows (M, k, 2)."""
-    return np.ascontiguousarray(np.concatenate([own[:, None], nbr], axis=1).transpose(2, 1, 0))
-
-
 def _clique(obs: Observation, const: _Constants, params: GRFParams) -> _Clique:
     """The stars of obs with every node's candidates predicted over the horizon (eq. dynamics)."""
     t = params.horizon
-    pos, vel = _nodes(obs.p, obs.nbr_p), _nodes(obs.v, obs.nbr_v)
+    own = np.stack([obs.p, obs.v, obs.u_last])[:, :, None]  # (3, M, 1, 2)
+    nbr = np.stack([obs.nbr_p, obs.nbr_v, obs.nbr_u])  # (3, M, k, 2)
+    pos, vel, last = np.concatenate([own, nbr], axis=2).transpose(0, 3, 2, 1).copy()  # each (2, 1+k, M)
     valid = np.ascontiguousarray(obs.nbr_valid.T)
     pp, vp = predict(pos[:, :, None, :], vel[:, :, None, :], const.u_cf, t, params.v_max, axis=0)
     s0 = np.sqrt(vel[0] * vel[0] + vel[1] * vel[1])
     return _Clique(
-        pos=pos, vel=vel, last=_nodes(obs.u_last, obs.nbr_u), valid=valid,
+        pos=pos, vel=vel, last=last, valid=valid,
         node_valid=np.concatenate([np.ones((1, obs.m), dtype=bool), valid]),
         pp=pp, vp=vp, speed=np.sqrt(vp[0] * vp[0] + vp[1] * vp[1]), theta=np.arctan2(vp[1], vp[0]),
         reach=0.5 * t * (s0 + np.minimum(s0 + params.u_max * t, params.v_max)),
@@ -246,27 +243,29 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     region = scene.region
     if region is None:
         return None, None
-    pos, pp, node_valid = cl.pos, cl.pp, cl.node_valid
+    pos, pp = cl.pos, cl.pp
     _, nodes, c, m = pp.shape
-    node, robot = np.nonzero(node_valid)
-    here = pos[:, node, robot].T
+    valid = cl.node_valid.reshape(-1)  # nodes flattened node-major: node n of robot r is row n·M + r
+    here = pos.reshape(2, -1).T
     inside = np.asarray(region.inside(here), dtype=bool)
-    shift = np.asarray(region.velocity, dtype=float) * params.horizon
-    out = np.zeros((nodes, c, m))
-    sel = ~inside
-    if sel.any():
-        target = np.asarray(region.nearest_cell(here[sel]), dtype=float) + shift
-        out[node[sel], :, robot[sel]] = psi_ro(_rows(pp, node[sel], robot[sel]), target[:, None, :], params.k_ro,
-                                               params.ro_lin)
+    outside = valid & ~inside
+    inside &= valid
+    target = here.copy()  # each node's target (its own position where it has none)
+    out_any = outside.any()
+    if out_any:
+        target[outside] = region.nearest_cell(here[outside])
+    ms = scene.mean_shift and inside.any()
+    if ms:
+        rows = np.flatnonzero(inside)
+        others = _others(nodes)[rows // m] * m + (rows % m)[:, None]  # (R, k): the clique's other nodes
+        target[rows] = region.mean_shift_target(here[rows], here[others], valid[others], params.r_sen, params.r_a)
+    target += np.asarray(region.velocity, dtype=float) * params.horizon
+    dx = pp[0] - target[:, 0].reshape(nodes, 1, m)
+    dy = pp[1] - target[:, 1].reshape(nodes, 1, m)
+    d = np.sqrt(dx * dx + dy * dy)
+    out = np.where(outside.reshape(nodes, 1, m), psi_ro_at(d, params.k_ro, params.ro_lin), 0.0) if out_any \
+        else np.zeros_like(d)
     if not scene.mean_shift:
         return out, None
-    inn = np.zeros((nodes, c, m))
-    if inside.any():
-        n_in, r_in = node[inside], robot[inside]
-        others = _others(nodes)[n_in]  # (R, k)
-        occupiers = pos[:, others, r_in[:, None]].transpose(1, 2, 0)
-        occupied = node_valid[others, r_in[:, None]]
-        target = np.asarray(region.mean_shift_target(here[inside], occupiers, occupied, params.r_sen, params.r_a),
-                            dtype=float) + shift
-        inn[n_in, :, r_in] = psi_ri(_rows(pp, n_in, r_in), target[:, None, :], params.k_ri)
+    inn = np.where(inside.reshape(nodes, 1, m), psi_ri_at(d, params.k_ri), 0.0) if ms else np.zeros_like(d)
     return out, inn

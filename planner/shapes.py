@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from numpy.lib.stride_tricks import sliding_window_view
 from PIL import Image, ImageDraw, ImageFont
 from scipy.spatial import cKDTree
 
@@ -97,13 +96,17 @@ class Shape:
         local = np.asarray(local, dtype=float)
         r0, c0 = self.origin
         big = 4.0 * 2**40  # keeps far (or non-finite) points far, without integer overflow
-        col = np.clip(np.nan_to_num(local[..., 0] / self.cell_size + c0, nan=-big), -big, big)
-        row = np.clip(np.nan_to_num(r0 - local[..., 1] / self.cell_size, nan=-big), -big, big)
+        # fmax/fmin ignore NaN: NaN -> −big, ±inf -> ±big (nan_to_num + clip in two passes each)
+        col = np.fmin(np.fmax(local[..., 0] / self.cell_size + c0, -big), big)
+        row = np.fmin(np.fmax(r0 - local[..., 1] / self.cell_size, -big), big)
         return np.rint(row).astype(np.int64), np.rint(col).astype(np.int64)
 
     def contains(self, local: Array) -> npt.NDArray[np.bool_]:
         """Whether each local point (..., 2) lies in a cell of the shape (bitmap lookup)."""
-        row, col = self.index(local)
+        return self._has(*self.index(local))
+
+    def _has(self, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+        """Whether cell (row, col) is one of the shape's (False outside the bitmap)."""
         h, w = self.mask.shape
         ok = (row >= 0) & (row < h) & (col >= 0) & (col < w)
         out = np.zeros(row.shape, dtype=bool)
@@ -307,7 +310,22 @@ class RegionView:
 
     def inside(self, points: Array) -> npt.NDArray[np.bool_]:
         """(P,) whether each world point (P, 2) lies in a region cell (bitmap lookup, O(P))."""
-        return self.shape.contains(self.to_local(_points(points, "points")))
+        return self.shape._has(*self._cell(_points(points, "points")))
+
+    def _cell(self, points: Array) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """shape.index(to_local(points)) for world points (N, 2) as one affine map: (row, col) each (N,)."""
+        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        grid = (points - self.centre) @ np.array([[s / l, c / l], [-c / l, s / l]])
+        grid += self.shape.origin
+        big = 4.0 * 2**40  # as in Shape.index: far (or NaN) points stay far, without integer overflow
+        np.fmin(np.fmax(grid, -big, out=grid), big, out=grid)
+        cells = np.rint(grid, out=grid).astype(np.int64)
+        return cells[:, 0], cells[:, 1]
+
+    def _grid_to_world(self, grid: Array) -> Array:
+        """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
+        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
 
     def nearest_cell(self, points: Array) -> Array:
         """(P, 2) world centre of the region cell nearest to each world point (P, 2) (KD-tree, O(P log n))."""
@@ -334,22 +352,25 @@ class RegionView:
             raise InputError(f"mean_shift_target others_valid must have shape {others.shape[:2]}, got {valid.shape}")
         tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
         h, w = self.shape.mask.shape
-        row, col = self.shape.index(self.to_local(p))
-        on_grid = (row >= -tab.radius) & (row < h + tab.radius) & (col >= -tab.radius) & (col < w + tab.radius)
-        pos = np.where(on_grid, (row + tab.radius) * (w + 2 * tab.radius) + col + tab.radius, len(tab.patches) - 1)
-        o_row, o_col = self.shape.index(self.to_local(others))
-        d_row, d_col, reach = o_row - row[:, None], o_col - col[:, None], tab.reach
-        near = valid & (np.abs(d_row) <= reach) & (np.abs(d_col) <= reach)
-        occ_idx = np.where(near, (d_row + reach) * (2 * reach + 1) + d_col + reach, len(tab.occupied) - 1)
+        radius, reach = tab.radius, tab.reach
+        cells = self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2))
+        rows, cols = (a.reshape(len(p), 1 + others.shape[1]) for a in cells)
+        row, col = rows[:, 0], cols[:, 0]  # rows, cols (P, 1 + K): the robot's cell, then its others'
+        # Offsets as unsigned: a negative one wraps to a huge value, so one comparison bounds both sides.
+        pad_row, pad_col = (row + radius).view(np.uint64), (col + radius).view(np.uint64)
+        on_grid = (pad_row < h + 2 * radius) & (pad_col < w + 2 * radius)
+        pos = np.where(on_grid, (row + radius) * (w + 2 * radius) + col + radius, len(tab.patches) - 1)
+        d_row, d_col = rows[:, 1:] - row[:, None] + reach, cols[:, 1:] - col[:, None] + reach
+        near = valid & (d_row.view(np.uint64) <= 2 * reach) & (d_col.view(np.uint64) <= 2 * reach)
+        occ_idx = np.where(near, d_row * (2 * reach + 1) + d_col, len(tab.occupied) - 1)
         free = tab.patches[pos] & ~np.bitwise_or.reduce(tab.occupied[occ_idx], axis=1)
-        byte_index = free.astype(np.intp) + 256 * np.arange(free.shape[1])
-        w_sum, w_row, w_col = np.take(tab.byte_sums, byte_index, axis=1).sum(axis=2)
+        byte_index = free.astype(np.intp)
+        byte_index += 256 * np.arange(free.shape[1])
+        w_sum, w_row, w_col = np.take(tab.byte_sums, byte_index, axis=1) @ np.ones(free.shape[1])
         has = w_sum > 0
-        shift = np.stack([w_row, w_col], axis=1) / np.where(has, w_sum, 1.0)[:, None]
-        r0, c0 = self.shape.origin
-        l = self.shape.cell_size
-        local = np.stack([(col - c0 + shift[:, 1]) * l, (r0 - row - shift[:, 0]) * l], axis=1)
-        return np.where(has[:, None], self.to_world(local), p)
+        norm = np.where(has, w_sum, 1.0)
+        target = self._grid_to_world(np.stack([row + w_row / norm, col + w_col / norm], axis=1))
+        return np.where(has[:, None], target, p)
 
 
 class _Stencil(NamedTuple):
@@ -389,27 +410,42 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     grid = (h + 2 * radius) * (w + 2 * radius)
     if grid * n_bytes > _MAX_TABLE_BYTES:
         raise InputError(f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {l:.3g} m: too large a stencil")
+    # patches: the cell at offset (dr, dc) of robot cell (a − R, b − R) is padded[a + R + dr, b + R + dc].
     padded = np.pad(shape.mask, 2 * radius)
-    windows = sliding_window_view(padded, (2 * radius + 1, 2 * radius + 1))  # [a, b] centred on cell (a − R, b − R)
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
-    rows_per_chunk = max(1, 2**24 // max(1, (w + 2 * radius) * len(f)))
-    for a in range(0, h + 2 * radius, rows_per_chunk):
-        chunk = windows[a : a + rows_per_chunk][:, :, d_row + radius, d_col + radius]
-        start = a * (w + 2 * radius)
-        patches[start : start + chunk.shape[0] * chunk.shape[1]] = np.packbits(chunk.reshape(-1, len(f)), axis=1)
+    patches[:-1] = _pack_shifts(padded, radius + d_row, radius + d_col, (h + 2 * radius, w + 2 * radius))
+    # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·l ≤ r_occ;
+    # on a disc table centred at (reach + R, reach + R) that is disc[R − dr + reach + o_row, R − dc + reach + o_col]
+    # (the disc is symmetric), so the (2·reach + 1)² others are again one shifted view per stencil offset.
     reach = radius + int(math.ceil(r_occ / l)) + 1
-    around = np.arange(-reach, reach + 1)
-    o_row, o_col = (a.ravel() for a in np.meshgrid(around, around, indexing="ij"))
-    dist = np.hypot(d_row[None] - o_row[:, None], d_col[None] - o_col[:, None]) * l
-    occupied = np.zeros((len(o_row) + 1, n_bytes), dtype=np.uint8)
-    occupied[:-1] = np.packbits(dist <= r_occ, axis=1)
+    span = np.arange(-(reach + radius), reach + radius + 1)
+    disc = np.hypot(span[:, None], span[None, :]) * l <= r_occ
+    occupied = np.zeros(((2 * reach + 1) ** 2 + 1, n_bytes), dtype=np.uint8)
+    occupied[:-1] = _pack_shifts(disc, radius - d_row, radius - d_col, (2 * reach + 1, 2 * reach + 1))
     weights = np.zeros((n_bytes * 8, 3))
     weights[: len(f)] = np.stack([f, f * d_row, f * d_col], axis=1)
     bits = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1)  # (256, 8), same bit order as packbits
-    byte_sums = np.einsum("vj,bjc->cbv", bits, weights.reshape(n_bytes, 8, 3)).reshape(3, n_bytes * 256)
+    byte_sums = np.ascontiguousarray(np.einsum("vj,bjc->cbv", bits, weights.reshape(n_bytes, 8, 3)).reshape(3, -1))
     for table in (patches, occupied, byte_sums):
         table.setflags(write=False)
     return _Stencil(radius, patches, reach, occupied, byte_sums)
+
+
+def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
+                 ) -> npt.NDArray[np.uint8]:
+    """(H·W, ⌈S/8⌉) uint8, row-major over size = (H, W): bit s (packbits' order) of pixel (a, b) is
+    image[row0[s] + a, col0[s] + b] — one shifted view of the image per bit, OR-ed into its byte's plane."""
+    h, w = size
+    n_bytes = (len(row0) + 7) // 8
+    shifted = [image.astype(np.uint8) << np.uint8(7 - bit) for bit in range(8)]
+    out = np.empty((h * w, n_bytes), dtype=np.uint8)
+    plane = np.empty((h, w), dtype=np.uint8)
+    for byte in range(n_bytes):
+        plane[:] = 0
+        for bit, (r, c) in enumerate(zip(row0[8 * byte : 8 * byte + 8], col0[8 * byte : 8 * byte + 8])):
+            plane |= shifted[bit][r : r + h, c : c + w]
+        out[:, byte] = plane.reshape(-1)
+    return out
 
 
 def _points(points: Array, name: str) -> Array:

@@ -62,7 +62,6 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
     sweeps = np.empty((steps, n), dtype=np.int64)
     phase_idx = np.empty(steps, dtype=np.int64)
     plan_s = np.empty(steps)
-    h = dt / scenario.substeps
     start = time.perf_counter()
     for step in range(steps):
         t = step * dt
@@ -72,8 +71,7 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
         t0 = time.perf_counter()
         res = method.plan(obs, Scene(scenario.obstacles, region, scenario.mean_shift))
         plan_s[step] = time.perf_counter() - t0
-        for _ in range(scenario.substeps):
-            p, v = model.step(p, v, res.u, res.v_cmd, h)
+        p, v = model.advance(p, v, res.u, res.v_cmd, dt, scenario.substeps)
         u_last = res.u
         out_p[step], out_v[step], out_u[step], out_vc[step] = p, v, res.u, res.v_cmd
         choice[step], sweeps[step] = res.choice, res.sweeps

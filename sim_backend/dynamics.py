@@ -6,6 +6,7 @@ Each step function is pure: it returns new arrays and never mutates its inputs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ Array = npt.NDArray[np.float64]
 
 def clip_norm(x: Array, limit: float | Array) -> Array:
     """Scale each row of x (…, D) down so that its Euclidean norm is at most `limit`."""
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    norm = np.sqrt(np.einsum("...d,...d->...", x, x))[..., None]
     lim = np.asarray(limit, dtype=float)
     if lim.ndim:
         lim = lim[..., None]
@@ -53,6 +54,25 @@ class DoubleIntegrator:
     def step(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float) -> tuple[Array, Array]:
         return double_integrator_step(p, v, u, dt, self.v_max, self.u_max)
 
+    def advance(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float, substeps: int) -> tuple[Array, Array]:
+        """`substeps` steps of dt/substeps, in closed form for the rows whose speed limit never acts.
+
+        ‖v + s·u‖ is convex in s, so the limit is idle on every substep when it is idle on the first and the
+        last; those rows move as p + v·dt + ½u·dt², the others are stepped one substep at a time.
+        """
+        u = clip_norm(u, self.u_max)
+        h = dt / substeps
+        p_new, v_new = p + (v + (0.5 * dt) * u) * dt, v + u * dt
+        busy = np.flatnonzero((_sq_norm(v + u * h) > self.v_max**2) | (_sq_norm(v_new) > self.v_max**2))
+        if busy.size:
+            q, w, a = p[busy], v[busy], u[busy] * h
+            for _ in range(substeps):
+                w_next = clip_norm(w + a, self.v_max)
+                q = q + (w + w_next) * (0.5 * h)
+                w = w_next
+            p_new[busy], v_new[busy] = q, w
+        return p_new, v_new
+
 
 @dataclass(frozen=True)
 class VelocityTracking:
@@ -68,3 +88,32 @@ class VelocityTracking:
     def step(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float) -> tuple[Array, Array]:
         v_new = first_order_lag_step(v, clip_norm(v_cmd, self.v_max), dt, self.tau, self.a_max)
         return p + 0.5 * (v + v_new) * dt, v_new
+
+    def advance(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float, substeps: int) -> tuple[Array, Array]:
+        """`substeps` steps of dt/substeps, in closed form for the rows whose acceleration limit never acts.
+
+        The lag's step shrinks geometrically (by d = e^{−h/τ}), so the limit is idle on every substep when it is
+        idle on the first; then v_n = c + (v − c)dⁿ and the substeps' trapezoids sum to
+        p + h(n·c + (v − c)·½(1 + d)(1 − dⁿ)/(1 − d)), c the clipped command.
+        """
+        c = clip_norm(v_cmd, self.v_max)
+        h = dt / substeps
+        d = math.exp(-h / self.tau)
+        e = v - c
+        d_n = d**substeps
+        p_new = p + h * (substeps * c + e * (0.5 * (1.0 + d) * (1.0 - d_n) / (1.0 - d)))
+        v_new = c + e * d_n
+        busy = np.flatnonzero(_sq_norm(e) * (1.0 - d) ** 2 > (self.a_max * h) ** 2)
+        if busy.size:
+            q, w, target = p[busy], v[busy], c[busy]
+            for _ in range(substeps):
+                w_next = w + clip_norm((target - w) * (1.0 - d), self.a_max * h)
+                q = q + (w + w_next) * (0.5 * h)
+                w = w_next
+            p_new[busy], v_new[busy] = q, w
+        return p_new, v_new
+
+
+def _sq_norm(x: Array) -> Array:
+    """Squared Euclidean norm of each row of x (N, D) -> (N,)."""
+    return np.einsum("nd,nd->n", x, x)
