@@ -252,8 +252,10 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     inside &= valid
     target = here.copy()  # each node's target (its own position where it has none)
     out_any = outside.any()
-    if out_any:
-        target[outside] = region.nearest_cell(here[outside])
+    if out_any:  # the nearest cell not occupied by another clique member (a crowded one would hold it outside)
+        rows = np.flatnonzero(outside)
+        others = _others(nodes)[rows // m] * m + (rows % m)[:, None]
+        target[rows] = region.nearest_free_cell(here[rows], here[others], valid[others], params.r_a)
     ms = scene.mean_shift and inside.any()
     if ms:
         rows = np.flatnonzero(inside)

@@ -332,6 +332,22 @@ class RegionView:
         _, idx = self.shape.tree.query(self.to_local(_points(points, "points")))
         return self.to_world(self.shape.cells[idx])
 
+    def nearest_free_cell(
+        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float, candidates: int = 64
+    ) -> Array:
+        """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
+        (lies within r_occ of); among the `candidates` nearest cells, falling back to the nearest cell."""
+        pts = _points(points, "points")
+        k = min(candidates, self.shape.n)
+        _, idx = self.shape.tree.query(self.to_local(pts), k=k)
+        idx = np.asarray(idx).reshape(len(pts), k)
+        cells = self.to_world(self.shape.cells[idx.reshape(-1)]).reshape(len(pts), k, 2)
+        gap = np.linalg.norm(cells[:, :, None, :] - np.asarray(others, dtype=float)[:, None, :, :], axis=-1)
+        occupied = np.any((gap < r_occ) & np.asarray(others_valid, dtype=bool)[:, None, :], axis=-1)
+        first = np.argmax(~occupied, axis=1)
+        first = np.where(occupied.all(axis=1), 0, first)
+        return cells[np.arange(len(pts)), first]
+
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
     ) -> Array:

@@ -82,8 +82,8 @@ class VelocityTracking:
     """
 
     v_max: float
-    tau: float = 0.35
-    a_max: float = 1.5
+    tau: float = 0.5  # the simulated Tello's planar lag (sim_backend.tello_model.TelloParams.tau_xy)
+    a_max: float = 1.55  # and its planar acceleration limit (TelloParams.a_max_xy)
 
     def step(self, p: Array, v: Array, u: Array, v_cmd: Array, dt: float) -> tuple[Array, Array]:
         v_new = first_order_lag_step(v, clip_norm(v_cmd, self.v_max), dt, self.tau, self.a_max)

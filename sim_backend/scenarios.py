@@ -7,7 +7,8 @@ A scenario is data: start states, obstacles, a navigation route and a sequence o
   0.9 m wide gap between two blocks (≈ 2 robot spacings of 0.45 m; a robot is ≈ 0.2 m across), then a bend.
 - butterfly: 50 robots at random starts (minimum separation 0.5 m) in a 6 m square; a 4.4 m butterfly of
   ≈ 9752 cells moves along an S-curve at 0.12 m/s.
-- letters: 10 Tello-like (velocity-tracking) robots on a line with 0.5 m spacing form S, Y, S, U in turn.
+- letters: 10 Tello-like (velocity-tracking) robots on a line with 0.5 m spacing form S, Y, S, U in turn,
+  each letter 2.4 m tall and held 25 s.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from sim_backend.dynamics import clip_norm
 Array = npt.NDArray[np.float64]
 
 SCENARIO_NAMES = ("passage", "butterfly", "letters")
+LETTER_SIZE = 2.4  # largest extent of each letter [m], as in the lab config's default mission
 
 
 @dataclass(frozen=True)
@@ -172,9 +174,9 @@ def letters(robots: int | None, seed: int, duration: float | None, shape: str | 
     n = robots or 10
     labels = list(shape.replace(" ", "")) if shape and not Path(shape).suffix else None
     if shape and labels is None:
-        shapes = [(shape, load_shape(shape, 2.2))]
+        shapes = [(shape, load_shape(shape, LETTER_SIZE))]
     else:
-        shapes = [(c, Shape.from_text(c, 2.2)) for c in (labels or ["S", "Y", "S", "U"])]
+        shapes = [(c, Shape.from_text(c, LETTER_SIZE)) for c in (labels or ["S", "Y", "S", "U"])]
     if not shapes:
         raise InputError(f"--shape {shape!r} has no letters to form")
     rng = np.random.default_rng(seed)

@@ -39,6 +39,19 @@ def test_region_frames_inside_and_nearest_cell():
     assert np.allclose(view.cells_world().mean(axis=0), [2.0, -1.0])
 
 
+def test_nearest_free_cell_skips_cells_another_robot_occupies():
+    s = Shape(np.ones((1, 9), dtype=bool), 0.1)  # a row of 9 cells, x = -0.4 .. 0.4 at y = 0
+    view = RegionView(s, centre=[0.0, 0.0], heading=0.0)
+    p = np.array([[0.6, 0.0], [0.6, 0.0], [0.6, 0.0]])
+    others = np.array([[[0.4, 0.0]], [[0.4, 0.0]], [[9.0, 9.0]]])
+    valid = np.array([[True], [False], [True]])
+    got = view.nearest_free_cell(p, others, valid, r_occ=0.15)
+    # an occupier at x = 0.4 covers the cells at 0.4 and 0.3 (0.2 away is free); invalid or far ones cover nothing
+    assert got == pytest.approx(np.array([[0.2, 0.0], [0.4, 0.0], [0.4, 0.0]]))
+    everywhere = np.array([[[0.0, 0.0]]])
+    assert view.nearest_free_cell(p[:1], everywhere, valid[:1], r_occ=5.0) == pytest.approx(np.array([[0.4, 0.0]]))
+
+
 def brute_mean_shift(view: RegionView, p, others, valid, r_sen, r_occ):
     """Eq. msVs by a loop over robots and cells, with p_i and its others snapped to cell centres."""
     s, l = view.shape, view.shape.cell_size

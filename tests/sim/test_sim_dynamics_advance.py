@@ -52,3 +52,12 @@ def test_advance_leaves_its_inputs_alone():
     model.advance(p, v, u, v_cmd, 0.05, 10)
     for a, b in zip((p, v, u, v_cmd), copies):
         np.testing.assert_array_equal(a, b)
+
+
+def test_batch_velocity_tracker_is_the_simulated_tello():
+    """The batch simulator's Tello-like model and the UDP-simulated Tello share their planar dynamics."""
+    from sim_backend.dynamics import VelocityTracking
+    from sim_backend.tello_model import TelloParams
+
+    model, tello = VelocityTracking(v_max=0.4), TelloParams()
+    assert (model.tau, model.a_max) == (tello.tau_xy, tello.a_max_xy)
