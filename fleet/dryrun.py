@@ -10,6 +10,10 @@ Fault injection (`DryRunFaults`): faults of the simulated drones go to sim-tello
 mocap faults (a stream pause, a body losing tracking, a pose offset that puts a drone outside the geofence)
 are applied to the frames as the manager's NatNet client hands them on, in mission time; planner faults
 send SIGKILL (dead) or SIGSTOP (hung) to one planner process at a mission time.
+
+Latency trace: sim-tellos writes DIR/rc-receipts.jsonl (every rc a simulated drone accepted, stamped on receipt)
+and DIR/mocap-frames.jsonl (every mocap frame's transmit stamp); with the planners' diagnostics (the frame each
+rc was planned on, stamped when sent) they give mocap frame → rc at the drone (bench/bench_fleet_latency.py).
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ SIM_START_S = 20.0
 # on two cores stall ≈ 0.8 s, beyond the lab default of 0.5 s, so dry runs allow this much.
 DRYRUN_FAILSAFE = {"planner_timeout_s": 1.5}  # sim-tellos prints its endpoints within this
 _MOCAP_RE = re.compile(r"fake NatNet on ([\d.]+):(\d+)")
+RC_RECEIPTS = "rc-receipts.jsonl"  # sim-tellos --rc-log, in the dry run's directory
+MOCAP_FRAMES = "mocap-frames.jsonl"  # sim-tellos --frame-log
 
 
 @dataclass(frozen=True)
@@ -138,7 +144,8 @@ def planner_faults(faults: DryRunFaults) -> Any:
 
 def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int]:
     """Start `tello-fleet sim-tellos` (ephemeral drone ports, fake mocap on a free port); its endpoints and mocap port."""
-    cmd = [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port", "0", "--mocap-port", "0"]
+    cmd = [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port", "0", "--mocap-port", "0",
+           "--rc-log", str(out / RC_RECEIPTS), "--frame-log", str(out / MOCAP_FRAMES)]
     for spec in faults.sim:
         cmd += ["--fault", spec]
     for spec in faults.sim_params:
@@ -184,8 +191,9 @@ def stop_sim(proc: subprocess.Popen) -> int | None:
 
 
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False) -> dict[str, Any]:
-    """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json)."""
+            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
+    """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
+    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in."""
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
 
@@ -194,7 +202,7 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
     out.mkdir(parents=True, exist_ok=True)
     sim, endpoints, mocap_port = start_sim(n, out, faults)
     try:
-        cfg = build_config(n, endpoints, mocap_port, bus.free_endpoint(), mission, failsafe)
+        cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
         frame_faults = FrameFaults(faults, cfg.names, {d.name: k + 1 for k, d in enumerate(cfg.drones)})
         manager = Manager(cfg, ManagerOptions(out, viewer=viewer, frame_filter=frame_faults,
                                               on_tick=planner_faults(faults)))

@@ -1,8 +1,16 @@
 """One drone's planner process: latest swarm state + mission in, GRF plan for M = 1, rc out, diagnostics back.
 
 Pure core (`PlannerCore.tick`) and an I/O shell (`PlannerNode`): a zenoh client of the hub reading every input
-through a `RingChannel(1)` (the newest sample only, polled once per tick — no Python callback per sample),
-an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
+through a `RingChannel(1)` (the newest sample only: the swarm state's taken by a receiving thread, the others
+polled once per tick), an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
+
+Timing: ticks keep the control rate's grid (at most rate_hz), but a due tick waits — up to FRESH_WAIT of a
+period — for the next SwarmState to arrive and plans on it at once, so mocap frame → rc is transport + plan +
+send, not the timer's phase. A thread blocked in the swarm channel's `recv()` (the GIL released) stamps each
+arrival and wakes the tick; it ends when the session closes. The grid's phase is set by the drone id
+(golden-ratio fractions of a period), so the planners of one host do not all wake on the same mocap frame.
+A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape of the
+mission from take-off on), not in the first tick flying it.
 
 Neighbours: every other record of SwarmState is a neighbour candidate, tracked or not — the manager keeps
 publishing a lost or landed drone's last pose there, so the k nearest by position always include it and the
@@ -35,13 +43,15 @@ from planner.params import GRFParams
 from planner.plan import TERMS, plan
 from planner.shapes import RegionView, Shape
 from planner.types import Observation, PlanResult, Scene
-from sim_backend.dynamics import clip_norm
+from planner.limits import clip_norm
 
 log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
 KEY_SHAPE = "fleet/shape"  # ShapeDef (the contract's key; belongs in fleet/bus.py)
 KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet (likewise)
+FRESH_WAIT = 0.25  # a due tick waits at most this fraction of a period for a fresh SwarmState
+GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # drone k's ticks are at phase frac(k·GOLDEN) of the period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 K_NAV = 0.6  # route phases: v_d = v_leader + K_NAV (goal − p) capped at 0.9 v_max [1/s] (sim_backend.scenarios)
 ZERO_RC = (0, 0, 0, 0)
@@ -142,9 +152,14 @@ class PlannerCore:
             raise InputError(f"planner stale_ms must be positive, got {self.stale_ms}")
 
     def add_shape(self, shape_def: ShapeDef) -> None:
-        """Cache a ShapeDef's Shape by id (rebuilt only for a new id)."""
+        """Cache a ShapeDef's Shape by id (rebuilt only for a new id) and build its mean-shift tables now (the
+        costly part of the first plan in it: ≈ 0.2 s of CPU)."""
         if shape_def.shape_id not in self.shapes:
-            self.shapes[shape_def.shape_id] = shape_def.shape()
+            shape = shape_def.shape()
+            here = np.zeros((1, 2))
+            RegionView(shape, here[0], 0.0, here[0]).mean_shift_target(
+                here, np.zeros((1, 0, 2)), np.zeros((1, 0), bool), self.params.r_sen, self.params.r_a)
+            self.shapes[shape_def.shape_id] = shape
 
     def tick(
         self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
@@ -190,6 +205,50 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> P
     age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
     return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
                        choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled)
+
+
+class Newest:
+    """The newest sample of a channel subscriber, read by a thread blocked in its `recv()`, with its arrival
+    stamp [ns, monotonic] and a count of arrivals to wait on. Only this thread touches the subscriber (zenoh
+    refuses a second caller while `recv` blocks); it ends when the session closes (`recv` raises)."""
+
+    def __init__(self, sub: object, name: str) -> None:
+        self._sub = sub
+        self._cond = threading.Condition()
+        self._sample: object = None
+        self.recv_ns = 0
+        self.count = 0  # arrivals so far
+        self._taken = 0
+        self._thread = threading.Thread(target=self._loop, name=f"recv-{name}", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                sample = self._sub.recv()  # type: ignore[attr-defined]
+            except Exception:  # ZError "channel is empty and closed": the session closed
+                return
+            now = time.monotonic_ns()
+            with self._cond:
+                self._sample, self.recv_ns = sample, now
+                self.count += 1
+                self._cond.notify_all()
+
+    def wait_after(self, count: int, timeout_s: float) -> bool:
+        """Block until more than `count` samples have arrived, at most timeout_s [s]; True if one did."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.count > count, timeout_s)
+
+    def take(self) -> tuple[object, int] | None:
+        """(sample, arrival ns) of the newest arrival not taken yet, else None."""
+        with self._cond:
+            if self.count == self._taken:
+                return None
+            self._taken = self.count
+            return self._sample, self.recv_ns
+
+    def join(self, timeout_s: float = 2.0) -> None:
+        self._thread.join(timeout_s)
 
 
 @dataclass(frozen=True)
@@ -246,10 +305,13 @@ class PlannerNode:
             self._closers.append(self.diag_pub.undeclare)
             self.subs = {
                 name: self.session.declare_subscriber(key, _ring())
-                for name, key in (("swarm", bus.KEY_SWARM), ("mission", bus.KEY_MISSION), ("shape", KEY_SHAPE),
+                for name, key in (("mission", bus.KEY_MISSION), ("shape", KEY_SHAPE),
                                   ("obstacles", KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
             }
             self._closers.extend(s.undeclare for s in self.subs.values())
+            # undeclared by session.close (undeclaring it while its thread blocks in recv() is refused)
+            self.swarm_in = Newest(self.session.declare_subscriber(bus.KEY_SWARM, _ring()), f"{cfg.drone}-swarm")
+            self._closers.insert(0, self.swarm_in.join)  # after session.close has ended its recv()
         except BaseException:
             self.close()
             raise
@@ -271,8 +333,9 @@ class PlannerNode:
 
     def _poll(self, name: str, cls: type) -> object | None:
         sample = self.subs[name].try_recv()
-        if sample is None:
-            return None
+        return None if sample is None else self._decode(name, cls, sample)
+
+    def _decode(self, name: str, cls: type, sample: object) -> object | None:
         try:
             return cls.decode(sample.payload)
         except InputError as exc:
@@ -283,10 +346,11 @@ class PlannerNode:
     def poll(self) -> None:
         """Take the newest sample of every input (each at most once)."""
         now = time.monotonic_ns()
-        swarm = self._poll("swarm", SwarmState)
+        newest = self.swarm_in.take()
+        swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
         if swarm is not None:
             self.swarm = swarm  # type: ignore[assignment]
-            self.clock.update(self.swarm.publish_ns, now)  # type: ignore[union-attr]
+            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr,index]
         mission = self._poll("mission", MissionState)
         if mission is not None:
             self.mission, self.mission_at = mission, now / 1e9  # type: ignore[assignment]
@@ -309,37 +373,46 @@ class PlannerNode:
             self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
 
     def step(self) -> Tick:
-        """One control tick: poll, gate by mode, plan, send rc, publish the diagnostics."""
+        """One control tick: poll, gate by mode, plan, send rc, publish the diagnostics (stamped when the rc
+        went out, so a receipt at the drone is never earlier than its diagnostics stamp)."""
         self.poll()
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
         tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
         enabled = self.mode == Mode.PLANNER
         self.rc.set_enabled(enabled)
+        sent_ns = time.monotonic_ns()
         if enabled:
             self.rc.send(tick.rc)
         else:  # the drone is not flying these plans: its applied acceleration is zero
             self.core.u_last = np.zeros(2)
         if self.drone_id is not None:
-            self.diag_pub.put(diag(self.drone_id, self.ticks, time.monotonic_ns(), tick, enabled).encode())
+            self.diag_pub.put(diag(self.drone_id, self.ticks, sent_ns, tick, enabled).encode())
         self.ticks += 1
         return tick
 
     def run(self, stop: threading.Event) -> int:
-        """Tick at cfg.rate_hz on a monotonic schedule (no drift; late ticks skip ahead) until `stop` is set."""
+        """Tick at cfg.rate_hz on a monotonic grid phased by the drone id (no drift; late ticks skip ahead) until
+        `stop` is set; a due tick runs as soon as the next SwarmState arrives, or after FRESH_WAIT of a period
+        without one. Returns the number of ticks."""
         period = 1.0 / self.cfg.rate_hz
-        start = time.monotonic()
+        due = time.monotonic()
         n = 0
         while not stop.is_set():
+            self.swarm_in.wait_after(self.swarm_in.count, FRESH_WAIT * period)
             self.step()
             n += 1
             now = time.monotonic()
-            due = start + n * period
-            if due < now:  # more than a period late: resume the grid from the next slot
-                n = math.floor((now - start) / period) + 1
-                due = start + n * period
+            due = next_due(due, now, period, ((self.drone_id or 0) * GOLDEN % 1.0) * period)
             stop.wait(due - now)
         return n
+
+
+def next_due(last: float, now: float, period: float, phase: float) -> float:
+    """The first tick time phase + k·period [s] after last + period/2, or after `now` when that is later (a late
+    tick skips ahead); at most one tick per half period when the phase changes."""
+    t = max(last + period / 2, now)
+    return phase + (math.floor((t - phase) / period) + 1) * period
 
 
 def _ring():

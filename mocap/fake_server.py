@@ -10,6 +10,7 @@ frames go from the command socket to every client that connected; a client stays
 Time t [s] counts from start() on `clock`; the frame timestamp is t and the source is sampled at t. Camera and
 transmit stamps are time.monotonic_ns() with clock frequency 1e9, so latency is measurable on one host. Each
 tracked body also carries a marker set and labeled markers at MARKER_OFFSETS, as Motive streams them.
+`on_frame(frame number, transmit ns)` (optional) hears of every frame sent, with the transmit stamp it carries.
 """
 
 from __future__ import annotations
@@ -100,6 +101,7 @@ class FakeNatNetServer:
         faults: Faults = Faults(),
         clock: Callable[[], float] = time.monotonic,
         client_timeout_s: float = 5.0,
+        on_frame: Callable[[int, int], None] | None = None,
     ) -> None:
         version = tuple(version)  # type: ignore[assignment]
         if version not in natnet.SUPPORTED_VERSIONS:
@@ -123,6 +125,7 @@ class FakeNatNetServer:
         self.faults = faults
         self._clock = clock
         self._client_timeout_s = client_timeout_s
+        self._on_frame = on_frame
         self._group = multicast_group
         self._data_port = data_port
         self._rng = np.random.default_rng(faults.seed)
@@ -296,7 +299,7 @@ class FakeNatNetServer:
         dropped = f.drop_rate > 0 and self._rng.random() < f.drop_rate
         if dropped or _inside(f.pause, t):
             return
-        packet = self._packet(frame_number, t, ids, p, q, tracked, mid_exposure)
+        packet, transmit = self._packet(frame_number, t, ids, p, q, tracked, mid_exposure)
         self._last_frame = packet
         if self._group is not None:
             targets: list[tuple[str, int]] = [(self._group, self._data_port)]
@@ -309,6 +312,8 @@ class FakeNatNetServer:
             except OSError as exc:
                 log.debug("frame to %s failed: %s", addr, exc)
         self.frames_sent += bool(targets)
+        if targets and self._on_frame is not None:
+            self._on_frame(frame_number, transmit)
 
     def _packet(
         self,
@@ -319,8 +324,9 @@ class FakeNatNetServer:
         q: npt.NDArray[np.float64],
         tracked: npt.NDArray[np.bool_],
         mid_exposure: int,
-    ) -> bytes:
-        """Encode one frame: poses in the streaming frame, untracked bodies at zero without markers."""
+    ) -> tuple[bytes, int]:
+        """Encode one frame: poses in the streaming frame, untracked bodies at zero without markers; the packet
+        and its transmit stamp [ns]."""
         markers = p[:, None, :] + np.einsum("nij,mj->nmi", _rotations(q), MARKER_OFFSETS)
         p, q = world_to_stream(p, q, self.up_axis)
         markers = markers @ world_from_stream(self.up_axis)  # rows: stream = world @ R
@@ -335,8 +341,9 @@ class FakeNatNetServer:
         marker_sets.append(("all", tuple(m for _, points in marker_sets for m in points)))
         extras = natnet.FrameExtras(tuple(marker_sets), labeled_markers=tuple(labeled))  # type: ignore[arg-type]
         received = time.monotonic_ns()
-        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, received, time.monotonic_ns())
-        return natnet.encode_frame(frame, self.version, extras)
+        transmit = time.monotonic_ns()
+        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, received, transmit)
+        return natnet.encode_frame(frame, self.version, extras), transmit
 
 
 def _rotations(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

@@ -9,6 +9,9 @@ Tellos. One thread runs a selector loop over all sockets and the world's physics
 Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
 start when the drone stops answering and sending state, as if out of Wi-Fi range; it keeps flying its last rc
 until the command timeout lands it) and a start `battery` level.
+
+`on_rc(drone index, receive ns, sticks)` (optional) hears of every rc datagram a drone accepts, stamped with
+time.monotonic_ns() on receipt — the far end of the fleet's latency path (mocap frame → rc at the drone).
 """
 
 from __future__ import annotations
@@ -107,6 +110,7 @@ class SimTellos:
         faults: Mapping[str, Faults] | None = None,
         clock: Callable[[], float] = time.monotonic,
         seed: int = 0,
+        on_rc: Callable[[int, int, tuple[int, ...]], None] | None = None,
     ) -> None:
         faults = dict(faults or {})
         unknown = set(faults) - set(world.names)
@@ -119,6 +123,7 @@ class SimTellos:
         self.faults = [faults.get(name, Faults()) for name in world.names]
         self.counters = [DroneCounters() for _ in world.names]
         self._clock = clock
+        self._on_rc = on_rc
         self._t0 = clock() - world.t  # server clock -> world time offset
         self._rng = np.random.default_rng(seed)
         self._base_port = base_port
@@ -202,6 +207,7 @@ class SimTellos:
             self._handle(sock, i, data, addr)
 
     def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        recv_ns = time.monotonic_ns()
         counters = self.counters[i]
         counters.received += 1
         if self._silent(i) or self._rng.random() < self.faults[i].loss:
@@ -214,6 +220,8 @@ class SimTellos:
             log.debug("drone %s: refused %r: %s", self.world.names[i], data[:64], exc)
             self._reply(sock, i, "error", addr)
             return
+        if cmd.word == "rc" and self._on_rc is not None:
+            self._on_rc(i, recv_ns, cmd.args)  # type: ignore[arg-type]
         self.world.step_to(self.now())
         reply = self.world.command(i, cmd)
         if cmd.word == "command":

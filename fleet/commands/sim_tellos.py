@@ -5,14 +5,43 @@ Prints `NAME HOST:PORT` per drone once all listen, then serves SDK 2.0 commands 
 (base port 0: ephemeral ports) and starts on the floor at (0, (k − 1)·spacing, 0) facing +x.
 With --mocap-port the drones' true poses are also streamed by the fake NatNet server (unicast, 120 Hz, Motive's
 default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigid bodies 1..N named tello<k>.
-SIGINT or SIGTERM stops it with exit code 0.
+--rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
+with time.monotonic_ns()), --frame-log FILE one {"frame", "transmit_ns"} per mocap frame sent; each stops at
+LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 
 from fleet.commands._options import nonnegative_int, positive_float, positive_int
+
+LOG_MAX_LINES = 500_000  # per --rc-log / --frame-log file (≈ 30 MB; 40 min of 10 drones at 20 Hz)
+
+
+class JsonLines:
+    """A JSON-lines file of at most `max_lines` lines; rows past that or failing to write (disk full) are counted
+    in `skipped`, never raised into the simulator. One writer thread."""
+
+    def __init__(self, path: Path, max_lines: int = LOG_MAX_LINES) -> None:
+        self.max_lines, self.lines, self.skipped = max_lines, 0, 0
+        self._file = open(path, "w", encoding="ascii")  # noqa: SIM115 - closed by close()
+
+    def write(self, row: dict) -> None:
+        if self.lines >= self.max_lines:
+            self.skipped += 1
+            return
+        try:
+            self._file.write(json.dumps(row, separators=(",", ":")) + "\n")
+        except OSError:
+            self.skipped += 1
+            return
+        self.lines += 1
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def add_tello_param_option(p: argparse.ArgumentParser) -> None:
@@ -46,6 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the loss fault")
     p.add_argument("--mocap-port", type=nonnegative_int, default=None,
                    help="also serve the true poses over NatNet on this command port (0: any free port)")
+    p.add_argument("--rc-log", type=Path, metavar="FILE", help="JSON lines: every rc datagram received, stamped")
+    p.add_argument("--frame-log", type=Path, metavar="FILE",
+                   help="JSON lines: every mocap frame sent and its transmit stamp (needs --mocap-port)")
     p.set_defaults(run=run)
 
 
@@ -65,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError
     except ValueError:
         raise InputError(f"--host-ip must be a loopback address, got {args.host_ip!r}") from None
+    if args.frame_log is not None and args.mocap_port is None:
+        raise InputError("--frame-log needs --mocap-port (the frames are the fake mocap's)")
     names = [f"tello{k}" for k in range(1, args.count + 1)]
     faults = dict(parse_fault(f) for f in args.fault)
     battery = [faults[n].battery if n in faults else 100.0 for n in names]
@@ -73,15 +107,45 @@ def run(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         for sig in (signal.SIGINT, signal.SIGTERM):
             stack.callback(signal.signal, sig, signal.signal(sig, lambda *_: stop.set()))
+        on_rc = on_frame = None
+        if args.rc_log is not None:
+            rc_log = _open_log(stack, args.rc_log, "--rc-log")
+            on_rc = lambda i, ns, rc: rc_log.write({"drone": names[i], "recv_ns": ns, "rc": rc})  # noqa: E731
+        if args.frame_log is not None:
+            frame_log = _open_log(stack, args.frame_log, "--frame-log")
+            on_frame = lambda k, ns: frame_log.write({"frame": k, "transmit_ns": ns})  # noqa: E731
         sim = stack.enter_context(SimTellos(world, args.base_port, (args.host_ip, args.state_port), faults,
-                                            seed=args.seed))
+                                            seed=args.seed, on_rc=on_rc))
         if args.mocap_port is not None:
             from mocap.fake_server import FakeNatNetServer
 
-            mocap = stack.enter_context(FakeNatNetServer(world, command_port=args.mocap_port, data_port=0))
+            mocap = stack.enter_context(FakeNatNetServer(world, command_port=args.mocap_port, data_port=0,
+                                                         on_frame=on_frame))
             print(f"sim-tellos: fake NatNet on {mocap.host}:{mocap.command_port}", file=sys.stderr, flush=True)
         for ep in sim.endpoints:
             print(f"{ep.name} {ep.host}:{ep.port}")
         sys.stdout.flush()
         sim.serve(stop)
     return 0
+
+
+def _open_log(stack, path: Path, option: str) -> JsonLines:
+    """A JsonLines at `path`, closed by `stack` (a warning on stderr if it hit its bound); InputError naming
+    the option when the file cannot be created."""
+    import sys
+
+    from planner.errors import InputError
+
+    try:
+        log = JsonLines(path)
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot write: {exc}") from None
+
+    def close() -> None:
+        log.close()
+        if log.skipped:
+            print(f"sim-tellos: {option} {path} stopped at {log.lines} lines ({log.skipped} not written)",
+                  file=sys.stderr, flush=True)
+
+    stack.callback(close)
+    return log
