@@ -19,6 +19,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from planner import metrics
+from planner.neighbours import knn
 from planner.shapes import RegionView, Shape
 
 Array = npt.NDArray[np.float64]
@@ -70,7 +71,7 @@ def frame_table(data: FlightData, r_cover: float, k: int = 3) -> dict[str, Array
             tree = cKDTree(q)
             cols["d_min"][s] = tree.query(q, k=2)[0][:, 1].min()
             cols["collisions"][s] = len(tree.query_pairs(R_COLL))
-            idx, valid = metrics.knn(q[:, :2], k)
+            idx, valid = knn(q[:, :2], k)
             cols["order"][s] = metrics.order(data.v[s][ok][:, :2].astype(np.float64), idx, valid)
         if row[s] < 0:
             continue

@@ -16,6 +16,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from planner.errors import InputError
+from planner.neighbours import knn
 from planner.obstacles import Obstacles
 from planner.shapes import RegionView
 
@@ -29,17 +30,6 @@ def _xy(a: Array, name: str) -> Array:
     if a.ndim != 2 or a.shape[1] != 2:
         raise InputError(f"{name} must have shape (N, 2), got {a.shape}")
     return a
-
-
-def knn(p: Array, k: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-    """The k nearest other robots of each robot: indices (N, k) and validity (N, k) (False pads when N ≤ k)."""
-    p = _xy(p, "p")
-    if k < 1 or len(p) < 2:
-        return np.zeros((len(p), max(k, 0)), dtype=np.int64), np.zeros((len(p), max(k, 0)), dtype=bool)
-    _, idx = cKDTree(p).query(p, k=k + 1)
-    idx = np.asarray(idx).reshape(len(p), k + 1)[:, 1:]
-    valid = idx < len(p)
-    return np.where(valid, idx, 0), valid
 
 
 def order(v: Array, nbr_idx: npt.NDArray[np.int64], nbr_valid: npt.NDArray[np.bool_] | None = None) -> float:

@@ -12,17 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from planner.limits import clip_norm
+
 Array = npt.NDArray[np.float64]
-
-
-def clip_norm(x: Array, limit: float | Array) -> Array:
-    """Scale each row of x (…, D) down so that its Euclidean norm is at most `limit`."""
-    norm = np.sqrt(np.einsum("...d,...d->...", x, x))[..., None]
-    lim = np.asarray(limit, dtype=float)
-    if lim.ndim:
-        lim = lim[..., None]
-    scale = np.minimum(1.0, lim / np.maximum(norm, 1e-12))
-    return x * scale
 
 
 def double_integrator_step(p: Array, v: Array, u: Array, dt: float, v_max: float, u_max: float) -> tuple[Array, Array]:

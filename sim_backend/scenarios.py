@@ -24,7 +24,7 @@ from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.shapes import RegionView, Shape, region_at
 from planner.trajectory import Route, SCurve, Static, Trajectory
-from sim_backend.dynamics import clip_norm
+from planner.limits import clip_norm
 
 Array = npt.NDArray[np.float64]
 

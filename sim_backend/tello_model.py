@@ -30,7 +30,8 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.errors import InputError
-from sim_backend.dynamics import clip_norm, first_order_lag_step
+from planner.limits import clip_norm
+from sim_backend.dynamics import first_order_lag_step
 from sim_backend.tello_sdk import Command, StateReport
 
 Array = npt.NDArray[np.float64]

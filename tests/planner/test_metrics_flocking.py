@@ -34,11 +34,6 @@ def test_order_divides_by_the_valid_neighbour_count():
     assert metrics.order(v, idx, valid) == pytest.approx(1 / 3)
 
 
-def test_knn_pads_when_there_are_few_robots():
-    idx, valid = metrics.knn(np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0]]), 3)
-    assert idx[:, 0].tolist() == [1, 0, 1] and valid.sum(axis=1).tolist() == [2, 2, 2]
-
-
 def test_nn_distances_on_a_3_4_5_triangle():
     p = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
     assert metrics.nn_distances(p) == pytest.approx((3.0, (3 + 3 + 4) / 3, 4.0))
