@@ -169,7 +169,8 @@ def test_tello_udp_rc_sender_gate_rate_limit_and_final_zero() -> None:
             sender.send((0, 30, 0, 0))
             assert sender.stats.replies >= 1 and sender.stats.last_reply == "error Not joystick"
             ask(client, sim, b"takeoff")
-            sender.set_enabled(False)
+            sender.set_enabled(False)  # sends one rc 0 0 0 0: let it land before counting
+            time.sleep(0.05)
             received, sent = sim.counters[0].received, sender.stats.sent
             assert not sender.send((0, 30, 0, 0)) and sender.stats.gated == 1
             sender.set_enabled(True)
