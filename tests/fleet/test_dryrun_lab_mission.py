@@ -1,0 +1,29 @@
+"""The main job: the full lab mission in a dry run — 10 simulated Tellos from a 0.5 m line form S, Y, S, U
+(25 s each) through every real process and socket on loopback, on this 2-core machine."""
+
+from __future__ import annotations
+
+import pytest
+
+from fleet.dryrun import spawned_dry_run
+from fleet.recording import verify_rrd
+
+pytestmark = pytest.mark.timeout(420)
+
+
+def test_full_lab_mission(tmp_path):
+    s = spawned_dry_run(10, tmp_path)
+    assert s["exit_code"] == 0 and s["sim_exit_code"] == 0
+    assert s["collisions"] == 0 and s["d_min"] >= 0.2
+    assert [shape["label"] for shape in s["shapes"]] == ["S", "Y", "S", "U"]
+    for shape in s["shapes"]:
+        assert shape["entering_rate_max"] >= 0.9, shape
+        assert shape["time_to_enter_s"] is not None and shape["time_to_enter_s"] < 25.0, shape
+    assert s["failsafe_events"] == []
+    assert all(modes[-1] == "LANDED" for modes in s["modes"].values())
+    # nothing lost: every mocap frame sent was received, published, received on the bus and logged
+    assert s["mocap_frames_missed"] == 0
+    assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert s["mocap_frames_received"] > 100 * s["duration_s"]
+    ok, text = verify_rrd(tmp_path / s["rrd"])
+    assert ok, text
