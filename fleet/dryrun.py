@@ -190,6 +190,17 @@ def stop_sim(proc: subprocess.Popen) -> int | None:
     return proc.returncode
 
 
+def server_frame_counts(frame_log: Path, first: int | None, last: int | None) -> dict[str, int]:
+    """What the fake NatNet server says it sent (its frame log): the frames from the first to the last one the
+    manager received (all of which must have arrived), and those sent before it listened or after it closed."""
+    text = frame_log.read_text() if frame_log.exists() else ""
+    frames = [json.loads(line)["frame"] for line in text.splitlines() if line.strip()]
+    if first is None or last is None:
+        return {"mocap_frames_sent": 0, "mocap_frames_sent_outside": len(frames)}
+    inside = sum(first <= f <= last for f in frames)
+    return {"mocap_frames_sent": inside, "mocap_frames_sent_outside": len(frames) - inside}
+
+
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
             failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
@@ -213,6 +224,8 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
     finally:
         sim_code = stop_sim(sim)
     ok, text = recording.verify_rrd(result.rrd)
+    result.counts.update(server_frame_counts(out / MOCAP_FRAMES, result.counts.get("mocap_first_frame"),
+                                             result.counts.get("mocap_last_frame")))
     extra = {
         "exit_code": result.code, "wall_s": wall, "sim_exit_code": sim_code, "rrd": result.rrd.name,
         "rrd_verified": ok, "rrd_verify_output": text[-300:],

@@ -241,7 +241,8 @@ class Manager:
                 cs = client.stats
                 result.counts = {
                     "mocap_frames_received": cs.frames, "mocap_frames_missed": cs.missed_frames,
-                    "mocap_frames_sent": cs.frames + cs.missed_frames, "mocap_frames_filtered": self.frames_filtered,
+                    "mocap_first_frame": cs.first_frame, "mocap_last_frame": cs.last_frame,
+                    "mocap_frames_filtered": self.frames_filtered,
                     "states_published": stats.frames_published if stats else 0,
                     "states_received": self.states_received,
                 }

@@ -40,7 +40,10 @@ def test_nothing_is_lost_end_to_end(flight):
     _, s = flight
     assert s["mocap_frames_received"] > 100 * s["duration_s"]  # 120 Hz stream
     assert s["mocap_frames_missed"] == 0
-    assert s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    # the fake server's own log: every frame it sent while the manager listened arrived (at most a frame or two
+    # were in flight when the manager disconnected)
+    assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert s["mocap_frames_sent_outside"] <= 3
     assert s["frames_logged"] == s["states_logged"]
 
 

@@ -21,9 +21,11 @@ def test_full_lab_mission(tmp_path):
         assert shape["time_to_enter_s"] is not None and shape["time_to_enter_s"] < 25.0, shape
     assert s["failsafe_events"] == []
     assert all(modes[-1] == "LANDED" for modes in s["modes"].values())
-    # nothing lost: every mocap frame sent was received, published, received on the bus and logged
+    # nothing lost: every frame the fake server sent while the manager listened was received, published,
+    # delivered on the bus and logged
     assert s["mocap_frames_missed"] == 0
     assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert s["mocap_frames_sent_outside"] <= 3  # in flight when the manager disconnected
     assert s["mocap_frames_received"] > 100 * s["duration_s"]
     ok, text = verify_rrd(tmp_path / s["rrd"])
     assert ok, text
