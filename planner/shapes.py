@@ -336,17 +336,24 @@ class RegionView:
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float, candidates: int = 64
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
-        (lies within r_occ of); among the `candidates` nearest cells, falling back to the nearest cell."""
+        (lies within r_occ of); among the `candidates` nearest cells, falling back to the nearest cell.
+        The nearest cell is tried first; only points whose nearest cell is occupied search further."""
         pts = _points(points, "points")
+        others = np.asarray(others, dtype=float)
+        valid = np.asarray(others_valid, dtype=bool)
+        target = self.nearest_cell(pts)
+        gap = np.linalg.norm(target[:, None, :] - others, axis=-1)
+        taken = np.flatnonzero(np.any((gap < r_occ) & valid, axis=1))
+        if not taken.size:
+            return target
         k = min(candidates, self.shape.n)
-        _, idx = self.shape.tree.query(self.to_local(pts), k=k)
-        idx = np.asarray(idx).reshape(len(pts), k)
-        cells = self.to_world(self.shape.cells[idx.reshape(-1)]).reshape(len(pts), k, 2)
-        gap = np.linalg.norm(cells[:, :, None, :] - np.asarray(others, dtype=float)[:, None, :, :], axis=-1)
-        occupied = np.any((gap < r_occ) & np.asarray(others_valid, dtype=bool)[:, None, :], axis=-1)
-        first = np.argmax(~occupied, axis=1)
-        first = np.where(occupied.all(axis=1), 0, first)
-        return cells[np.arange(len(pts)), first]
+        _, idx = self.shape.tree.query(self.to_local(pts[taken]), k=k)
+        cells = self.to_world(self.shape.cells[np.asarray(idx).reshape(-1)]).reshape(len(taken), k, 2)
+        gap = np.linalg.norm(cells[:, :, None, :] - others[taken][:, None, :, :], axis=-1)
+        occupied = np.any((gap < r_occ) & valid[taken][:, None, :], axis=-1)
+        first = np.where(occupied.all(axis=1), 0, np.argmax(~occupied, axis=1))
+        target[taken] = cells[np.arange(len(taken)), first]
+        return target
 
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
