@@ -25,7 +25,7 @@ import zenoh
 from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
-from fleet.planner_node import KEY_OBSTACLES, KEY_SHAPE
+from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from planner.obstacles import Obstacles
 from planner.shapes import Shape
 

@@ -30,7 +30,9 @@ REAL_TIME_QUEUE = 16  # tx queue [batches] of the REAL_TIME priority, used by dr
 KEY_SWARM = "fleet/swarm"  # SwarmState, one per mocap frame
 KEY_HEALTH_MOCAP = "fleet/health/mocap"  # MocapHealth, a few per second
 KEY_WATCHDOG_MOCAP = "fleet/health/mocap/event"  # WatchdogEvent, on change
-KEY_MISSION = "fleet/mission"
+KEY_MISSION = "fleet/mission"  # MissionState, ≥ 10 Hz
+KEY_SHAPE = "fleet/shape"  # ShapeDef, 1 Hz
+KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet, 1 Hz
 _PER_DRONE = ("state", "mode", "diag", "alive")
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")

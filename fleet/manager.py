@@ -181,8 +181,8 @@ class Manager:
             closers.append(self.flight_log.close)
             self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
             self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
-            self._pub_shape = hub.declare_publisher("fleet/shape")
-            self._pub_obstacles = hub.declare_publisher("fleet/obstacles")
+            self._pub_shape = hub.declare_publisher(bus.KEY_SHAPE)
+            self._pub_obstacles = hub.declare_publisher(bus.KEY_OBSTACLES)
             self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
             swarm_sub = hub.declare_subscriber(bus.KEY_SWARM, self._on_swarm)
             closers.append(swarm_sub.undeclare)

@@ -48,8 +48,6 @@ from planner.limits import clip_norm
 log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-KEY_SHAPE = "fleet/shape"  # ShapeDef (the contract's key; belongs in fleet/bus.py)
-KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet (likewise)
 FRESH_WAIT = 0.25  # a due tick waits at most this fraction of a period for a fresh SwarmState
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # drone k's ticks are at phase frac(k·GOLDEN) of the period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
@@ -305,8 +303,8 @@ class PlannerNode:
             self._closers.append(self.diag_pub.undeclare)
             self.subs = {
                 name: self.session.declare_subscriber(key, _ring())
-                for name, key in (("mission", bus.KEY_MISSION), ("shape", KEY_SHAPE),
-                                  ("obstacles", KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
+                for name, key in (("mission", bus.KEY_MISSION), ("shape", bus.KEY_SHAPE),
+                                  ("obstacles", bus.KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
             }
             self._closers.extend(s.undeclare for s in self.subs.values())
             # undeclared by session.close (undeclaring it while its thread blocks in recv() is refused)

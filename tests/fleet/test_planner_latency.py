@@ -18,7 +18,8 @@ import zenoh
 from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
-from fleet.planner_node import GOLDEN, KEY_OBSTACLES, next_due
+from fleet.bus import KEY_OBSTACLES
+from fleet.planner_node import GOLDEN, next_due
 from planner.obstacles import Obstacles
 
 pytestmark = pytest.mark.timeout(60)

@@ -19,7 +19,8 @@ import zenoh
 from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
-from fleet.planner_node import KEY_OBSTACLES, KEY_SHAPE, ClockOffset, PlannerCore, observation, parse_address, parse_gains
+from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
+from fleet.planner_node import ClockOffset, PlannerCore, observation, parse_address, parse_gains
 from fleet.rc import RcGains
 from planner.errors import InputError
 from planner.obstacles import Obstacles
