@@ -70,7 +70,7 @@ def frame_table(data: FlightData, r_cover: float, k: int = 3) -> dict[str, Array
         if len(q) >= 2:
             tree = cKDTree(q)
             cols["d_min"][s] = tree.query(q, k=2)[0][:, 1].min()
-            cols["collisions"][s] = len(tree.query_pairs(R_COLL))
+            cols["collisions"][s] = len(metrics.collision_pairs(q, R_COLL))
             idx, valid = knn(q[:, :2], k)
             cols["order"][s] = metrics.order(data.v[s][ok][:, :2].astype(np.float64), idx, valid)
         if row[s] < 0:
@@ -94,7 +94,7 @@ def collision_pairs(data: FlightData) -> list[tuple[str, str]]:
         p = data.p[s].astype(np.float64)
         ok = np.flatnonzero(np.isfinite(p).all(axis=1))
         if len(ok) >= 2:
-            pairs |= {(int(ok[i]), int(ok[j])) for i, j in cKDTree(p[ok]).query_pairs(R_COLL)}
+            pairs |= {(int(ok[i]), int(ok[j])) for i, j in metrics.collision_pairs(p[ok], R_COLL)}
     return sorted((data.names[i], data.names[j]) for i, j in pairs)
 
 

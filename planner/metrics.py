@@ -68,12 +68,19 @@ def nn_distances(p: Array) -> tuple[float, float, float]:
     return float(d.min()), float(d.mean()), float(d.max())
 
 
+def collision_pairs(p: Array, r_coll: float) -> set[tuple[int, int]]:
+    """Index pairs (i < j) of robots whose centres are closer than r_coll [m]; p (N, D), any dimension D."""
+    p = np.asarray(p, dtype=float)
+    if p.ndim != 2:
+        raise InputError(f"p must have shape (N, D), got {p.shape}")
+    if len(p) < 2:
+        return set()
+    return cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0))
+
+
 def collisions(p: Array, r_coll: float) -> int:
     """Number of robot pairs whose centres are closer than r_coll [m]."""
-    p = _xy(p, "p")
-    if len(p) < 2:
-        return 0
-    return len(cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0), output_type="ndarray"))
+    return len(collision_pairs(_xy(p, "p"), r_coll))
 
 
 def obstacle_clearance(p: Array, obstacles: Obstacles) -> float:

@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from planner import metrics
 from planner.neighbours import knn
@@ -67,7 +66,7 @@ def collision_pairs(trace: Trace, r_coll: float) -> set[tuple[int, int]]:
     """Distinct robot pairs that came closer than r_coll at any control step."""
     pairs: set[tuple[int, int]] = set()
     for p in trace.p:
-        pairs |= cKDTree(p).query_pairs(r_coll)
+        pairs |= metrics.collision_pairs(p, r_coll)
     return pairs
 
 

@@ -46,6 +46,10 @@ def test_collisions_count_pairs_strictly_closer_than_r_coll():
     assert metrics.collisions(p, 0.2) == 3  # 5.0 → 5.2 is exactly 0.2: not closer
     assert metrics.collisions(p, 0.12) == 2
     assert metrics.collisions(p[:1], 1.0) == 0
+    assert metrics.collision_pairs(p, 0.12) == {(0, 1), (0, 2)}
+    # 3-D positions (the flight report's): the 0.1 m vertical gap counts, exactly 0.2 m does not
+    q = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.1], [0.0, 0.2, 1.0]])
+    assert metrics.collision_pairs(q, 0.2) == {(0, 1)}
 
 
 def test_obstacle_clearance_to_a_circle_and_a_square():
