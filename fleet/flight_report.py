@@ -24,7 +24,6 @@ from planner.shapes import RegionView, Shape
 
 Array = npt.NDArray[np.float64]
 R_COLL = 0.2  # two drone centres closer than this [m] collide (as sim_backend.scenarios)
-ENTER_THRESHOLD = 0.9
 FINAL_S = 3.0  # the "final" rates are means over the last FINAL_S seconds of a shape's phase
 
 
@@ -111,7 +110,7 @@ def shape_summary(data: FlightData, table: Mapping[str, Array]) -> list[dict[str
             continue
         t, enter, cover = table["t"][sel], table["entering_rate"][sel], table["coverage_rate"][sel]
         tail = t >= t[-1] - FINAL_S
-        hit = np.flatnonzero(enter >= ENTER_THRESHOLD)
+        entered = metrics.convergence_time(t, enter, metrics.ENTER_THRESHOLD, 0.0)
         shape_id = int(data.region[np.flatnonzero(data.phase == idx)[0], 0])
         out.append({
             "phase": int(idx),
@@ -122,7 +121,7 @@ def shape_summary(data: FlightData, table: Mapping[str, Array]) -> list[dict[str
             "entering_rate_final": float(np.mean(enter[tail])),
             "coverage_rate_max": float(np.max(cover)),
             "coverage_rate_final": float(np.mean(cover[tail])),
-            "time_to_enter_s": float(t[hit[0]] - t[0]) if hit.size else None,
+            "time_to_enter_s": None if entered is None else entered - float(t[0]),
         })
     return out
 
@@ -173,7 +172,7 @@ def write_plots(out: Path, data: FlightData, table: Mapping[str, Array]) -> list
     t = table["t"]
     plots.plot_series(paths[1], t, {"order": table["order"], "d_min": table["d_min"]}, "order / d_min [m]", hline=R_COLL)
     plots.plot_series(paths[2], t, {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
-                      "rate", hline=ENTER_THRESHOLD)
+                      "rate", hline=metrics.ENTER_THRESHOLD)
     return paths
 
 

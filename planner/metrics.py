@@ -159,6 +159,9 @@ def rms_jerk(u: Array, dt: float) -> float:
     return float(np.sqrt(np.mean(np.sum(du**2, axis=2))) / dt) if du.size else 0.0
 
 
+ENTER_THRESHOLD = 0.9  # a shape counts as entered once this fraction of the robots is inside it
+
+
 def convergence_time(t: Array, series: Array, threshold: float, hold: float) -> float | None:
     """The first time t_k from which the series stays ≥ threshold for at least `hold` [s]; None if it never does."""
     t, x = np.asarray(t, dtype=float), np.asarray(series, dtype=float)

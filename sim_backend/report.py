@@ -21,7 +21,6 @@ Array = npt.NDArray[np.float64]
 
 ORDER_THRESHOLD = 0.9  # order convergence: first time it stays at or above this ...
 ORDER_HOLD_S = 2.0  # ... for this long
-ENTER_THRESHOLD = 0.9  # a shape is "entered" once this fraction of robots is inside
 
 
 def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]:
@@ -87,7 +86,7 @@ def phase_summary(scenario: Scenario, table: Mapping[str, Array]) -> list[dict[s
         if not np.any(sel):
             continue
         t, enter, cover = table["t"][sel], table["entering_rate"][sel], table["coverage_rate"][sel]
-        hit = np.flatnonzero(enter >= ENTER_THRESHOLD)
+        entered = metrics.convergence_time(t, enter, metrics.ENTER_THRESHOLD, 0.0)
         out.append(
             {
                 "label": phase.label,
@@ -98,7 +97,7 @@ def phase_summary(scenario: Scenario, table: Mapping[str, Array]) -> list[dict[s
                 "coverage_rate_max": float(np.nanmax(cover)),
                 "coverage_rate_final": _tail_mean(cover, 0.1),
                 "distance_variance_final": _tail_mean(table["distance_variance"][sel], 0.1),
-                "time_to_enter_s": float(t[hit[0]] - phase.t_start) if hit.size else None,
+                "time_to_enter_s": None if entered is None else entered - float(phase.t_start),
             }
         )
     return out
