@@ -122,6 +122,9 @@ class Manager:
         self._last_frame_ns = -1
         self.states_received = 0
         self.frames_filtered = 0
+        # frames handed to this manager by the client (those decoded before start() had no consumer)
+        self.frames_in = 0
+        self.frame_span: tuple[int, int] | None = None  # first and latest frame number handed in
         self.supervisor: Any = None
         self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
         self._logged_shapes: set[int] = set()
@@ -129,6 +132,9 @@ class Manager:
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
     def _on_frame(self, frame: Any, recv_ns: int) -> None:
+        self.frames_in += 1
+        span = self.frame_span
+        self.frame_span = (frame.frame_number if span is None else span[0], frame.frame_number)
         if self.opt.frame_filter is not None:
             frame = self.opt.frame_filter(frame, recv_ns)
             if frame is None:
@@ -239,9 +245,10 @@ class Manager:
             stats = stats.stats if stats is not None else None
             if "client" in locals():
                 cs = client.stats
+                span = self.frame_span or (None, None)
                 result.counts = {
-                    "mocap_frames_received": cs.frames, "mocap_frames_missed": cs.missed_frames,
-                    "mocap_first_frame": cs.first_frame, "mocap_last_frame": cs.last_frame,
+                    "mocap_frames_received": self.frames_in, "mocap_frames_missed": cs.missed_frames,
+                    "mocap_first_frame": span[0], "mocap_last_frame": span[1],
                     "mocap_frames_filtered": self.frames_filtered,
                     "states_published": stats.frames_published if stats else 0,
                     "states_received": self.states_received,

@@ -42,8 +42,6 @@ class ClientStats:
     missed_frames: int = 0
     ignored: int = 0
     callback_errors: int = 0
-    first_frame: int | None = None  # frame numbers of the first and the latest frame decoded
-    last_frame: int | None = None
 
 
 @dataclass
@@ -87,7 +85,6 @@ class NatNetClient:
         self._callback: Callback | None = None
         self._latest: tuple[natnet.FrameOfData, int] | None = None
         self._last_number: int | None = None
-        self._first_number: int | None = None
         self._counts: Counter[str] = Counter()
         self._malformed: Counter[str] = Counter()
         self._callback_failed = False
@@ -162,8 +159,7 @@ class NatNetClient:
     @property
     def stats(self) -> ClientStats:
         with self._lock:
-            return ClientStats(malformed=dict(self._malformed), first_frame=self._first_number,
-                               last_frame=self._last_number, **self._counts)
+            return ClientStats(malformed=dict(self._malformed), **self._counts)
 
     def latency_s(self, frame: natnet.FrameOfData) -> float:
         """Server-side latency [s]: camera mid-exposure to transmit; NaN without a clock or stamps."""
@@ -281,8 +277,6 @@ class NatNetClient:
             if last is not None and frame.frame_number > last + 1:
                 self._counts["gaps"] += 1
                 self._counts["missed_frames"] += frame.frame_number - last - 1
-            if self._first_number is None:
-                self._first_number = frame.frame_number
             self._last_number = frame.frame_number
             self._counts["frames"] += 1
             self._latest = (frame, recv_ns)
