@@ -6,10 +6,11 @@ Ground truth for collisions and rates: the fake NatNet server streams the simula
 120 Hz, and the manager logs every frame it receives, so the recording's poses are the truth (frames the
 manager never received are counted as missed).
 
-Fault injection (`DryRunFaults`): faults of the simulated drones go to sim-tellos (`--fault`, `--param`);
-mocap faults (a stream pause, a body losing tracking, a pose offset that puts a drone outside the geofence)
-are applied to the frames as the manager's NatNet client hands them on, in mission time; planner faults
-send SIGKILL (dead) or SIGSTOP (hung) to one planner process at a mission time.
+Fault injection (`DryRunFaults`): faults of the simulated world go to sim-tellos (`--fault`, `--param`), in
+simulator time — a drone's radio, battery or drift (it leaves the geofence for real), its body lost by the
+mocap, a pause of the mocap stream — so the manager sees them only on the wire; planner faults send SIGKILL
+(dead) or SIGSTOP (hung) to one planner process at a mission time. The summary's `sim_mission_start_s` is the
+simulator time of the mission's start, to place the former.
 
 Latency trace: sim-tellos writes DIR/rc-receipts.jsonl (every rc a simulated drone accepted, stamped on receipt)
 and DIR/mocap-frames.jsonl (every mocap frame's transmit stamp); with the planners' diagnostics (the frame each
@@ -48,27 +49,24 @@ SIM_START_S = 20.0
 # on two cores stall ≈ 0.8 s, beyond the lab default of 0.5 s, so dry runs allow this much.
 DRYRUN_FAILSAFE = {"planner_timeout_s": 1.5}  # sim-tellos prints its endpoints within this
 _MOCAP_RE = re.compile(r"fake NatNet on ([\d.]+):(\d+)")
+_T0_RE = re.compile(r"simulator time 0 at monotonic ([\d.]+) s")
 RC_RECEIPTS = "rc-receipts.jsonl"  # sim-tellos --rc-log, in the dry run's directory
 MOCAP_FRAMES = "mocap-frames.jsonl"  # sim-tellos --frame-log
 
 
 @dataclass(frozen=True)
 class DryRunFaults:
-    """Faults of a dry run; times are mission times [s] (0 = take-off done), windows [t0, t1).
+    """Faults of a dry run.
 
-    sim          : sim-tellos --fault specs, e.g. 'tello2:silent_after=20' (seconds after the simulator started)
+    sim          : sim-tellos --fault specs in simulator time (seconds after sim-tellos started), e.g.
+                   'tello2:silent_after=20', 'tello3:drift_vx=0.8,drift_after=12', 'tello1:untracked_after=12',
+                   'mocap:pause_after=12,pause_for=4' (sim_backend.tello_sim.Faults, StreamFaults)
     sim_params   : sim-tellos --param NAME=VALUE (all simulated drones)
-    mocap_pause  : no mocap frame reaches the manager in this window
-    lose_body    : drone -> window in which its body is untracked
-    offset       : drone -> (from t, (dx, dy, dz) [m]) added to its mocap position from t on
-    planner_kill / planner_stop : drone -> t when its planner gets SIGKILL / SIGSTOP
+    planner_kill / planner_stop : drone -> mission time [s] (0 = take-off done) when its planner gets SIGKILL / SIGSTOP
     """
 
     sim: tuple[str, ...] = ()
     sim_params: tuple[str, ...] = ()
-    mocap_pause: tuple[float, float] | None = None
-    lose_body: Mapping[str, tuple[float, float]] = field(default_factory=dict)
-    offset: Mapping[str, tuple[float, tuple[float, float, float]]] = field(default_factory=dict)
     planner_kill: Mapping[str, float] = field(default_factory=dict)
     planner_stop: Mapping[str, float] = field(default_factory=dict)
 
@@ -99,35 +97,6 @@ def build_config(n: int, endpoints: list[tuple[str, str, int]], mocap_port: int,
     )
 
 
-class FrameFaults:
-    """The mocap faults of DryRunFaults as a Manager frame_filter (needs the manager for the mission time)."""
-
-    def __init__(self, faults: DryRunFaults, names: tuple[str, ...], bodies: Mapping[str, int]) -> None:
-        self.faults, self.names, self.bodies = faults, names, bodies
-        self.manager: Any = None
-
-    def __call__(self, frame: Any, recv_ns: int) -> Any:
-        t0 = None if self.manager is None else self.manager.mission_t0
-        if t0 is None:
-            return frame
-        t = recv_ns / 1e9 - t0
-        f = self.faults
-        if f.mocap_pause is not None and f.mocap_pause[0] <= t < f.mocap_pause[1]:
-            return None
-        lost = {self.bodies[n] for n, (a, b) in f.lose_body.items() if a <= t < b}
-        shift = {self.bodies[n]: np.array(d) for n, (a, d) in f.offset.items() if t >= a}
-        if not lost and not shift:
-            return frame
-        bodies = []
-        for rb in frame.rigid_bodies:
-            if rb.id in lost:
-                rb = dataclasses.replace(rb, tracking_valid=False)
-            elif rb.id in shift:
-                rb = dataclasses.replace(rb, position=tuple(np.asarray(rb.position) + shift[rb.id]))
-            bodies.append(rb)
-        return dataclasses.replace(frame, rigid_bodies=tuple(bodies))
-
-
 def planner_faults(faults: DryRunFaults) -> Any:
     """A Manager on_tick that signals planners at their fault times (each once)."""
     pending = [(t, n, signal.SIGKILL) for n, t in faults.planner_kill.items()] + \
@@ -142,8 +111,9 @@ def planner_faults(faults: DryRunFaults) -> Any:
     return on_tick
 
 
-def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int]:
-    """Start `tello-fleet sim-tellos` (ephemeral drone ports, fake mocap on a free port); its endpoints and mocap port."""
+def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
+    """Start `tello-fleet sim-tellos` (ephemeral drone ports, fake mocap on a free port); its endpoints, mocap port
+    and time origin (time.monotonic() [s] at simulator time 0)."""
     cmd = [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port", "0", "--mocap-port", "0",
            "--rc-log", str(out / RC_RECEIPTS), "--frame-log", str(out / MOCAP_FRAMES)]
     for spec in faults.sim:
@@ -158,19 +128,20 @@ def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen
         deadline = time.monotonic() + SIM_START_S
         os.set_blocking(proc.stdout.fileno(), False)  # type: ignore[union-attr]
         buf = b""
-        mocap_port = None
-        while time.monotonic() < deadline and (len(endpoints) < n or mocap_port is None):
+        mocap_port = t0 = None
+        while time.monotonic() < deadline and (len(endpoints) < n or mocap_port is None or t0 is None):
             if proc.poll() is not None:
                 raise InputError(f"sim-tellos exited with {proc.returncode}: {err_path.read_text()[-500:]}")
             buf += proc.stdout.read() or b""  # type: ignore[union-attr]
             lines = buf.decode().splitlines()
             endpoints = [(a, *b.rsplit(":", 1)) for a, b in (ln.split() for ln in lines if len(ln.split()) == 2)]
-            m = _MOCAP_RE.search(err_path.read_text())
-            mocap_port = int(m.group(2)) if m else None
+            text = err_path.read_text()
+            m, m0 = _MOCAP_RE.search(text), _T0_RE.search(text)
+            mocap_port, t0 = int(m.group(2)) if m else None, float(m0.group(1)) if m0 else None
             time.sleep(0.05)
-        if len(endpoints) < n or mocap_port is None:
+        if len(endpoints) < n or mocap_port is None or t0 is None:
             raise InputError(f"sim-tellos did not start {n} drones and the fake mocap within {SIM_START_S:g} s")
-        return proc, [(name, host, int(port)) for name, host, port in endpoints], mocap_port
+        return proc, [(name, host, int(port)) for name, host, port in endpoints], mocap_port, t0
     except BaseException:
         stop_sim(proc)
         raise
@@ -211,13 +182,10 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
     from fleet import bus, recording
 
     out.mkdir(parents=True, exist_ok=True)
-    sim, endpoints, mocap_port = start_sim(n, out, faults)
+    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults)
     try:
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
-        frame_faults = FrameFaults(faults, cfg.names, {d.name: k + 1 for k, d in enumerate(cfg.drones)})
-        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, frame_filter=frame_faults,
-                                              on_tick=planner_faults(faults)))
-        frame_faults.manager = manager
+        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
         t_start = time.monotonic()
         result = manager.run()
         wall = time.monotonic() - t_start
@@ -231,6 +199,7 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         "rrd_verified": ok, "rrd_verify_output": text[-300:],
         "preflight": [dataclasses.asdict(r) for r in result.preflight], **result.counts,
         "mission_s": cfg.mission.duration, "resources": result.resources,
+        "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
     }
     if result.data is None or not len(result.data.t_ns):
         (out / "summary.json").write_text(json.dumps(extra, indent=2) + "\n")

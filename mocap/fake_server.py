@@ -7,9 +7,9 @@ frames go from the command socket to every client that connected; a client stays
 (keep-alives) and is dropped after `client_timeout_s` of silence or on NAT_DISCONNECT. Multicast frames go to
 (multicast_group, data_port) through the interface of `host`.
 
-Time t [s] counts from start() on `clock`; the frame timestamp is t and the source is sampled at t. Camera and
-transmit stamps are time.monotonic_ns() with clock frequency 1e9, so latency is measurable on one host. Each
-tracked body also carries a marker set and labeled markers at MARKER_OFFSETS, as Motive streams them.
+Time t [s] counts from start() on `clock`, or from `t0` on it; the frame timestamp is t and the source is sampled
+at t. Camera and transmit stamps are time.monotonic_ns() with clock frequency 1e9, so latency is measurable on one
+host. Each tracked body also carries a marker set and labeled markers at MARKER_OFFSETS, as Motive streams them.
 `on_frame(frame number, transmit ns)` (optional) hears of every frame sent, with the transmit stamp it carries.
 """
 
@@ -100,6 +100,7 @@ class FakeNatNetServer:
         up_axis: str = "y",
         faults: Faults = Faults(),
         clock: Callable[[], float] = time.monotonic,
+        t0: float | None = None,
         client_timeout_s: float = 5.0,
         on_frame: Callable[[int, int], None] | None = None,
     ) -> None:
@@ -123,7 +124,7 @@ class FakeNatNetServer:
         self.rate_hz = float(rate_hz)
         self.up_axis = check_up_axis(up_axis)
         self.faults = faults
-        self._clock = clock
+        self._clock, self._t0 = clock, t0
         self._client_timeout_s = client_timeout_s
         self._on_frame = on_frame
         self._group = multicast_group
@@ -220,8 +221,8 @@ class FakeNatNetServer:
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        t0 = self._clock()
-        k = 0
+        t0 = self._clock() if self._t0 is None else self._t0
+        k = max(0, math.floor((self._clock() - t0) / period))  # the frame due now (0 when t0 is start())
         try:
             while not self._stop.is_set():
                 now = self._clock()

@@ -185,8 +185,10 @@ def body_command(state: TelloState, params: TelloParams) -> tuple[Array, Array, 
     return xy, z, r
 
 
-def step(state: TelloState, params: TelloParams, dt: float, t: float) -> TelloState:
-    """Advance all drones by dt [s] to time t [s]: autopilot, velocity lag, integration, mode changes, battery."""
+def step(state: TelloState, params: TelloParams, dt: float, t: float, drift: Array | None = None) -> TelloState:
+    """Advance all drones by dt [s] to time t [s]: autopilot, velocity lag, integration, mode changes, battery.
+    drift (N, 3) [m/s, world]: moves every drone off the floor on top of its own velocity (wind, a biased velocity
+    estimate); the drone does not know it (v and the state report leave it out), mocap sees it."""
     mode = state.mode.copy()
     airborne = (mode == _TAKEOFF) | (mode == _FLYING)
     give_up = airborne & ((t - state.last_cmd > params.command_timeout) | (state.battery <= params.battery_land))
@@ -208,6 +210,8 @@ def step(state: TelloState, params: TelloParams, dt: float, t: float) -> TelloSt
     r = np.where(landed, 0.0, r)
 
     p = state.p + 0.5 * (state.v + v) * dt
+    if drift is not None:
+        p += np.where((mode != _LANDED)[:, None], drift, 0.0) * dt
     yaw = wrap_angle(state.yaw + 0.5 * (state.yaw_rate + r) * dt)
     on_floor = p[:, 2] <= state.ground
     p[:, 2] = np.maximum(p[:, 2], state.ground)

@@ -8,7 +8,8 @@ Tellos. One thread runs a selector loop over all sockets and the world's physics
 
 Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
 start when the drone stops answering and sending state, as if out of Wi-Fi range; it keeps flying its last rc
-until the command timeout lands it) and a start `battery` level.
+until the command timeout lands it) and a start `battery` level; the world and the fake mocap of
+`tello-fleet sim-tellos` take the others (`Faults`, `StreamFaults`). Fault times are simulator seconds.
 
 `on_rc(drone index, receive ns, sticks)` (optional) hears of every rc datagram a drone accepts, stamped with
 time.monotonic_ns() on receipt — the far end of the fleet's latency path (mocap frame → rc at the drone).
@@ -17,12 +18,13 @@ time.monotonic_ns() on receipt — the far end of the fleet's latency path (moca
 from __future__ import annotations
 
 import logging
+import math
 import selectors
 import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -37,6 +39,16 @@ STATE_PERIOD = 0.1  # s, the Tello's 10 Hz state stream
 MAX_READS_PER_WAKE = 64  # datagrams read from one socket before physics gets its turn
 
 
+MOCAP = "mocap"  # the fault target naming the fake NatNet stream, not a drone
+
+
+def _window(after: float | None, duration: float, what: str) -> tuple[float, float] | None:
+    """[after, after + duration) [s], or None when `after` is None; InputError naming `what` if it is no window."""
+    if after is not None and not (after >= 0 and duration > 0):
+        raise InputError(f"fault {what}_after must be ≥ 0 s and {what}_for > 0 s, got {after}, {duration}")
+    return None if after is None else (after, after + duration)
+
+
 @dataclass(frozen=True)
 class Faults:
     """Faults injected into one simulated drone."""
@@ -44,6 +56,11 @@ class Faults:
     loss: float = 0.0  # probability that a received datagram is dropped
     silent_after: float | None = None  # s after the start when the drone stops answering (None: never)
     battery: float = 100.0  # start battery [%]
+    untracked_after: float | None = None  # s from which the mocap loses the drone's body (None: never) …
+    untracked_for: float = math.inf  # … for this long [s]
+    drift_vx: float = 0.0  # world velocity [m/s] the drone drifts by while off the floor (wind, a bad IMU) …
+    drift_vy: float = 0.0  # … and its y part …
+    drift_after: float = 0.0  # … from this time on [s]
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.loss <= 1.0:
@@ -52,14 +69,41 @@ class Faults:
             raise InputError(f"fault silent_after must be ≥ 0 s, got {self.silent_after}")
         if not 0.0 <= self.battery <= 100.0:
             raise InputError(f"fault battery must be within 0..100 %, got {self.battery}")
+        if not (math.isfinite(self.drift_vx) and math.isfinite(self.drift_vy) and self.drift_after >= 0):
+            raise InputError(f"fault drift_vx, drift_vy must be finite and drift_after ≥ 0 s, got "
+                             f"{self.drift_vx}, {self.drift_vy}, {self.drift_after}")
+        _window(self.untracked_after, self.untracked_for, "untracked")
+
+    @property
+    def untracked(self) -> tuple[float, float] | None:
+        """The window [t0, t1) [s] in which the mocap does not track the drone's body, or None."""
+        return _window(self.untracked_after, self.untracked_for, "untracked")
 
 
-def parse_fault(text: str) -> tuple[str, Faults]:
-    """`NAME:key=value[,key=value]` (keys loss, silent_after, battery) -> (drone name, Faults)."""
+@dataclass(frozen=True)
+class StreamFaults:
+    """Faults of the mocap stream (target MOCAP): no frame is sent for pause_for [s] from pause_after [s] on."""
+
+    pause_after: float | None = None
+    pause_for: float = math.inf
+
+    def __post_init__(self) -> None:
+        _window(self.pause_after, self.pause_for, "pause")
+
+    @property
+    def pause(self) -> tuple[float, float] | None:
+        """The window [t0, t1) [s] without frames, or None."""
+        return _window(self.pause_after, self.pause_for, "pause")
+
+
+def parse_fault(text: str) -> tuple[str, Faults | StreamFaults]:
+    """`NAME:key=value[,key=value]` -> (NAME, its faults): a drone's Faults, StreamFaults for NAME = MOCAP; the keys
+    are their fields."""
     name, sep, spec = text.partition(":")
     if not sep or not name or not spec:
         raise InputError(f"fault {text!r} is not of the form NAME:key=value[,key=value]")
-    known = {"loss", "silent_after", "battery"}
+    kind = StreamFaults if name == MOCAP else Faults
+    known = {f.name for f in fields(kind)}
     values: dict[str, float] = {}
     for item in spec.split(","):
         key, eq, raw = item.partition("=")
@@ -69,7 +113,7 @@ def parse_fault(text: str) -> tuple[str, Faults]:
             values[key] = float(raw)
         except ValueError:
             raise InputError(f"fault {text!r}: {key} must be a number, got {raw!r}") from None
-    return name, Faults(**values)
+    return name, kind(**values)
 
 
 @dataclass(frozen=True)

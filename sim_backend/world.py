@@ -29,7 +29,8 @@ def line_start(n: int, spacing: float = 0.5) -> Array:
 
 
 class World:
-    """N simulated Tellos, physics at `physics_hz`, mocap rigid-body ids 1..N named after the drones."""
+    """N simulated Tellos, physics at `physics_hz`, mocap rigid-body ids 1..N named after the drones; drone i drifts
+    by drift[i] (N, 3) [m/s, world] while off the floor from world time drift_after[i] [s] on (`tello_model.step`)."""
 
     def __init__(
         self,
@@ -39,6 +40,8 @@ class World:
         params: TelloParams = TelloParams(),
         battery: Array | None = None,
         physics_hz: float = 200.0,
+        drift: Array | None = None,
+        drift_after: Array | None = None,
     ) -> None:
         if len(set(names)) != len(names) or not names:
             raise InputError(f"drone names must be unique and not empty, got {list(names)}")
@@ -52,6 +55,12 @@ class World:
         if self._state.n != len(self.names):
             raise InputError(f"{len(self.names)} names but {self._state.n} start positions")
         self._ids = np.arange(1, len(self.names) + 1, dtype=np.int64)
+        n = len(self.names)
+        self._drift = np.zeros((n, 3)) if drift is None else np.asarray(drift, float)
+        self._drift_after = np.zeros(n) if drift_after is None else np.asarray(drift_after, float)
+        if self._drift.shape != (n, 3) or self._drift_after.shape != (n,) or not np.isfinite(self._drift).all():
+            raise InputError(f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
+                             f"{self._drift.shape}, {self._drift_after.shape}")
 
     @property
     def t(self) -> float:
@@ -68,7 +77,8 @@ class World:
         state = self._state
         for _ in range(n):
             self._steps += 1
-            state = tello_model.step(state, self.params, self.dt, self.t)
+            drift = np.where((self.t >= self._drift_after)[:, None], self._drift, 0.0)
+            state = tello_model.step(state, self.params, self.dt, self.t, drift)
             self._state = state
         return n
 

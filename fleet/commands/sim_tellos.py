@@ -5,6 +5,9 @@ Prints `NAME HOST:PORT` per drone once all listen, then serves SDK 2.0 commands 
 (base port 0: ephemeral ports) and starts on the floor at (0, (k − 1)·spacing, 0) facing +x.
 With --mocap-port the drones' true poses are also streamed by the fake NatNet server (unicast, 120 Hz, Motive's
 default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigid bodies 1..N named tello<k>.
+--fault NAME:KEY=VALUE[,…] injects faults, times in simulator seconds (0 = when the drones started; printed on
+stderr on the monotonic clock): a drone's datagram loss, silence, battery, drift (sim_backend.tello_sim.Faults)
+and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream (StreamFaults).
 --rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
 with time.monotonic_ns()), --frame-log FILE one {"frame", "transmit_ns"} per mocap frame sent; each stops at
 LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0.
@@ -70,7 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_tello_param_option(p)
     p.add_argument(
         "--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]",
-        help="inject a fault: loss=P (datagram loss), silent_after=S (stops answering), battery=PCT",
+        help="inject a fault: loss=P (datagram loss), silent_after=S (stops answering), battery=PCT, "
+             "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
+             "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
     )
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the loss fault")
     p.add_argument("--mocap-port", type=nonnegative_int, default=None,
@@ -86,10 +91,11 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import sys
     import threading
+    import time
     from contextlib import ExitStack
 
     from planner.errors import InputError
-    from sim_backend.tello_sim import SimTellos, parse_fault
+    from sim_backend.tello_sim import MOCAP, Faults, SimTellos, StreamFaults, parse_fault
     from sim_backend.world import World, line_start
 
     try:
@@ -101,8 +107,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--frame-log needs --mocap-port (the frames are the fake mocap's)")
     names = [f"tello{k}" for k in range(1, args.count + 1)]
     faults = dict(parse_fault(f) for f in args.fault)
-    battery = [faults[n].battery if n in faults else 100.0 for n in names]
-    world = World(names, line_start(args.count, args.spacing), 0.0, tello_params(args), battery, args.physics_hz)
+    stream = faults.pop(MOCAP, StreamFaults())
+    each = [faults.get(n, Faults()) for n in names]
+    world = World(names, line_start(args.count, args.spacing), 0.0, tello_params(args), [f.battery for f in each],
+                  args.physics_hz, [(f.drift_vx, f.drift_vy, 0.0) for f in each], [f.drift_after for f in each])
+    lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each) if f.untracked}
+    if args.mocap_port is None and (lost or stream.pause):
+        raise InputError("mocap faults (untracked_after, mocap:pause_after) need --mocap-port")
     stop = threading.Event()
     with ExitStack() as stack:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -116,12 +127,16 @@ def run(args: argparse.Namespace) -> int:
             on_frame = lambda k, ns: frame_log.write({"frame": k, "transmit_ns": ns})  # noqa: E731
         sim = stack.enter_context(SimTellos(world, args.base_port, (args.host_ip, args.state_port), faults,
                                             seed=args.seed, on_rc=on_rc))
-        if args.mocap_port is not None:
+        if args.mocap_port is not None:  # on the simulator's clock: frame timestamps are simulator time
             from mocap.fake_server import FakeNatNetServer
+            from mocap.fake_server import Faults as MocapFaults
 
             mocap = stack.enter_context(FakeNatNetServer(world, command_port=args.mocap_port, data_port=0,
-                                                         on_frame=on_frame))
+                                                         faults=MocapFaults(lose_tracking=lost, pause=stream.pause),
+                                                         clock=sim.now, t0=0.0, on_frame=on_frame))
             print(f"sim-tellos: fake NatNet on {mocap.host}:{mocap.command_port}", file=sys.stderr, flush=True)
+        print(f"sim-tellos: simulator time 0 at monotonic {time.monotonic() - sim.now():.6f} s",
+              file=sys.stderr, flush=True)
         for ep in sim.endpoints:
             print(f"{ep.name} {ep.host}:{ep.port}")
         sys.stdout.flush()

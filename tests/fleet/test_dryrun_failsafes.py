@@ -1,5 +1,7 @@
 """Fault injection in shortened dry runs (4 drones, one letter): each failsafe's mode sequence, the rest go on,
-every drone ends on the ground, no collision."""
+every drone ends on the ground, no collision. Faults of the simulated world are in simulator time: the mission
+starts 4.4–5.3 s after sim-tellos here (2 cores) and must start ≥ 1 s before FAULT_AT (asserted), leaving ≥ 6 s of
+the 14 s letter after it."""
 
 from __future__ import annotations
 
@@ -8,26 +10,30 @@ import pytest
 from fleet.dryrun import DryRunFaults, mission_of, spawned_dry_run as dry_run
 
 pytestmark = pytest.mark.timeout(150)
+FAULT_AT = 12.0  # [s] simulator time
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FAILSAFE = ["CONNECTED", "TAKING_OFF", "PLANNER", "HOVER", "LANDING", "LANDED"]
 
 
 def _run(tmp_path, faults, hold_s=14.0, failsafe={}):
     s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe)
+    assert s["sim_mission_start_s"] < FAULT_AT - 1.0, "the simulator's faults came before the mission started"
     assert s["collisions"] == 0, s["collision_pairs"]
     assert s["rrd_verified"], s["rrd_verify_output"]
     return s
 
 
-def _final_heights(out, rrd):
+def _final_heights_and_max_x(out, rrd):
     from fleet.replay import load_flight
 
     data = load_flight(out / rrd)
-    return dict(zip(data.names, data.p[-1, :, 2].astype(float)))
+    return (dict(zip(data.names, data.p[-1, :, 2].astype(float))),
+            dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float))))
 
 
 def test_body_lost_planner_dead_planner_hung(tmp_path):
-    faults = DryRunFaults(lose_body={"tello1": (5.0, 1e9)}, planner_kill={"tello2": 5.0}, planner_stop={"tello3": 5.0})
+    faults = DryRunFaults(sim=(f"tello1:untracked_after={FAULT_AT}",), planner_kill={"tello2": 5.0},
+                          planner_stop={"tello3": 5.0})
     s = _run(tmp_path, faults)
     assert s["modes"]["tello1"] == FAILSAFE
     assert s["modes"]["tello2"] == FAILSAFE
@@ -39,7 +45,7 @@ def test_body_lost_planner_dead_planner_hung(tmp_path):
     # a SIGSTOPped planner loses its liveliness token after ≈ 0.75 × its lease, before the dry run's
     # planner_timeout_s (1.5 s) would call it silent: either way it is the planner rule
     assert "tello3: PLANNER → HOVER: planner" in text
-    heights = _final_heights(tmp_path, s["rrd"])
+    heights, _ = _final_heights_and_max_x(tmp_path, s["rrd"])
     # tello1's body stays untracked, so mocap holds its last airborne pose; its LANDED comes from the drone's
     # 'ok' to 'land', which the simulated Tello sends at touchdown
     assert heights.pop("tello1") > 0.5
@@ -48,8 +54,8 @@ def test_body_lost_planner_dead_planner_hung(tmp_path):
 
 def test_drone_silent_battery_critical_geofence(tmp_path):
     faults = DryRunFaults(
-        sim=("tello1:silent_after=16", "tello2:battery=18"), sim_params=("command_timeout=3", "drain_flying=0.4"),
-        offset={"tello3": (6.0, (3.0, 0.0, 0.0))},
+        sim=("tello1:silent_after=16", "tello2:battery=18", f"tello3:drift_vx=0.8,drift_after={FAULT_AT}"),
+        sim_params=("command_timeout=3", "drain_flying=0.4"),
     )
     s = _run(tmp_path, faults, failsafe={"battery_takeoff_min": 16.0, "battery_critical": 15.0})
     assert s["modes"]["tello1"][-1] == "LOST" and "PLANNER" in s["modes"]["tello1"]
@@ -60,14 +66,17 @@ def test_drone_silent_battery_critical_geofence(tmp_path):
     assert "tello1: PLANNER → LOST: silent" in text
     assert "tello2: PLANNER → LANDING: battery" in text
     assert "tello3: PLANNER → LANDING: outside the geofence" in text
-    heights = _final_heights(tmp_path, s["rrd"])
+    heights, x = _final_heights_and_max_x(tmp_path, s["rrd"])
     assert heights["tello1"] < 0.05  # the silent drone's own command timeout landed it; the others avoided it
-    assert all(z < 0.05 for z in heights.values())
+    assert all(z < 0.05 for z in heights.values())  # the drifting one too, on the manager's land
+    assert x.pop("tello3") > 3.7  # the geofence's x max: a real breach in the mocap data
+    assert all(v < 3.0 for v in x.values())
 
 
 def test_mocap_stale_hovers_all_then_lands(tmp_path):
-    s = _run(tmp_path, DryRunFaults(mocap_pause=(5.0, 9.0)))
+    s = _run(tmp_path, DryRunFaults(sim=(f"mocap:pause_after={FAULT_AT},pause_for=4",)))
     assert s["modes"] == {f"tello{k}": FAILSAFE for k in range(1, 5)}
     text = "\n".join(s["failsafe_events"])
     assert text.count(": hover") == 4 and text.count("mocap stale for") >= 8
-    assert s["mocap_frames_filtered"] > 300  # ≈ 4 s × 120 Hz withheld
+    assert s["mocap_frames_missed"] == 480  # 4 s × 120 Hz never sent; every frame sent arrived
+    assert s["mocap_frames_sent"] == s["mocap_frames_received"]
