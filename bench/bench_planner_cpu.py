@@ -4,7 +4,7 @@ This script is the hub and plays the manager: SwarmState of `--drones` drones at
 little every frame so no two plans are alike), a form-phase MissionState at 10 Hz over a letter S ShapeDef,
 obstacles and mode PLANNER for every drone. It starts one planner subprocess per drone (each sending rc to its own
 UDP socket here), waits until every one sends rc, then reads their CPU time and RSS with psutil over `--seconds`,
-and the planners' own compute time from their PlannerDiag. Prints one JSON object (cpu as a fraction of one core).
+and the planners' own compute time and SwarmState publish → rc send latency from their PlannerDiag. Prints one JSON object (cpu as a fraction of one core).
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ def cpu_seconds(p: psutil.Process) -> float:
     return t.user + t.system
 
 
-def publish(hub: zenoh.Session, n: int, stop: threading.Event) -> None:
-    """The manager's side at 120 Hz (swarm) and 10 Hz (mission, shape, obstacles, modes)."""
+def publish(hub: zenoh.Session, n: int, stop: threading.Event, published: dict[int, int]) -> None:
+    """The manager's side at 120 Hz (swarm; each frame's publish stamp kept) and 10 Hz (mission, shape, obstacles,
+    modes)."""
     shape = ShapeDef.of(1, Shape.from_text("S", 2.0, cell_size=0.05)).encode()
     obstacles = ObstacleSet.of(Obstacles.build(circles=[(3.0, 3.0, 0.3)])).encode()
     mission = MissionState(0, 10.0, 1, 1, 1, (1.0, 2.25), 0.0, (0.05, 0.0), (1.0, 2.25), (0.05, 0.0), 1.0,
@@ -48,8 +49,10 @@ def publish(hub: zenoh.Session, n: int, stop: threading.Event) -> None:
         frame += 1
         pos = base + rng.normal(0.0, 0.01, base.shape)
         vel = rng.normal(0.0, 0.05, base.shape)
-        hub.put(bus.KEY_SWARM, SwarmState(frame, 0, time.monotonic_ns(), np.arange(n), pos,
+        stamp = time.monotonic_ns()
+        hub.put(bus.KEY_SWARM, SwarmState(frame, 0, stamp, np.arange(n), pos,
                                           np.tile([0.0, 0, 0, 1], (n, 1)), np.zeros(n), vel, np.ones(n, bool)).encode())
+        published[frame] = stamp
         if frame % 12 == 0:
             hub.put(bus.KEY_MISSION, mission)
             hub.put(KEY_SHAPE, shape)
@@ -69,7 +72,8 @@ def main() -> int:
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
     stop = threading.Event()
-    feeder = threading.Thread(target=publish, args=(hub, args.drones, stop), daemon=True)
+    published: dict[int, int] = {}
+    feeder = threading.Thread(target=publish, args=(hub, args.drones, stop, published), daemon=True)
     sinks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(args.drones)]
     diags = hub.declare_subscriber(bus.key_all("diag"), zenoh.handlers.FifoChannel(1 << 16))
     procs: list[subprocess.Popen] = []
@@ -117,6 +121,7 @@ def main() -> int:
         rss = np.array([p.memory_info().rss for p in ps]) / 2**20
         msgs = [PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)]
         compute = np.array([m.compute_us for m in msgs if not m.stale])
+        to_send = np.array([(m.stamp_ns - published[m.frame]) / 1e6 for m in msgs if not m.stale and m.frame in published])
         stale = sum(m.stale for m in msgs)
         print(json.dumps({
             "bench": "planner_cpu",
@@ -129,6 +134,8 @@ def main() -> int:
             "rc_hz_each": {"min": round(float(rc.min() / wall), 2), "mean": round(float(rc.mean() / wall), 2)},
             "plan_compute_us": {"p50": round(float(np.percentile(compute, 50)), 1),
                                 "p99": round(float(np.percentile(compute, 99)), 1)} if compute.size else None,
+            "publish_to_send_ms": {"p50": round(float(np.percentile(to_send, 50)), 3),
+                                   "p99": round(float(np.percentile(to_send, 99)), 3)} if to_send.size else None,
             "diag_received": len(msgs),
             "diag_stale": int(stale),
         }))

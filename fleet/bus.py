@@ -33,6 +33,7 @@ KEY_WATCHDOG_MOCAP = "fleet/health/mocap/event"  # WatchdogEvent, on change
 KEY_MISSION = "fleet/mission"  # MissionState, ≥ 10 Hz
 KEY_SHAPE = "fleet/shape"  # ShapeDef, 1 Hz
 KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet, 1 Hz
+KEY_ROUTE = "fleet/route"  # RouteDef, each of the mission's routes at 1 Hz
 _PER_DRONE = ("state", "mode", "diag", "alive")
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")

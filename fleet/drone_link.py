@@ -49,6 +49,10 @@ class DroneLinkError(RuntimeError):
         super().__init__("; ".join(failures.values()))
         self.failures = failures
 
+    def __reduce__(self) -> tuple[type, tuple[dict[str, str]]]:
+        """Pickle by the failures (a dry run's error crosses a process pool)."""
+        return type(self), (self.failures,)
+
 
 @dataclass(frozen=True)
 class LinkStatus:

@@ -4,7 +4,7 @@
 drone (djitellopy through fleet.drone_link), starts one planner process per drone (fleet.supervisor), runs
 the pre-flight checks (a pass/fail table), takes off, then ticks at TICK_HZ until every drone is down:
 read (mocap, planners, link) → decide (fleet.failsafe.decide) → act (mode messages, hover sticks, land,
-emergency) → publish the mission (MissionState every tick, ShapeDef and ObstacleSet at 1 Hz) → log
+emergency) → publish the mission (MissionState every tick, ShapeDef, ObstacleSet and RouteDef at 1 Hz) → log
 (fleet.flight_log, flushed at 1 Hz). SIGINT / SIGTERM land every drone; a second one is an emergency.
 
 A lost or landed drone keeps its last pose in SwarmState (the state publisher holds it while untracked), and
@@ -32,8 +32,8 @@ import numpy as np
 
 from fleet import bus, failsafe
 from fleet.config import LabConfig
-from fleet.mission import Form, Hold
-from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, ShapeDef, SwarmState
+from fleet.mission import FollowRoute, Form, Hold
+from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode, transition
 
 log = logging.getLogger(__name__)
@@ -47,13 +47,12 @@ _DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENC
 @dataclass(frozen=True)
 class ManagerOptions:
     """out_dir: where flight-<time>.rrd goes; viewer: also stream to a spawned viewer; planner_args: more
-    arguments for every planner; frame_filter(frame, recv_ns) -> frame or None (dry-run fault injection);
-    on_tick(manager, t_mission) called every tick (dry-run fault injection); timeouts in seconds."""
+    arguments for every planner; on_tick(manager, t_mission) called every tick (dry-run planner faults); timeouts
+    in seconds."""
 
     out_dir: Path
     viewer: bool = False
     planner_args: tuple[str, ...] = ()
-    frame_filter: Callable[[Any, int], Any] | None = None
     on_tick: Callable[[Manager, float], None] | None = None
     planner_start_s: float = 30.0
     preflight_s: float = 2.0
@@ -121,7 +120,6 @@ class Manager:
         self._frame_ns: list[int] = []  # receipt times of the last second of mocap frames
         self._last_frame_ns = -1
         self.states_received = 0
-        self.frames_filtered = 0
         # frames handed to this manager by the client (those decoded before start() had no consumer)
         self.frames_in = 0
         self.frame_span: tuple[int, int] | None = None  # first and latest frame number handed in
@@ -135,11 +133,6 @@ class Manager:
         self.frames_in += 1
         span = self.frame_span
         self.frame_span = (frame.frame_number if span is None else span[0], frame.frame_number)
-        if self.opt.frame_filter is not None:
-            frame = self.opt.frame_filter(frame, recv_ns)
-            if frame is None:
-                self.frames_filtered += 1
-                return
         with self._lock:
             self._last_frame_ns = recv_ns
             self._frame_ns.append(recv_ns)
@@ -189,6 +182,7 @@ class Manager:
             self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
             self._pub_shape = hub.declare_publisher(bus.KEY_SHAPE)
             self._pub_obstacles = hub.declare_publisher(bus.KEY_OBSTACLES)
+            self._pub_route = hub.declare_publisher(bus.KEY_ROUTE)
             self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
             swarm_sub = hub.declare_subscriber(bus.KEY_SWARM, self._on_swarm)
             closers.append(swarm_sub.undeclare)
@@ -249,7 +243,6 @@ class Manager:
                 result.counts = {
                     "mocap_frames_received": self.frames_in, "mocap_frames_missed": cs.missed_frames,
                     "mocap_first_frame": span[0], "mocap_last_frame": span[1],
-                    "mocap_frames_filtered": self.frames_filtered,
                     "states_published": stats.frames_published if stats else 0,
                     "states_received": self.states_received,
                 }
@@ -439,7 +432,7 @@ class Manager:
                     self._set_mode(n, Mode.LANDED)
 
     def _publish_mission(self, seq: int, t_mission: float, phase: Any, statics: bool) -> None:
-        """MissionState now; with `statics` the phase's ShapeDef and ObstacleSet too."""
+        """MissionState now; with `statics` the phase's ObstacleSet and every RouteDef too (ShapeDefs in turn)."""
         region = phase.region
         shape_id = self._shape_id(phase.index) if region is not None else 0
         centre = tuple(region.centre) if region is not None else (math.nan, math.nan)
@@ -448,7 +441,8 @@ class Manager:
         vel = tuple(phase.velocity)
         msg = MissionState(seq, t_mission, phase.index if t_mission >= 0 else -1, PHASE_KINDS.index(phase.kind),
                            shape_id, centre if region is not None else (0.0, 0.0), heading, vel, goal, vel,
-                           self.cfg.arena.flight_height, region is not None)
+                           self.cfg.arena.flight_height, region is not None,
+                           0 if phase.route_step is None else phase.route_step + 1, phase.t_route)  # id: 1 + step
         self._pub_mission.put(msg.encode())
         now = time.monotonic_ns()
         self.flight_log.mission(now, phase.index, shape_id, centre, heading)
@@ -459,6 +453,9 @@ class Manager:
             self.flight_log.region_cells(now, region.cells_world(), self.cfg.arena.flight_height)
         if statics:
             self._pub_obstacles.put(ObstacleSet.of(phase.obstacles).encode())
+            for i, step in enumerate(self.cfg.mission.steps):
+                if isinstance(step, FollowRoute):
+                    self._pub_route.put(RouteDef.of(i + 1, step.route).encode())
         ids = self._mission_shapes()
         if seq % SHAPE_EVERY == 0 and ids:  # the current shape and, in turn, every other one (planners keep the newest)
             pick = shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]

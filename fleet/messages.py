@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import enum
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -24,6 +24,7 @@ from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.plan import TERMS
 from planner.shapes import Shape
+from planner.trajectory import Route
 
 HEADER = struct.Struct("<BB")  # type id, layout version
 
@@ -345,6 +346,16 @@ class SwarmState:
             self.yaw[i], self.velocity[i], self.tracking[i], self.publish_ns,
         )
 
+    def drone_payloads(self) -> list[bytes]:
+        """Every record's DroneState wire bytes, = [drone(i).encode() for each i] without building N messages
+        (the state publisher sends them every mocap frame; this state's fields are already checked)."""
+        pack, head = DroneState._STRUCT.pack, (DroneState.TYPE_ID, DroneState.VERSION)
+        return [
+            pack(*head, d, self.frame, self.capture_ns, *p, *q, y, *v, t, self.publish_ns)
+            for d, p, q, y, v, t in zip(self.drone_id.tolist(), self.position.tolist(), self.quaternion.tolist(),
+                                        self.yaw.tolist(), self.velocity.tolist(), self.tracking.tolist())
+        ]
+
 
 # --- fleet manager <-> planner messages -------------------------------------------------------------------------
 PHASE_KINDS = ("takeoff", "form", "hold", "route", "land")  # MissionState.phase_kind = index here (mission.step_kind)
@@ -387,8 +398,11 @@ class MissionState(FixedMessage):
     centre, heading, region_velocity : the region's pose (2,) [m], heading [rad], velocity (2,) [m/s]
     goal          : navigation target (γ-agent) (2,) [m] (NaN when none); v_d : desired velocity (2,) [m/s]
     height        : flight height the drones hold [m]; mean_shift : ψ_ri pulls to the mean-shift target
+    route_id      : the RouteDef on fleet/route the swarm follows (0 = none; planners then fly
+                    planner.navigation.follow_route instead of v_d); t_route : time its leader has followed it [s]
     """
 
+    VERSION: ClassVar[int] = 2
     LAYOUT: ClassVar = (
         ("seq", "I"),
         ("t_mission", "d"),
@@ -402,6 +416,8 @@ class MissionState(FixedMessage):
         ("v_d", "2d"),
         ("height", "d"),
         ("mean_shift", "?"),
+        ("route_id", "I"),
+        ("t_route", "d"),
     )
     seq: int
     t_mission: float
@@ -415,6 +431,8 @@ class MissionState(FixedMessage):
     v_d: tuple[float, float]
     height: float
     mean_shift: bool
+    route_id: int = 0
+    t_route: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -591,6 +609,72 @@ class ObstacleSet:
         verts = r.array("<f8", 2 * int(counts.sum()), "vertices").reshape(-1, 2)
         r.end()
         return cls(circles, tuple(np.split(verts, np.cumsum(counts)[:-1])) if n_p else (), tuple(table[:, 2] != 0))
+
+
+_ROUTE_HEAD = struct.Struct("<BBIdH")  # type, version, route_id, speed, W
+
+
+@register(10)
+@dataclass(frozen=True, eq=False)
+class RouteDef:
+    """A navigation route, on fleet/route (1 Hz): header then the (W, 2) waypoints as f64, row-major.
+
+    route_id : ≥ 1, the id MissionState.route_id refers to; speed : the virtual leader's [m/s];
+    waypoints (W, 2) [m, world], 2 ≤ W ≤ 65535. Checked as a planner.trajectory.Route on construction; `route`
+    is that Route.
+    """
+
+    TYPE_ID: ClassVar[int]
+    VERSION: ClassVar[int] = 1
+    route_id: int
+    speed: float
+    waypoints: Array
+    route: Route = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.waypoints, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not 2 <= len(pts) <= 0xFFFF:
+            raise InputError(f"RouteDef.waypoints must be (W, 2) with 2 ≤ W ≤ 65535, got shape {pts.shape}")
+        if not 0 < int(self.route_id) <= 0xFFFFFFFF:
+            raise InputError(f"RouteDef.route_id must be within 1..2**32-1 (0 means no route), got {self.route_id}")
+        try:
+            speed = float(self.speed)
+        except (TypeError, ValueError):
+            raise InputError(f"RouteDef.speed must be a number of m/s, got {self.speed!r}") from None
+        try:
+            route = Route(pts, speed)
+        except InputError as exc:
+            raise InputError(f"RouteDef: {exc}") from None
+        object.__setattr__(self, "route_id", int(self.route_id))
+        object.__setattr__(self, "speed", speed)
+        object.__setattr__(self, "waypoints", pts)
+        object.__setattr__(self, "route", route)
+
+    @classmethod
+    def of(cls, route_id: int, route: Route) -> RouteDef:
+        """The definition of planner.trajectory.Route `route` under `route_id` (its heading is not sent)."""
+        return cls(route_id, route.speed, route.waypoints)
+
+    @property
+    def size(self) -> int:
+        """Encoded size [bytes]."""
+        return _ROUTE_HEAD.size + 16 * len(self.waypoints)
+
+    def encode(self) -> bytes:
+        """The wire bytes: header then the waypoints."""
+        head = _ROUTE_HEAD.pack(self.TYPE_ID, self.VERSION, self.route_id, self.speed, len(self.waypoints))
+        return head + self.waypoints.astype("<f8").tobytes()
+
+    @classmethod
+    def decode(cls, payload: Any) -> RouteDef:
+        """Parse wire bytes; InputError on the wrong type, version or size, or an invalid route."""
+        buf = _as_bytes(payload)
+        _check_header(buf, cls)
+        r = _Reader(buf, cls.__name__)
+        route_id, speed, w = r.take("IdH", "route_id")
+        pts = r.array("<f8", 2 * w, "waypoints").reshape(w, 2)
+        r.end()
+        return cls(route_id, speed, pts)
 
 
 @register(9)

@@ -127,6 +127,8 @@ class Phase:
     target       : the navigation target (γ-agent) (2,) [m] (FollowRoute, or a Hold after one), else None
     velocity     : (2,) desired velocity of the region or target [m/s] (zero when holding)
     obstacles    : the phase's obstacles
+    route_step   : index of the FollowRoute step whose route leads (that step, or a Hold after it), else None;
+                   t_route : how long its leader has followed the route [s] (≥ its duration in the Hold)
     """
 
     index: int
@@ -137,6 +139,8 @@ class Phase:
     target: Array | None
     velocity: Array
     obstacles: Obstacles
+    route_step: int | None = None
+    t_route: float = 0.0
 
 
 def _duration(trajectory: Trajectory) -> float:
@@ -197,6 +201,7 @@ class MissionPlan:
         i = self.index_at(t)
         start, end = float(self.starts[i]), float(self.ends[i])
         step = self.steps[i]
+        j = i
         if isinstance(step, Hold):
             # the most recent moving step before it, frozen at its end (none after a take-off)
             j = next((k for k in range(i - 1, 0, -1) if not isinstance(self.steps[k], Hold)), 0)
@@ -204,7 +209,9 @@ class MissionPlan:
             velocity = np.zeros(2)
         else:
             region, target, velocity, obstacles = _what(step, t - start)
-        return Phase(i, step_kind(step), start, end, region, target, velocity, obstacles)
+        on_route = isinstance(self.steps[j], FollowRoute)
+        return Phase(i, step_kind(step), start, end, region, target, velocity, obstacles,
+                     j if on_route else None, t - float(self.starts[j]) if on_route else 0.0)
 
 
 def _step_seconds(step: Step) -> float:

@@ -1,13 +1,16 @@
 """One drone's planner process: latest swarm state + mission in, GRF plan for M = 1, rc out, diagnostics back.
 
 Pure core (`PlannerCore.tick`) and an I/O shell (`PlannerNode`): a zenoh client of the hub reading every input
-through a `RingChannel(1)` (the newest sample only: the swarm state's taken by a receiving thread, the others
+through a `RingChannel(1)` (the newest sample only: the swarm state's read by a receiving thread, the others
 polled once per tick), an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
 
 Timing: ticks keep the control rate's grid (at most rate_hz), but a due tick waits — up to FRESH_WAIT of a
 period — for the next SwarmState to arrive and plans on it at once, so mocap frame → rc is transport + plan +
-send, not the timer's phase. A thread blocked in the swarm channel's `recv()` (the GIL released) stamps each
-arrival and wakes the tick; it ends when the session closes. The grid's phase is set by the drone id
+send, not the timer's phase. The swarm's thread is armed at each due time: it blocks in the channel's `recv()`
+(the GIL released) and runs the tick itself on the arrival (no hand-over to another thread on the latency
+path); between ticks it sleeps and the channel keeps the newest frame without waking Python, so a frame wakes
+only the planners it is due for, not all of them. The main thread runs the tick when no frame came within
+FRESH_WAIT (stale inputs still get their rc 0 0 0 0). The grid's phase is set by the drone id
 (golden-ratio fractions of a period), so the planners of one host do not all wake on the same mocap frame.
 A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape of the
 mission from take-off on), not in the first tick flying it.
@@ -20,7 +23,10 @@ Staleness: a swarm state is judged by its publish stamp against this host's mono
 smallest (receive − publish) offset seen so far, so the same rule works when the planner runs on another lab
 machine (a different monotonic clock) and equals the plain stamp age on one host up to the minimum transport
 latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
-mission's shape not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
+mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
+
+Route phases fly planner.navigation.follow_route on the mission's RouteDef at its t_route, the law of the
+batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the manager sends them all at 1 Hz).
 """
 
 from __future__ import annotations
@@ -29,21 +35,23 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
-from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
+from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.rc import RcGains, rc_command
 from planner.errors import InputError
+from planner.navigation import follow_route
 from planner.obstacles import Obstacles
 from planner.params import GRFParams
 from planner.plan import TERMS, plan
 from planner.shapes import RegionView, Shape
+from planner.trajectory import Route
 from planner.types import Observation, PlanResult, Scene
-from planner.limits import clip_norm
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +59,7 @@ Array = npt.NDArray[np.float64]
 FRESH_WAIT = 0.25  # a due tick waits at most this fraction of a period for a fresh SwarmState
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # drone k's ticks are at phase frac(k·GOLDEN) of the period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
-K_NAV = 0.6  # route phases: v_d = v_leader + K_NAV (goal − p) capped at 0.9 v_max [1/s] (sim_backend.scenarios)
+ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
 
 
@@ -88,12 +96,14 @@ class ClockOffset:
 
 
 def observation(
-    swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: Array, v_max: float
+    swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: Array, v_max: float,
+    route: Route | None = None,
 ) -> Observation:
     """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
 
     u_last (2,) own last acceleration [m/s²]; neighbours' u are unknown (zeros); untracked records are kept
-    at their last pose with zero velocity. v_d: mission.v_d, and on route phases pulled to the goal (K_NAV).
+    at their last pose with zero velocity. v_d: mission.v_d, or with a mission.route_id planner.navigation's
+    follow_route along `route` (that route's, required then) at mission.t_route.
     """
     p_all = np.asarray(swarm.position[:, :2], dtype=float)
     v_all = np.where(swarm.tracking[:, None], np.nan_to_num(swarm.velocity[:, :2]), 0.0)
@@ -110,8 +120,10 @@ def observation(
     nbr_p[0, : nearest.size], nbr_v[0, : nearest.size] = p_all[nearest], v_all[nearest]
     goal = np.asarray(mission.goal, dtype=float)
     v_d = np.asarray(mission.v_d, dtype=float)
-    if mission.kind == "route" and np.all(np.isfinite(goal)):
-        v_d = clip_norm(v_d + K_NAV * (goal - p), 0.9 * v_max)
+    if mission.route_id:
+        if route is None:
+            raise InputError(f"mission route {mission.route_id} is needed for its v_d and was not given")
+        v_d = follow_route(route, mission.t_route, p[None], v_max)
     return Observation(
         p=p[None], v=v_all[me][None], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d.reshape(1, 2),
         goal=(goal if np.all(np.isfinite(goal)) else p).reshape(1, 2),
@@ -129,7 +141,7 @@ def scene(mission: MissionState, shape: Shape | None, obstacles: Obstacles) -> S
 
 @dataclass
 class PlannerCore:
-    """One drone's planning state, no I/O: own last input, held yaw, shape cache, latest mission and obstacles.
+    """One drone's planning state, no I/O: own last input, held yaw, shape and route caches, latest obstacles.
 
     params, k, gains : GRF parameters, neighbours perceived, rc gains; stale_ms : swarm age limit [ms]
     """
@@ -141,6 +153,7 @@ class PlannerCore:
     u_last: Array = field(default_factory=lambda: np.zeros(2))
     yaw_ref: float | None = None
     shapes: dict[int, Shape] = field(default_factory=dict)
+    routes: dict[int, Route] = field(default_factory=dict)
     obstacles: Obstacles = field(default_factory=Obstacles.empty)
 
     def __post_init__(self) -> None:
@@ -170,9 +183,11 @@ class PlannerCore:
         frame = swarm.frame if swarm is not None else 0
         rows = np.flatnonzero(swarm.drone_id == drone_id) if swarm is not None and drone_id is not None else ()
         shape = self.shapes.get(mission.shape_id) if mission is not None else None
+        route = self.routes.get(mission.route_id) if mission is not None else None
         if (
             len(rows) == 0 or not swarm.tracking[rows[0]] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
             or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+            or (mission.route_id and route is None)
         ):
             self.u_last = np.zeros(2)
             return Tick(ZERO_RC, True, None, frame, age_ms, 0.0)
@@ -182,7 +197,7 @@ class PlannerCore:
         if self.yaw_ref is None:
             self.yaw_ref = yaw
         t0 = time.perf_counter()
-        obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max)
+        obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route)
         result = plan(obs, scene(mission, shape, self.obstacles), self.params)
         compute_us = (time.perf_counter() - t0) * 1e6
         self.u_last = result.u[0].copy()
@@ -206,46 +221,73 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> P
 
 
 class Newest:
-    """The newest sample of a channel subscriber, read by a thread blocked in its `recv()`, with its arrival
-    stamp [ns, monotonic] and a count of arrivals to wait on. Only this thread touches the subscriber (zenoh
-    refuses a second caller while `recv` blocks); it ends when the session closes (`recv` raises)."""
+    """The newest sample of a channel subscriber, read by its own thread only while armed.
+
+    Armed (`arm()`), the thread takes what the channel holds (an older sample, arrival unknown), then blocks in
+    `recv()` for the next one, stamps its arrival [ns, monotonic] and runs `on_arrival()`; disarmed, it waits, and
+    the channel keeps only the newest sample without waking Python — so a planner wakes for the frame it plans on,
+    not for every mocap frame of the swarm. Only this thread touches the subscriber (zenoh refuses a second caller
+    while `recv` blocks); it ends when the session closes (`recv` raises).
+    """
 
     def __init__(self, sub: object, name: str) -> None:
         self._sub = sub
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
+        self._armed = threading.Event()
+        self._closed = False
         self._sample: object = None
-        self.recv_ns = 0
-        self.count = 0  # arrivals so far
+        self.recv_ns: int | None = None  # arrival of the newest sample; None when it was taken from the channel
+        self.count = 0  # samples read so far
         self._taken = 0
+        self.on_arrival: Callable[[], None] | None = None
         self._thread = threading.Thread(target=self._loop, name=f"recv-{name}", daemon=True)
         self._thread.start()
 
+    def arm(self) -> None:
+        """Read the next arrival (and run on_arrival for it)."""
+        self._armed.set()
+
+    def disarm(self) -> None:
+        """Stop reading after the current arrival."""
+        self._armed.clear()
+
+    def _store(self, sample: object, recv_ns: int | None) -> None:
+        with self._lock:
+            self._sample, self.recv_ns = sample, recv_ns
+            self.count += 1
+
     def _loop(self) -> None:
         while True:
+            self._armed.wait()
+            if self._closed:
+                return
             try:
+                held = self._sub.try_recv()  # type: ignore[attr-defined]
+                if held is not None:
+                    self._store(held, None)
                 sample = self._sub.recv()  # type: ignore[attr-defined]
             except Exception:  # ZError "channel is empty and closed": the session closed
                 return
-            now = time.monotonic_ns()
-            with self._cond:
-                self._sample, self.recv_ns = sample, now
-                self.count += 1
-                self._cond.notify_all()
+            self._store(sample, time.monotonic_ns())
+            handler = self.on_arrival
+            if handler is not None:
+                try:
+                    handler()
+                except Exception:  # keep receiving; the main thread's fallback tick goes on
+                    log.exception("swarm arrival handler failed")
 
-    def wait_after(self, count: int, timeout_s: float) -> bool:
-        """Block until more than `count` samples have arrived, at most timeout_s [s]; True if one did."""
-        with self._cond:
-            return self._cond.wait_for(lambda: self.count > count, timeout_s)
-
-    def take(self) -> tuple[object, int] | None:
-        """(sample, arrival ns) of the newest arrival not taken yet, else None."""
-        with self._cond:
+    def take(self) -> tuple[object, int | None] | None:
+        """(sample, arrival ns or None) of the newest sample not taken yet, else None."""
+        with self._lock:
             if self.count == self._taken:
                 return None
             self._taken = self.count
             return self._sample, self.recv_ns
 
     def join(self, timeout_s: float = 2.0) -> None:
+        """After the session closed: end the thread (armed, it finds recv closed) and wait for it."""
+        self._closed = True
+        self._armed.set()
         self._thread.join(timeout_s)
 
 
@@ -291,6 +333,9 @@ class PlannerNode:
         self.clock = ClockOffset()
         self.malformed = 0
         self.ticks = 0
+        self._tick_lock = threading.Lock()
+        self._ticked = threading.Condition()
+        self._period, self._due, self._ran = 1.0 / cfg.rate_hz, math.inf, 0
         self._closers: list = []
         try:
             self.session = bus.open_client(cfg.hub)
@@ -306,6 +351,7 @@ class PlannerNode:
                 for name, key in (("mission", bus.KEY_MISSION), ("shape", bus.KEY_SHAPE),
                                   ("obstacles", bus.KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
             }
+            self.subs["route"] = self.session.declare_subscriber(bus.KEY_ROUTE, _ring(ROUTE_QUEUE))
             self._closers.extend(s.undeclare for s in self.subs.values())
             # undeclared by session.close (undeclaring it while its thread blocks in recv() is refused)
             self.swarm_in = Newest(self.session.declare_subscriber(bus.KEY_SWARM, _ring()), f"{cfg.drone}-swarm")
@@ -348,7 +394,8 @@ class PlannerNode:
         swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
         if swarm is not None:
             self.swarm = swarm  # type: ignore[assignment]
-            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr,index]
+            if newest[1] is not None:  # a sample held by the channel has no known arrival time
+                self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr]
         mission = self._poll("mission", MissionState)
         if mission is not None:
             self.mission, self.mission_at = mission, now / 1e9  # type: ignore[assignment]
@@ -359,6 +406,10 @@ class PlannerNode:
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped shape: %s", self.cfg.drone, exc)
+        for sample in iter(self.subs["route"].try_recv, None):
+            route = self._decode("route", RouteDef, sample)
+            if route is not None:
+                self.core.routes[route.route_id] = route.route  # type: ignore[attr-defined]
         obstacles = self._poll("obstacles", ObstacleSet)
         if obstacles is not None:
             try:
@@ -391,19 +442,41 @@ class PlannerNode:
 
     def run(self, stop: threading.Event) -> int:
         """Tick at cfg.rate_hz on a monotonic grid phased by the drone id (no drift; late ticks skip ahead) until
-        `stop` is set; a due tick runs as soon as the next SwarmState arrives, or after FRESH_WAIT of a period
-        without one. Returns the number of ticks."""
-        period = 1.0 / self.cfg.rate_hz
-        due = time.monotonic()
-        n = 0
-        while not stop.is_set():
-            self.swarm_in.wait_after(self.swarm_in.count, FRESH_WAIT * period)
+        `stop` is set: at each due time the swarm thread is armed and runs the tick as the next SwarmState
+        arrives; after FRESH_WAIT of a period without one the tick runs here. Returns the number of ticks."""
+        self._period = 1.0 / self.cfg.rate_hz
+        self._due = time.monotonic()
+        self._ran = 0
+        self.swarm_in.on_arrival = self._tick_if_due
+        try:
+            while not stop.is_set():
+                if stop.wait(max(0.0, self._due - time.monotonic())):
+                    break
+                ran = self._ran
+                self.swarm_in.arm()
+                with self._ticked:
+                    self._ticked.wait_for(lambda: self._ran != ran or stop.is_set(), FRESH_WAIT * self._period)
+                self._tick_if_due()
+        finally:
+            self.swarm_in.on_arrival = None
+            self.swarm_in.disarm()
+            with self._tick_lock:  # a tick running in the swarm thread ends before the node closes
+                pass
+        return self._ran
+
+    def _tick_if_due(self) -> None:
+        """Run the tick if it is due (from either thread, one at a time), disarm the swarm thread and set the next
+        due time."""
+        with self._tick_lock:
+            if time.monotonic() < self._due:
+                return
+            self.swarm_in.disarm()
             self.step()
-            n += 1
-            now = time.monotonic()
-            due = next_due(due, now, period, ((self.drone_id or 0) * GOLDEN % 1.0) * period)
-            stop.wait(due - now)
-        return n
+            phase = ((self.drone_id or 0) * GOLDEN % 1.0) * self._period
+            self._due = next_due(self._due, time.monotonic(), self._period, phase)
+            with self._ticked:
+                self._ran += 1
+                self._ticked.notify_all()
 
 
 def next_due(last: float, now: float, period: float, phase: float) -> float:
@@ -413,10 +486,10 @@ def next_due(last: float, now: float, period: float, phase: float) -> float:
     return phase + (math.floor((t - phase) / period) + 1) * period
 
 
-def _ring():
+def _ring(size: int = 1):
     import zenoh
 
-    return zenoh.handlers.RingChannel(1)
+    return zenoh.handlers.RingChannel(size)
 
 
 def parse_address(text: str, default_port: int = 8889) -> tuple[str, int]:

@@ -49,12 +49,6 @@ class RcGains:
         return cls(k_v=100.0 / gain_xy, **kwargs)
 
 
-def world_to_body(v_xy: Array, yaw: Array) -> Array:
-    """Planar world velocity (M, 2) [m/s] → body (forward, left) (M, 2) for yaw ψ (M,) [rad, CCW+]."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([c * v_xy[:, 0] + s * v_xy[:, 1], -s * v_xy[:, 0] + c * v_xy[:, 1]], axis=1)
-
-
 def rc_command(
     v_xy: Array, z: Array, yaw: Array, z_ref: float | Array, yaw_ref: float | Array, gains: RcGains
 ) -> npt.NDArray[np.int64]:
@@ -70,14 +64,21 @@ def rc_command(
     z, yaw = np.asarray(z, float), np.asarray(yaw, float)
     if z.shape != (m,) or yaw.shape != (m,):
         raise InputError(f"rc_command: z and yaw must have shape ({m},), got {z.shape} and {yaw.shape}")
-    for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref)):
-        if not np.all(np.isfinite(arr)):
-            raise InputError(f"rc_command: {name} is not finite: {arr}")
-    body = world_to_body(v_xy, yaw)
-    ab = gains.k_v * np.stack([-body[:, 1], body[:, 0]], axis=1)
-    peak = np.max(np.abs(ab), axis=1, keepdims=True)
+    z_ref, yaw_ref = np.asarray(z_ref, float), np.asarray(yaw_ref, float)
+    if not (np.isfinite(v_xy).all() and np.isfinite(z).all() and np.isfinite(yaw).all()
+            and np.isfinite(z_ref).all() and np.isfinite(yaw_ref).all()):
+        bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
+               if not np.isfinite(arr).all()]
+        raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.empty((m, 4))
+    out[:, 0] = -gains.k_v * (c * v_xy[:, 1] - s * v_xy[:, 0])  # a = −k_v·left
+    out[:, 1] = gains.k_v * (c * v_xy[:, 0] + s * v_xy[:, 1])  # b = k_v·forward
+    ab = out[:, :2]
+    peak = np.abs(ab).max(axis=1, keepdims=True)
     ab *= np.minimum(1.0, gains.rc_max / np.maximum(peak, 1e-12))
-    yaw_err = (np.asarray(yaw_ref, float) - yaw + np.pi) % (2 * np.pi) - np.pi
-    c = np.clip(gains.k_z * (np.asarray(z_ref, float) - z), -gains.rc_max, gains.rc_max)
-    d = np.clip(-gains.k_yaw * yaw_err, -gains.rc_max, gains.rc_max)
-    return np.rint(np.column_stack([ab, c, d])).astype(np.int64)
+    yaw_err = (yaw_ref - yaw + np.pi) % (2 * np.pi) - np.pi
+    out[:, 2] = gains.k_z * (z_ref - z)
+    out[:, 3] = -gains.k_yaw * yaw_err
+    np.clip(out[:, 2:], -gains.rc_max, gains.rc_max, out=out[:, 2:])
+    return np.rint(out, out=out).astype(np.int64)

@@ -170,8 +170,8 @@ class StatePublisher:
                 frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
             )
             self._pub_swarm.put(state.encode())
-            for i, pub in enumerate(self._pub_drone):
-                pub.put(state.drone(i).encode())
+            for pub, payload in zip(self._pub_drone, state.drone_payloads()):
+                pub.put(payload)
             self._published += 1
             if self._seen.all():
                 self._all_seen.set()

@@ -76,8 +76,12 @@ class Route:
         """Time to reach the end [s]."""
         return self.length / self.speed
 
+    def arc_at(self, t: float) -> float:
+        """Arc length [m] travelled at time t [s]: speed·t, clipped to [0, length]."""
+        return min(max(float(t), 0.0) * self.speed, self.length)
+
     def pose(self, t: float) -> Pose:
-        s = min(max(float(t), 0.0) * self.speed, self.length)
+        s = self.arc_at(t)
         centre = np.array([np.interp(s, self._arc, self.waypoints[:, k]) for k in range(2)])
         if not 0.0 <= t < self.duration:
             return centre, float(self.heading), np.zeros(2)
@@ -85,16 +89,19 @@ class Route:
         step = self.waypoints[seg + 1] - self.waypoints[seg]
         return centre, float(self.heading), step / np.linalg.norm(step) * self.speed
 
-
     def project(self, points: Array) -> tuple[Array, Array, Array]:
-        """Nearest point of the path to each of points (P, 2): (closest (P, 2), unit tangent (P, 2), arc length (P,))."""
+        """Nearest point of the path to each of points (P, 2): (closest (P, 2), unit tangent (P, 2), arc length (P,));
+        of two segments equally near (at a corner) the later one."""
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         a, b = self.waypoints[:-1], self.waypoints[1:]
         seg = b - a
         seg_len = np.diff(self._arc)
         f = np.clip(np.einsum("psk,sk->ps", pts[:, None, :] - a[None], seg) / seg_len**2, 0.0, 1.0)
         foot = a[None] + f[..., None] * seg[None]
-        best = np.argmin(np.linalg.norm(pts[:, None, :] - foot, axis=-1), axis=1)
+        # ties go to the later segment: a robot past a convex corner is as near to both (at the corner) and must
+        # follow the next leg, not the tangent of the one it has finished
+        n_seg = len(seg)
+        best = n_seg - 1 - np.argmin(np.linalg.norm(pts[:, None, :] - foot, axis=-1)[:, ::-1], axis=1)
         rows = np.arange(len(pts))
         tangent = seg[best] / seg_len[best, None]
         return foot[rows, best], tangent, self._arc[best] + f[rows, best] * seg_len[best]

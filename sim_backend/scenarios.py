@@ -21,10 +21,10 @@ import numpy as np
 import numpy.typing as npt
 
 from planner.errors import InputError
+from planner.navigation import PathFollowing, follow_route
 from planner.obstacles import Obstacles
 from planner.shapes import RegionView, Shape, region_at
 from planner.trajectory import Route, SCurve, Static, Trajectory
-from planner.limits import clip_norm
 
 Array = npt.NDArray[np.float64]
 
@@ -56,9 +56,7 @@ class Scenario:
     route: Route | None  # virtual leader for navigation; None -> the active shape leads
     phases: tuple[ShapePhase, ...]
     grf_preset: str
-    cruise: float = 0.3  # leader speed along the route [m/s]
-    k_nav: float = 0.6  # pull of v_d towards the leader and the route [1/s]
-    lat_max: float = 0.15  # largest pull of v_d towards the route line [m/s]
+    nav: PathFollowing = PathFollowing()  # gains of the path following along the route
     dt: float = 0.05  # control period [s] (20 Hz, the lab's rate)
     substeps: int = 10  # physics steps per control step (200 Hz)
     r_coll: float = 0.2  # two centres closer than this collide [m]
@@ -87,11 +85,8 @@ class Scenario:
     def navigation(self, t: float, p: Array, region: RegionView | None, v_max: float) -> tuple[Array, Array]:
         """Per-robot navigation target (γ-agent) and desired velocity v_d, both (N, 2).
 
-        Along a route (path following): v_d = s_dot·tangent + lateral, where the speed along the route
-        s_dot = cruise + k_nav·(leader's arc length − robot's) keeps the flock with the virtual leader and the
-        lateral pull k_nav·(closest route point − p) is capped at lat_max, so that progress along the route
-        dominates and a robot beside an obstacle slides past it instead of being pulled into it; capped at
-        0.9 v_max. The goal is the leader. With a shape: the shape's centre and its velocity
+        Along a route: planner.navigation.follow_route (path following with the virtual leader, the law the
+        planner process flies too); the goal is the leader. With a shape: the shape's centre and its velocity
         (the paper's moving-shape v_d).
         """
         if region is not None:
@@ -100,12 +95,7 @@ class Scenario:
         if self.route is None:
             return p.copy(), np.zeros_like(p)
         leader, _, _ = self.route.pose(t)
-        s_leader = min(max(t, 0.0) * self.route.speed, self.route.length)
-        closest, tangent, s = self.route.project(p)
-        s_dot = np.clip(self.route.speed + self.k_nav * (s_leader - s), 0.0, 0.9 * v_max)
-        lateral = clip_norm(self.k_nav * (closest - p), self.lat_max)
-        v_d = clip_norm(s_dot[:, None] * tangent + lateral, 0.9 * v_max)
-        return np.broadcast_to(leader, p.shape).copy(), v_d
+        return np.broadcast_to(leader, p.shape).copy(), follow_route(self.route, t, p, v_max, self.nav)
 
 
 def _grid_start(n: int, spacing: float, rows: int, origin: tuple[float, float]) -> Array:

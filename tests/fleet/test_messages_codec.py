@@ -57,7 +57,7 @@ def _same(a: object, b: object) -> bool:
 
 
 # manager <-> planner messages, round-tripped in test_messages_fleet.py
-FLEET_TYPES = {"DroneMode", "MissionState", "ShapeDef", "ObstacleSet", "PlannerDiag"}
+FLEET_TYPES = {"DroneMode", "MissionState", "ShapeDef", "ObstacleSet", "RouteDef", "PlannerDiag"}
 
 
 def test_every_registered_type_is_tested():
@@ -122,6 +122,18 @@ def test_swarm_record_is_the_drone_state():
     d = SwarmState.decode(sw.encode()).drone(2)
     assert d.drone_id == 14 and d.frame == sw.frame and d.publish_ns == sw.publish_ns and d.tracking is True
     assert d.position == tuple(sw.position[2]) and d.velocity == tuple(sw.velocity[2]) and d.yaw == sw.yaw[2]
+
+
+def test_drone_payloads_are_each_records_drone_state_bytes():
+    sw = _swarm(4)
+    velocity = sw.velocity.copy()
+    velocity[1] = np.nan  # a drone whose velocity filter has not started
+    sw = SwarmState(sw.frame, sw.capture_ns, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw,
+                    velocity, np.array([True, False, True, True]))
+    payloads = sw.drone_payloads()
+    assert payloads[0] == sw.drone(0).encode() and payloads[2:] == [sw.drone(2).encode(), sw.drone(3).encode()]
+    lost = DroneState.decode(payloads[1])
+    assert lost.tracking is False and np.isnan(lost.velocity).all() and lost.position == tuple(sw.position[1])
 
 
 def test_bad_fields_are_named():

@@ -13,6 +13,7 @@ from fleet.messages import (
     MissionState,
     ObstacleSet,
     PlannerDiag,
+    RouteDef,
     ShapeDef,
     decode,
 )
@@ -22,6 +23,7 @@ from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.plan import TERMS
 from planner.shapes import Shape
+from planner.trajectory import Route
 
 
 def _mission(**kw) -> MissionState:
@@ -39,10 +41,11 @@ def _diag() -> PlannerDiag:
 
 @pytest.mark.parametrize(("msg", "size"), [
     (DroneMode(65535, Mode.PLANNER, 2**32 - 1, 2**64 - 1), 2 + 2 + 1 + 4 + 8),
-    (_mission(), 2 + 4 + 8 + 2 + 1 + 4 + 16 + 8 + 16 + 16 + 16 + 8 + 1),
-    (_mission(phase_index=3, phase_kind=1, shape_id=5, goal=(3.0, 4.0), mean_shift=False), 102),
+    (_mission(), 2 + 4 + 8 + 2 + 1 + 4 + 16 + 8 + 16 + 16 + 16 + 8 + 1 + 4 + 8),
+    (_mission(phase_index=3, phase_kind=1, shape_id=5, goal=(3.0, 4.0), mean_shift=False), 114),
+    (_mission(phase_index=2, phase_kind=3, goal=(3.0, 4.0), route_id=3, t_route=12.5), 114),
     (_diag(), 2 + 2 + 4 + 8 + 4 + 4 + 4 + 2 + 2 + 8 + 8 + 8 + 32 + 1 + 1),
-], ids=["DroneMode", "MissionState", "MissionState-form", "PlannerDiag"])
+], ids=["DroneMode", "MissionState", "MissionState-form", "MissionState-route", "PlannerDiag"])
 def test_fixed_round_trip(msg, size):
     wire = msg.encode()
     assert len(wire) == size == msg.size
@@ -103,6 +106,52 @@ def test_shape_def_rejections():
         ShapeDef(1, 0.1, np.ones(4, bool))
     with pytest.raises(InputError, match="at least one cell"):
         decode(ShapeDef(1, 0.1, np.zeros((2, 2), bool)).encode()).shape()
+
+
+def test_mission_state_version_2_carries_the_route():
+    wire = _mission(phase_kind=3, route_id=2**32 - 1, t_route=7.25).encode()
+    assert wire[1] == MissionState.VERSION == 2
+    back = MissionState.decode(wire)
+    assert back.route_id == 2**32 - 1 and back.t_route == 7.25 and back.kind == "route"
+    assert _mission().route_id == 0  # no route unless one is named
+    with pytest.raises(InputError, match="'version' is 1, expected 2"):
+        MissionState.decode(wire[:1] + b"\x01" + wire[2:])
+
+
+def test_route_def_round_trip_rebuilds_the_route():
+    route = Route([(0.5, 2.25), (3.0, 2.25), (3.0, 2.25), (4.0, 3.5)], speed=0.2, heading=1.0)
+    d = RouteDef.of(4, route)
+    wire = d.encode()
+    assert len(wire) == d.size == 2 + 4 + 8 + 2 + 3 * 16  # the repeated waypoint is not sent
+    back = decode(wire)
+    assert type(back) is RouteDef and back.route_id == 4 and back.speed == 0.2
+    assert np.array_equal(back.route.waypoints, route.waypoints) and back.route.length == route.length
+    assert back.route.duration == pytest.approx((2.5 + math.hypot(1.0, 1.25)) / 0.2)
+    pts = np.random.default_rng(1).uniform(0, 4, (20, 2))
+    for a, b in zip(back.route.project(pts), route.project(pts)):
+        assert np.array_equal(a, b)
+
+
+def test_route_def_rejections_name_the_field():
+    wire = RouteDef(1, 0.3, np.array([[0.0, 0.0], [1.0, 0.0]])).encode()
+    with pytest.raises(InputError, match="too short for 'waypoints'"):
+        RouteDef.decode(wire[:-8])
+    with pytest.raises(InputError, match="'size' is 49 bytes, expected 48"):
+        RouteDef.decode(wire + b"\0")
+    with pytest.raises(InputError, match="'version' is 9"):
+        RouteDef.decode(wire[:1] + b"\x09" + wire[2:])
+    bad_speed = bytearray(wire)
+    bad_speed[6:14] = np.float64(-0.3).tobytes()
+    with pytest.raises(InputError, match="RouteDef: route speed must be a positive number of m/s, got -0.3"):
+        decode(bytes(bad_speed))
+    with pytest.raises(InputError, match="route_id"):
+        RouteDef(0, 0.3, np.zeros((2, 2)))
+    with pytest.raises(InputError, match=r"RouteDef.waypoints .* got shape \(1, 2\)"):
+        RouteDef(1, 0.3, np.zeros((1, 2)))
+    with pytest.raises(InputError, match="at least 2 distinct"):
+        RouteDef(1, 0.3, np.zeros((3, 2)))
+    with pytest.raises(InputError, match="RouteDef.speed"):
+        RouteDef(1, "fast", np.eye(2))
 
 
 def test_obstacle_set_round_trip_rebuilds_the_obstacles():

@@ -81,6 +81,10 @@ def test_phases_give_region_target_velocity_and_obstacles():
     after = plan.phase_at(plan.starts[5] + 0.5)
     assert after.target == pytest.approx([3.0, 4.0]) and after.velocity == pytest.approx([0, 0])
     assert after.obstacles.count == 2
+    # the route leads its phase and the hold after it (its leader parked at the end: 14 s route + 0.5 s)
+    assert (flock.route_step, flock.t_route) == (4, pytest.approx(2.0))
+    assert (after.route_step, after.t_route) == (4, pytest.approx(14.5))
+    assert (held.route_step, moving.route_step, hold.route_step) == (None, None, None)
 
 
 def test_step_order_and_values_are_checked():

@@ -17,7 +17,7 @@ import pytest
 import zenoh
 
 from fleet import bus
-from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
+from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from fleet.planner_node import ClockOffset, PlannerCore, observation, parse_address, parse_gains
@@ -26,6 +26,8 @@ from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import preset
 from planner.shapes import Shape
+from planner.trajectory import Route
+from sim_backend import scenarios
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -280,13 +282,44 @@ def test_observation_keeps_k_nearest_including_untracked_last_poses():
     assert few.nbr_valid[0].tolist() == [True] * 4 + [False] * 2 and np.all(few.nbr_p[0, 4:] == 0)
 
 
-def test_route_phase_pulls_v_d_to_the_goal():
-    m = MissionState(1, 1.0, 2, 3, 0, (0, 0), 0.0, (0, 0), (2.0, 0.0), (0.1, 0.0), 1.0, True)
-    obs = observation(_swarm((0.0, 1.0, 1.0), 0.0), 0, m, 3, np.zeros(2), 0.4)
-    want = np.array([0.1, 0.0]) + 0.6 * np.array([2.0, -1.0])
-    want *= min(1.0, 0.36 / np.linalg.norm(want))
-    assert np.allclose(obs.v_d[0], want) and np.isclose(np.linalg.norm(obs.v_d[0]), 0.36)
-    assert obs.goal[0].tolist() == [2.0, 0.0]
+def _route_mission(route_id: int, t_route: float, leader) -> MissionState:
+    return MissionState(1, 30.0 + t_route, 2, 3, 0, (0, 0), 0.0, (0, 0), tuple(leader), (0.3, 0.0), 1.0, True,
+                        route_id, t_route)
+
+
+@pytest.mark.parametrize("t", [0.0, 6.0, 21.0, 60.0])
+def test_route_phase_v_d_is_the_batch_simulators_navigation(t):
+    sc = scenarios.build("passage", seed=3)
+    rng = np.random.default_rng(int(t))
+    p = sc.route.pose(t)[0] + rng.normal(0.0, 0.4, (sc.n, 2))  # scattered about the leader, some off the line
+    goal, want = sc.navigation(t, p, None, PARAMS.v_max)
+    route = RouteDef.decode(RouteDef.of(5, sc.route).encode()).route  # as the planner receives it
+    sw = _swarm((*p[0], 1.0), 0.0, [(x, y, 1.0) for x, y in p[1:]])
+    got = np.array([observation(sw, i, _route_mission(5, t, goal[i]), 3, np.zeros(2), PARAMS.v_max, route).v_d[0]
+                    for i in range(sc.n)])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    speed = np.linalg.norm(got, axis=1)
+    assert np.all(speed <= 0.9 * PARAMS.v_max + 1e-12) and speed.max() > 0.3
+
+
+def test_route_phase_needs_its_route_and_is_stale_until_it_arrives():
+    route = Route([(0.0, 0.0), (3.0, 0.0)], speed=0.2)
+    m = _route_mission(2, 5.0, (1.0, 0.0))
+    sw = _swarm((0.0, 1.0, 1.0), 0.0)
+    with pytest.raises(InputError, match="route 2"):
+        observation(sw, 0, m, 3, np.zeros(2), 0.4)
+    # 1 m behind the leader, 1 m beside the line: along 0.2 + 0.6·1 capped at 0.36, lateral pull capped at 0.15,
+    # the sum capped at 0.36 (0.9 v_max)
+    v_d = observation(sw, 0, m, 3, np.zeros(2), 0.4, route).v_d[0]
+    want = np.array([0.36, -0.15]) * 0.36 / 0.39
+    np.testing.assert_allclose(v_d, want, atol=1e-12)
+    ahead = observation(_swarm((2.5, 0.1, 1.0), 0.0), 0, m, 3, np.zeros(2), 0.4, route).v_d[0]
+    np.testing.assert_allclose(ahead, [0.0, -0.06], atol=1e-12)  # 1.5 m ahead it waits: only the lateral pull
+    core = PlannerCore(PARAMS)
+    assert core.tick(ME, _swarm((0.0, 1.0, 1.0), 0.0), 5.0, m, 0.0).stale
+    core.routes[2] = route
+    tick = core.tick(ME, _swarm((0.0, 1.0, 1.0), 0.0), 5.0, m, 0.0)
+    assert not tick.stale and tick.result.u_star[0, 0] > 0 and tick.rc[1] > 0
 
 
 def test_core_is_stale_without_inputs_or_shape_and_plans_in_a_region():

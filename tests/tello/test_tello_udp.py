@@ -203,3 +203,14 @@ def test_tello_udp_bad_configuration_names_the_culprit() -> None:
         DroneLink([DroneAddress("x", "tello.local")])  # refused before djitellopy binds anything
     with pytest.raises(InputError, match="one IP per drone"):
         DroneLink([DroneAddress("a", "127.0.0.2", 1), DroneAddress("b", "127.0.0.2", 2)])
+
+
+def test_link_error_survives_pickling_with_every_failure() -> None:
+    """A dry run's link error crosses a process pool (bench, tests): it must unpickle with its failures."""
+    import pickle
+
+    from fleet.drone_link import DroneLinkError
+
+    err = pickle.loads(pickle.dumps(DroneLinkError({"tello1": "tello1: no reply to 'command'", "tello2": "x"})))
+    assert err.failures == {"tello1": "tello1: no reply to 'command'", "tello2": "x"}
+    assert str(err) == "tello1: no reply to 'command'; x"
