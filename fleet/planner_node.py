@@ -2,14 +2,14 @@
 
 Pure core (`PlannerCore.tick`) and an I/O shell (`PlannerNode`): a zenoh client of the hub reading every input
 through a `RingChannel(1)` (the newest sample only: the swarm state's read by a receiving thread, the others
-polled once per tick), an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
+polled once per tick, after its rc went out), an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
 
 Timing: ticks keep the control rate's grid (at most rate_hz), but a due tick waits — up to FRESH_WAIT of a
 period — for the next SwarmState to arrive and plans on it at once, so mocap frame → rc is transport + plan +
 send, not the timer's phase. The swarm's thread is armed at each due time: it blocks in the channel's `recv()`
 (the GIL released) and runs the tick itself on the arrival (no hand-over to another thread on the latency
 path); between ticks it sleeps and the channel keeps the newest frame without waking Python, so a frame wakes
-only the planners it is due for, not all of them. The main thread runs the tick when no frame came within
+the Python of the planners it is due for only, not of all of them. The main thread runs the tick when no frame came within
 FRESH_WAIT (stale inputs still get their rc 0 0 0 0). The grid's phase is set by the drone id
 (golden-ratio fractions of a period), so the planners of one host do not all wake on the same mocap frame.
 A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape of the
@@ -387,15 +387,22 @@ class PlannerNode:
             log.warning("planner %s: skipped a malformed %s: %s", self.cfg.drone, name, exc)
             return None
 
-    def poll(self) -> None:
-        """Take the newest sample of every input (each at most once)."""
-        now = time.monotonic_ns()
+    def poll_swarm_and_mode(self) -> None:
+        """Take the newest swarm state and mode (each at most once): what the rc about to go out depends on."""
         newest = self.swarm_in.take()
         swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
         if swarm is not None:
             self.swarm = swarm  # type: ignore[assignment]
             if newest[1] is not None:  # a sample held by the channel has no known arrival time
                 self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr]
+        mode = self._poll("mode", DroneMode)
+        if mode is not None:
+            self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
+
+    def poll_mission(self) -> None:
+        """Take the newest mission, shape, routes and obstacles (each at most once); a new shape's tables are
+        built here."""
+        now = time.monotonic_ns()
         mission = self._poll("mission", MissionState)
         if mission is not None:
             self.mission, self.mission_at = mission, now / 1e9  # type: ignore[assignment]
@@ -417,14 +424,15 @@ class PlannerNode:
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
-        mode = self._poll("mode", DroneMode)
-        if mode is not None:
-            self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
 
     def step(self) -> Tick:
-        """One control tick: poll, gate by mode, plan, send rc, publish the diagnostics (stamped when the rc
+        """One control tick: take the swarm state and mode, plan, gate by mode, send rc; then take the mission
+        inputs for the next tick (before this one too while there is no mission yet: they change at ≤ 10 Hz,
+        and a new shape's table build must not hold up an rc) and publish the diagnostics (stamped when the rc
         went out, so a receipt at the drone is never earlier than its diagnostics stamp)."""
-        self.poll()
+        self.poll_swarm_and_mode()
+        if self.mission is None:
+            self.poll_mission()
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
         tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
@@ -435,6 +443,7 @@ class PlannerNode:
             self.rc.send(tick.rc)
         else:  # the drone is not flying these plans: its applied acceleration is zero
             self.core.u_last = np.zeros(2)
+        self.poll_mission()
         if self.drone_id is not None:
             self.diag_pub.put(diag(self.drone_id, self.ticks, sent_ns, tick, enabled).encode())
         self.ticks += 1

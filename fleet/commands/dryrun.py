@@ -21,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=positive_float, default=25.0, help="seconds each letter is held (LETTERS only)")
     p.add_argument("--out", default="dryrun", help="output directory (default ./dryrun)")
     p.add_argument("--viewer", action="store_true", help="also stream to a spawned rerun viewer")
-    p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a sim-tellos fault")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
+                   "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
+                   "mocap:pause_after=12,pause_for=4, tello4:battery=18")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
     p.set_defaults(run=run)
 
