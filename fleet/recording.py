@@ -6,6 +6,7 @@ Time series are sent as whole columns (`send_columns`), static things (obstacles
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 from collections.abc import Mapping, Sequence
@@ -17,6 +18,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from planner.obstacles import Obstacles
+
+log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
 APP_ID = "tello_fleet"
@@ -99,8 +102,14 @@ def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]
 
 
 def close(rec: rr.RecordingStream) -> None:
-    rec.flush(timeout_sec=10.0)
-    rec.disconnect()
+    """Flush and close every sink; a viewer stream that cannot deliver (the viewer closed or never started, e.g.
+    `--viewer` without a display) is logged and dropped, and the file sink still gets its end."""
+    try:
+        rec.flush(timeout_sec=10.0)
+    except RuntimeError as exc:
+        log.warning("rerun: a sink could not be flushed, its data is dropped (the file is kept): %s", exc)
+    finally:
+        rec.disconnect()
 
 
 # --- flights (fleet.flight_log writes, fleet.replay reads) -----------------------------------------------------

@@ -10,7 +10,8 @@ frames go from the command socket to every client that connected; a client stays
 Time t [s] counts from start() on `clock`, or from `t0` on it; the frame timestamp is t and the source is sampled
 at t. Camera and transmit stamps are time.monotonic_ns() with clock frequency 1e9, so latency is measurable on one
 host. Each tracked body also carries a marker set and labeled markers at MARKER_OFFSETS, as Motive streams them.
-`on_frame(frame number, transmit ns)` (optional) hears of every frame sent, with the transmit stamp it carries.
+`on_frame(frame number, transmit ns)` (optional) hears of every frame sent, with the transmit stamp it carries: the
+moment it went to the socket, after its encoding (natnet.stamp_transmit).
 """
 
 from __future__ import annotations
@@ -300,13 +301,15 @@ class FakeNatNetServer:
         dropped = f.drop_rate > 0 and self._rng.random() < f.drop_rate
         if dropped or _inside(f.pause, t):
             return
-        packet, transmit = self._packet(frame_number, t, ids, p, q, tracked, mid_exposure)
-        self._last_frame = packet
+        packet = self._packet(frame_number, t, ids, p, q, tracked, mid_exposure)
         if self._group is not None:
             targets: list[tuple[str, int]] = [(self._group, self._data_port)]
             sock = self._data
         else:
             targets, sock = list(self.clients), self._command
+        transmit = time.monotonic_ns()  # stamped as the frame goes out, after its encoding
+        natnet.stamp_transmit(packet, self.version, transmit)
+        self._last_frame = bytes(packet)
         for addr in targets:
             try:
                 sock.sendto(packet, addr)  # type: ignore[union-attr]
@@ -325,9 +328,9 @@ class FakeNatNetServer:
         q: npt.NDArray[np.float64],
         tracked: npt.NDArray[np.bool_],
         mid_exposure: int,
-    ) -> tuple[bytes, int]:
-        """Encode one frame: poses in the streaming frame, untracked bodies at zero without markers; the packet
-        and its transmit stamp [ns]."""
+    ) -> bytearray:
+        """Encode one frame: poses in the streaming frame, untracked bodies at zero without markers (its transmit
+        stamp is written when it is sent)."""
         markers = p[:, None, :] + np.einsum("nij,mj->nmi", _rotations(q), MARKER_OFFSETS)
         p, q = world_to_stream(p, q, self.up_axis)
         markers = markers @ world_from_stream(self.up_axis)  # rows: stream = world @ R
@@ -341,10 +344,8 @@ class FakeNatNetServer:
             labeled += [(((i & 0x7FFF) << 16) | (k + 1), m, MARKER_SIZE, 0x04, error) for k, m in enumerate(points)]
         marker_sets.append(("all", tuple(m for _, points in marker_sets for m in points)))
         extras = natnet.FrameExtras(tuple(marker_sets), labeled_markers=tuple(labeled))  # type: ignore[arg-type]
-        received = time.monotonic_ns()
-        transmit = time.monotonic_ns()
-        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, received, transmit)
-        return natnet.encode_frame(frame, self.version, extras), transmit
+        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, time.monotonic_ns())
+        return bytearray(natnet.encode_frame(frame, self.version, extras))
 
 
 def _rotations(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:

@@ -503,6 +503,13 @@ def decode_modeldef(payload: bytes, version: Version | None) -> tuple[RigidBodyD
 # ---------------------------------------------------------------- frames of data
 
 
+def stamp_transmit(packet: bytearray, version: Version, transmit: int) -> None:
+    """Write the transmit timestamp of an encode_frame packet in place, as a server does at the moment of sending:
+    the frame ends with it, then the precision timestamp (4.1+) and params."""
+    end = len(packet) - _PARAMS.size - (_PRECISION.size if version >= (4, 1) else 0)
+    struct.pack_into("<Q", packet, end - 8, transmit)
+
+
 def encode_frame(frame: FrameOfData, version: Version, extras: FrameExtras = FrameExtras()) -> bytes:
     """NAT_FRAMEOFDATA in the layout of `version` (4.1 adds byte counts, assets and the precision timestamp)."""
     _check_version(version, "encode_frame")

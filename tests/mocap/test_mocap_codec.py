@@ -82,6 +82,17 @@ def test_frame_round_trip_skips_everything_but_rigid_bodies(version, extras):
     assert [b.tracking_valid for b in decoded.rigid_bodies] == [True, False, True]
 
 
+@pytest.mark.parametrize(("version", "extras"), ROUND_TRIPS)
+def test_stamp_transmit_rewrites_only_the_transmit_timestamp(version, extras):
+    frame = FrameOfData(**{**{f: getattr(FRAME, f) for f in FRAME.__slots__}, "precision_timestamp": (17, 2**31)})
+    packet = bytearray(natnet.encode_frame(frame, version, extras))
+    natnet.stamp_transmit(packet, version, 123_456_789_012)
+    _, payload = natnet.decode_header(bytes(packet))
+    want = FrameOfData(**{**{f: getattr(expected_frame(version, frame), f) for f in FRAME.__slots__},
+                          "transmit_timestamp": 123_456_789_012})
+    assert natnet.decode_frame(payload, version) == want
+
+
 @pytest.mark.parametrize("version", VERSIONS)
 def test_empty_frame_round_trip(version):
     frame = FrameOfData(0)
