@@ -174,10 +174,6 @@ PRESETS.update({f"{name}-cal": calibrated(PRESETS[name]) for name in ("sim1", "s
 # Route following (Simulation 1) also needs a stronger pull towards v_d (k_vel 3): at k_vel 1 a robot whose
 # v_d points past an obstacle settles where ψ_vel's gain no longer pays for ψ_o's rise (a local minimum).
 PRESETS["sim1-cal"] = dataclasses.replace(PRESETS["sim1-cal"], k_vel=3.0)
-# The lab's velocity-tracking Tellos need k_vel 2 on routes: at k_vel 1 the leading drone of a flock follows its
-# flock-mates' heading through a 90° corner and overshoots it by ≈ 0.9 m (0.66 m at 2, batch simulator); the
-# letters are formed as fast as at 1 (at 3 they take up to 12.5 s instead of 9).
-PRESETS["real-cal"] = dataclasses.replace(PRESETS["real-cal"], k_vel=2.0)
 
 
 def preset(name: str) -> GRFParams:

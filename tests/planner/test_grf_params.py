@@ -32,7 +32,7 @@ def test_calibrated_differs_only_where_documented(column):
     assert changed == {"t_eval", "k_a", "k_acc", "k_vel", "k_ro", "ro_lin", "d_beta"}
     assert cal.horizon == 0.5 > cal.t_p  # judged at a longer look-ahead; the velocity command keeps t_p
     assert (cal.t_p, cal.r_a, cal.alpha) == (base.t_p, base.r_a, base.alpha)
-    assert cal.k_vel == {"sim1": 3.0, "sim2": 1.0, "real": 2.0}[column]  # routes: the passage, the lab (params.py)
+    assert cal.k_vel == (3.0 if column == "sim1" else 1.0)
 
 
 def test_unknown_preset_names_the_known_ones():
