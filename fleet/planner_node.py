@@ -334,8 +334,8 @@ class PlannerNode:
         self.malformed = 0
         self.ticks = 0
         self._tick_lock = threading.Lock()
-        self._ticked = threading.Condition()
-        self._period, self._due, self._ran = 1.0 / cfg.rate_hz, math.inf, 0
+        self._ticked = threading.Condition()  # notified after each tick of run()
+        self._period, self._due = 1.0 / cfg.rate_hz, math.inf
         self._closers: list = []
         try:
             self.session = bus.open_client(cfg.hub)
@@ -453,25 +453,24 @@ class PlannerNode:
         """Tick at cfg.rate_hz on a monotonic grid phased by the drone id (no drift; late ticks skip ahead) until
         `stop` is set: at each due time the swarm thread is armed and runs the tick as the next SwarmState
         arrives; after FRESH_WAIT of a period without one the tick runs here. Returns the number of ticks."""
-        self._period = 1.0 / self.cfg.rate_hz
         self._due = time.monotonic()
-        self._ran = 0
+        first = self.ticks
         self.swarm_in.on_arrival = self._tick_if_due
         try:
             while not stop.is_set():
                 if stop.wait(max(0.0, self._due - time.monotonic())):
                     break
-                ran = self._ran
+                ticks = self.ticks
                 self.swarm_in.arm()
                 with self._ticked:
-                    self._ticked.wait_for(lambda: self._ran != ran or stop.is_set(), FRESH_WAIT * self._period)
+                    self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), FRESH_WAIT * self._period)
                 self._tick_if_due()
         finally:
             self.swarm_in.on_arrival = None
             self.swarm_in.disarm()
             with self._tick_lock:  # a tick running in the swarm thread ends before the node closes
                 pass
-        return self._ran
+        return self.ticks - first
 
     def _tick_if_due(self) -> None:
         """Run the tick if it is due (from either thread, one at a time), disarm the swarm thread and set the next
@@ -483,8 +482,7 @@ class PlannerNode:
             self.step()
             phase = ((self.drone_id or 0) * GOLDEN % 1.0) * self._period
             self._due = next_due(self._due, time.monotonic(), self._period, phase)
-            with self._ticked:
-                self._ran += 1
+            with self._ticked:  # step() counted it in self.ticks
                 self._ticked.notify_all()
 
 

@@ -65,10 +65,9 @@ def rc_command(
     if z.shape != (m,) or yaw.shape != (m,):
         raise InputError(f"rc_command: z and yaw must have shape ({m},), got {z.shape} and {yaw.shape}")
     z_ref, yaw_ref = np.asarray(z_ref, float), np.asarray(yaw_ref, float)
-    if not (np.isfinite(v_xy).all() and np.isfinite(z).all() and np.isfinite(yaw).all()
-            and np.isfinite(z_ref).all() and np.isfinite(yaw_ref).all()):
-        bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
-               if not np.isfinite(arr).all()]
+    bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
+           if not np.isfinite(arr).all()]
+    if bad:
         raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
     c, s = np.cos(yaw), np.sin(yaw)
     out = np.empty((m, 4))

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -77,50 +76,43 @@ def test_sim_faults_sim_tellos_needs_the_mocap_for_mocap_faults() -> None:
         assert proc.returncode == 2 and "need --mocap-port" in err
 
 
-def test_sim_faults_sim_tellos_streams_body_loss_pause_and_drift_in_simulator_time() -> None:
+def test_sim_faults_sim_tellos_streams_body_loss_pause_and_drift_in_simulator_time(sim_tellos) -> None:
     """tello1's body untracked over [1.0, 1.5) s, no frames over [2.0, 2.5) s, tello2 drifting +0.5 m/s in y from
     1.0 s on: seen by a NatNet client, on the frames' timestamps (simulator time)."""
     from mocap.client import NatNetClient
 
     t_launch = time.monotonic()
-    proc = _sim("--count", "2", "--base-port", "0", "--mocap-port", "0", "--param", "takeoff_height=0.3",
-                "--param", "climb_speed=0.6", "--param", "land_speed=0.6",
-                "--fault", "tello1:untracked_after=1.0,untracked_for=0.5", "--fault", "mocap:pause_after=2,pause_for=0.5",
-                "--fault", "tello2:drift_vy=0.5,drift_after=1.0")
     frames: list = []
     lock = threading.Lock()
     drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        assert proc.stderr is not None and proc.stdout is not None
-        port = int(proc.stderr.readline().rsplit(":", 1)[1])
-        t0 = float(re.fullmatch(r"sim-tellos: simulator time 0 at monotonic ([\d.]+) s\n", proc.stderr.readline())[1])
-        assert t_launch < t0 < time.monotonic()  # the simulator's clock origin, on this host's monotonic clock
-        endpoints = [proc.stdout.readline().split()[1].rsplit(":", 1) for _ in range(2)]
-        tello2 = (endpoints[1][0], int(endpoints[1][1]))
-        drone.settimeout(3.0)
-        with NatNetClient("127.0.0.1", command_port=port, up_axis="y") as client:
-            client.connect()
+        with sim_tellos(2, "--param", "takeoff_height=0.3", "--param", "climb_speed=0.6", "--param",
+                        "land_speed=0.6", "--fault", "tello1:untracked_after=1.0,untracked_for=0.5",
+                        "--fault", "mocap:pause_after=2,pause_for=0.5",
+                        "--fault", "tello2:drift_vy=0.5,drift_after=1.0") as (proc, port, endpoints):
+            t0 = float(re.fullmatch(r"sim-tellos: simulator time 0 at monotonic ([\d.]+) s\n",
+                                    proc.stderr.readline())[1])
+            assert t_launch < t0 < time.monotonic()  # the simulator's clock origin, on this host's monotonic clock
+            tello2 = endpoints[1]
+            drone.settimeout(3.0)
+            with NatNetClient("127.0.0.1", command_port=port, up_axis="y") as client:
+                client.connect()
 
-            def collect(frame, _recv_ns) -> None:
-                with lock:
-                    frames.append(frame)
+                def collect(frame, _recv_ns) -> None:
+                    with lock:
+                        frames.append(frame)
 
-            client.start(collect)
-            for word in (b"command", b"takeoff"):
-                drone.sendto(word, tello2)
+                client.start(collect)
+                for word in (b"command", b"takeoff"):
+                    drone.sendto(word, tello2)
+                    assert drone.recvfrom(64)[0] == b"ok"
+                while time.monotonic() - t0 < 2.8:
+                    time.sleep(0.02)
+                drone.sendto(b"land", tello2)
                 assert drone.recvfrom(64)[0] == b"ok"
-            while time.monotonic() - t0 < 2.8:
-                time.sleep(0.02)
-            drone.sendto(b"land", tello2)
-            assert drone.recvfrom(64)[0] == b"ok"
-            time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=5) == 0
+                time.sleep(0.5)
     finally:
         drone.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     with lock:
         got = list(frames)
     t = np.array([f.timestamp for f in got])

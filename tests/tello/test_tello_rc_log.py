@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import socket
 import subprocess
 import sys
@@ -16,42 +15,31 @@ from fleet.commands.sim_tellos import JsonLines
 pytestmark = pytest.mark.timeout(60)
 
 
-def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_path) -> None:
+def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_path, sim_tellos) -> None:
     from mocap.client import NatNetClient
 
     rc_log, frame_log = tmp_path / "rc.jsonl", tmp_path / "frames.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", "2", "--base-port", "0",
-                             "--mocap-port", "0", "--rc-log", str(rc_log), "--frame-log", str(frame_log)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     frames = []
     try:
-        assert proc.stderr is not None and proc.stdout is not None
-        port = int(proc.stderr.readline().rsplit(":", 1)[1])
-        eps = [proc.stdout.readline().split()[1].split(":") for _ in range(2)]
-        eps = [(host, int(p)) for host, p in eps]
-        client.bind(("127.0.0.1", 0))
-        sent = []
-        for ep, data in [(eps[0], b"rc 10 -20 30 0"), (eps[1], b"rc 1 2 3 4"), (eps[0], b"rc 200 0 0 0"),
-                         (eps[0], b"battery?"), (eps[0], b"rc -5 0 0 7")]:
-            before = time.monotonic_ns()
-            client.sendto(data, ep)
-            sent.append(before)
-            time.sleep(0.02)
-        after = time.monotonic_ns()
-        with NatNetClient("127.0.0.1", command_port=port, up_axis="y") as mocap:
-            mocap.connect()
-            mocap.start(lambda frame, recv_ns: frames.append(frame))
-            deadline = time.monotonic() + 3.0
-            while len(frames) < 20 and time.monotonic() < deadline:
+        with sim_tellos(2, "--rc-log", str(rc_log), "--frame-log", str(frame_log)) as (_, port, eps):
+            client.bind(("127.0.0.1", 0))
+            sent = []
+            for ep, data in [(eps[0], b"rc 10 -20 30 0"), (eps[1], b"rc 1 2 3 4"), (eps[0], b"rc 200 0 0 0"),
+                             (eps[0], b"battery?"), (eps[0], b"rc -5 0 0 7")]:
+                before = time.monotonic_ns()
+                client.sendto(data, ep)
+                sent.append(before)
                 time.sleep(0.02)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=5) == 0
+            after = time.monotonic_ns()
+            with NatNetClient("127.0.0.1", command_port=port, up_axis="y") as mocap:
+                mocap.connect()
+                mocap.start(lambda frame, recv_ns: frames.append(frame))
+                deadline = time.monotonic() + 3.0
+                while len(frames) < 20 and time.monotonic() < deadline:
+                    time.sleep(0.02)
     finally:
         client.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     rows = [json.loads(line) for line in rc_log.read_text().splitlines()]
     # the refused rc (200 is out of range) and the read command are not rc receipts
     assert [(r["drone"], r["rc"]) for r in rows] == [("tello1", [10, -20, 30, 0]), ("tello2", [1, 2, 3, 4]),

@@ -1,0 +1,40 @@
+"""Fixtures of the drone-link tests."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+
+import pytest
+
+SimTellos = tuple[subprocess.Popen, int, list[tuple[str, int]]]
+
+
+@contextmanager
+def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
+    """`tello-fleet sim-tellos` with `count` drones and its fake mocap on ephemeral ports: (the process, the NatNet
+    command port, each drone's (host, port)); leaving the block stops it with SIGINT and asserts exit code 0, an
+    error in it kills the process."""
+    proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(count), "--base-port", "0",
+                             "--mocap-port", "0", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None and proc.stdout is not None
+        port = int(proc.stderr.readline().rsplit(":", 1)[1])
+        endpoints = [proc.stdout.readline().split()[1].rsplit(":", 1) for _ in range(count)]
+        yield proc, port, [(host, int(p)) for host, p in endpoints]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def sim_tellos() -> Callable[..., AbstractContextManager[SimTellos]]:
+    """Start simulated Tellos with their mocap for one block: `with sim_tellos(2, "--fault", ...) as (proc, port,
+    endpoints):`."""
+    return _running_sim_tellos
