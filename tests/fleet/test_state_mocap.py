@@ -42,10 +42,16 @@ def test_live_mocap_to_zenoh():
             while time.monotonic() - t_start < LOSS[1] + 1.0:  # and a full 1 s rate window after the first frame
                 events += sp.check()
                 time.sleep(0.02)
+            client.close()  # joins the receive thread: no frame is published after this
             stats = sp.stats
-            client.close()
             states = []
-            while (s := swarm.try_recv()) is not None:
+            deadline = time.monotonic() + 2.0  # zenoh delivers the last publications asynchronously
+            while len(states) < stats.frames_published and time.monotonic() < deadline:
+                if (s := swarm.try_recv()) is None:
+                    time.sleep(0.01)
+                else:
+                    states.append(decode(s.payload))
+            while (s := swarm.try_recv()) is not None:  # and none beyond them
                 states.append(decode(s.payload))
             h = decode(health.try_recv().payload)
             published = []

@@ -113,8 +113,9 @@ def test_drops_and_pause_are_gaps_in_frame_numbers():
     with FakeNatNetServer(source, command_port=0, rate_hz=RATE, faults=faults) as server:
         client, got = streaming(server)
         with client:
-            frames = got.until(lambda fs: fs and fs[-1].timestamp > 0.5)
-            stats = client.stats
+            got.until(lambda fs: fs and fs[-1].timestamp > 0.5)
+    stats = client.stats  # after the receive thread is joined: counts and frames agree
+    frames = [f for f, _ in got.snapshot()]
     numbers = [f.frame_number for f in frames]
     assert numbers == sorted(set(numbers))
     assert not [f for f in frames if 0.2 <= f.timestamp < 0.3]
