@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import curve_fit
 
+from mocap import axes
 from planner.errors import InputError
 
 Array = npt.NDArray[np.float64]
@@ -153,12 +154,6 @@ def fit_axes(records: Sequence[StepRecord]) -> dict[str, AxisCalibration]:
     return out
 
 
-def yaw_from_quaternion(q: Sequence[float]) -> float:
-    """Heading ψ [rad, CCW+ about world +z] of a body → world quaternion (x, y, z, w)."""
-    x, y, z, w = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
 def pose_reader(source: object, body_id: int, clock: Callable[[], float]) -> PoseReader:
     """A `PoseReader` over a mocap `PoseSource` (bodies() / sample(t)): body_id's position and yaw ψ."""
 
@@ -167,7 +162,7 @@ def pose_reader(source: object, body_id: int, clock: Callable[[], float]) -> Pos
         hit = np.flatnonzero(ids == body_id)
         if hit.size == 0 or not tracked[hit[0]]:
             return None
-        return positions[hit[0]].copy(), yaw_from_quaternion(quats[hit[0]])
+        return positions[hit[0]].copy(), float(axes.yaw(quats[hit[0]]))
 
     return read
 
@@ -182,7 +177,7 @@ def natnet_pose_reader(client: object, body_id: int, max_age_s: float = 0.1) -> 
             return None
         for body in latest[0].rigid_bodies:
             if body.id == body_id and body.tracking_valid:
-                return np.array(body.position, dtype=float), yaw_from_quaternion(body.quaternion)
+                return np.array(body.position, dtype=float), float(axes.yaw(body.quaternion))
         return None
 
     return read

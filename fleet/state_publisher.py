@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from scipy.spatial.transform import Rotation
 
 from fleet import bus
 from fleet.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
 from fleet.velocity import CVState, VelocityFilterParams, cv_step
 from fleet.watchdog import MocapWatchdog, WatchdogConfig
+from mocap import axes
 from planner.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -165,7 +165,7 @@ class StatePublisher:
             self._watchdog.frame(recv_ns, latency, valid)
             self._unknown.update(new_unknown)
             velocity = np.where(self._kf.initialised[:, None], self._kf.velocity, np.nan)
-            yaw = Rotation.from_quat(self._quat).as_euler("ZYX")[:, 0]
+            yaw = axes.yaw(self._quat)
             state = SwarmState(
                 frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
             )

@@ -103,8 +103,9 @@ def cv_step(
     innov = z[idx] - p_pred
     pos[idx] = p_pred + k0[:, None] * innov
     vel[idx] += k1[:, None] * innov
-    p01 = (1 - k0) * c01
-    cov[idx] = np.stack([np.stack([(1 - k0) * c00, p01], -1), np.stack([p01, c11 - k1 * c01], -1)], -2)
+    cov[idx, 0, 0] = (1 - k0) * c00
+    cov[idx, 0, 1] = cov[idx, 1, 0] = (1 - k0) * c01
+    cov[idx, 1, 1] = c11 - k1 * c01
     t_last[idx] = t
     jumped = np.linalg.norm(innov, axis=1) > params.gate_m
     fresh[idx[jumped]] = True

@@ -69,3 +69,11 @@ def frame_to_world(frame: FrameOfData, up_axis: str) -> FrameOfData:
         for b, pi, qi in zip(frame.rigid_bodies, p.tolist(), q.tolist())
     )
     return dataclasses.replace(frame, rigid_bodies=bodies)
+
+
+def yaw(quaternions: npt.ArrayLike) -> Array:
+    """Heading ψ [rad, CCW+ about world +z] of body → world quaternions (..., 4) (x, y, z, w): the first angle of
+    intrinsic Z-Y-X (yaw, pitch, roll) Euler angles, = scipy's as_euler("ZYX")[..., 0] away from ±90° pitch."""
+    q = np.asarray(quaternions, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

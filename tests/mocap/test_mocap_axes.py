@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from mocap import axes
 from mocap.axes import frame_to_world, stream_to_world, world_to_stream
 from mocap.natnet import FrameOfData, RigidBody
 from planner.errors import InputError
@@ -63,3 +64,12 @@ def test_bad_up_axis_and_shapes_are_named():
         stream_to_world(np.zeros((1, 3)), np.zeros((1, 4)), "x")
     with pytest.raises(InputError, match=r"\(n, 3\)"):
         stream_to_world(np.zeros((2, 3)), np.zeros((1, 4)), "y")
+
+
+def test_yaw_is_scipys_first_zyx_angle():
+    rng = np.random.default_rng(5)
+    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 500), rng.uniform(-1.4, 1.4, 500), rng.uniform(-np.pi, np.pi, 500)])
+    q = Rotation.from_euler("ZYX", angles).as_quat() * rng.choice([-1.0, 1.0], (500, 1))  # q and −q: one rotation
+    np.testing.assert_allclose(axes.yaw(q), angles[:, 0], atol=1e-12)
+    assert axes.yaw((0.0, 0.0, np.sin(0.35), np.cos(0.35))) == pytest.approx(0.7)
+    assert axes.yaw(q[:7].reshape(7, 1, 4)).shape == (7, 1)
