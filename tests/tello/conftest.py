@@ -16,14 +16,19 @@ SimTellos = tuple[subprocess.Popen, int, list[tuple[str, int]]]
 @contextmanager
 def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
     """`tello-fleet sim-tellos` with `count` drones and its fake mocap on ephemeral ports: (the process, the NatNet
-    command port, each drone's (host, port)); leaving the block stops it with SIGINT and asserts exit code 0, an
+    command port, each drone's (host, port)), after checking the startup lines (the NatNet address on stderr, the
+    drones tello1…N in order on stdout); leaving the block stops it with SIGINT and asserts exit code 0, an
     error in it kills the process."""
     proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(count), "--base-port", "0",
                              "--mocap-port", "0", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr is not None and proc.stdout is not None
-        port = int(proc.stderr.readline().rsplit(":", 1)[1])
-        endpoints = [proc.stdout.readline().split()[1].rsplit(":", 1) for _ in range(count)]
+        line = proc.stderr.readline()
+        assert line.startswith("sim-tellos: fake NatNet on 127.0.0.1:"), line
+        port = int(line.rsplit(":", 1)[1])
+        lines = [proc.stdout.readline().split() for _ in range(count)]
+        assert [name for name, _ in lines] == [f"tello{i}" for i in range(1, count + 1)]
+        endpoints = [address.rsplit(":", 1) for _, address in lines]
         yield proc, port, [(host, int(p)) for host, p in endpoints]
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=5) == 0

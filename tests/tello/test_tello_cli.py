@@ -52,16 +52,10 @@ def test_tello_cli_sim_tellos_prints_endpoints_answers_and_exits_0_on_signal(sig
             proc.wait()
 
 
-def test_tello_cli_sim_tellos_streams_true_poses_over_natnet() -> None:
+def test_tello_cli_sim_tellos_streams_true_poses_over_natnet(sim_tellos) -> None:
     from mocap.client import NatNetClient
 
-    proc = start_sim("--count", "2", "--base-port", "0", "--spacing", "0.7", "--mocap-port", "0")
-    try:
-        assert proc.stderr is not None and proc.stdout is not None
-        line = proc.stderr.readline()
-        assert line.startswith("sim-tellos: fake NatNet on 127.0.0.1:")
-        port = int(line.rsplit(":", 1)[1])
-        assert [proc.stdout.readline().split()[0] for _ in range(2)] == ["tello1", "tello2"]
+    with sim_tellos(2, "--spacing", "0.7") as (_, port, _):
         with NatNetClient("127.0.0.1", command_port=port, up_axis="y") as client:
             client.connect()
             assert client.model_definitions() == {1: "tello1", 2: "tello2"}
@@ -69,15 +63,9 @@ def test_tello_cli_sim_tellos_streams_true_poses_over_natnet() -> None:
             while client.latest() is None and time.monotonic() < deadline:
                 time.sleep(0.02)
             frame, _ = client.latest()
-        positions = {b.id: b.position for b in frame.rigid_bodies}
-        assert positions[1] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
-        assert positions[2] == pytest.approx((0.0, 0.7, 0.0), abs=1e-6)  # Z-up world after the Y-up stream
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=5) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    positions = {b.id: b.position for b in frame.rigid_bodies}
+    assert positions[1] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    assert positions[2] == pytest.approx((0.0, 0.7, 0.0), abs=1e-6)  # Z-up world after the Y-up stream
 
 
 @pytest.mark.parametrize(("args", "culprit"), [
