@@ -61,6 +61,7 @@ class World:
         if self._drift.shape != (n, 3) or self._drift_after.shape != (n,) or not np.isfinite(self._drift).all():
             raise InputError(f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
                              f"{self._drift.shape}, {self._drift_after.shape}")
+        self._drifts = bool(self._drift.any())  # no drift: the physics steps skip it
 
     @property
     def t(self) -> float:
@@ -77,7 +78,7 @@ class World:
         state = self._state
         for _ in range(n):
             self._steps += 1
-            drift = np.where((self.t >= self._drift_after)[:, None], self._drift, 0.0)
+            drift = np.where((self.t >= self._drift_after)[:, None], self._drift, 0.0) if self._drifts else None
             state = tello_model.step(state, self.params, self.dt, self.t, drift)
             self._state = state
         return n
