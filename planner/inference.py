@@ -147,7 +147,7 @@ def pair_tables(
 
 def _spread(own: np.ndarray, c: int) -> np.ndarray:
     """Robot i's values (C, M) per candidate a, repeated over the neighbours' candidates b: (C, C, M) contiguous."""
-    return np.repeat(own[:, None, :], c, axis=1)
+    return own[:, None, :].repeat(c, axis=1)
 
 
 def softmin(energy: Array, out: Array | None = None) -> Array:

@@ -80,10 +80,13 @@ def _scratch() -> Scratch:
 
 
 @functools.lru_cache(maxsize=8)
-def _others(nodes: int) -> npt.NDArray[np.int64]:
-    """(nodes, nodes − 1): for each clique node, the indices of the other nodes."""
+def _fellows(nodes: int, m: int) -> npt.NDArray[np.int64]:
+    """(nodes·M, nodes − 1): for each clique node (row n·M + r, node-major), the rows of its clique's other nodes."""
     idx = np.arange(nodes)
-    return np.stack([np.delete(idx, n) for n in idx]) if nodes > 1 else np.zeros((1, 0), dtype=np.int64)
+    others = np.stack([np.delete(idx, n) for n in idx]) if nodes > 1 else np.zeros((1, 0), dtype=np.int64)
+    out = (others[:, None, :] * m + np.arange(m)[None, :, None]).reshape(nodes * m, nodes - 1)
+    out.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True)
@@ -110,8 +113,8 @@ class _Clique:
 def _clique(obs: Observation, const: _Constants, params: GRFParams) -> _Clique:
     """The stars of obs with every node's candidates predicted over the horizon (eq. dynamics)."""
     t = params.horizon
-    own = np.stack([obs.p, obs.v, obs.u_last])[:, :, None]  # (3, M, 1, 2)
-    nbr = np.stack([obs.nbr_p, obs.nbr_v, obs.nbr_u])  # (3, M, k, 2)
+    own = np.array([obs.p, obs.v, obs.u_last])[:, :, None]  # (3, M, 1, 2)
+    nbr = np.array([obs.nbr_p, obs.nbr_v, obs.nbr_u])  # (3, M, k, 2)
     pos, vel, last = np.concatenate([own, nbr], axis=2).transpose(0, 3, 2, 1).copy()  # each (2, 1+k, M)
     valid = np.ascontiguousarray(obs.nbr_valid.T)
     pp, vp = predict(pos[:, :, None, :], vel[:, :, None, :], const.u_cf, t, params.v_max, axis=0)
@@ -246,28 +249,13 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     pos, pp = cl.pos, cl.pp
     _, nodes, c, m = pp.shape
     valid = cl.node_valid.reshape(-1)  # nodes flattened node-major: node n of robot r is row n·M + r
-    here = pos.reshape(2, -1).T
-    inside = np.asarray(region.inside(here), dtype=bool)
-    outside = valid & ~inside
-    inside &= valid
-    target = here.copy()  # each node's target (its own position where it has none)
-    out_any = outside.any()
-    if out_any:  # the nearest cell not occupied by another clique member (a crowded one would hold it outside)
-        rows = np.flatnonzero(outside)
-        others = _others(nodes)[rows // m] * m + (rows % m)[:, None]
-        target[rows] = region.nearest_free_cell(here[rows], here[others], valid[others], params.r_a)
-    ms = scene.mean_shift and inside.any()
-    if ms:
-        rows = np.flatnonzero(inside)
-        others = _others(nodes)[rows // m] * m + (rows % m)[:, None]  # (R, k): the clique's other nodes
-        target[rows] = region.mean_shift_target(here[rows], here[others], valid[others], params.r_sen, params.r_a)
-    target += np.asarray(region.velocity, dtype=float) * params.horizon
+    inside, target = region.clique_targets(pos.reshape(2, -1).T, valid, _fellows(nodes, m), params.r_sen,
+                                           params.r_a, scene.mean_shift)
+    target += region.velocity * params.horizon
     dx = pp[0] - target[:, 0].reshape(nodes, 1, m)
     dy = pp[1] - target[:, 1].reshape(nodes, 1, m)
     d = np.sqrt(dx * dx + dy * dy)
-    out = np.where(outside.reshape(nodes, 1, m), psi_ro_at(d, params.k_ro, params.ro_lin), 0.0) if out_any \
-        else np.zeros_like(d)
+    out = np.where((valid & ~inside).reshape(nodes, 1, m), psi_ro_at(d, params.k_ro, params.ro_lin), 0.0)
     if not scene.mean_shift:
         return out, None
-    inn = np.where(inside.reshape(nodes, 1, m), psi_ri_at(d, params.k_ri), 0.0) if ms else np.zeros_like(d)
-    return out, inn
+    return out, np.where(inside.reshape(nodes, 1, m), psi_ri_at(d, params.k_ri), 0.0)

@@ -322,11 +322,6 @@ class RegionView:
         cells = np.rint(grid, out=grid).astype(np.int64)
         return cells[:, 0], cells[:, 1]
 
-    def _grid_to_world(self, grid: Array) -> Array:
-        """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
-        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
-
     def nearest_cell(self, points: Array) -> Array:
         """(P, 2) world centre of the region cell nearest to each world point (P, 2) (KD-tree, O(P log n))."""
         _, idx = self.shape.tree.query(self.to_local(_points(points, "points")))
@@ -374,44 +369,100 @@ class RegionView:
         if valid.shape != others.shape[:2]:
             raise InputError(f"mean_shift_target others_valid must have shape {others.shape[:2]}, got {valid.shape}")
         tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
-        h, w = self.shape.mask.shape
-        radius, reach = tab.radius, tab.reach
-        cells = self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2))
-        rows, cols = (a.reshape(len(p), 1 + others.shape[1]) for a in cells)
-        row, col = rows[:, 0], cols[:, 0]  # rows, cols (P, 1 + K): the robot's cell, then its others'
-        # Offsets as unsigned: a negative one wraps to a huge value, so one comparison bounds both sides.
-        pad_row, pad_col = (row + radius).view(np.uint64), (col + radius).view(np.uint64)
-        on_grid = (pad_row < h + 2 * radius) & (pad_col < w + 2 * radius)
-        pos = np.where(on_grid, (row + radius) * (w + 2 * radius) + col + radius, len(tab.patches) - 1)
-        d_row, d_col = rows[:, 1:] - row[:, None] + reach, cols[:, 1:] - col[:, None] + reach
-        near = valid & (d_row.view(np.uint64) <= 2 * reach) & (d_col.view(np.uint64) <= 2 * reach)
+        rows, cols = (a.reshape(len(p), 1 + others.shape[1])
+                      for a in self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2)))
+        row, col = rows[:, 0], cols[:, 0]
+        return self._mean_shift(p, row, col, self._patch(row, col, tab), rows[:, 1:], cols[:, 1:], valid, tab)
+
+    def clique_targets(
+        self, points: Array, valid: npt.NDArray[np.bool_], others: npt.NDArray[np.int64], r_sen: float, r_occ: float,
+        mean_shift: bool = True,
+    ) -> tuple[npt.NDArray[np.bool_], Array]:
+        """Where each member of a clique is drawn by the region: (inside (P,), target (P, 2)).
+
+        points (P, 2) world positions, valid (P,) the real ones; others (P, K) the rows of points that are each
+        point's fellow clique members (their valid ones occupy cells within r_occ [m]). A valid point outside the
+        region targets the nearest cell no fellow occupies (nearest_free_cell); inside, with mean_shift, the
+        mean-shift target within r_sen (mean_shift_target, the same numbers); otherwise its own position. Each
+        point's cell is found once for both (the latency path of a drone's planner).
+        """
+        row, col = self._cell(points)
+        if mean_shift:
+            tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
+            patch = self._patch(row, col, tab)
+            inside = tab.inside[patch] & valid
+        else:
+            inside = self.shape._has(row, col) & valid
+        outside = valid & ~inside
+        target = points.copy()
+        if outside.any():
+            at = np.flatnonzero(outside)
+            fellows = others[at]
+            target[at] = self.nearest_free_cell(points[at], points[fellows], valid[fellows], r_occ)
+        if mean_shift and inside.any():
+            at = np.flatnonzero(inside)
+            fellows = others[at]
+            target[at] = self._mean_shift(points[at], row[at], col[at], patch[at], row[fellows], col[fellows],
+                                          valid[fellows], tab)
+        return inside, target
+
+    @staticmethod
+    def _patch(row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], tab: _Stencil) -> npt.NDArray[np.intp]:
+        """Row of tab.patches (and tab.inside) for robot cells (row, col): its last, empty one off the padded grid."""
+        r = tab.radius
+        h, w = tab.grid
+        pad_row, pad_col = row + r, col + r
+        # As unsigned, a negative offset wraps to a huge value, so one comparison bounds both sides.
+        on_grid = (pad_row.view(np.uint64) < h) & (pad_col.view(np.uint64) < w)
+        return np.where(on_grid, pad_row * w + pad_col, len(tab.inside) - 1)
+
+    def _grid_to_world(self, grid: Array) -> Array:
+        """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
+        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
+
+    def _mean_shift(
+        self, p: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], patch: npt.NDArray[np.intp],
+        o_row: npt.NDArray[np.int64], o_col: npt.NDArray[np.int64], o_valid: npt.NDArray[np.bool_], tab: _Stencil,
+    ) -> Array:
+        """mean_shift_target from grid cells: robots (P, 2) in cells (row, col) (P,) with stencil rows `patch`, their
+        others in cells (o_row, o_col) (P, K), o_valid (P, K)."""
+        reach = tab.reach
+        d_row, d_col = o_row - row[:, None] + reach, o_col - col[:, None] + reach
+        near = o_valid & (d_row.view(np.uint64) <= 2 * reach) & (d_col.view(np.uint64) <= 2 * reach)
         occ_idx = np.where(near, d_row * (2 * reach + 1) + d_col, len(tab.occupied) - 1)
-        free = tab.patches[pos] & ~np.bitwise_or.reduce(tab.occupied[occ_idx], axis=1)
+        free = tab.patches[patch] & ~np.bitwise_or.reduce(tab.occupied[occ_idx], axis=1)
         byte_index = free.astype(np.intp)
-        byte_index += 256 * np.arange(free.shape[1])
-        w_sum, w_row, w_col = np.take(tab.byte_sums, byte_index, axis=1) @ np.ones(free.shape[1])
+        byte_index += tab.byte_base
+        w_sum, w_row, w_col = np.add.reduce(np.take(tab.byte_sums, byte_index, axis=1), axis=-1)
         has = w_sum > 0
-        norm = np.where(has, w_sum, 1.0)
-        target = self._grid_to_world(np.stack([row + w_row / norm, col + w_col / norm], axis=1))
-        return np.where(has[:, None], target, p)
+        grid = np.array([w_row, w_col]).T / np.where(has, w_sum, 1.0)[:, None]
+        grid[:, 0] += row
+        grid[:, 1] += col
+        return np.where(has[:, None], self._grid_to_world(grid), p)
 
 
 class _Stencil(NamedTuple):
     """Bit-packed mean-shift tables for one (shape, r_sen, r_occ); S stencil offsets packed into B bytes.
 
-    radius  : stencil half-width R [cells]; patches (P_grid + 1, B) uint8: the shape cells under the stencil for
-              every robot cell within R of the bitmap (row-major over the grid padded by R), last row empty
+    radius  : stencil half-width R [cells]; grid: the bitmap's (H + 2R, W + 2R), padded by R on every side
+    patches : (P_grid + 1, B) uint8: the shape cells under the stencil for every robot cell of the padded grid
+              (row-major), last row empty; inside (P_grid + 1,) bool: whether that robot cell is a shape cell
     reach   : largest |offset| of another robot that can occupy a stencil cell [cells]; occupied ((2·reach + 1)² + 1,
               B) uint8: the stencil cells within r_occ of another robot at each (d_row, d_col), last row empty
     byte_sums : (3, B·256) for byte b holding value v: the sums over its set bits of the stencil weights f(‖s‖·l/r_sen),
-              f·d_row and f·d_col — so a robot's weighted sums are B lookups, not an (S,)-long dot product
+              f·d_row and f·d_col — so a robot's weighted sums are B lookups, not an (S,)-long dot product;
+              byte_base (B,) = 256·b, byte b's first column
     """
 
     radius: int
+    grid: tuple[int, int]
     patches: npt.NDArray[np.uint8]
+    inside: npt.NDArray[np.bool_]
     reach: int
     occupied: npt.NDArray[np.uint8]
     byte_sums: Array
+    byte_base: npt.NDArray[np.intp]
 
 
 @lru_cache(maxsize=16)
@@ -437,6 +488,8 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     padded = np.pad(shape.mask, 2 * radius)
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
     patches[:-1] = _pack_shifts(padded, radius + d_row, radius + d_col, (h + 2 * radius, w + 2 * radius))
+    inside = np.zeros(grid + 1, dtype=bool)
+    inside[:-1] = padded[radius:-radius, radius:-radius].reshape(-1) if radius else padded.reshape(-1)
     # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·l ≤ r_occ;
     # on a disc table centred at (reach + R, reach + R) that is disc[R − dr + reach + o_row, R − dc + reach + o_col]
     # (the disc is symmetric), so the (2·reach + 1)² others are again one shifted view per stencil offset.
@@ -449,9 +502,10 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     weights[: len(f)] = np.stack([f, f * d_row, f * d_col], axis=1)
     bits = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1)  # (256, 8), same bit order as packbits
     byte_sums = np.ascontiguousarray(np.einsum("vj,bjc->cbv", bits, weights.reshape(n_bytes, 8, 3)).reshape(3, -1))
-    for table in (patches, occupied, byte_sums):
+    byte_base = 256 * np.arange(n_bytes, dtype=np.intp)
+    for table in (patches, inside, occupied, byte_sums, byte_base):
         table.setflags(write=False)
-    return _Stencil(radius, patches, reach, occupied, byte_sums)
+    return _Stencil(radius, (h + 2 * radius, w + 2 * radius), patches, inside, reach, occupied, byte_sums, byte_base)
 
 
 def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
