@@ -304,8 +304,10 @@ class SwarmState:
         n = len(self.drone_id)
         for name, width in (("position", 3), ("quaternion", 4), ("yaw", 0), ("velocity", 3), ("tracking", 0)):
             shape = (n, width) if width else (n,)
-            if np.shape(getattr(self, name)) != shape:
-                raise InputError(f"SwarmState.{name} must have shape {shape}, got {np.shape(getattr(self, name))}")
+            value = getattr(self, name)
+            got = value.shape if isinstance(value, np.ndarray) else np.shape(value)  # decoded: arrays, no np.shape call
+            if got != shape:
+                raise InputError(f"SwarmState.{name} must have shape {shape}, got {got}")
         if n > 0xFFFF:
             raise InputError(f"SwarmState holds at most 65535 drones, got {n}")
 

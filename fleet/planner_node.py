@@ -10,8 +10,9 @@ send, not the timer's phase. The swarm's thread is armed at each due time: it bl
 (the GIL released) and runs the tick itself on the arrival (no hand-over to another thread on the latency
 path); between ticks it sleeps and the channel keeps the newest frame without waking Python, so a frame wakes
 the Python of the planners it is due for only, not of all of them. The main thread runs the tick when no frame came within
-FRESH_WAIT (stale inputs still get their rc 0 0 0 0). The grid's phase is set by the drone id
-(golden-ratio fractions of a period), so the planners of one host do not all wake on the same mocap frame.
+FRESH_WAIT (stale inputs still get their rc 0 0 0 0). The grid's phase is the drone's share of a period
+(drone id i of the N records of SwarmState: i/N), so the planners of one fleet are spread evenly over the mocap
+frames: with N·rate above the frame rate, at most ⌈N·rate / frame rate⌉ of them plan on any one frame.
 A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape of the
 mission from take-off on), not in the first tick flying it.
 
@@ -57,7 +58,6 @@ log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
 FRESH_WAIT = 0.25  # a due tick waits at most this fraction of a period for a fresh SwarmState
-GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # drone k's ticks are at phase frac(k·GOLDEN) of the period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
@@ -102,32 +102,32 @@ def observation(
     """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
 
     u_last (2,) own last acceleration [m/s²]; neighbours' u are unknown (zeros); untracked records are kept
-    at their last pose with zero velocity. v_d: mission.v_d, or with a mission.route_id planner.navigation's
-    follow_route along `route` (that route's, required then) at mission.t_route.
+    at their last pose with zero velocity (a record with no position yet is no neighbour: nothing to keep clear
+    of). v_d: mission.v_d, or with a mission.route_id planner.navigation's follow_route along `route` (that
+    route's, required then) at mission.t_route. Built with few numpy calls: it runs on the latency path.
     """
-    p_all = np.asarray(swarm.position[:, :2], dtype=float)
-    v_all = np.where(swarm.tracking[:, None], np.nan_to_num(swarm.velocity[:, :2]), 0.0)
-    others = np.flatnonzero(np.arange(len(swarm)) != me)
+    p_all = swarm.position[:, :2]
+    v_raw = swarm.velocity[:, :2]
+    v_all = np.where(swarm.tracking[:, None] & np.isfinite(v_raw), v_raw, 0.0)
     p = p_all[me]
-    if others.size:
-        d = np.linalg.norm(p_all[others] - p, axis=1)
-        nearest = others[np.argsort(d, kind="stable")[:k]]
-    else:
-        nearest = others
+    d2 = np.square(p_all - p).sum(axis=1)
+    d2[me] = np.nan  # sorts after every finite distance, with the unknown positions
+    order = np.argsort(d2, kind="stable")[:k]
+    nearest = order[np.isfinite(d2[order])]
+    n = nearest.size
+    nbr = np.zeros((3, 1, k, 2))  # positions, velocities, last inputs (unknown: zero)
+    nbr[0, 0, :n], nbr[1, 0, :n] = p_all[nearest], v_all[nearest]
     valid = np.zeros((1, k), dtype=bool)
-    nbr_p, nbr_v = np.zeros((1, k, 2)), np.zeros((1, k, 2))
-    valid[0, : nearest.size] = True
-    nbr_p[0, : nearest.size], nbr_v[0, : nearest.size] = p_all[nearest], v_all[nearest]
-    goal = np.asarray(mission.goal, dtype=float)
-    v_d = np.asarray(mission.v_d, dtype=float)
+    valid[0, :n] = True
+    v_d = np.array([mission.v_d], dtype=float)
     if mission.route_id:
         if route is None:
             raise InputError(f"mission route {mission.route_id} is needed for its v_d and was not given")
-        v_d = follow_route(route, mission.t_route, p[None], v_max)
+        v_d = follow_route(route, mission.t_route, p[None], v_max).reshape(1, 2)
+    goal = np.array([mission.goal if all(map(math.isfinite, mission.goal)) else p], dtype=float)
     return Observation(
-        p=p[None], v=v_all[me][None], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d.reshape(1, 2),
-        goal=(goal if np.all(np.isfinite(goal)) else p).reshape(1, 2),
-        nbr_p=nbr_p, nbr_v=nbr_v, nbr_u=np.zeros((1, k, 2)), nbr_valid=valid,
+        p=p[None], v=v_all[me : me + 1], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d, goal=goal,
+        nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2], nbr_valid=valid,
     )
 
 
@@ -155,6 +155,7 @@ class PlannerCore:
     shapes: dict[int, Shape] = field(default_factory=dict)
     routes: dict[int, Route] = field(default_factory=dict)
     obstacles: Obstacles = field(default_factory=Obstacles.empty)
+    _scene: tuple[MissionState, Shape | None, Obstacles, Scene] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.k < 0:
@@ -181,29 +182,40 @@ class PlannerCore:
         age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
         """
         frame = swarm.frame if swarm is not None else 0
-        rows = np.flatnonzero(swarm.drone_id == drone_id) if swarm is not None and drone_id is not None else ()
+        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
         shape = self.shapes.get(mission.shape_id) if mission is not None else None
         route = self.routes.get(mission.route_id) if mission is not None else None
         if (
-            len(rows) == 0 or not swarm.tracking[rows[0]] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
             or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
             or (mission.route_id and route is None)
         ):
             self.u_last = np.zeros(2)
             return Tick(ZERO_RC, True, None, frame, age_ms, 0.0)
-        me = int(rows[0])
-        assert swarm is not None
+        assert swarm is not None and mission is not None
         yaw = float(swarm.yaw[me])
         if self.yaw_ref is None:
             self.yaw_ref = yaw
         t0 = time.perf_counter()
         obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route)
-        result = plan(obs, scene(mission, shape, self.obstacles), self.params)
+        if self._scene is None or self._scene[0] is not mission or self._scene[1] is not shape \
+                or self._scene[2] is not self.obstacles:  # a new mission state (≤ 10 Hz), shape or obstacle set
+            self._scene = (mission, shape, self.obstacles, scene(mission, shape, self.obstacles))
+        result = plan(obs, self._scene[3], self.params)
         compute_us = (time.perf_counter() - t0) * 1e6
         self.u_last = result.u[0].copy()
         rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
                         self.yaw_ref, self.gains)[0]
         return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us)  # type: ignore[arg-type]
+
+
+def _row(swarm: SwarmState, drone_id: int) -> int | None:
+    """The record of `drone_id` in `swarm` (the manager's records are in drone-id order: checked first), or None."""
+    ids = swarm.drone_id
+    if 0 <= drone_id < len(ids) and ids[drone_id] == drone_id:
+        return drone_id
+    rows = np.flatnonzero(ids == drone_id)
+    return int(rows[0]) if rows.size else None
 
 
 def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> PlannerDiag:
@@ -480,10 +492,15 @@ class PlannerNode:
                 return
             self.swarm_in.disarm()
             self.step()
-            phase = ((self.drone_id or 0) * GOLDEN % 1.0) * self._period
+            phase = tick_phase(self.drone_id or 0, len(self.swarm) if self.swarm is not None else 1) * self._period
             self._due = next_due(self._due, time.monotonic(), self._period, phase)
             with self._ticked:  # step() counted it in self.ticks
                 self._ticked.notify_all()
+
+
+def tick_phase(drone_id: int, drones: int) -> float:
+    """Drone `drone_id`'s tick phase among `drones` [fraction of a period]: evenly spread, i/N."""
+    return (drone_id % max(drones, 1)) / max(drones, 1)
 
 
 def next_due(last: float, now: float, period: float, phase: float) -> float:

@@ -65,10 +65,6 @@ def rc_command(
     if z.shape != (m,) or yaw.shape != (m,):
         raise InputError(f"rc_command: z and yaw must have shape ({m},), got {z.shape} and {yaw.shape}")
     z_ref, yaw_ref = np.asarray(z_ref, float), np.asarray(yaw_ref, float)
-    bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
-           if not np.isfinite(arr).all()]
-    if bad:
-        raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
     c, s = np.cos(yaw), np.sin(yaw)
     out = np.empty((m, 4))
     out[:, 0] = -gains.k_v * (c * v_xy[:, 1] - s * v_xy[:, 0])  # a = −k_v·left
@@ -79,5 +75,10 @@ def rc_command(
     yaw_err = (yaw_ref - yaw + np.pi) % (2 * np.pi) - np.pi
     out[:, 2] = gains.k_z * (z_ref - z)
     out[:, 3] = -gains.k_yaw * yaw_err
-    np.clip(out[:, 2:], -gains.rc_max, gains.rc_max, out=out[:, 2:])
+    if not np.isfinite(out).all():  # any non-finite input makes a stick NaN or ±inf before the clamp below
+        bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
+               if not np.isfinite(arr).all()]
+        raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
+    cd = out[:, 2:]
+    np.minimum(np.maximum(cd, -gains.rc_max, out=cd), gains.rc_max, out=cd)
     return np.rint(out, out=out).astype(np.int64)

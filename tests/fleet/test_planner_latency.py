@@ -19,7 +19,7 @@ from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
 from fleet.bus import KEY_OBSTACLES
-from fleet.planner_node import GOLDEN, next_due
+from fleet.planner_node import next_due, tick_phase
 from planner.obstacles import Obstacles
 
 pytestmark = pytest.mark.timeout(60)
@@ -137,6 +137,10 @@ def test_tick_grid_keeps_the_rate_skips_late_ticks_and_spreads_drones():
         assert due > max(last + p / 2, last + lag) - 1e-9 and due <= max(last + p / 2, last + lag) + p + 1e-9
         k = (due - phase) / p
         assert abs(k - round(k)) < 1e-6
-    # ten drones' phases: no two within 2.5 ms of each other in a 50 ms period (at most ~2 per 120 Hz frame)
-    phases = np.sort(np.arange(10) * GOLDEN % 1.0) * p
-    assert np.diff(np.append(phases, phases[0] + p)).min() > 0.0025
+    # ten drones at 20 Hz on 120 Hz frames: a tick plans on the first frame after it is due, and whatever the
+    # frames' offset no frame carries more than ⌈10·20/120⌉ = 2 of them (a golden-ratio spread put 3 on some)
+    due = np.array([tick_phase(i, 10) for i in range(10)]) * p
+    assert tick_phase(12, 10) == tick_phase(2, 10) and tick_phase(0, 0) == 0.0
+    for offset in np.linspace(0.0, 1 / 120, 97, endpoint=False):
+        frame_of = np.ceil((due - offset) * 120 - 1e-9).astype(int) % 6  # the frame each tick plans on
+        assert np.bincount(frame_of, minlength=6).max() == 2, offset

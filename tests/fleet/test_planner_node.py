@@ -280,6 +280,15 @@ def test_observation_keeps_k_nearest_including_untracked_last_poses():
     assert obs.nbr_v[0].tolist() == [[0.0, 0.0], [0.2, 0.2], [0.2, 0.2]]  # untracked: velocity zero
     few = observation(sw, 0, _mission(), 6, np.zeros(2), PARAMS.v_max)
     assert few.nbr_valid[0].tolist() == [True] * 4 + [False] * 2 and np.all(few.nbr_p[0, 4:] == 0)
+    # a drone never seen (NaN pose, as the manager publishes it before its first frame) is nobody to avoid,
+    # and a NaN velocity of a tracked drone (its filter not started) counts as zero
+    pos, vel = sw.position.copy(), sw.velocity.copy()
+    pos[1], vel[3] = np.nan, np.nan
+    unseen = SwarmState(sw.frame, 0, sw.publish_ns, sw.drone_id, pos, sw.quaternion, sw.yaw, vel, sw.tracking)
+    obs = observation(unseen, 0, _mission(), 6, np.zeros(2), PARAMS.v_max)
+    assert obs.nbr_valid[0].tolist() == [True] * 3 + [False] * 3
+    assert obs.nbr_p[0, :3].tolist() == [[0.5, 0.0], [-1.0, 0.0], [0.0, 2.0]]  # not the NaN one at (5, 0)
+    assert obs.nbr_v[0, :3].tolist() == [[0.0, 0.0], [0.0, 0.0], [0.2, 0.2]] and np.isfinite(obs.nbr_v).all()
 
 
 def _route_mission(route_id: int, t_route: float, leader) -> MissionState:
