@@ -34,6 +34,7 @@ from planner.errors import InputError
 log = logging.getLogger(__name__)
 
 BodyRef = str | int  # a rigid body by Motive name or by streaming id
+_UNSEEN = (np.nan,) * 7  # a drone's pose row while its body is not in the frame
 
 
 @dataclass(frozen=True)
@@ -137,9 +138,7 @@ class StatePublisher:
     # --- client callback -------------------------------------------------------------------------------------
     def on_frame(self, frame: Any, recv_ns: int) -> None:
         """Map, filter and publish one mocap frame (FrameOfData) received at `recv_ns` [ns, monotonic]."""
-        n = len(self.drone_map)
-        z = np.full((n, 3), np.nan)
-        quat = np.full((n, 4), np.nan)
+        poses = [_UNSEEN] * len(self.drone_map)  # (x, y, z, qx, qy, qz, qw) per drone, one array below
         new_unknown = []
         for rb in frame.rigid_bodies:
             i = self._body_to_drone.get(rb.id)
@@ -147,9 +146,11 @@ class StatePublisher:
                 if rb.id not in self._unknown:
                     new_unknown.append(rb.id)
             elif rb.tracking_valid:
-                z[i], quat[i] = rb.position, rb.quaternion
-        norm = np.linalg.norm(quat, axis=1)
-        valid = np.isfinite(z).all(axis=1) & (np.abs(norm - 1.0) < 0.1)  # a tracked body with a sane pose
+                poses[i] = (*rb.position, *rb.quaternion)
+        pose = np.array(poses, dtype=float)
+        z, quat = pose[:, :3], pose[:, 3:]
+        norm = np.sqrt(np.add.reduce(quat * quat, axis=1))
+        valid = np.isfinite(pose).all(axis=1) & (np.abs(norm - 1.0) < 0.1)  # a tracked body with a sane pose
         latency = float(self._latency_s(frame))  # NaN without camera stamps: capture time = receipt
         capture_ns = recv_ns - int(latency * 1e9) if np.isfinite(latency) else recv_ns
 
@@ -159,8 +160,8 @@ class StatePublisher:
                 self._lost += frame.frame_number - self._last_frame - 1
             self._last_frame = frame.frame_number
             self._kf = cv_step(self._kf, float(frame.timestamp), z, valid, self._params)
-            self._pos[valid] = z[valid]
-            self._quat[valid] = quat[valid] / norm[valid, None]
+            np.copyto(self._pos, z, where=valid[:, None])
+            np.divide(quat, norm[:, None], out=self._quat, where=valid[:, None])
             self._seen |= valid
             self._watchdog.frame(recv_ns, latency, valid)
             self._unknown.update(new_unknown)

@@ -83,35 +83,32 @@ def cv_step(
     if z.shape != (n, 3) or np.shape(valid) != (n,):
         raise InputError(f"cv_step: z must be ({n}, 3) and valid ({n},), got {z.shape} and {np.shape(valid)}")
     valid = np.asarray(valid, dtype=bool) & np.isfinite(z).all(axis=1)
-    dt = t - state.t_last  # NaN where uninitialised
-    with np.errstate(invalid="ignore"):
-        fresh = valid & ~((dt >= 0) & (dt <= params.reset_after_s))  # never seen, unseen too long, clock restarted
-        track = valid & (dt > 0) & ~fresh  # dt = 0 (a repeated frame) is no update
+    dt = t - state.t_last  # NaN where uninitialised (comparisons with NaN are False, without a warning)
+    fresh = valid & ~((dt >= 0) & (dt <= params.reset_after_s))  # never seen, unseen too long, clock restarted
+    track = valid & (dt > 0) & ~fresh  # dt = 0 (a repeated frame) is no update
 
-    t_last = state.t_last.copy()
-    pos, vel, cov = state.position.copy(), state.velocity.copy(), state.cov.copy()
-    r = params.sigma_pos_m**2
-
-    # Predict, then fuse, the tracked drones; the 2x2 covariance update keeps it symmetric.
-    idx = np.flatnonzero(track)
-    h, c, q = dt[idx], cov[idx], params.accel_psd
-    p_pred = pos[idx] + vel[idx] * h[:, None]
-    c00 = c[:, 0, 0] + 2 * h * c[:, 0, 1] + h**2 * c[:, 1, 1] + q * h**3 / 3
-    c01 = c[:, 0, 1] + h * c[:, 1, 1] + q * h**2 / 2
-    c11 = c[:, 1, 1] + q * h
-    k0, k1 = c00 / (c00 + r), c01 / (c00 + r)
-    innov = z[idx] - p_pred
-    pos[idx] = p_pred + k0[:, None] * innov
-    vel[idx] += k1[:, None] * innov
-    cov[idx, 0, 0] = (1 - k0) * c00
-    cov[idx, 0, 1] = cov[idx, 1, 0] = (1 - k0) * c01
-    cov[idx, 1, 1] = c11 - k1 * c01
-    t_last[idx] = t
-    jumped = np.linalg.norm(innov, axis=1) > params.gate_m
-    fresh[idx[jumped]] = True
+    # Predict, then fuse, the tracked drones: with h = 0 and zero gains the same update holds the others as they
+    # are, so it runs over all N at once (no gathers: it runs on every mocap frame); the 2x2 covariance stays symmetric.
+    h, q, r = np.where(track, dt, 0.0), params.accel_psd, params.sigma_pos_m**2
+    c00, c01, c11 = state.cov[:, 0, 0], state.cov[:, 0, 1], state.cov[:, 1, 1]
+    c00 = c00 + 2 * h * c01 + h * h * c11 + q * h**3 / 3
+    c01 = c01 + h * c11 + q * h * h / 2
+    c11 = c11 + q * h
+    gain = track / (c00 + r)
+    k0, k1 = c00 * gain, c01 * gain
+    p_pred = state.position + state.velocity * h[:, None]
+    innov = np.where(track[:, None], z - p_pred, 0.0)
+    pos = p_pred + k0[:, None] * innov
+    vel = state.velocity + k1[:, None] * innov
+    cov = np.empty_like(state.cov)
+    cov[:, 0, 0] = (1 - k0) * c00
+    cov[:, 0, 1] = cov[:, 1, 0] = (1 - k0) * c01
+    cov[:, 1, 1] = c11 - k1 * c01
+    fresh |= np.add.reduce(innov * innov, axis=1) > params.gate_m**2  # a jump: re-initialise
 
     # (Re)initialise.
-    pos[fresh], vel[fresh] = z[fresh], 0.0
-    cov[fresh] = np.diag([r, params.sigma_v0**2])
-    t_last[fresh] = t
+    t_last = np.where(track | fresh, t, state.t_last)
+    if fresh.any():
+        pos[fresh], vel[fresh] = z[fresh], 0.0
+        cov[fresh] = np.diag([r, params.sigma_v0**2])
     return CVState(t_last, pos, vel, cov)

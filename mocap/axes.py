@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import numpy.typing as npt
 
-from mocap.natnet import FrameOfData
+from mocap.natnet import FrameOfData, RigidBody
 from planner.errors import InputError
 
 Array = npt.NDArray[np.float64]
@@ -24,6 +24,13 @@ UP_AXES = ("y", "z")
 _WORLD_FROM_STREAM = {
     "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
     "z": np.eye(3),
+}
+
+
+# The same rotations as signed permutations: world axis a is sign · stream axis index, for a = x, y, z.
+_AXES_FROM_STREAM = {
+    up: tuple((int(np.argmax(np.abs(row))), float(row[np.argmax(np.abs(row))])) for row in rotation)
+    for up, rotation in _WORLD_FROM_STREAM.items()
 }
 
 
@@ -58,15 +65,18 @@ def world_to_stream(positions: npt.ArrayLike, quaternions: npt.ArrayLike, up_axi
 
 
 def frame_to_world(frame: FrameOfData, up_axis: str) -> FrameOfData:
-    """The frame with every rigid body's pose in the world frame (the frame itself when up_axis is z)."""
+    """The frame with every rigid body's pose in the world frame (the frame itself when up_axis is z).
+
+    The rotation is a signed permutation of the axes: applied to each body's tuples directly (the mocap receive
+    thread runs this on every frame), with the same numbers as stream_to_world.
+    """
     if check_up_axis(up_axis) == "z" or not frame.rigid_bodies:
         return frame
-    p, q = stream_to_world(
-        [b.position for b in frame.rigid_bodies], [b.quaternion for b in frame.rigid_bodies], up_axis
-    )
+    (i, si), (j, sj), (k, sk) = _AXES_FROM_STREAM[up_axis]
     bodies = tuple(
-        dataclasses.replace(b, position=tuple(pi), quaternion=tuple(qi))
-        for b, pi, qi in zip(frame.rigid_bodies, p.tolist(), q.tolist())
+        RigidBody(b.id, (si * p[i], sj * p[j], sk * p[k]), (si * q[i], sj * q[j], sk * q[k], q[3]), b.mean_error,
+                  b.tracking_valid)
+        for b, p, q in ((b, b.position, b.quaternion) for b in frame.rigid_bodies)
     )
     return dataclasses.replace(frame, rigid_bodies=bodies)
 

@@ -59,6 +59,17 @@ def test_z_up_is_identity_and_frames_convert_bodies():
     assert (body.id, body.mean_error, body.tracking_valid, world.timestamp) == (1, 0.5, False, 1.5)
 
 
+def test_frame_to_world_is_stream_to_world_body_by_body():
+    rng = np.random.default_rng(4)
+    p_stream, q_stream = rng.normal(size=(20, 3)), Rotation.random(20, random_state=2).as_quat()
+    frame = FrameOfData(7, tuple(RigidBody(i, tuple(p), tuple(q)) for i, (p, q) in enumerate(zip(p_stream, q_stream))))
+    world = frame_to_world(frame, "y")
+    p, q = stream_to_world(p_stream, q_stream, "y")
+    np.testing.assert_array_equal([b.position for b in world.rigid_bodies], p)
+    np.testing.assert_array_equal([b.quaternion for b in world.rigid_bodies], q)
+    assert [b.id for b in world.rigid_bodies] == list(range(20)) and world.frame_number == 7
+
+
 def test_bad_up_axis_and_shapes_are_named():
     with pytest.raises(InputError, match="up_axis"):
         stream_to_world(np.zeros((1, 3)), np.zeros((1, 4)), "x")
