@@ -1,7 +1,7 @@
 """CPU and memory of each `tello-fleet planner` process with 10 drones forming a letter, at 20 Hz.
 
 This script is the hub and plays the manager: SwarmState of `--drones` drones at 120 Hz (a 0.5 m line jittered a
-little every frame so no two plans are alike), a form-phase MissionState at 10 Hz over a letter S ShapeDef,
+little every frame so no two plans are alike) dealt to the planners at their rate (fleet.turns), a form-phase MissionState at 10 Hz over a letter S ShapeDef,
 obstacles and mode PLANNER for every drone. It starts one planner subprocess per drone (each sending rc to its own
 UDP socket here), waits until every one sends rc, then reads their CPU time and RSS with psutil over `--seconds`,
 and the planners' own compute time and SwarmState publish → rc send latency from their PlannerDiag. Prints one JSON object (cpu as a fraction of one core).
@@ -25,6 +25,7 @@ import zenoh
 from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
+from fleet.turns import TurnDealer
 from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from planner.obstacles import Obstacles
 from planner.shapes import Shape
@@ -35,7 +36,7 @@ def cpu_seconds(p: psutil.Process) -> float:
     return t.user + t.system
 
 
-def publish(hub: zenoh.Session, n: int, stop: threading.Event, published: dict[int, int]) -> None:
+def publish(hub: zenoh.Session, n: int, rate: float, stop: threading.Event, published: dict[int, int]) -> None:
     """The manager's side at 120 Hz (swarm; each frame's publish stamp kept) and 10 Hz (mission, shape, obstacles,
     modes)."""
     shape = ShapeDef.of(1, Shape.from_text("S", 2.0, cell_size=0.05)).encode()
@@ -44,14 +45,16 @@ def publish(hub: zenoh.Session, n: int, stop: threading.Event, published: dict[i
                            True).encode()
     rng = np.random.default_rng(0)
     base = np.column_stack([np.zeros(n), 0.5 * np.arange(n), np.ones(n)])
-    period, start, frame = 1 / 120, time.monotonic(), 0
+    period, start, frame, dealer = 1 / 120, time.monotonic(), 0, TurnDealer(n, rate)
     while not stop.is_set():
         frame += 1
         pos = base + rng.normal(0.0, 0.01, base.shape)
         vel = rng.normal(0.0, 0.05, base.shape)
         stamp = time.monotonic_ns()
-        hub.put(bus.KEY_SWARM, SwarmState(frame, 0, stamp, np.arange(n), pos,
-                                          np.tile([0.0, 0, 0, 1], (n, 1)), np.zeros(n), vel, np.ones(n, bool)).encode())
+        payload = SwarmState(frame, 0, stamp, np.arange(n), pos, np.tile([0.0, 0, 0, 1], (n, 1)), np.zeros(n), vel,
+                             np.ones(n, bool)).encode()
+        for i in dealer.deal(frame * period):  # dealt to the planners at their rate, as the manager does
+            hub.put(bus.key_turn(f"d{i}"), payload)
         published[frame] = stamp
         if frame % 12 == 0:
             hub.put(bus.KEY_MISSION, mission)
@@ -73,7 +76,7 @@ def main() -> int:
     hub = bus.open_hub(endpoint)
     stop = threading.Event()
     published: dict[int, int] = {}
-    feeder = threading.Thread(target=publish, args=(hub, args.drones, stop, published), daemon=True)
+    feeder = threading.Thread(target=publish, args=(hub, args.drones, args.rate, stop, published), daemon=True)
     sinks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(args.drones)]
     diags = hub.declare_subscriber(bus.key_all("diag"), zenoh.handlers.FifoChannel(1 << 16))
     procs: list[subprocess.Popen] = []

@@ -27,14 +27,14 @@ MODES = ("router", "client", "peer")
 REAL_TIME_QUEUE = 16  # tx queue [batches] of the REAL_TIME priority, used by drone states
 
 # --- key expressions (the only place they are spelled) -------------------------------------------------------
-KEY_SWARM = "fleet/swarm"  # SwarmState, one per mocap frame
+KEY_SWARM = "fleet/swarm"  # SwarmState, one per mocap frame (planners take theirs from key_turn)
 KEY_HEALTH_MOCAP = "fleet/health/mocap"  # MocapHealth, a few per second
 KEY_WATCHDOG_MOCAP = "fleet/health/mocap/event"  # WatchdogEvent, on change
 KEY_MISSION = "fleet/mission"  # MissionState, ≥ 10 Hz
 KEY_SHAPE = "fleet/shape"  # ShapeDef, 1 Hz
 KEY_OBSTACLES = "fleet/obstacles"  # ObstacleSet, 1 Hz
 KEY_ROUTE = "fleet/route"  # RouteDef, each of the mission's routes at 1 Hz
-_PER_DRONE = ("state", "mode", "diag", "alive")
+_PER_DRONE = ("state", "mode", "diag", "alive", "turn")
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
 _SEGMENT_RE = re.compile(r"^[A-Za-z0-9_\-.]+$")
@@ -54,6 +54,11 @@ def _per_drone(kind: str, drone: str) -> str:
 def key_state(drone: str) -> str:
     """Key of one drone's DroneState: fleet/state/<drone>."""
     return _per_drone("state", drone)
+
+
+def key_turn(drone: str) -> str:
+    """Key of the SwarmStates one drone's planner plans on (the frames dealt to it, fleet.turns): fleet/turn/<drone>."""
+    return _per_drone("turn", drone)
 
 
 def key_mode(drone: str) -> str:

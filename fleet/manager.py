@@ -195,7 +195,8 @@ class Manager:
             model_defs = client.model_definitions()
             self._publisher = StatePublisher(
                 hub, DroneMap.from_pairs((d.name, d.body) for d in cfg.drones), model_defs=model_defs,
-                latency_s=client.latency_s, malformed=lambda: sum(client.stats.malformed.values()))
+                latency_s=client.latency_s, malformed=lambda: sum(client.stats.malformed.values()),
+                turn_hz=cfg.planner.rate_hz)
             closers.insert(closers.index(client.close), self._publisher.close)  # the client stops first
             client.start(self._on_frame)
 

@@ -1,20 +1,18 @@
 """One drone's planner process: latest swarm state + mission in, GRF plan for M = 1, rc out, diagnostics back.
 
 Pure core (`PlannerCore.tick`) and an I/O shell (`PlannerNode`): a zenoh client of the hub reading every input
-through a `RingChannel(1)` (the newest sample only: the swarm state's read by a receiving thread, the others
-polled once per tick, after its rc went out), an RcSender gated by the drone's mode (PLANNER), and a PlannerDiag published per tick.
+through a `RingChannel(1)` (the newest sample only: the frames dealt to this drone read by a receiving thread, the
+others polled once per tick, after its rc went out), an RcSender gated by the drone's mode (PLANNER), and a
+PlannerDiag published per tick.
 
-Timing: ticks keep the control rate's grid (at most rate_hz), but a due tick waits — up to FRESH_WAIT of a
-period — for the next SwarmState to arrive and plans on it at once, so mocap frame → rc is transport + plan +
-send, not the timer's phase. The swarm's thread is armed at each due time: it blocks in the channel's `recv()`
-(the GIL released) and runs the tick itself on the arrival (no hand-over to another thread on the latency
-path); between ticks it sleeps and the channel keeps the newest frame without waking Python, so a frame wakes
-the Python of the planners it is due for only, not of all of them. The main thread runs the tick when no frame came within
-FRESH_WAIT (stale inputs still get their rc 0 0 0 0). The grid's phase is the drone's share of a period
-(drone id i of the N records of SwarmState: i/N), so the planners of one fleet are spread evenly over the mocap
-frames: with N·rate above the frame rate, at most ⌈N·rate / frame rate⌉ of them plan on any one frame.
-A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape of the
-mission from take-off on), not in the first tick flying it.
+Timing: the manager deals the mocap frames to the planners at the control rate (fleet.turns: each drone gets
+every S-th frame on fleet/turn/<drone>, the drones of a fleet spread evenly over the frames of a period). The
+receiving thread blocks in the channel's `recv()` (the GIL released) and runs the tick itself on each arrival (no
+hand-over to another thread on the latency path), so mocap frame → rc is transport + plan + send; a frame
+dealt sooner than half a period after the last one planned on is only kept. The main thread runs the tick when
+no frame came for a period and FRESH_WAIT of one, then every period (stale inputs still get their rc 0 0 0 0,
+at the rate). A new shape's mean-shift tables are built when its ShapeDef arrives (the manager sends every shape
+of the mission from take-off on), not in the first tick flying it.
 
 Neighbours: every other record of SwarmState is a neighbour candidate, tracked or not — the manager keeps
 publishing a lost or landed drone's last pose there, so the k nearest by position always include it and the
@@ -57,7 +55,7 @@ from planner.types import Observation, PlanResult, Scene
 log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-FRESH_WAIT = 0.25  # a due tick waits at most this fraction of a period for a fresh SwarmState
+FRESH_WAIT = 0.5  # after a dealt frame, the next is waited for this fraction of a period beyond one period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
@@ -233,54 +231,32 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> P
 
 
 class Newest:
-    """The newest sample of a channel subscriber, read by its own thread only while armed.
-
-    Armed (`arm()`), the thread takes what the channel holds (an older sample, arrival unknown), then blocks in
-    `recv()` for the next one, stamps its arrival [ns, monotonic] and runs `on_arrival()`; disarmed, it waits, and
-    the channel keeps only the newest sample without waking Python — so a planner wakes for the frame it plans on,
-    not for every mocap frame of the swarm. Only this thread touches the subscriber (zenoh refuses a second caller
-    while `recv` blocks); it ends when the session closes (`recv` raises).
+    """The newest sample of a channel subscriber, read by its own thread: it blocks in `recv()`, stamps each
+    arrival [ns, monotonic] and runs `on_arrival()`. Only this thread touches the subscriber (zenoh refuses a
+    second caller while `recv` blocks); it ends when the session closes (`recv` raises).
     """
 
     def __init__(self, sub: object, name: str) -> None:
         self._sub = sub
         self._lock = threading.Lock()
-        self._armed = threading.Event()
-        self._closed = False
         self._sample: object = None
-        self.recv_ns: int | None = None  # arrival of the newest sample; None when it was taken from the channel
+        self.recv_ns: int | None = None  # arrival of the newest sample
         self.count = 0  # samples read so far
         self._taken = 0
         self.on_arrival: Callable[[], None] | None = None
         self._thread = threading.Thread(target=self._loop, name=f"recv-{name}", daemon=True)
         self._thread.start()
 
-    def arm(self) -> None:
-        """Read the next arrival (and run on_arrival for it)."""
-        self._armed.set()
-
-    def disarm(self) -> None:
-        """Stop reading after the current arrival."""
-        self._armed.clear()
-
-    def _store(self, sample: object, recv_ns: int | None) -> None:
-        with self._lock:
-            self._sample, self.recv_ns = sample, recv_ns
-            self.count += 1
-
     def _loop(self) -> None:
         while True:
-            self._armed.wait()
-            if self._closed:
-                return
             try:
-                held = self._sub.try_recv()  # type: ignore[attr-defined]
-                if held is not None:
-                    self._store(held, None)
                 sample = self._sub.recv()  # type: ignore[attr-defined]
             except Exception:  # ZError "channel is empty and closed": the session closed
                 return
-            self._store(sample, time.monotonic_ns())
+            recv_ns = time.monotonic_ns()
+            with self._lock:
+                self._sample, self.recv_ns = sample, recv_ns
+                self.count += 1
             handler = self.on_arrival
             if handler is not None:
                 try:
@@ -289,7 +265,7 @@ class Newest:
                     log.exception("swarm arrival handler failed")
 
     def take(self) -> tuple[object, int | None] | None:
-        """(sample, arrival ns or None) of the newest sample not taken yet, else None."""
+        """(sample, arrival ns) of the newest sample not taken yet, else None."""
         with self._lock:
             if self.count == self._taken:
                 return None
@@ -297,9 +273,7 @@ class Newest:
             return self._sample, self.recv_ns
 
     def join(self, timeout_s: float = 2.0) -> None:
-        """After the session closed: end the thread (armed, it finds recv closed) and wait for it."""
-        self._closed = True
-        self._armed.set()
+        """After the session closed (its recv raises then): wait for the thread to end."""
         self._thread.join(timeout_s)
 
 
@@ -347,7 +321,7 @@ class PlannerNode:
         self.ticks = 0
         self._tick_lock = threading.Lock()
         self._ticked = threading.Condition()  # notified after each tick of run()
-        self._period, self._due = 1.0 / cfg.rate_hz, math.inf
+        self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
         self._closers: list = []
         try:
             self.session = bus.open_client(cfg.hub)
@@ -366,7 +340,7 @@ class PlannerNode:
             self.subs["route"] = self.session.declare_subscriber(bus.KEY_ROUTE, _ring(ROUTE_QUEUE))
             self._closers.extend(s.undeclare for s in self.subs.values())
             # undeclared by session.close (undeclaring it while its thread blocks in recv() is refused)
-            self.swarm_in = Newest(self.session.declare_subscriber(bus.KEY_SWARM, _ring()), f"{cfg.drone}-swarm")
+            self.swarm_in = Newest(self.session.declare_subscriber(bus.key_turn(cfg.drone), _ring()), f"{cfg.drone}-turn")
             self._closers.insert(0, self.swarm_in.join)  # after session.close has ended its recv()
         except BaseException:
             self.close()
@@ -405,8 +379,7 @@ class PlannerNode:
         swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
         if swarm is not None:
             self.swarm = swarm  # type: ignore[assignment]
-            if newest[1] is not None:  # a sample held by the channel has no known arrival time
-                self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr]
+            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr, arg-type]
         mode = self._poll("mode", DroneMode)
         if mode is not None:
             self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
@@ -462,52 +435,38 @@ class PlannerNode:
         return tick
 
     def run(self, stop: threading.Event) -> int:
-        """Tick at cfg.rate_hz on a monotonic grid phased by the drone id (no drift; late ticks skip ahead) until
-        `stop` is set: at each due time the swarm thread is armed and runs the tick as the next SwarmState
-        arrives; after FRESH_WAIT of a period without one the tick runs here. Returns the number of ticks."""
-        self._due = time.monotonic()
+        """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
+        period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set. Returns the number of ticks."""
         first = self.ticks
-        self.swarm_in.on_arrival = self._tick_if_due
+        self.swarm_in.on_arrival = self._on_turn
         try:
             while not stop.is_set():
-                if stop.wait(max(0.0, self._due - time.monotonic())):
-                    break
-                ticks = self.ticks
-                self.swarm_in.arm()
+                ticks, wait = self.ticks, self._period * (1.0 + FRESH_WAIT if self._turned else 1.0)
                 with self._ticked:
-                    self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), FRESH_WAIT * self._period)
-                self._tick_if_due()
+                    self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)
+                if self.ticks == ticks and not stop.is_set():
+                    self._tick(turned=False)
         finally:
             self.swarm_in.on_arrival = None
-            self.swarm_in.disarm()
             with self._tick_lock:  # a tick running in the swarm thread ends before the node closes
                 pass
         return self.ticks - first
 
-    def _tick_if_due(self) -> None:
-        """Run the tick if it is due (from either thread, one at a time), disarm the swarm thread and set the next
-        due time."""
+    def _on_turn(self) -> None:
+        """A frame was dealt: tick on it unless the last frame ticked on was less than half a period ago (a main
+        thread's tick in between does not count: a late frame is planned on at once)."""
+        now = time.monotonic()
+        if now - self._last_turn >= self._period / 2:
+            self._last_turn = now
+            self._tick(turned=True)
+
+    def _tick(self, turned: bool) -> None:
+        """Run one tick (from either thread, one at a time) and wake the main thread's wait."""
         with self._tick_lock:
-            if time.monotonic() < self._due:
-                return
-            self.swarm_in.disarm()
             self.step()
-            phase = tick_phase(self.drone_id or 0, len(self.swarm) if self.swarm is not None else 1) * self._period
-            self._due = next_due(self._due, time.monotonic(), self._period, phase)
+            self._turned = turned
             with self._ticked:  # step() counted it in self.ticks
                 self._ticked.notify_all()
-
-
-def tick_phase(drone_id: int, drones: int) -> float:
-    """Drone `drone_id`'s tick phase among `drones` [fraction of a period]: evenly spread, i/N."""
-    return (drone_id % max(drones, 1)) / max(drones, 1)
-
-
-def next_due(last: float, now: float, period: float, phase: float) -> float:
-    """The first tick time phase + k·period [s] after last + period/2, or after `now` when that is later (a late
-    tick skips ahead); at most one tick per half period when the phase changes."""
-    t = max(last + period / 2, now)
-    return phase + (math.floor((t - phase) / period) + 1) * period
 
 
 def _ring(size: int = 1):

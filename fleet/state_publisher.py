@@ -1,8 +1,9 @@
 """Mocap frames -> drone states on zenoh: map rigid bodies to drones, estimate velocity, publish, watch.
 
-Per mocap frame it publishes one SwarmState on fleet/swarm (every drone, one fixed record each: what planners
-read through a RingChannel) and one DroneState per drone on fleet/state/<drone> (for consumers of one drone:
-the drone link, failsafes, tools). Both carry the same numbers: the raw mocap position and quaternion (held
+Per mocap frame it publishes one SwarmState on fleet/swarm (every drone, one fixed record each), the same bytes
+on fleet/turn/<drone> for the drones whose planners plan on this frame (fleet.turns: each at the control rate,
+read through a RingChannel), and one DroneState per drone on fleet/state/<drone> (for consumers of one drone:
+tools, tests). Both carry the same numbers: the raw mocap position and quaternion (held
 while untracked, NaN before the first sighting), yaw, the Kalman velocity of fleet.velocity, the tracking
 flag, the capture time on this host's clock and the publish stamp.
 
@@ -26,6 +27,7 @@ import zenoh
 
 from fleet import bus
 from fleet.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
+from fleet.turns import TurnDealer
 from fleet.velocity import CVState, VelocityFilterParams, cv_step
 from fleet.watchdog import MocapWatchdog, WatchdogConfig
 from mocap import axes
@@ -109,9 +111,11 @@ class StatePublisher:
         filter_params: VelocityFilterParams = VelocityFilterParams(),
         watchdog: WatchdogConfig = WatchdogConfig(),
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        turn_hz: float | None = None,
     ) -> None:
         """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
-        malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names."""
+        malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
+        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone> (None: no turns)."""
         self.drone_map = drone_map
         self._names = dict(model_defs or {})
         self._body_to_drone = drone_map.resolve(self._names)
@@ -132,6 +136,9 @@ class StatePublisher:
         opts = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
         self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
         self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
+        self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)
+        self._pub_turn = [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones] \
+            if turn_hz is not None else []
         self._pub_health = session.declare_publisher(bus.KEY_HEALTH_MOCAP)
         self._pub_event = session.declare_publisher(bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK)
 
@@ -170,7 +177,11 @@ class StatePublisher:
             state = SwarmState(
                 frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
             )
-            self._pub_swarm.put(state.encode())
+            payload = state.encode()
+            self._pub_swarm.put(payload)
+            if self._dealer is not None:
+                for i in self._dealer.deal(float(frame.timestamp)):
+                    self._pub_turn[i].put(payload)
             for pub, payload in zip(self._pub_drone, state.drone_payloads()):
                 pub.put(payload)
             self._published += 1
@@ -218,7 +229,7 @@ class StatePublisher:
 
     def close(self) -> None:
         """Undeclare the publishers (the session stays open: it belongs to the caller)."""
-        for pub in (self._pub_swarm, self._pub_health, self._pub_event, *self._pub_drone):
+        for pub in (self._pub_swarm, self._pub_health, self._pub_event, *self._pub_drone, *self._pub_turn):
             pub.undeclare()
 
     def __enter__(self) -> StatePublisher:

@@ -1,6 +1,6 @@
-"""The planner plans on a fresh SwarmState as soon as it arrives when a tick is due: a real hub in this process,
-`tello-fleet planner` as a subprocess at 20 Hz, swarm states published every 6–12 ms (random, so a tick on the
-timer's phase would plan on a frame 4.5 ms old on average), and a UDP socket standing in for the drone."""
+"""The planner plans on each frame dealt to it as soon as it arrives: a real hub in this process, `tello-fleet
+planner` as a subprocess at 20 Hz, frames every 6–12 ms (random) dealt to the drone by fleet.turns as the manager
+does, and a UDP socket standing in for the drone; and the dealing itself."""
 
 from __future__ import annotations
 
@@ -19,13 +19,14 @@ from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
 from fleet.bus import KEY_OBSTACLES
-from fleet.planner_node import next_due, tick_phase
+from fleet.turns import TurnDealer
+from planner.errors import InputError
 from planner.obstacles import Obstacles
 
 pytestmark = pytest.mark.timeout(60)
 
 DRONE, ME = "lat1", 1
-GAP_S = (0.006, 0.012)  # between swarm states: within a tick's FRESH_WAIT (12.5 ms)
+GAP_S = (0.006, 0.012)  # between frames: 9 ms on average, every 6th dealt to the drone at 20 Hz
 
 
 def _swarm(frame: int, publish_ns: int) -> SwarmState:
@@ -35,7 +36,8 @@ def _swarm(frame: int, publish_ns: int) -> SwarmState:
 
 
 class Frames:
-    """Swarm states every GAP_S (their publish stamps kept by frame); mission, obstacles and mode every 6th."""
+    """Frames every GAP_S dealt to the drone (their publish stamps kept by frame); mission, obstacles and mode
+    every 6th."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
@@ -48,12 +50,13 @@ class Frames:
         mission = MissionState(1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0),
                                1.0, True).encode()
         obstacles = ObstacleSet.of(Obstacles.empty()).encode()
-        rng, i = np.random.default_rng(5), 0
+        rng, i, dealer = np.random.default_rng(5), 0, TurnDealer(1, 20.0)
         while not self._stop.wait(rng.uniform(*GAP_S)):
             i += 1
             now = time.monotonic_ns()
-            self.session.put(bus.KEY_SWARM, _swarm(i, now).encode())
-            self.published[i] = now
+            if dealer.deal(now / 1e9):
+                self.session.put(bus.key_turn(DRONE), _swarm(i, now).encode())
+                self.published[i] = now
             if i % 6 == 0:
                 self.session.put(bus.KEY_MISSION, mission)
                 self.session.put(KEY_OBSTACLES, obstacles)
@@ -124,23 +127,24 @@ def test_rc_follows_a_fresh_state_within_a_few_ms_at_the_control_rate():
     assert lat.min() > 0.0
 
 
-def test_tick_grid_keeps_the_rate_skips_late_ticks_and_spreads_drones():
-    p = 0.05
-    assert next_due(10.0, 10.001, p, 0.0) == pytest.approx(10.05)  # on the grid: one period later
-    assert next_due(10.0, 10.032, p, 0.0) == pytest.approx(10.05)  # a slow tick still lands on the next slot
-    assert next_due(10.0, 10.26, p, 0.0) == pytest.approx(10.30)  # late by 5 periods: the next slot after now
-    assert next_due(10.0, 10.001, p, 0.03) == pytest.approx(10.03)  # a new phase: its first slot ≥ p/2 on
-    assert next_due(10.0, 10.001, p, 0.02) == pytest.approx(10.07)
-    rng = np.random.default_rng(3)
-    for last, lag, phase in zip(rng.uniform(0, 1e4, 500), rng.uniform(0, 0.3, 500), rng.uniform(0, p, 500)):
-        due = next_due(last, last + lag, p, phase)
-        assert due > max(last + p / 2, last + lag) - 1e-9 and due <= max(last + p / 2, last + lag) + p + 1e-9
-        k = (due - phase) / p
-        assert abs(k - round(k)) < 1e-6
-    # ten drones at 20 Hz on 120 Hz frames: a tick plans on the first frame after it is due, and whatever the
-    # frames' offset no frame carries more than ⌈10·20/120⌉ = 2 of them (a golden-ratio spread put 3 on some)
-    due = np.array([tick_phase(i, 10) for i in range(10)]) * p
-    assert tick_phase(12, 10) == tick_phase(2, 10) and tick_phase(0, 0) == 0.0
-    for offset in np.linspace(0.0, 1 / 120, 97, endpoint=False):
-        frame_of = np.ceil((due - offset) * 120 - 1e-9).astype(int) % 6  # the frame each tick plans on
-        assert np.bincount(frame_of, minlength=6).max() == 2, offset
+def test_frames_are_dealt_at_the_control_rate_spread_over_the_drones():
+    dealer = TurnDealer(10, 20.0)
+    dealt = [dealer.deal(k / 120) for k in range(1200)]  # 10 s of 120 Hz frames
+    assert dealer.frames_per_turn == 6 and dealer.interval_s == pytest.approx(1 / 120)
+    steady = dealt[60:]
+    per_drone = np.bincount([i for d in steady for i in d], minlength=10)
+    assert per_drone.min() == per_drone.max() == len(steady) // 6  # each drone every 6th frame: 20 Hz
+    assert max(len(d) for d in steady) == 2 and min(len(d) for d in steady) == 1  # ⌈10/6⌉ a frame, none empty
+    frames_of = {i: [k for k, d in enumerate(steady) if i in d] for i in range(10)}
+    assert all(set(np.diff(f)) == {6} for f in frames_of.values())
+    # a 240 Hz mocap keeps the control rate (every 12th), a dropped frame or a pause does not change it
+    fast = TurnDealer(3, 20.0)
+    times = [k / 240 for k in range(480) if k != 100] + [10.0 + k / 240 for k in range(240)]
+    got = [fast.deal(t) for t in times]
+    assert fast.frames_per_turn == 12
+    assert np.bincount([i for d in got[-240:] for i in d], minlength=3).tolist() == [20, 20, 20]
+    # before an interval is known every drone plans on the frame; fewer drones than frames: one a frame at most
+    first = TurnDealer(4, 20.0)
+    assert first.deal(0.0) == (0, 1, 2, 3)
+    with pytest.raises(InputError, match="control rate"):
+        TurnDealer(2, 0.0)

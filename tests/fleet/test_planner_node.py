@@ -19,6 +19,7 @@ import zenoh
 from fleet import bus
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
+from fleet.turns import TurnDealer
 from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from fleet.planner_node import ClockOffset, PlannerCore, observation, parse_address, parse_gains
 from fleet.rc import RcGains
@@ -52,7 +53,8 @@ def _mission(v_d=(0.3, 0.0), height=1.0, shape_id=0, kind=2) -> MissionState:
 
 
 class FakeFleet:
-    """The manager's side: swarm at 50 Hz, mission, shape and obstacles at 10 Hz, the drone's mode at 10 Hz."""
+    """The manager's side: frames at 40 Hz dealt to the drone at 20 Hz (fleet.turns), mission, shape and obstacles
+    at 10 Hz, the drone's mode at 10 Hz."""
 
     def __init__(self, session: zenoh.Session, yaw: float) -> None:
         self.session, self.yaw = session, yaw
@@ -65,13 +67,14 @@ class FakeFleet:
 
     def _loop(self) -> None:
         obstacles = ObstacleSet.of(Obstacles.empty()).encode()
+        dealer = TurnDealer(1, 20.0)
         i = 0
-        while not self._stop.wait(0.02):
+        while not self._stop.wait(0.025):
             i += 1
-            if self.publish_swarm:
-                self.session.put(bus.KEY_SWARM, _swarm((0.0, 0.0, 1.0), self.yaw, [(3.0, 3.0, 1.0)],
-                                                       self.tracking, frame=i).encode())
-            if i % 5 == 0:
+            if self.publish_swarm and dealer.deal(i * 0.025):
+                self.session.put(bus.key_turn(DRONE), _swarm((0.0, 0.0, 1.0), self.yaw, [(3.0, 3.0, 1.0)],
+                                                             self.tracking, frame=i).encode())
+            if i % 4 == 0:
                 self.session.put(bus.KEY_MISSION, _mission().encode())
                 self.session.put(KEY_OBSTACLES, obstacles)
                 self.session.put(bus.key_mode(DRONE), DroneMode(ME, self.mode, i, time.monotonic_ns()).encode())
