@@ -135,3 +135,32 @@ def test_preflight_waits_for_every_body(sessions):
         t0 = time.monotonic()
         assert sp.preflight(5.0) == []
         assert time.monotonic() - t0 < 0.1
+
+
+def test_frames_are_dealt_to_each_planner_at_its_rate(sessions):
+    pub_s, sub_s = sessions
+    swarm = sub_s.declare_subscriber(bus.KEY_SWARM, zenoh.handlers.FifoChannel(1024))
+    turns = sub_s.declare_subscriber(bus.key_all("turn"), zenoh.handlers.FifoChannel(1024))
+    time.sleep(0.1)
+    names = ("a", "b", "c", "d")
+    sp = StatePublisher(pub_s, DroneMap.from_pairs((n, i) for i, n in enumerate(names)), latency_s=lambda f: 0.0,
+                        turn_hz=20.0)
+    for k in range(240):  # 2 s at 120 Hz
+        sp.on_frame(frame(k, [(i, (float(i), 0.0, 1.0), (0, 0, 0, 1), True) for i in range(4)]), time.monotonic_ns())
+        time.sleep(0.001)
+    frames = {m.frame: m for m in drain(swarm, 240)}
+    dealt: dict[str, list[int]] = {n: [] for n in names}
+    deadline = time.monotonic() + 3.0
+    while sum(map(len, dealt.values())) < 4 + 4 * 39 and time.monotonic() < deadline:
+        s = turns.try_recv()
+        if s is None:
+            time.sleep(0.005)
+            continue
+        m = decode(s.payload)
+        assert isinstance(m, SwarmState) and s.payload.to_bytes() == frames[m.frame].encode()
+        dealt[str(s.key_expr).rsplit("/", 1)[1]].append(m.frame)
+    sp.close()
+    assert len(frames) == 240
+    for n in names:  # the first frame to all (no frame interval yet), then every 6th: 20 Hz of 120
+        assert dealt[n][0] == 0 and set(np.diff(dealt[n][1:])) == {6} and 39 <= len(dealt[n]) - 1 <= 40, dealt[n]
+    assert len({dealt[n][1] for n in names}) == 4  # four drones on four different frames of the six
