@@ -15,6 +15,7 @@ drone drifting. Link age is the age of djitellopy's latest state packet of the d
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import signal
@@ -225,6 +226,8 @@ class Manager:
             if not all(r.ok for r in result.preflight) or self.signals:
                 result.code = 3
                 return result
+            gc.collect()
+            gc.freeze()  # what the start-up built is not scanned again: a full collection mid-flight took 40 ms
             self._fly()
             result.code = 0 if self.signals == 0 else 130
             return result

@@ -30,6 +30,7 @@ batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the m
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -55,7 +56,7 @@ from planner.types import Observation, PlanResult, Scene
 log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-FRESH_WAIT = 0.5  # after a dealt frame, the next is waited for this fraction of a period beyond one period
+FRESH_WAIT = 1.0  # after a dealt frame, the next is waited for this fraction of a period beyond one period
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
@@ -438,6 +439,8 @@ class PlannerNode:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
         period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set. Returns the number of ticks."""
         first = self.ticks
+        gc.collect()
+        gc.freeze()  # the imports and set-up are not scanned by later collections (a full one takes ≈ 25 ms)
         self.swarm_in.on_arrival = self._on_turn
         try:
             while not stop.is_set():

@@ -87,6 +87,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import gc
     import ipaddress
     import signal
     import sys
@@ -140,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
         for ep in sim.endpoints:
             print(f"{ep.name} {ep.host}:{ep.port}")
         sys.stdout.flush()
+        gc.collect()
+        gc.freeze()  # the set-up is not scanned by later collections: they would stall the simulated drones
         sim.serve(stop)
     return 0
 
