@@ -190,3 +190,25 @@ def test_mean_shift_bad_shapes_and_radii():
         view.mean_shift_target(p, np.zeros((2, 1, 2)), np.ones((2, 2), dtype=bool), 0.4, 0.2)
     with pytest.raises(InputError, match="r_sen"):
         view.mean_shift_target(p, np.zeros((2, 1, 2)), np.ones((2, 1), dtype=bool), 0.0, 0.2)
+
+
+@pytest.mark.parametrize("mean_shift", [True, False])
+def test_clique_targets_are_the_nearest_free_cell_outside_and_the_mean_shift_inside(mean_shift):
+    rng = np.random.default_rng(11)
+    mask = np.zeros((30, 40), dtype=bool)
+    mask[5:25, 3:20] = True
+    mask[12:18, 20:37] = True
+    view = RegionView(Shape(mask, 0.05), centre=[1.0, 2.0], heading=0.7)
+    nodes, m = 4, 30  # 30 cliques of 4 nodes, node-major rows n·M + r as plan() lays them out
+    p = view.to_world(rng.uniform(-0.9, 0.9, (nodes * m, 2)))
+    valid = rng.random(nodes * m) < 0.8
+    fellows = np.array([[((n + j) % nodes) * m + r for j in range(1, nodes)] for n in range(nodes) for r in range(m)])
+    inside, target = view.clique_targets(p, valid, fellows, r_sen=0.5, r_occ=0.3, mean_shift=mean_shift)
+    np.testing.assert_array_equal(inside, view.inside(p) & valid)
+    assert 10 < inside.sum() < valid.sum() - 10  # both kinds are exercised
+    out = np.flatnonzero(valid & ~inside)
+    np.testing.assert_array_equal(target[out], view.nearest_free_cell(p[out], p[fellows[out]], valid[fellows[out]], 0.3))
+    at = np.flatnonzero(inside)
+    want = view.mean_shift_target(p[at], p[fellows[at]], valid[fellows[at]], 0.5, 0.3) if mean_shift else p[at]
+    assert np.abs(target[at] - want).max() < 1e-12
+    np.testing.assert_array_equal(target[~valid], p[~valid])  # no target of its own for a padded node
