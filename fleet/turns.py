@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from planner.errors import InputError
 
 SMOOTHING = 0.1  # weight of a new frame interval in the running mean of the frame interval
+HYSTERESIS = 0.25  # frames per turn: a new S needs an estimate this far past the half-way point
 MAX_GAP_S = 1.0  # a longer interval (a pause, a restarted clock) is not a frame interval
 
 
@@ -30,6 +31,7 @@ class TurnDealer:
     interval_s: float | None = None  # running mean of the mocap frame interval [s]
     _count: int = 0
     _last_t: float | None = None
+    _s: int | None = None
     _slots: dict[int, tuple[tuple[int, ...], ...]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -40,10 +42,14 @@ class TurnDealer:
 
     @property
     def frames_per_turn(self) -> int:
-        """S: frames per control period (1 until a frame interval is known)."""
+        """S: frames per control period (1 until a frame interval is known); it moves only when the running
+        estimate is HYSTERESIS past half-way to another integer, so a dropped frame does not reshuffle the turns."""
         if self.interval_s is None:
             return 1
-        return max(1, round(1.0 / (self.interval_s * self.control_hz)))
+        estimate = 1.0 / (self.interval_s * self.control_hz)
+        if self._s is None or abs(estimate - self._s) > 0.5 + HYSTERESIS:
+            self._s = max(1, round(estimate))
+        return self._s
 
     def deal(self, timestamp: float) -> tuple[int, ...]:
         """The drones (indices) whose turn the next frame is, given its mocap timestamp [s]."""

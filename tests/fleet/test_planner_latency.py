@@ -143,6 +143,18 @@ def test_frames_are_dealt_at_the_control_rate_spread_over_the_drones():
     got = [fast.deal(t) for t in times]
     assert fast.frames_per_turn == 12
     assert np.bincount([i for d in got[-240:] for i in d], minlength=3).tolist() == [20, 20, 20]
+    # a frame dropped now and then (its interval doubled: the running mean 9.2 ms for a while, 5.45 frames a turn)
+    # does not reshuffle the turns; a stream at 100 Hz does (S = 5)
+    gappy = TurnDealer(10, 20.0)
+    per_turn = set()
+    for k in (k for k in range(2400) if k % 50 != 25):
+        gappy.deal(k / 120)
+        if k > 60:
+            per_turn.add(gappy.frames_per_turn)
+    assert per_turn == {6}
+    for k in range(300):
+        gappy.deal(30.0 + k / 100)
+    assert gappy.frames_per_turn == 5
     # before an interval is known every drone plans on the frame; fewer drones than frames: one a frame at most
     first = TurnDealer(4, 20.0)
     assert first.deal(0.0) == (0, 1, 2, 3)
