@@ -73,10 +73,13 @@ def frame_to_world(frame: FrameOfData, up_axis: str) -> FrameOfData:
     if check_up_axis(up_axis) == "z" or not frame.rigid_bodies:
         return frame
     (i, si), (j, sj), (k, sk) = _AXES_FROM_STREAM[up_axis]
+
+    def world(v: tuple[float, ...]) -> tuple[float, float, float]:  # a position or a quaternion's vector part
+        return si * v[i], sj * v[j], sk * v[k]
+
     bodies = tuple(
-        RigidBody(b.id, (si * p[i], sj * p[j], sk * p[k]), (si * q[i], sj * q[j], sk * q[k], q[3]), b.mean_error,
-                  b.tracking_valid)
-        for b, p, q in ((b, b.position, b.quaternion) for b in frame.rigid_bodies)
+        RigidBody(b.id, world(b.position), (*world(b.quaternion), b.quaternion[3]), b.mean_error, b.tracking_valid)
+        for b in frame.rigid_bodies
     )
     return dataclasses.replace(frame, rigid_bodies=bodies)
 
