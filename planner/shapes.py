@@ -489,7 +489,7 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
     patches[:-1] = _pack_shifts(padded, radius + d_row, radius + d_col, (h + 2 * radius, w + 2 * radius))
     inside = np.zeros(grid + 1, dtype=bool)
-    inside[:-1] = padded[radius:-radius, radius:-radius].reshape(-1) if radius else padded.reshape(-1)
+    inside[:-1] = np.pad(shape.mask, radius).reshape(-1)
     # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·l ≤ r_occ;
     # on a disc table centred at (reach + R, reach + R) that is disc[R − dr + reach + o_row, R − dc + reach + o_col]
     # (the disc is symmetric), so the (2·reach + 1)² others are again one shifted view per stencil offset.
