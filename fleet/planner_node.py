@@ -241,7 +241,7 @@ class Newest:
         self._sub = sub
         self._lock = threading.Lock()
         self._sample: object = None
-        self.recv_ns: int | None = None  # arrival of the newest sample
+        self.recv_ns = 0  # arrival of the newest sample [ns, monotonic]
         self.count = 0  # samples read so far
         self._taken = 0
         self.on_arrival: Callable[[], None] | None = None
@@ -265,7 +265,7 @@ class Newest:
                 except Exception:  # keep receiving; the main thread's fallback tick goes on
                     log.exception("swarm arrival handler failed")
 
-    def take(self) -> tuple[object, int | None] | None:
+    def take(self) -> tuple[object, int] | None:
         """(sample, arrival ns) of the newest sample not taken yet, else None."""
         with self._lock:
             if self.count == self._taken:
@@ -380,7 +380,7 @@ class PlannerNode:
         swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
         if swarm is not None:
             self.swarm = swarm  # type: ignore[assignment]
-            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr, arg-type]
+            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr]
         mode = self._poll("mode", DroneMode)
         if mode is not None:
             self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]

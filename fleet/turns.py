@@ -29,9 +29,9 @@ class TurnDealer:
     drones: int
     control_hz: float
     interval_s: float | None = None  # running mean of the mocap frame interval [s]
+    frames_per_turn: int = 1  # S (1 until a frame interval is known)
     _count: int = 0
     _last_t: float | None = None
-    _s: int | None = None
     _slots: dict[int, tuple[tuple[int, ...], ...]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -40,22 +40,19 @@ class TurnDealer:
         if not (math.isfinite(self.control_hz) and self.control_hz > 0):
             raise InputError(f"turns: the control rate must be a positive number of Hz, got {self.control_hz!r}")
 
-    @property
-    def frames_per_turn(self) -> int:
-        """S: frames per control period (1 until a frame interval is known); it moves only when the running
-        estimate is HYSTERESIS past half-way to another integer, so a dropped frame does not reshuffle the turns."""
-        if self.interval_s is None:
-            return 1
-        estimate = 1.0 / (self.interval_s * self.control_hz)
-        if self._s is None or abs(estimate - self._s) > 0.5 + HYSTERESIS:
-            self._s = max(1, round(estimate))
-        return self._s
-
     def deal(self, timestamp: float) -> tuple[int, ...]:
-        """The drones (indices) whose turn the next frame is, given its mocap timestamp [s]."""
+        """The drones (indices) whose turn the next frame is, given its mocap timestamp [s].
+
+        S follows the running frame interval, moving only when its estimate is HYSTERESIS past half-way to
+        another integer (the first estimate is taken as it is), so a dropped frame does not reshuffle the turns.
+        """
         if self._last_t is not None and 0.0 < timestamp - self._last_t < MAX_GAP_S:
             dt = timestamp - self._last_t
-            self.interval_s = dt if self.interval_s is None else self.interval_s + SMOOTHING * (dt - self.interval_s)
+            first = self.interval_s is None
+            self.interval_s = dt if first else self.interval_s + SMOOTHING * (dt - self.interval_s)
+            estimate = 1.0 / (self.interval_s * self.control_hz)
+            if first or abs(estimate - self.frames_per_turn) > 0.5 + HYSTERESIS:
+                self.frames_per_turn = max(1, round(estimate))
         self._last_t = timestamp
         s = self.frames_per_turn
         slots = self._slots.get(s)
