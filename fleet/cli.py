@@ -7,6 +7,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from mocap.errors import MocapInputError
 from planner.errors import InputError
 
 # name -> module; each module defines register(subparsers) and sets `run` as the parser default.
@@ -44,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except InputError as exc:
+    except (InputError, MocapInputError) as exc:
         print(f"tello-fleet {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

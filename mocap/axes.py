@@ -13,8 +13,8 @@ import dataclasses
 import numpy as np
 import numpy.typing as npt
 
+from mocap.errors import MocapInputError
 from mocap.natnet import FrameOfData, RigidBody
-from planner.errors import InputError
 
 Array = npt.NDArray[np.float64]
 
@@ -35,9 +35,9 @@ _AXES_FROM_STREAM = {
 
 
 def check_up_axis(up_axis: str) -> str:
-    """The up axis, or InputError naming it."""
+    """The up axis, or MocapInputError naming it."""
     if up_axis not in UP_AXES:
-        raise InputError(f"up_axis must be one of {', '.join(UP_AXES)}; got {up_axis!r}")
+        raise MocapInputError(f"up_axis must be one of {', '.join(UP_AXES)}; got {up_axis!r}")
     return up_axis
 
 
@@ -50,7 +50,7 @@ def _rotate(rotation: Array, positions: npt.ArrayLike, quaternions: npt.ArrayLik
     p = np.asarray(positions, dtype=float)
     q = np.asarray(quaternions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or q.shape != (p.shape[0], 4):
-        raise InputError(f"positions must be (n, 3) and quaternions (n, 4); got {p.shape} and {q.shape}")
+        raise MocapInputError(f"positions must be (n, 3) and quaternions (n, 4); got {p.shape} and {q.shape}")
     return p @ rotation.T, np.concatenate([q[:, :3] @ rotation.T, q[:, 3:]], axis=1)
 
 

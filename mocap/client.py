@@ -22,7 +22,7 @@ from typing import cast
 
 from mocap import natnet
 from mocap.axes import check_up_axis, frame_to_world
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class NatNetClient:
         if multicast_group is not None:
             natnet.parse_ipv4(multicast_group, "multicast_group", multicast=True)
         if not (keepalive_s > 0 and math.isfinite(keepalive_s)):
-            raise InputError(f"keepalive_s must be positive and finite, got {keepalive_s}")
+            raise MocapInputError(f"keepalive_s must be positive and finite, got {keepalive_s}")
         self._server = (server_ip, command_port)
         self._multicast = multicast_group is not None
         self._up_axis = check_up_axis(up_axis)
@@ -102,7 +102,7 @@ class NatNetClient:
                 self._data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
         except OSError as exc:
             self._close_sockets()
-            raise InputError(f"local_ip {local_ip}: cannot open the NatNet sockets: {exc}") from None
+            raise MocapInputError(f"local_ip {local_ip}: cannot open the NatNet sockets: {exc}") from None
 
     # ------------------------------------------------------------ public
 
@@ -122,7 +122,7 @@ class NatNetClient:
         reply, _ = self._request(natnet.encode_connect(natnet.SUPPORTED_VERSIONS[-1]), natnet.NAT_SERVERINFO, timeout)
         info = cast(natnet.ServerInfo, reply)
         if info.version < (3, 0):
-            raise InputError(f"{info.name} speaks NatNet {info.version[0]}.{info.version[1]}; 3.0 or newer needed")
+            raise MocapInputError(f"{info.name} speaks NatNet {info.version[0]}.{info.version[1]}; 3.0 or newer needed")
         if info.version > natnet.SUPPORTED_VERSIONS[-1]:
             log.warning("NatNet %d.%d is newer than 4.1; decoding frames with the 4.1 layout", *info.version)
         if info.is_multicast != self._multicast:

@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from mocap import natnet
 from mocap.axes import check_up_axis, world_from_stream, world_to_stream
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 log = logging.getLogger(__name__)
 
@@ -72,13 +72,13 @@ class Faults:
 
     def __post_init__(self) -> None:
         if not (self.noise_std >= 0 and math.isfinite(self.noise_std)):
-            raise InputError(f"Faults.noise_std must be a finite number >= 0, got {self.noise_std}")
+            raise MocapInputError(f"Faults.noise_std must be a finite number >= 0, got {self.noise_std}")
         if not 0 <= self.drop_rate < 1:
-            raise InputError(f"Faults.drop_rate must be in [0, 1), got {self.drop_rate}")
+            raise MocapInputError(f"Faults.drop_rate must be in [0, 1), got {self.drop_rate}")
         windows = [(f"lose_tracking[{k}]", w) for k, w in self.lose_tracking.items()]
         for name, (t0, t1) in windows + ([("pause", self.pause)] if self.pause else []):
             if not t0 < t1:
-                raise InputError(f"Faults.{name} must be a window (t0, t1) with t0 < t1, got ({t0}, {t1})")
+                raise MocapInputError(f"Faults.{name} must be a window (t0, t1) with t0 < t1, got ({t0}, {t1})")
 
 
 def _inside(window: tuple[float, float] | None, t: float) -> bool:
@@ -108,19 +108,19 @@ class FakeNatNetServer:
         version = tuple(version)  # type: ignore[assignment]
         if version not in natnet.SUPPORTED_VERSIONS:
             supported = ", ".join(f"{a}.{b}" for a, b in natnet.SUPPORTED_VERSIONS)
-            raise InputError(f"version must be one of {supported}; got {version}")
+            raise MocapInputError(f"version must be one of {supported}; got {version}")
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
-            raise InputError(f"rate_hz must be positive and finite, got {rate_hz}")
+            raise MocapInputError(f"rate_hz must be positive and finite, got {rate_hz}")
         natnet.parse_ipv4(host, "host")
         if multicast_group is not None:
             natnet.parse_ipv4(multicast_group, "multicast_group", multicast=True)
         if not (0 < data_port < 65536 or (data_port == 0 and multicast_group is None)):
-            raise InputError(f"data_port must be 1..65535 (0 allowed for unicast), got {data_port}")
+            raise MocapInputError(f"data_port must be 1..65535 (0 allowed for unicast), got {data_port}")
         self._source = source
         self._bodies = tuple((int(i), str(name)) for i, name in source.bodies())
         self._names = dict(self._bodies)
         if len(self._names) != len(self._bodies):
-            raise InputError(f"PoseSource.bodies: ids must be unique, got {[i for i, _ in self._bodies]}")
+            raise MocapInputError(f"PoseSource.bodies: ids must be unique, got {[i for i, _ in self._bodies]}")
         self.version: natnet.Version = version
         self.rate_hz = float(rate_hz)
         self.up_axis = check_up_axis(up_axis)
@@ -360,21 +360,21 @@ def _check_sample(sample: tuple[object, object, object, object]) -> tuple[
     ids, p, q, tracked = (np.asarray(a) for a in sample)
     n = len(ids)
     if ids.shape != (n,) or p.shape != (n, 3) or q.shape != (n, 4) or tracked.shape != (n,):
-        raise InputError(
+        raise MocapInputError(
             "PoseSource.sample must give ids (n,), positions (n, 3), quaternions (n, 4), tracked (n,); "
             f"got {ids.shape}, {p.shape}, {q.shape}, {tracked.shape}"
         )
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
-        raise InputError("PoseSource.sample gave non-finite positions or quaternions")
+        raise MocapInputError("PoseSource.sample gave non-finite positions or quaternions")
     return ids.astype(np.int64), p.astype(float), q.astype(float), tracked.astype(bool)
 
 
 def _bound_socket(host: str, port: int, option: str) -> socket.socket:
-    """A UDP socket bound to (host, port), or InputError naming the options."""
+    """A UDP socket bound to (host, port), or MocapInputError naming the options."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((host, port))
     except (OSError, OverflowError) as exc:
         sock.close()
-        raise InputError(f"cannot bind UDP {host}:{port} ({option}): {exc}") from None
+        raise MocapInputError(f"cannot bind UDP {host}:{port} ({option}): {exc}") from None
     return sock

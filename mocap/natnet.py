@@ -17,7 +17,7 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 NAT_CONNECT = 0
 NAT_SERVERINFO = 1
@@ -85,7 +85,7 @@ _CONNECT_SIZE = 271  # "Ping", zeros, the requested version at bytes 265..268, a
 _CONNECT_VERSION_AT = 265
 
 
-class NatNetDecodeError(InputError):
+class NatNetDecodeError(MocapInputError):
     """A packet that does not parse; `kind` is one of DECODE_ERROR_KINDS and the message names the packet field."""
 
     def __init__(self, kind: str, message: str) -> None:
@@ -172,13 +172,13 @@ class RigidBodyDescription:
 
 
 def parse_ipv4(text: str, option: str, *, multicast: bool = False) -> str:
-    """`text` if it is an IPv4 address (a multicast one when asked), else InputError naming the option."""
+    """`text` if it is an IPv4 address (a multicast one when asked), else MocapInputError naming the option."""
     try:
         address = ipaddress.IPv4Address(text)
     except ValueError:
-        raise InputError(f"{option} must be an IPv4 address, got {text!r}") from None
+        raise MocapInputError(f"{option} must be an IPv4 address, got {text!r}") from None
     if multicast and not address.is_multicast:
-        raise InputError(f"{option} {text!r} is not a multicast address (224.0.0.0/4)")
+        raise MocapInputError(f"{option} {text!r} is not a multicast address (224.0.0.0/4)")
     return text
 
 
@@ -254,7 +254,7 @@ def _check_version(version: Version | None, what: str) -> Version:
 def _cstr_bytes(text: str, what: str) -> bytes:
     raw = text.encode("utf-8")
     if b"\0" in raw:
-        raise InputError(f"{what}: {text!r} contains a NUL")
+        raise MocapInputError(f"{what}: {text!r} contains a NUL")
     return raw + b"\0"
 
 
@@ -287,7 +287,7 @@ def _section(count: int, body: bytes, sized: bool) -> bytes:
 def encode_packet(message_id: int, payload: bytes = b"") -> bytes:
     """Header + payload; a message without content (keep-alive, model-def request, disconnect) is the bare header."""
     if len(payload) > MAX_PAYLOAD:
-        raise InputError(f"{MESSAGE_NAMES[message_id]}: {len(payload)} bytes exceed the {MAX_PAYLOAD}-byte payload")
+        raise MocapInputError(f"{MESSAGE_NAMES[message_id]}: {len(payload)} bytes exceed the {MAX_PAYLOAD}-byte payload")
     return _HEADER.pack(message_id, len(payload)) + payload
 
 
@@ -330,14 +330,14 @@ def encode_server_info(info: ServerInfo) -> bytes:
     """NAT_SERVERINFO in the NatNet 3.0+ layout (279 bytes)."""
     name = info.name.encode("utf-8")
     if len(name) > 255 or b"\0" in name:
-        raise InputError(f"ServerInfo.name: {info.name!r} must be under 256 UTF-8 bytes without NUL")
+        raise MocapInputError(f"ServerInfo.name: {info.name!r} must be under 256 UTF-8 bytes without NUL")
     try:
         group = ipaddress.IPv4Address(info.multicast_group).packed
         payload = _SERVER_INFO.pack(name, *info.app_version, *info.natnet_version) + _SERVER_CLOCK.pack(
             info.clock_frequency, info.data_port, info.is_multicast, group
         )
     except (ValueError, struct.error) as exc:
-        raise InputError(f"ServerInfo does not fit NAT_SERVERINFO: {exc}") from None
+        raise MocapInputError(f"ServerInfo does not fit NAT_SERVERINFO: {exc}") from None
     return encode_packet(NAT_SERVERINFO, payload)
 
 
@@ -515,7 +515,7 @@ def encode_frame(frame: FrameOfData, version: Version, extras: FrameExtras = Fra
     _check_version(version, "encode_frame")
     sized = version >= (4, 1)
     if extras.assets and not sized:
-        raise InputError(f"FrameExtras.assets: assets exist from NatNet 4.1, not {version[0]}.{version[1]}")
+        raise MocapInputError(f"FrameExtras.assets: assets exist from NatNet 4.1, not {version[0]}.{version[1]}")
     e = extras
     try:
         marker_sets = b"".join(_cstr_bytes(n, "marker set") + _I32.pack(len(p)) + _vectors(p) for n, p in e.marker_sets)
@@ -545,7 +545,7 @@ def encode_frame(frame: FrameOfData, version: Version, extras: FrameExtras = Fra
             _PARAMS.pack(frame.params),
         ]
     except struct.error as exc:
-        raise InputError(f"FrameOfData {frame.frame_number} does not fit NAT_FRAMEOFDATA: {exc}") from None
+        raise MocapInputError(f"FrameOfData {frame.frame_number} does not fit NAT_FRAMEOFDATA: {exc}") from None
     return encode_packet(NAT_FRAMEOFDATA, b"".join(parts))
 
 

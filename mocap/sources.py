@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 Array = npt.NDArray[np.float64]
 Sample = tuple[npt.NDArray[np.int64], Array, Array, npt.NDArray[np.bool_]]
@@ -50,12 +50,12 @@ class StaticSource:
         self._p = _rows(positions, 3)
         self._q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quaternions is None else _rows(quaternions, 4)
         if self._p.shape != (n, 3) or self._q.shape != (n, 4):
-            raise InputError(
+            raise MocapInputError(
                 f"StaticSource: {n} bodies need positions ({n}, 3) and quaternions ({n}, 4); "
                 f"got {self._p.shape} and {self._q.shape}"
             )
         if len(set(self._ids.tolist())) != n:
-            raise InputError(f"StaticSource: rigid body ids must be unique, got {self._ids.tolist()}")
+            raise MocapInputError(f"StaticSource: rigid body ids must be unique, got {self._ids.tolist()}")
 
     def bodies(self) -> tuple[tuple[int, str], ...]:
         return self._bodies
@@ -77,7 +77,7 @@ class CircleSource:
         center: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         if n < 1 or not radius > 0:
-            raise InputError(f"CircleSource needs n >= 1 and radius > 0; got n={n}, radius={radius}")
+            raise MocapInputError(f"CircleSource needs n >= 1 and radius > 0; got n={n}, radius={radius}")
         self._bodies = _numbered(n)
         self._ids = np.arange(1, n + 1, dtype=np.int64)
         self._phase = 2.0 * np.pi * np.arange(n) / n

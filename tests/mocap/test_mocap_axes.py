@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 from mocap import axes
 from mocap.axes import frame_to_world, stream_to_world, world_to_stream
 from mocap.natnet import FrameOfData, RigidBody
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 
 def test_y_up_axes_map_to_world_axes():
@@ -71,9 +71,9 @@ def test_frame_to_world_is_stream_to_world_body_by_body():
 
 
 def test_bad_up_axis_and_shapes_are_named():
-    with pytest.raises(InputError, match="up_axis"):
+    with pytest.raises(MocapInputError, match="up_axis"):
         stream_to_world(np.zeros((1, 3)), np.zeros((1, 4)), "x")
-    with pytest.raises(InputError, match=r"\(n, 3\)"):
+    with pytest.raises(MocapInputError, match=r"\(n, 3\)"):
         stream_to_world(np.zeros((2, 3)), np.zeros((1, 4)), "y")
 
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from mocap import natnet
 from mocap.natnet import FrameExtras, FrameOfData, NatNetDecodeError, RigidBody, RigidBodyDescription
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 VERSIONS = natnet.SUPPORTED_VERSIONS
 
@@ -266,7 +266,7 @@ def test_each_defect_raises_its_kind_and_names_the_field(call, kind, names):
     assert info.value.kind == kind
     assert kind in natnet.DECODE_ERROR_KINDS
     assert names in str(info.value)
-    assert isinstance(info.value, InputError)
+    assert isinstance(info.value, MocapInputError)
 
 
 def test_modeldef_skips_other_datasets_before_41():
@@ -287,11 +287,11 @@ def test_modeldef_skips_unknown_datasets_by_byte_count_in_41():
 
 
 def test_encoders_reject_what_does_not_fit():
-    with pytest.raises(InputError, match="assets"):
+    with pytest.raises(MocapInputError, match="assets"):
         natnet.encode_frame(FRAME, (4, 0), EXTRAS_41)
-    with pytest.raises(InputError, match="does not fit"):
+    with pytest.raises(MocapInputError, match="does not fit"):
         natnet.encode_frame(FrameOfData(2**31, ()), (4, 1))
-    with pytest.raises(InputError, match="exceed"):
+    with pytest.raises(MocapInputError, match="exceed"):
         natnet.encode_frame(FrameOfData(1, tuple(RigidBody(i, (0.0, 0.0, 0.0)) for i in range(2000))), (4, 1))
-    with pytest.raises(InputError, match="name"):
+    with pytest.raises(MocapInputError, match="name"):
         natnet.encode_server_info(natnet.ServerInfo("x" * 300, (0,) * 4, (4, 1, 0, 0), 1))

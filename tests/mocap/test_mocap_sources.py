@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mocap.sources import SCRIPTED_SOURCES, CircleSource, StaticSource
-from planner.errors import InputError
+from mocap.errors import MocapInputError
 
 
 @pytest.mark.parametrize("speed", [0.8, -0.5])
@@ -35,11 +35,11 @@ def test_static_source_holds_its_poses_and_checks_shapes():
     p[0] = 0.0  # callers own what they get
     np.testing.assert_array_equal(source.sample(0.0)[1][0], [1, 2, 3])
     assert StaticSource([], []).sample(0.0)[1].shape == (0, 3)
-    with pytest.raises(InputError, match=r"positions \(2, 3\)"):
+    with pytest.raises(MocapInputError, match=r"positions \(2, 3\)"):
         StaticSource([(1, "a"), (2, "b")], [[1, 2, 3]])
-    with pytest.raises(InputError, match="unique"):
+    with pytest.raises(MocapInputError, match="unique"):
         StaticSource([(1, "a"), (1, "b")], [[1, 2, 3], [4, 5, 6]])
-    with pytest.raises(InputError, match="radius"):
+    with pytest.raises(MocapInputError, match="radius"):
         CircleSource(2, radius=0.0)
 
 
