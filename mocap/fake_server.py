@@ -1,8 +1,10 @@
 """A Motive stand-in: answers NatNet commands and streams the rigid bodies of a pose source as NAT_FRAMEOFDATA.
 
 It answers NAT_CONNECT (every form, the bare header too) with NAT_SERVERINFO, NAT_REQUEST_MODELDEF with
-NAT_MODELDEF, NAT_ECHOREQUEST with NAT_ECHORESPONSE and NAT_REQUEST_FRAMEOFDATA with the last frame; NAT_REQUEST
-commands get NAT_UNRECOGNIZED_REQUEST (none is implemented) and what only servers send is ignored. Unicast
+NAT_MODELDEF, NAT_ECHOREQUEST with NAT_ECHORESPONSE and NAT_REQUEST_FRAMEOFDATA with the last frame; of the
+NAT_REQUEST commands it answers those NaturalPoint's sample clients send at connect as Motive does (FrameRate,
+AnalogSamplesPerMocapFrame) and any other with NAT_UNRECOGNIZED_REQUEST; what only servers send is ignored and
+no packet, however malformed, raises out of it (malformed ones are counted by kind). Unicast
 frames go from the command socket to every client that connected; a client stays while it sends anything
 (keep-alives) and is dropped after `client_timeout_s` of silence or on NAT_DISCONNECT. Multicast frames go to
 (multicast_group, data_port) through the interface of `host`.
@@ -18,11 +20,7 @@ from __future__ import annotations
 
 import logging
 import math
-import select
-import socket
-import threading
 import time
-from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -34,11 +32,13 @@ from scipy.spatial.transform import Rotation
 from mocap import natnet
 from mocap.axes import check_up_axis, world_from_stream, world_to_stream
 from mocap.errors import MocapInputError
+from mocap.server import NatNetServer
 
 log = logging.getLogger(__name__)
 
 CLOCK_FREQUENCY = 1_000_000_000  # stamps are time.monotonic_ns()
-MOTIVE_VERSIONS = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0)}
+MOTIVE_VERSIONS = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0),
+                   (4, 2): (3, 2, 0, 0)}
 # Marker positions in the body frame [m]: an asymmetric pattern of four, as a rigid body needs.
 MARKER_OFFSETS = np.array([[0.06, 0.0, 0.02], [-0.04, 0.05, 0.02], [-0.04, -0.05, 0.02], [0.0, 0.03, 0.04]])
 MARKER_SIZE = 0.014  # [m]
@@ -85,7 +85,7 @@ def _inside(window: tuple[float, float] | None, t: float) -> bool:
     return window is not None and window[0] <= t < window[1]
 
 
-class FakeNatNetServer:
+class FakeNatNetServer(NatNetServer):
     """Serves `source` as Motive would (see the module docstring); ports 0 pick free ones, read them back."""
 
     def __init__(
@@ -111,11 +111,6 @@ class FakeNatNetServer:
             raise MocapInputError(f"version must be one of {supported}; got {version}")
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise MocapInputError(f"rate_hz must be positive and finite, got {rate_hz}")
-        natnet.parse_ipv4(host, "host")
-        if multicast_group is not None:
-            natnet.parse_ipv4(multicast_group, "multicast_group", multicast=True)
-        if not (0 < data_port < 65536 or (data_port == 0 and multicast_group is None)):
-            raise MocapInputError(f"data_port must be 1..65535 (0 allowed for unicast), got {data_port}")
         self._source = source
         self._bodies = tuple((int(i), str(name)) for i, name in source.bodies())
         self._names = dict(self._bodies)
@@ -125,53 +120,27 @@ class FakeNatNetServer:
         self.rate_hz = float(rate_hz)
         self.up_axis = check_up_axis(up_axis)
         self.faults = faults
-        self._clock, self._t0 = clock, t0
-        self._client_timeout_s = client_timeout_s
+        self._t0 = t0
+        self._k: int | None = None  # the number of the next frame, set when the thread starts
         self._on_frame = on_frame
-        self._group = multicast_group
-        self._data_port = data_port
         self._rng = np.random.default_rng(faults.seed)
-        self._clients: dict[tuple[str, int], float] = {}  # address -> last heard, on `clock`
-        self._clients_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._last_frame = b""
-        self.frames_sent = 0
-        self.malformed: Counter[str] = Counter()
-        self.error: BaseException | None = None
-        self._command = _bound_socket(host, command_port, "host, command_port")
-        self._data: socket.socket | None = None
+        super().__init__(host=host, command_port=command_port, data_port=data_port, multicast_group=multicast_group,
+                         clock=clock, client_timeout_s=client_timeout_s)
         try:
-            if multicast_group is not None:
-                self._data = _bound_socket(host, 0, "host")
-                self._data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(host))
-                self._data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
-                self._data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             descriptions = [
                 natnet.RigidBodyDescription(i, name, markers=tuple(map(tuple, MARKER_OFFSETS.tolist())))
                 for i, name in self._bodies
             ]
             self._modeldef = natnet.encode_modeldef(descriptions, version)
             self._server_info = natnet.encode_server_info(self.server_info)
+            self._unrecognized = natnet.encode_unrecognized(self.server_info)
+            self._responses = {
+                natnet.REQUEST_FRAME_RATE: natnet.encode_response(self.rate_hz),
+                natnet.REQUEST_ANALOG_SAMPLES: natnet.encode_response(0),
+            }
         except BaseException:
             self._close_sockets()
             raise
-
-    # ------------------------------------------------------------ public
-
-    @property
-    def host(self) -> str:
-        return str(self._command.getsockname()[0])
-
-    @property
-    def command_port(self) -> int:
-        """The bound command port (the real one when 0 was asked for)."""
-        return int(self._command.getsockname()[1])
-
-    @property
-    def data_port(self) -> int:
-        """The port multicast frames go to (advertised in NAT_SERVERINFO)."""
-        return self._data_port
 
     @property
     def server_info(self) -> natnet.ServerInfo:
@@ -185,112 +154,41 @@ class FakeNatNetServer:
             multicast_group=self._group or "0.0.0.0",
         )
 
-    @property
-    def clients(self) -> tuple[tuple[str, int], ...]:
-        """Addresses of the unicast clients being streamed to."""
-        with self._clients_lock:
-            return tuple(self._clients)
-
-    def start(self) -> None:
-        """Check the source once, then serve on a background thread until stop()."""
-        if self._thread is not None:
-            return
-        _check_sample(self._source.sample(0.0))
-        self._thread = threading.Thread(target=self._run, name="fake-natnet", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop serving, join the thread and close the sockets (the server cannot be restarted)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        self._close_sockets()
-
     def __enter__(self) -> FakeNatNetServer:
         self.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    # ------------------------------------------------------------ what is served
 
-    # ------------------------------------------------------------ serving
+    def _server_info_packet(self) -> bytes:
+        return self._server_info
 
-    def _close_sockets(self) -> None:
-        for sock in (self._command, self._data):
-            if sock is not None:
-                sock.close()
+    def _modeldef_packet(self) -> bytes:
+        return self._modeldef
 
-    def _run(self) -> None:
+    def _answer(self, payload: bytes, command: str) -> bytes:
+        return self._responses.get(command, self._unrecognized)
+
+    def _prepare(self) -> None:
+        _check_sample(self._source.sample(0.0))
+
+    def _due(self, now: float) -> float:
         period = 1.0 / self.rate_hz
-        t0 = self._clock() if self._t0 is None else self._t0
-        k = max(0, math.floor((self._clock() - t0) / period))  # the frame due now (0 when t0 is start())
-        try:
-            while not self._stop.is_set():
-                now = self._clock()
-                due = t0 + k * period
-                if now >= due:
-                    if now - due > _RESYNC_S:
-                        k = int((now - t0) / period)
-                    self._emit(k, k * period)
-                    self._expire_clients(now)
-                    k += 1
-                    continue
-                readable, _, _ = select.select([self._command], [], [], min(due - now, 0.05))
-                if readable:
-                    self._drain()
-        except Exception as exc:  # a broken source: stop streaming, keep the reason for the owner
-            log.exception("fake NatNet server stopped")
-            self.error = exc
+        if self._k is None:
+            if self._t0 is None:
+                self._t0 = now
+            self._k = max(0, math.floor((now - self._t0) / period))  # the frame due now (0 when t0 is start())
+        due = self._t0 + self._k * period  # type: ignore[operator]
+        if now - due > _RESYNC_S:  # behind schedule (a stalled process): skip the lost frame numbers
+            self._k = int((now - self._t0) / period)  # type: ignore[operator]
+            due = self._t0 + self._k * period  # type: ignore[operator]
+        return due
 
-    def _drain(self) -> None:
-        for _ in range(64):  # bounded: back to the frame schedule after this many
-            try:
-                packet, addr = self._command.recvfrom(65536, socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # e.g. an ICMP port-unreachable from a client that went away
-                continue
-            self._handle(packet, addr, self._clock())
-
-    def _reply(self, packet: bytes, addr: tuple[str, int]) -> None:
-        try:
-            self._command.sendto(packet, addr)
-        except OSError as exc:
-            log.debug("reply to %s failed: %s", addr, exc)
-
-    def _handle(self, packet: bytes, addr: tuple[str, int], now: float) -> None:
-        try:
-            message_id, content = natnet.decode_packet(packet, self.version)
-        except natnet.NatNetDecodeError as exc:
-            self.malformed[exc.kind] += 1
-            log.debug("malformed packet from %s: %s", addr, exc)
-            return
-        with self._clients_lock:
-            if addr in self._clients or (message_id == natnet.NAT_CONNECT and self._group is None):
-                self._clients[addr] = now
-            if message_id == natnet.NAT_DISCONNECT:
-                self._clients.pop(addr, None)
-        if message_id == natnet.NAT_CONNECT:
-            self._reply(self._server_info, addr)
-        elif message_id == natnet.NAT_REQUEST_MODELDEF:
-            self._reply(self._modeldef, addr)
-        elif message_id == natnet.NAT_ECHOREQUEST:
-            self._reply(natnet.encode_echo_response(content, time.monotonic_ns()), addr)  # type: ignore[arg-type]
-        elif message_id == natnet.NAT_REQUEST_FRAMEOFDATA:
-            if self._last_frame:
-                self._reply(self._last_frame, addr)
-        elif message_id == natnet.NAT_REQUEST:  # no commands are implemented
-            self._reply(natnet.encode_packet(natnet.NAT_UNRECOGNIZED_REQUEST), addr)
-
-    def _expire_clients(self, now: float) -> None:
-        with self._clients_lock:
-            silent = [addr for addr, seen in self._clients.items() if now - seen > self._client_timeout_s]
-            for addr in silent:
-                del self._clients[addr]
-        for addr in silent:
-            log.info("dropped client %s, silent for %.1f s", addr, self._client_timeout_s)
-
-    def _emit(self, frame_number: int, t: float) -> None:
+    def _emit(self, now: float) -> None:
+        k = self._k
+        assert k is not None
+        self._k = k + 1
+        t = k / self.rate_hz
         f = self.faults
         mid_exposure = time.monotonic_ns()
         ids, p, q, tracked = _check_sample(self._source.sample(t))
@@ -301,23 +199,13 @@ class FakeNatNetServer:
         dropped = f.drop_rate > 0 and self._rng.random() < f.drop_rate
         if dropped or _inside(f.pause, t):
             return
-        packet = self._packet(frame_number, t, ids, p, q, tracked, mid_exposure)
-        if self._group is not None:
-            targets: list[tuple[str, int]] = [(self._group, self._data_port)]
-            sock = self._data
-        else:
-            targets, sock = list(self.clients), self._command
+        packet = self._packet(k, t, ids, p, q, tracked, mid_exposure)
+        targets, sock = self._targets()
         transmit = time.monotonic_ns()  # stamped as the frame goes out, after its encoding
         natnet.stamp_transmit(packet, self.version, transmit)
-        self._last_frame = bytes(packet)
-        for addr in targets:
-            try:
-                sock.sendto(packet, addr)  # type: ignore[union-attr]
-            except OSError as exc:
-                log.debug("frame to %s failed: %s", addr, exc)
-        self.frames_sent += bool(targets)
+        self._send_frame(bytes(packet), targets, sock)
         if targets and self._on_frame is not None:
-            self._on_frame(frame_number, transmit)
+            self._on_frame(k, transmit)
 
     def _packet(
         self,
@@ -367,14 +255,3 @@ def _check_sample(sample: tuple[object, object, object, object]) -> tuple[
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise MocapInputError("PoseSource.sample gave non-finite positions or quaternions")
     return ids.astype(np.int64), p.astype(float), q.astype(float), tracked.astype(bool)
-
-
-def _bound_socket(host: str, port: int, option: str) -> socket.socket:
-    """A UDP socket bound to (host, port), or MocapInputError naming the options."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((host, port))
-    except (OSError, OverflowError) as exc:
-        sock.close()
-        raise MocapInputError(f"cannot bind UDP {host}:{port} ({option}): {exc}") from None
-    return sock

@@ -1,4 +1,5 @@
-"""NatNet wire codec, pure: bytes <-> connect, server info, model definitions and frames of data (NatNet 3.0–4.1).
+"""NatNet wire codec, pure: bytes <-> connect, server info, requests, model definitions and frames of data
+(NatNet 3.0–4.2, in the layout NaturalPoint's PacketClient sample reads).
 
 A packet is `<HH` (message id, payload byte count) followed by the payload, little-endian throughout. Encoders
 return whole packets; decoders take the payload that `decode_header` split off and treat it as hostile: every
@@ -7,6 +8,9 @@ message names the packet field, and every count is checked against the bytes lef
 
 Positions are metres and quaternions (x, y, z, w) in the streaming frame (Motive's up axis, see `mocap.axes`);
 clock stamps are ticks of the server's high-resolution clock, `ServerInfo.clock_frequency` ticks per second.
+Every frame Motive sends ends with a 4-byte end-of-data tag after the frame params: it is read when present
+(a frame without it is read too) and bytes beyond it are an extension of a newer server, counted, not refused.
+A stream version this codec does not know is read with `layout_version`: the nearest known minor of its major.
 """
 
 from __future__ import annotations
@@ -51,7 +55,7 @@ Quat = tuple[float, float, float, float]
 # A labeled (or asset) marker: id (model id << 16 | marker id), position [m], size [m], params bits, residual [m].
 Marker = tuple[int, Vec3, float, int, float]
 
-SUPPORTED_VERSIONS: tuple[Version, ...] = ((3, 0), (3, 1), (4, 0), (4, 1))
+SUPPORTED_VERSIONS: tuple[Version, ...] = ((3, 0), (3, 1), (4, 0), (4, 1), (4, 2))
 DECODE_ERROR_KINDS = (
     "truncated",  # the bytes end inside a field
     "bad_count",  # a count is negative
@@ -64,7 +68,12 @@ DECODE_ERROR_KINDS = (
 )
 
 # Model-definition dataset types.
-DATASET_MARKERSET, DATASET_RIGIDBODY, DATASET_SKELETON, DATASET_CAMERA = 0, 1, 2, 5
+DATASET_MARKERSET, DATASET_RIGIDBODY, DATASET_SKELETON, DATASET_FORCEPLATE = 0, 1, 2, 3
+DATASET_DEVICE, DATASET_CAMERA, DATASET_ASSET = 4, 5, 6
+# NAT_REQUEST commands NaturalPoint's sample clients send at connect and that Motive answers with NAT_RESPONSE.
+REQUEST_FRAME_RATE = "FrameRate"  # -> float32 frames per second
+REQUEST_ANALOG_SAMPLES = "AnalogSamplesPerMocapFrame"  # -> int32
+REQUEST_TEST = "TestRequest"  # -> NAT_UNRECOGNIZED_REQUEST (Motive implements no such command)
 
 _HEADER = struct.Struct("<HH")
 _I32 = struct.Struct("<i")
@@ -76,7 +85,8 @@ _MARKER = struct.Struct("<i4fhf")  # id, x y z, size, params, residual: 26 bytes
 _SUFFIX = struct.Struct("<IIdQQQ")  # timecode, subframe, timestamp [s], mid-exposure, data received, transmit
 _PRECISION = struct.Struct("<II")  # PTP seconds, fraction (4.1+)
 _PARAMS = struct.Struct("<h")
-_SERVER_INFO = struct.Struct("<256s4B4B")  # szName, AppVersion, NatNetVersion
+_EOD = struct.Struct("<i")  # the end-of-data tag after the frame params, 0
+_SERVER_INFO = struct.Struct("<256s4B4B")  # szName, AppVersion, NatNetVersion: the sSender block (264 bytes)
 _SERVER_CLOCK = struct.Struct("<QH?4s")  # HighResClockFrequency, DataPort, IsMulticast, group (3.0+)
 _RB_DESC = struct.Struct("<ii3f")  # id, parent id, position offset
 _ECHO_REQUEST = struct.Struct("<Q")
@@ -122,6 +132,8 @@ class FrameOfData:
     timecode: int = 0
     timecode_sub: int = 0
     precision_timestamp: tuple[int, int] = (0, 0)  # PTP (seconds, fraction), NatNet 4.1+
+    end_tag: int | None = 0  # the end-of-data tag after the params; None when the frame came without one
+    extension_bytes: int = 0  # bytes after the end-of-data tag (a newer server's addition), skipped
 
 
 @dataclass(frozen=True)
@@ -246,6 +258,17 @@ def _check_version(version: Version | None, what: str) -> Version:
     if version[0] not in (3, 4) or version[1] < 0:
         raise NatNetDecodeError("bad_version", f"{what}: NatNet {version[0]}.{version[1]} (only 3.x and 4.x)")
     return version
+
+
+def layout_version(version: Sequence[int]) -> Version:
+    """The known layout a stream of `version` (major, minor, ...) is read with: itself when known, else the nearest
+    known minor of its major; NatNetDecodeError (kind bad_version) naming it for a major this codec does not know."""
+    major, minor = int(version[0]), int(version[1])
+    minors = [b for a, b in SUPPORTED_VERSIONS if a == major]
+    if not minors:
+        known = ", ".join(sorted({f"{a}.x" for a, _ in SUPPORTED_VERSIONS}))
+        raise NatNetDecodeError("bad_version", f"NatNet {major}.{minor}: unknown major version {major} (known: {known})")
+    return major, min(minors, key=lambda b: (abs(b - minor), -b))
 
 
 # ---------------------------------------------------------------- writing helpers
@@ -392,6 +415,40 @@ def decode_text(payload: bytes, field: str = "text") -> str:
     return _text(buf if nul < 0 else buf[:nul], field)
 
 
+def decode_request(payload: bytes) -> str:
+    """The command of a NAT_REQUEST: its bytes up to the first NUL, whatever follows (NaturalPoint's SDK sends an
+    internal request with binary after the text). Bytes that are not printable ASCII make it a command nobody
+    knows (they become U+FFFD), never an error: a server answers it with NAT_UNRECOGNIZED_REQUEST."""
+    buf = bytes(payload)
+    nul = buf.find(b"\0")
+    raw = buf if nul < 0 else buf[:nul]
+    return "".join(chr(b) if 0x20 <= b < 0x7F else "\ufffd" for b in raw)
+
+
+def encode_request(command: str) -> bytes:
+    """NAT_REQUEST as NaturalPoint's clients send it: the ASCII command and its NUL."""
+    if not command.isascii() or not command.isprintable():
+        raise MocapInputError(f"NAT_REQUEST: the command must be printable ASCII, got {command!r}")
+    return encode_packet(NAT_REQUEST, command.encode("ascii") + b"\0")
+
+
+def encode_response(value: int | float | str) -> bytes:
+    """NAT_RESPONSE: an int32 or float32 (4 bytes, as Motive answers FrameRate and AnalogSamplesPerMocapFrame) or a
+    NUL-terminated string."""
+    if isinstance(value, str):
+        return encode_packet(NAT_RESPONSE, _cstr_bytes(value, "NAT_RESPONSE"))
+    try:
+        return encode_packet(NAT_RESPONSE, struct.pack("<f" if isinstance(value, float) else "<i", value))
+    except (struct.error, OverflowError) as exc:
+        raise MocapInputError(f"NAT_RESPONSE: {value!r} does not fit 4 bytes: {exc}") from None
+
+
+def encode_unrecognized(info: ServerInfo) -> bytes:
+    """NAT_UNRECOGNIZED_REQUEST as Motive sends it: the server's 264-byte sender block (name, app and NatNet
+    versions), the first part of its NAT_SERVERINFO."""
+    return encode_packet(NAT_UNRECOGNIZED_REQUEST, encode_server_info(info)[_HEADER.size : _HEADER.size + 264])
+
+
 # ---------------------------------------------------------------- model definitions
 
 
@@ -436,68 +493,139 @@ def _rigid_body_description(buf: bytes, off: int, version: Version, field: str) 
     return RigidBodyDescription(rb_id, name, parent, tuple(offset), rotation, markers), off  # type: ignore[arg-type]
 
 
-def _skip_marker_set_description(buf: bytes, off: int, version: Version, field: str) -> int:
-    off = _cstr_end(buf, off, f"{field}.name")
-    n, off = _count(buf, off, f"{field}.nMarkers", 1)
+@dataclass(frozen=True)
+class Dataset:
+    """One dataset of NAT_MODELDEF as read: its type (DATASET_*), id (-1 for types without one) and name."""
+
+    type: int
+    id: int
+    name: str
+
+
+def _names(buf: bytes, off: int, n: int, field: str) -> int:
     for k in range(n):
-        off = _cstr_end(buf, off, f"{field}.markerName[{k}]")
+        off = _cstr_end(buf, off, f"{field}[{k}]")
     return off
 
 
-def _skip_skeleton_description(buf: bytes, off: int, version: Version, field: str) -> int:
-    off = _cstr_end(buf, off, f"{field}.name")
-    _need(buf, off, 4, f"{field}.id")
-    n, off = _count(buf, off + 4, f"{field}.nRigidBodies", 1 + _RB_DESC.size + 4)
+def _marker_set_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    name, off = _cstr(buf, off, f"{field}.name")
+    n, off = _count(buf, off, f"{field}.nMarkers", 1)
+    return Dataset(DATASET_MARKERSET, -1, name), _names(buf, off, n, f"{field}.markerName")
+
+
+def _skeleton_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    name, off = _cstr(buf, off, f"{field}.name")
+    skeleton_id, off = _int(buf, off, f"{field}.id")
+    n, off = _count(buf, off, f"{field}.nRigidBodies", 1 + _RB_DESC.size + 4)
     for k in range(n):
         off = _rigid_body_description(buf, off, version, f"{field}.bone[{k}]")[1]
-    return off
+    return Dataset(DATASET_SKELETON, skeleton_id, name), off
 
 
-def _skip_camera_description(buf: bytes, off: int, version: Version, field: str) -> int:
-    off = _cstr_end(buf, off, f"{field}.name")
+_FORCE_PLATE_FIXED = 4 * (2 + 3 + 144 + 12 + 2)  # width, length, origin, 12x12 calibration, 4 corners, 2 types
+
+
+def _force_plate_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    plate_id, off = _int(buf, off, f"{field}.id")
+    serial, off = _cstr(buf, off, f"{field}.serialNo")
+    _need(buf, off, _FORCE_PLATE_FIXED, f"{field}.dimensions/calMatrix/corners/plateType/channelDataType")
+    n, off = _count(buf, off + _FORCE_PLATE_FIXED, f"{field}.nChannels", 1)
+    return Dataset(DATASET_FORCEPLATE, plate_id, serial), _names(buf, off, n, f"{field}.channelName")
+
+
+def _device_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    device_id, off = _int(buf, off, f"{field}.id")
+    name, off = _cstr(buf, off, f"{field}.name")
+    off = _cstr_end(buf, off, f"{field}.serialNo")
+    _need(buf, off, 8, f"{field}.deviceType/channelDataType")
+    n, off = _count(buf, off + 8, f"{field}.nChannels", 1)
+    return Dataset(DATASET_DEVICE, device_id, name), _names(buf, off, n, f"{field}.channelName")
+
+
+def _camera_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    name, off = _cstr(buf, off, f"{field}.name")
     _need(buf, off, 28, f"{field}.position/orientation")
-    return off + 28
+    return Dataset(DATASET_CAMERA, -1, name), off + 28
 
 
-# Dataset types that can be walked without a byte count (before NatNet 4.1).
-_DESCRIPTION_SKIPPERS: dict[int, Callable[[bytes, int, Version, str], int]] = {
-    DATASET_MARKERSET: _skip_marker_set_description,
-    DATASET_SKELETON: _skip_skeleton_description,
-    DATASET_CAMERA: _skip_camera_description,
+def _asset_description(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    name, off = _cstr(buf, off, f"{field}.name")
+    _need(buf, off, 8, f"{field}.assetType/id")
+    asset_id = _I32.unpack_from(buf, off + 4)[0]
+    n, off = _count(buf, off + 8, f"{field}.nRigidBodies", 1 + _RB_DESC.size + 4)
+    for k in range(n):
+        off = _rigid_body_description(buf, off, version, f"{field}.rigidBody[{k}]")[1]
+    n, off = _count(buf, off, f"{field}.nMarkers", 1 + 4 + 16 + 2)
+    for k in range(n):
+        off = _cstr_end(buf, off, f"{field}.marker[{k}].name")
+        _need(buf, off, 22, f"{field}.marker[{k}].id/position/size/params")
+        off += 22
+    return Dataset(DATASET_ASSET, asset_id, name), off
+
+
+def _rigid_body_dataset(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
+    body, off = _rigid_body_description(buf, off, version, field)
+    return Dataset(DATASET_RIGIDBODY, body.id, body.name), off
+
+
+_DESCRIPTIONS: dict[int, Callable[[bytes, int, Version, str], tuple[Dataset, int]]] = {
+    DATASET_MARKERSET: _marker_set_description,
+    DATASET_RIGIDBODY: _rigid_body_dataset,
+    DATASET_SKELETON: _skeleton_description,
+    DATASET_FORCEPLATE: _force_plate_description,
+    DATASET_DEVICE: _device_description,
+    DATASET_CAMERA: _camera_description,
+    DATASET_ASSET: _asset_description,
 }
 
 
-def decode_modeldef(payload: bytes, version: Version | None) -> tuple[RigidBodyDescription, ...]:
-    """The rigid bodies of a NAT_MODELDEF (top level); other datasets are skipped, by their byte count from 4.1."""
+def _walk_modeldef(payload: bytes, version: Version | None) -> tuple[list[Dataset], list[RigidBodyDescription]]:
+    """Every dataset of a NAT_MODELDEF in order, and its top-level rigid bodies.
+
+    From 4.1 each dataset carries its byte count: a type this codec does not know is skipped by it, and bytes a
+    known one leaves unread (a newer server's addition) are skipped too; before 4.1 every type must be walked.
+    """
     version = _check_version(version, "NAT_MODELDEF")
     sized = version >= (4, 1)
     buf = bytes(payload)
     n, off = _count(buf, 0, "NAT_MODELDEF.nDatasets", 8 if sized else 4)
+    datasets: list[Dataset] = []
     bodies: dict[int, RigidBodyDescription] = {}
     for i in range(n):
         field = f"NAT_MODELDEF.dataset[{i}]"
         kind, off = _int(buf, off, f"{field}.type")
+        walk = _DESCRIPTIONS.get(kind)
+        end = len(buf)
         if sized:
             size, off = _byte_size(buf, off, f"{field}.nBytes", 0)
             end = off + size
-            if kind == DATASET_RIGIDBODY:
-                body, stop = _rigid_body_description(buf[:end], off, version, field)
-                if stop != end:
-                    raise NatNetDecodeError("bad_size", f"{field}.nBytes: says {size}, the body takes {stop - off}")
-            off = end
-        elif kind == DATASET_RIGIDBODY:
-            body, off = _rigid_body_description(buf, off, version, field)
-        elif kind in _DESCRIPTION_SKIPPERS:
-            off = _DESCRIPTION_SKIPPERS[kind](buf, off, version, field)
-        else:
+        elif walk is None:
             raise NatNetDecodeError("bad_value", f"{field}.type: {kind} cannot be skipped before NatNet 4.1")
+        if walk is None:
+            datasets.append(Dataset(kind, -1, ""))
+            off = end
+            continue
+        dataset, stop = walk(buf[:end], off, version, field)
         if kind == DATASET_RIGIDBODY:
-            if body.id in bodies:
-                raise NatNetDecodeError("bad_value", f"{field}.id: rigid body id {body.id} appears twice")
-            bodies[body.id] = body
+            if dataset.id in bodies:
+                raise NatNetDecodeError("bad_value", f"{field}.id: rigid body id {dataset.id} appears twice")
+            bodies[dataset.id] = _rigid_body_description(buf[:end], off, version, field)[0]
+        datasets.append(dataset)
+        off = end if sized else stop
     if off != len(buf):
         raise NatNetDecodeError("bad_size", f"NAT_MODELDEF: {len(buf) - off} bytes after the last dataset")
-    return tuple(bodies.values())
+    return datasets, list(bodies.values())
+
+
+def decode_modeldef(payload: bytes, version: Version | None) -> tuple[RigidBodyDescription, ...]:
+    """The rigid bodies of a NAT_MODELDEF (top level); the other datasets are walked (by their byte count from 4.1)."""
+    return tuple(_walk_modeldef(payload, version)[1])
+
+
+def decode_modeldef_datasets(payload: bytes, version: Version | None) -> tuple[Dataset, ...]:
+    """Every dataset of a NAT_MODELDEF: type, id and name (the serial number for a force plate)."""
+    return tuple(_walk_modeldef(payload, version)[0])
 
 
 # ---------------------------------------------------------------- frames of data
@@ -505,13 +633,14 @@ def decode_modeldef(payload: bytes, version: Version | None) -> tuple[RigidBodyD
 
 def stamp_transmit(packet: bytearray, version: Version, transmit: int) -> None:
     """Write the transmit timestamp of an encode_frame packet in place, as a server does at the moment of sending:
-    the frame ends with it, then the precision timestamp (4.1+) and params."""
-    end = len(packet) - _PARAMS.size - (_PRECISION.size if version >= (4, 1) else 0)
+    the frame ends with it, then the precision timestamp (4.1+), params and the end-of-data tag."""
+    end = len(packet) - _EOD.size - _PARAMS.size - (_PRECISION.size if version >= (4, 1) else 0)
     struct.pack_into("<Q", packet, end - 8, transmit)
 
 
 def encode_frame(frame: FrameOfData, version: Version, extras: FrameExtras = FrameExtras()) -> bytes:
-    """NAT_FRAMEOFDATA in the layout of `version` (4.1 adds byte counts, assets and the precision timestamp)."""
+    """NAT_FRAMEOFDATA in the layout of `version` (4.1 adds byte counts, assets and the precision timestamp),
+    ending with the end-of-data tag as Motive's do (`frame.end_tag`, 0 unless a test wants another)."""
     _check_version(version, "encode_frame")
     sized = version >= (4, 1)
     if extras.assets and not sized:
@@ -543,6 +672,7 @@ def encode_frame(frame: FrameOfData, version: Version, extras: FrameExtras = Fra
             ),
             _PRECISION.pack(*frame.precision_timestamp) if sized else b"",
             _PARAMS.pack(frame.params),
+            b"" if frame.end_tag is None else _EOD.pack(frame.end_tag),
         ]
     except struct.error as exc:
         raise MocapInputError(f"FrameOfData {frame.frame_number} does not fit NAT_FRAMEOFDATA: {exc}") from None
@@ -636,8 +766,7 @@ def decode_frame(payload: bytes, version: Version | None) -> FrameOfData:
         off += _PRECISION.size
     _need(buf, off, _PARAMS.size, "NAT_FRAMEOFDATA.params")
     (params,) = _PARAMS.unpack_from(buf, off)
-    if off + _PARAMS.size != len(buf):
-        raise NatNetDecodeError("bad_size", f"NAT_FRAMEOFDATA: {len(buf) - off - 2} bytes after the frame params")
+    end_tag, extension = _end_of_data(buf, off + _PARAMS.size)
     if not math.isfinite(timestamp):
         raise NatNetDecodeError("bad_value", f"NAT_FRAMEOFDATA.timestamp: {timestamp}")
     return FrameOfData(
@@ -651,7 +780,124 @@ def decode_frame(payload: bytes, version: Version | None) -> FrameOfData:
         timecode,
         timecode_sub,
         precision,
+        end_tag,
+        extension,
     )
+
+
+def _end_of_data(buf: bytes, off: int) -> tuple[int | None, int]:
+    """(end-of-data tag or None when the frame ends at its params, bytes beyond the tag)."""
+    left = len(buf) - off
+    if left == 0:
+        return None, 0
+    _need(buf, off, _EOD.size, "NAT_FRAMEOFDATA.eod")
+    return _EOD.unpack_from(buf, off)[0], left - _EOD.size
+
+
+class _Cursor:
+    """Reads a payload front to back, every read checked against the bytes left (decode_frame_full)."""
+
+    def __init__(self, buf: bytes) -> None:
+        self.buf, self.off = buf, 0
+
+    def take(self, packer: struct.Struct, field: str) -> tuple:  # type: ignore[type-arg]
+        _need(self.buf, self.off, packer.size, field)
+        values = packer.unpack_from(self.buf, self.off)
+        self.off += packer.size
+        return values
+
+    def count(self, field: str, record_size: int) -> int:
+        n, self.off = _count(self.buf, self.off, field, record_size)
+        return n
+
+    def cstr(self, field: str) -> str:
+        text, self.off = _cstr(self.buf, self.off, field)
+        return text
+
+    def records(self, packer: struct.Struct, n: int, field: str) -> list[tuple]:  # type: ignore[type-arg]
+        return [self.take(packer, f"{field}[{k}]") for k in range(n)]
+
+    def section(self, field: str, record_size: int, sized: bool, read: Callable[[int], object]) -> object:
+        """count, (4.1+) byte count, then `read(count)`; bytes a sized section leaves unread are skipped."""
+        n = self.count(field, record_size)
+        if not sized:
+            return read(n)
+        size, self.off = _byte_size(self.buf, self.off, f"{field}.nBytes", n * record_size)
+        end, whole = self.off + size, self.buf
+        self.buf = whole[:end]
+        try:
+            value = read(n)
+        finally:
+            self.buf = whole
+        self.off = end
+        return value
+
+
+def _bodies(c: _Cursor, n: int, field: str) -> tuple[RigidBody, ...]:
+    return tuple(_rigid_body(r) for r in c.records(_RIGID_BODY, n, field))
+
+
+def _markers_of(c: _Cursor, n: int, field: str) -> tuple[Marker, ...]:
+    return tuple((r[0], r[1:4], r[4], r[5], r[6]) for r in c.records(_MARKER, n, field))
+
+
+def _channel_items(c: _Cursor, n: int, field: str) -> tuple[tuple[int, tuple[tuple[float, ...], ...]], ...]:
+    items = []
+    for i in range(n):
+        (item_id,) = c.take(_I32, f"{field}[{i}].id")
+        channels = []
+        for k in range(c.count(f"{field}[{i}].nChannels", 4)):
+            samples = c.count(f"{field}[{i}].channel[{k}].nFrames", 4)
+            channels.append(c.take(struct.Struct(f"<{samples}f"), f"{field}[{i}].channel[{k}].frames"))
+        items.append((item_id, tuple(channels)))
+    return tuple(items)
+
+
+def decode_frame_full(payload: bytes, version: Version | None) -> tuple[FrameOfData, FrameExtras]:
+    """A NAT_FRAMEOFDATA with every section read: decode_frame's result and the sections it skips (for tools,
+    captures and conformance checks; the client's hot path is decode_frame)."""
+    frame = decode_frame(payload, version)
+    version = _check_version(version, "NAT_FRAMEOFDATA")
+    sized = version >= (4, 1)
+    c = _Cursor(bytes(payload))
+    c.off = 4
+    f = "NAT_FRAMEOFDATA"
+
+    def marker_sets(n: int) -> object:
+        out = []
+        for i in range(n):
+            name = c.cstr(f"{f}.markerSet[{i}].name")
+            points = c.records(_VEC3, c.count(f"{f}.markerSet[{i}].nMarkers", 12), f"{f}.markerSet[{i}].marker")
+            out.append((name, tuple(points)))
+        return tuple(out)
+
+    def skeletons(n: int) -> object:
+        out = []
+        for i in range(n):
+            (skeleton_id,) = c.take(_I32, f"{f}.skeleton[{i}].id")
+            bones = c.count(f"{f}.skeleton[{i}].nRigidBodies", _RIGID_BODY.size)
+            out.append((skeleton_id, _bodies(c, bones, f"{f}.skeleton[{i}].rigidBody")))
+        return tuple(out)
+
+    def assets(n: int) -> object:
+        out = []
+        for i in range(n):
+            (asset_id,) = c.take(_I32, f"{f}.asset[{i}].id")
+            bodies = _bodies(c, c.count(f"{f}.asset[{i}].nRigidBodies", _RIGID_BODY.size), f"{f}.asset[{i}].rigidBody")
+            markers = _markers_of(c, c.count(f"{f}.asset[{i}].nMarkers", _MARKER.size), f"{f}.asset[{i}].marker")
+            out.append((asset_id, bodies, markers))
+        return tuple(out)
+
+    sets = c.section(f"{f}.nMarkerSets", 5, sized, marker_sets)
+    other = c.section(f"{f}.nOtherMarkers", 12, sized, lambda n: tuple(c.records(_VEC3, n, f"{f}.otherMarker")))
+    c.section(f"{f}.nRigidBodies", _RIGID_BODY.size, sized, lambda n: _bodies(c, n, f"{f}.rigidBody"))
+    skel = c.section(f"{f}.nSkeletons", 8, sized, skeletons)
+    asset = c.section(f"{f}.nAssets", 12, sized, assets) if sized else ()
+    labeled = c.section(f"{f}.nLabeledMarkers", _MARKER.size, sized, lambda n: _markers_of(c, n, f"{f}.labeledMarker"))
+    plates = c.section(f"{f}.nForcePlates", 8, sized, lambda n: _channel_items(c, n, f"{f}.forcePlate"))
+    devices = c.section(f"{f}.nDevices", 8, sized, lambda n: _channel_items(c, n, f"{f}.device"))
+    extras = FrameExtras(sets, other, skel, asset, labeled, plates, devices)  # type: ignore[arg-type]
+    return frame, extras
 
 
 # ---------------------------------------------------------------- any packet
@@ -664,7 +910,7 @@ def _ignore(payload: bytes, version: Version | None) -> None:
 _DECODERS: dict[int, Callable[[bytes, Version | None], object]] = {
     NAT_CONNECT: lambda p, v: decode_connect(p),
     NAT_SERVERINFO: lambda p, v: decode_server_info(p),
-    NAT_REQUEST: lambda p, v: decode_text(p, "NAT_REQUEST.command"),
+    NAT_REQUEST: lambda p, v: decode_request(p),
     NAT_RESPONSE: lambda p, v: _I32.unpack(p)[0] if len(p) == 4 else decode_text(p, "NAT_RESPONSE.text"),
     NAT_MODELDEF: decode_modeldef,
     NAT_FRAMEOFDATA: decode_frame,

@@ -147,9 +147,10 @@ def test_echo_keepalive_and_text():
 # ---------------------------------------------------------------- byte layouts, checked by hand
 
 
-@pytest.mark.parametrize(("version", "size"), [((3, 0), 454), ((3, 1), 454), ((4, 0), 454), ((4, 1), 498)])
+@pytest.mark.parametrize(("version", "size"), [((3, 0), 458), ((3, 1), 458), ((4, 0), 458), ((4, 1), 502), ((4, 2), 502)])
 def test_ten_body_frame_size(version, size):
-    """4 frame number + 7 counts + 10 x 38 + 40 suffix + 2 params; 4.1 adds 7 byte counts, assets (8), PTP (8)."""
+    """4 frame number + 7 counts + 10 x 38 + 40 suffix + 2 params + 4 end-of-data tag; 4.1 adds 7 byte counts,
+    assets (8), PTP (8)."""
     frame = FrameOfData(1, tuple(RigidBody(i, (0.0, 0.0, 0.0)) for i in range(10)))
     assert len(frame_payload(version, frame=frame)) == size
 
@@ -213,7 +214,8 @@ DEFECTS = [
     ("unknown id", lambda: natnet.decode_header(struct.pack("<HH", 77, 0)), "bad_message_id", "messageId"),
     ("count beyond datagram", lambda: natnet.decode_header(struct.pack("<HH", 7, 9) + b"1234"), "truncated",
      "NAT_FRAMEOFDATA.nBytes"),
-    ("cut frame", lambda: natnet.decode_frame(frame_payload((3, 0))[:-1], (3, 0)), "truncated", "params"),
+    ("cut end tag", lambda: natnet.decode_frame(frame_payload((3, 0))[:-1], (3, 0)), "truncated", "eod"),
+    ("cut frame", lambda: natnet.decode_frame(frame_payload((3, 0))[:-5], (3, 0)), "truncated", "params"),
     ("cut in suffix", lambda: natnet.decode_frame(frame_payload((4, 0))[:-20], (4, 0)), "truncated", "timestamp"),
     ("negative bodies", lambda: natnet.decode_frame(with_int(frame_payload((3, 0)), RB_COUNT_30, -1), (3, 0)),
      "bad_count", "nRigidBodies"),
@@ -233,7 +235,8 @@ DEFECTS = [
     ("unterminated name", lambda: natnet.decode_frame(
         frame_payload((3, 0), FrameExtras(marker_sets=(("x" * 40, ()),)))[:12] + b"x" * 60, (3, 0)),
      "bad_string", "nMarkerSets[0].name"),
-    ("trailing bytes", lambda: natnet.decode_frame(frame_payload((4, 1)) + b"\0", (4, 1)), "bad_size", "after"),
+    ("half an end tag", lambda: natnet.decode_frame(frame_payload((4, 1))[:-4] + b"\0\0", (4, 1)), "truncated",
+     "eod"),
     ("nan position", lambda: natnet.decode_frame(
         frame_payload((3, 0))[:20] + struct.pack("<f", float("nan")) + frame_payload((3, 0))[24:], (3, 0)),
      "bad_value", "rigidBody[id=1]"),
@@ -249,8 +252,8 @@ DEFECTS = [
      "dataset[0].nBytes"),
     ("dataset count", lambda: natnet.decode_modeldef(with_int(modeldef_41(), 0, 99999), (4, 1)), "oversized",
      "nDatasets"),
-    ("force plate before 4.1", lambda: natnet.decode_modeldef(struct.pack("<ii", 1, 3) + b"\0" * 64, (3, 1)),
-     "bad_value", "type: 3"),
+    ("unknown dataset before 4.1", lambda: natnet.decode_modeldef(struct.pack("<ii", 1, 7) + b"\0" * 64, (3, 1)),
+     "bad_value", "type: 7"),
     ("server name", lambda: natnet.decode_server_info(b"x" * 279), "bad_string", "szName"),
     ("short server info", lambda: natnet.decode_server_info(
         payload(natnet.encode_server_info(natnet.ServerInfo("m", (1, 0, 0, 0), (3, 0, 0, 0), 1)), 1)[:270]),
@@ -280,7 +283,7 @@ def test_modeldef_skips_other_datasets_before_41():
 
 
 def test_modeldef_skips_unknown_datasets_by_byte_count_in_41():
-    force_plate = struct.pack("<ii", 3, 10) + b"\xff" * 10  # content is never looked at
+    force_plate = struct.pack("<ii", 9, 10) + b"\xff" * 10  # a type this codec does not know: never looked at
     body = modeldef_41()
     (n,) = struct.unpack_from("<i", body)
     assert natnet.decode_modeldef(struct.pack("<i", n + 1) + force_plate + body[4:], (4, 1)) == DESCRIPTIONS

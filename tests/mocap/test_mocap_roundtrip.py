@@ -220,7 +220,7 @@ def test_client_counts_and_skips_every_malformed_packet():
                 b"\x07",  # truncated header
                 struct.pack("<HH", 500, 0),  # bad message id
                 good[:-3],  # header count beyond the datagram
-                natnet.encode_packet(natnet.NAT_FRAMEOFDATA, good[4:] + b"junk"),  # bad size
+                natnet.encode_packet(natnet.NAT_FRAMEOFDATA, good[4:-4] + b"ju"),  # half an end-of-data tag
                 natnet.encode_packet(natnet.NAT_FRAMEOFDATA, good[4:24] + struct.pack("<i", -4) + good[28:]),
             ]
             for i in range(300):
@@ -231,7 +231,7 @@ def test_client_counts_and_skips_every_malformed_packet():
             frames_before = client.stats.frames
             got.until(lambda fs: len(fs) >= frames_before + 10)
             stats = client.stats
-    assert stats.malformed == {"truncated": 120, "bad_message_id": 60, "bad_size": 60, "bad_count": 60}
+    assert stats.malformed == {"truncated": 180, "bad_message_id": 60, "bad_count": 60}
 
 
 def test_callback_errors_are_counted_and_streaming_goes_on():

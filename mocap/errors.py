@@ -1,0 +1,9 @@
+"""The error type for bad input to the mocap package (an option, a packet field, a capture file).
+
+mocap depends on nothing of the rest of tello-fleet; the CLI maps this error, like planner.errors.InputError,
+to one line naming the culprit and exit code 2.
+"""
+
+
+class MocapInputError(ValueError):
+    """Bad input to mocap (an address, a version, a packet field, a capture); the message names the culprit."""
