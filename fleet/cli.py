@@ -15,6 +15,7 @@ COMMANDS: dict[str, str] = {
     "sim": "fleet.commands.sim",
     "compare": "fleet.commands.compare",
     "fake-mocap": "fleet.commands.fake_mocap",
+    "mocap-record": "fleet.commands.mocap_record",
     "sim-tellos": "fleet.commands.sim_tellos",
     "calibrate": "fleet.commands.calibrate",
     "init": "fleet.commands.init",

@@ -4,7 +4,10 @@ Unicast (multicast_group None): frames arrive on the command socket that sent NA
 NAT_KEEPALIVE every `keepalive_s` so the server keeps streaming. Multicast: a data socket bound to
 (multicast_group, data_port) joins the group on the interface of `local_ip`. One receive thread, started by
 connect() and joined by close(), reads both sockets; requests wait for their replies from it, and start()
-attaches the frame callback. Malformed packets are counted by kind and skipped.
+attaches the frame callback. Malformed packets are counted by kind and skipped, frames carrying bytes beyond
+their end-of-data tag (a newer server's extension) are read and counted. A server of an unknown minor version is
+read with the nearest known layout (one warning names it); an unknown major is refused. `on_packet` (optional)
+hears of every datagram sent and received, raw, for recording (mocap.capture).
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ from mocap.errors import MocapInputError
 log = logging.getLogger(__name__)
 
 Callback = Callable[[natnet.FrameOfData, int], None]
+# on_packet(sent, datagram, (source ip, port), (destination ip, port), wall-clock ns): sent is True for what the
+# client sent, False for what it received.
+PacketHook = Callable[[bool, bytes, tuple[str, int], tuple[str, int], int], None]
 _RESEND_S = 0.5  # a request is sent again after this long without a reply
 
 
@@ -42,6 +48,7 @@ class ClientStats:
     missed_frames: int = 0
     ignored: int = 0
     callback_errors: int = 0
+    extended_frames: int = 0  # frames with bytes beyond the end-of-data tag, read all the same
 
 
 @dataclass
@@ -67,6 +74,7 @@ class NatNetClient:
         multicast_group: str | None = None,
         up_axis: str = "y",
         keepalive_s: float = 1.0,
+        on_packet: PacketHook | None = None,
     ) -> None:
         natnet.parse_ipv4(server_ip, "server_ip")
         natnet.parse_ipv4(local_ip, "local_ip")
@@ -78,6 +86,7 @@ class NatNetClient:
         self._multicast = multicast_group is not None
         self._up_axis = check_up_axis(up_axis)
         self._keepalive_s = keepalive_s
+        self._on_packet = on_packet
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -121,17 +130,32 @@ class NatNetClient:
         self._ensure_thread()
         reply, _ = self._request(natnet.encode_connect(natnet.SUPPORTED_VERSIONS[-1]), natnet.NAT_SERVERINFO, timeout)
         info = cast(natnet.ServerInfo, reply)
-        if info.version < (3, 0):
-            raise MocapInputError(f"{info.name} speaks NatNet {info.version[0]}.{info.version[1]}; 3.0 or newer needed")
-        if info.version > natnet.SUPPORTED_VERSIONS[-1]:
-            log.warning("NatNet %d.%d is newer than 4.1; decoding frames with the 4.1 layout", *info.version)
+        layout = self._layout(info)  # MocapInputError for an unknown major
+        if layout != info.version:
+            log.warning("%s streams NatNet %d.%d, which this client does not know; reading it as NatNet %d.%d",
+                        info.name, *info.version, *layout)
         if info.is_multicast != self._multicast:
             modes = ("unicast", "multicast")
             log.warning("%s streams %s; this client listens %s", info.name, modes[info.is_multicast],
                         modes[self._multicast])
         with self._lock:
-            self._info, self._version = info, info.version
+            self._info, self._version = info, layout
         return info
+
+    @staticmethod
+    def _layout(info: natnet.ServerInfo) -> natnet.Version:
+        try:
+            return natnet.layout_version(info.version)
+        except natnet.NatNetDecodeError as exc:
+            raise MocapInputError(f"{info.name}: {exc}") from None
+
+    def request(self, command: str, timeout: float = 1.0) -> bytes | None:
+        """NAT_REQUEST `command` -> the NAT_RESPONSE payload (4 bytes: an int32 or float32, else a string), None
+        when the server answers NAT_UNRECOGNIZED_REQUEST; TimeoutError when it answers neither."""
+        self._require_connected()
+        reply, _ = self._request(natnet.encode_request(command), (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST),
+                                 timeout)
+        return cast("bytes | None", reply)
 
     def model_definitions(self, timeout: float = 2.0) -> dict[int, str]:
         """NAT_REQUEST_MODELDEF -> {rigid body id: name}."""
@@ -200,12 +224,19 @@ class NatNetClient:
             self._command.sendto(packet, self._server)
         except OSError as exc:
             log.debug("send to %s:%d failed: %s", *self._server, exc)
+            return
+        if self._on_packet is not None:
+            self._on_packet(True, packet, self.local_address, self._server, time.time_ns())
 
-    def _request(self, packet: bytes, reply_id: int, timeout: float) -> tuple[object, int]:
-        """Send `packet` (again every _RESEND_S) until the reply arrives; (decoded reply, receive ns)."""
+    def _request(self, packet: bytes, reply_id: int | tuple[int, ...], timeout: float) -> tuple[object, int]:
+        """Send `packet` (again every _RESEND_S) until the reply (of one of the ids) arrives; (decoded reply,
+        receive ns)."""
+        ids = reply_id if isinstance(reply_id, tuple) else (reply_id,)
+        reply_id = ids[0]
         pending = _Pending(reply_id)
         with self._lock:
-            self._pending[reply_id] = pending
+            for i in ids:
+                self._pending[i] = pending
         deadline = time.monotonic() + timeout
         try:
             while True:
@@ -218,7 +249,8 @@ class NatNetClient:
                     raise TimeoutError(f"no {name} from {self._server[0]}:{self._server[1]} within {timeout} s")
         finally:
             with self._lock:
-                self._pending.pop(reply_id, None)
+                for i in ids:
+                    self._pending.pop(i, None)
 
     # ------------------------------------------------------------ receive thread
 
@@ -234,10 +266,13 @@ class NatNetClient:
             readable, _, _ = select.select(sockets, [], [], 0.05)
             for sock in readable:
                 try:
-                    packet = sock.recv(65536)
+                    packet, source = sock.recvfrom(65536)
                 except OSError:  # e.g. ICMP port-unreachable while the server is down
                     continue
-                self._handle(packet, time.monotonic_ns())
+                recv_ns = time.monotonic_ns()
+                if self._on_packet is not None:
+                    self._on_packet(False, packet, source, sock.getsockname(), time.time_ns())
+                self._handle(packet, recv_ns)
             if not self._multicast and self._version is not None and time.monotonic() >= next_keepalive:
                 self._send(natnet.encode_keepalive())
                 next_keepalive = time.monotonic() + self._keepalive_s
@@ -258,7 +293,20 @@ class NatNetClient:
             if pending is None:
                 self._count("ignored")
                 return
-            pending.value = natnet.decode_payload(message_id, payload, self._version)
+            if message_id == natnet.NAT_SERVERINFO:
+                info = natnet.decode_server_info(payload)
+                pending.value = info
+                try:  # read frames from the first one after this reply, not from when connect() returns
+                    layout = natnet.layout_version(info.version)
+                except natnet.NatNetDecodeError:
+                    pass  # connect() refuses it
+                else:
+                    with self._lock:
+                        self._version = self._version or layout
+            elif message_id in (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST):
+                pending.value = payload if message_id == natnet.NAT_RESPONSE else None
+            else:
+                pending.value = natnet.decode_payload(message_id, payload, self._version)
             pending.recv_ns = recv_ns
             pending.done.set()
         except natnet.NatNetDecodeError as exc:
@@ -279,6 +327,7 @@ class NatNetClient:
                 self._counts["missed_frames"] += frame.frame_number - last - 1
             self._last_number = frame.frame_number
             self._counts["frames"] += 1
+            self._counts["extended_frames"] += frame.extension_bytes > 0
             self._latest = (frame, recv_ns)
             callback = self._callback
         if callback is None:

@@ -1,4 +1,5 @@
-"""`tello-fleet fake-mocap`: a Motive stand-in streaming scripted rigid bodies over NatNet until SIGINT/SIGTERM."""
+"""`tello-fleet fake-mocap`: a Motive stand-in streaming scripted rigid bodies over NatNet until SIGINT/SIGTERM,
+or (--replay FILE) a pcap/pcapng capture of a NatNet session at its recorded timing (--loop: over and over)."""
 
 from __future__ import annotations
 
@@ -49,7 +50,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--data-port", type=nonnegative_int, default=natnet.DEFAULT_DATA_PORT,
                    help="NatNet data port (multicast destination)")
     p.add_argument("--rate", type=positive_float, default=120.0, help="frame rate [Hz]")
-    p.add_argument("--natnet-version", choices=VERSIONS, default="4.1", help="NatNet stream version")
+    p.add_argument("--natnet-version", choices=VERSIONS, default=None,
+                   help="NatNet stream version (default 4.1; with --replay only for a capture without NAT_SERVERINFO)")
+    p.add_argument("--replay", metavar="FILE", help="stream this pcap/pcapng capture instead of scripted bodies")
+    p.add_argument("--loop", action="store_true", help="with --replay: start over after the last frame")
     p.add_argument("--multicast", nargs="?", const=natnet.DEFAULT_MULTICAST_GROUP, metavar="GROUP",
                    help=f"multicast to GROUP (bare: {natnet.DEFAULT_MULTICAST_GROUP}) instead of unicast")
     p.add_argument("--up-axis", choices=("y", "z"), default="y", help="streamed up axis (Motive's default is y)")
@@ -62,13 +66,49 @@ def register(subparsers: Any) -> None:
     p.set_defaults(run=run)
 
 
+def _version(text: str | None) -> tuple[int, int] | None:
+    return None if text is None else tuple(int(x) for x in text.split("."))  # type: ignore[return-value]
+
+
+def _serve(server: Any, stop: threading.Event, finished: Any = lambda: False) -> None:
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.wait(0.2) and server.error is None and not finished():
+            pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def replay(args: argparse.Namespace) -> int:
+    from mocap.capture import read_capture
+    from mocap.replay import ReplayNatNetServer
+
+    capture = read_capture(args.replay)
+    server = ReplayNatNetServer(capture, host=args.host, command_port=args.command_port, data_port=args.data_port,
+                                multicast_group=args.multicast, loop=args.loop, version=_version(args.natnet_version))
+    with server:
+        info = server.info
+        mode = f"multicast {args.multicast}:{server.data_port}" if args.multicast else "unicast"
+        print(f"fake-mocap: replaying {args.replay} ({server.frames} frames at {1 / server.interval_s:.4g} Hz, "
+              f"{info.name} NatNet {info.version[0]}.{info.version[1]}) {mode} on {server.host} "
+              f"command_port={server.command_port} data_port={server.data_port}", flush=True)
+        _serve(server, threading.Event(), lambda: server.finished)
+    if server.finished:
+        print(f"fake-mocap: replay done, {server.frames_sent} frames sent", flush=True)
+    return 1 if server.error is not None else 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.replay is not None:
+        return replay(args)
     from mocap.fake_server import FakeNatNetServer, Faults
     from mocap.sources import SCRIPTED_SOURCES
 
     source = SCRIPTED_SOURCES[args.source](args.bodies, args.radius, args.speed, args.height)
     faults = Faults(args.noise, args.drop_rate, dict(args.lose), args.pause, args.seed)
-    major, minor = (int(x) for x in args.natnet_version.split("."))
+    args.natnet_version = args.natnet_version or "4.1"
+    major, minor = _version(args.natnet_version)  # type: ignore[misc]
     server = FakeNatNetServer(
         source,
         host=args.host,
@@ -80,20 +120,13 @@ def run(args: argparse.Namespace) -> int:
         up_axis=args.up_axis,
         faults=faults,
     )
-    stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        with server:
-            mode = f"multicast {args.multicast}:{server.data_port}" if args.multicast else "unicast"
-            bodies = ", ".join(f"{i} {name}" for i, name in source.bodies())
-            print(
-                f"fake-mocap: NatNet {args.natnet_version} {mode} on {server.host} command_port={server.command_port}"
-                f" data_port={server.data_port} rate={args.rate:g}Hz up_axis={args.up_axis} bodies: {bodies}",
-                flush=True,
-            )
-            while not stop.wait(0.2) and server.error is None:
-                pass
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with server:
+        mode = f"multicast {args.multicast}:{server.data_port}" if args.multicast else "unicast"
+        bodies = ", ".join(f"{i} {name}" for i, name in source.bodies())
+        print(
+            f"fake-mocap: NatNet {args.natnet_version} {mode} on {server.host} command_port={server.command_port}"
+            f" data_port={server.data_port} rate={args.rate:g}Hz up_axis={args.up_axis} bodies: {bodies}",
+            flush=True,
+        )
+        _serve(server, threading.Event())
     return 1 if server.error is not None else 0
