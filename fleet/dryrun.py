@@ -15,6 +15,10 @@ simulator time of the mission's start, to place the former.
 Latency trace: sim-tellos writes DIR/rc-receipts.jsonl (every rc a simulated drone accepted, stamped on receipt)
 and DIR/mocap-frames.jsonl (every mocap frame's transmit stamp); with the planners' diagnostics (the frame each
 rc was planned on, stamped when sent) they give mocap frame → rc at the drone (bench/bench_fleet_latency.py).
+
+Replay (`mocap_replay`): the manager reads its mocap from `tello-fleet fake-mocap --replay FILE` (a recorded
+NatNet session) instead of the simulator's stream; the simulated drones still fly, so the flight is not the
+recorded one, but every frame of the capture goes through the manager's mocap path.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ SIM_START_S = 20.0
 DRYRUN_FAILSAFE = {"planner_timeout_s": 1.5}  # sim-tellos prints its endpoints within this
 _MOCAP_RE = re.compile(r"fake NatNet on ([\d.]+):(\d+)")
 _T0_RE = re.compile(r"simulator time 0 at monotonic ([\d.]+) s")
+_REPLAY_RE = re.compile(r"\((\d+) frames .* command_port=(\d+)")
 RC_RECEIPTS = "rc-receipts.jsonl"  # sim-tellos --rc-log, in the dry run's directory
 MOCAP_FRAMES = "mocap-frames.jsonl"  # sim-tellos --frame-log
 
@@ -147,6 +152,24 @@ def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen
         raise
 
 
+def start_replay(capture: Path, out: Path) -> tuple[subprocess.Popen, int, int]:
+    """Start `tello-fleet fake-mocap --replay capture` on a free port; the process, its command port and the
+    capture's frame count."""
+    cmd = [sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(capture), "--command-port", "0"]
+    with open(out / "fake-mocap.log", "wb") as err:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
+    try:
+        line = proc.stdout.readline().decode() if proc.stdout is not None else ""  # its ready line, or EOF
+        m = _REPLAY_RE.search(line)
+        if m is None:
+            proc.wait(5.0)
+            raise InputError(f"fake-mocap --replay {capture}: {(out / 'fake-mocap.log').read_text().strip()[-300:]}")
+        return proc, int(m.group(2)), int(m.group(1))
+    except BaseException:
+        stop_sim(proc)
+        raise
+
+
 def stop_sim(proc: subprocess.Popen) -> int | None:
     """SIGINT, then SIGKILL after 5 s; the exit code."""
     if proc.poll() is None:
@@ -173,9 +196,11 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
 
 
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
+            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
+            mocap_replay: Path | None = None) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
-    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in."""
+    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in;
+    mocap_replay: a NatNet capture the manager reads its mocap from (see the module docstring)."""
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
 
@@ -183,7 +208,10 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
 
     out.mkdir(parents=True, exist_ok=True)
     sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults)
+    replay, replay_frames = None, None
     try:
+        if mocap_replay is not None:
+            replay, mocap_port, replay_frames = start_replay(mocap_replay, out)
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
         manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
         t_start = time.monotonic()
@@ -191,6 +219,7 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         wall = time.monotonic() - t_start
     finally:
         sim_code = stop_sim(sim)
+        replay_code = None if replay is None else stop_sim(replay)
     ok, text = recording.verify_rrd(result.rrd)
     result.counts.update(server_frame_counts(out / MOCAP_FRAMES, result.counts.get("mocap_first_frame"),
                                              result.counts.get("mocap_last_frame")))
@@ -201,6 +230,8 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         "mission_s": cfg.mission.duration, "resources": result.resources,
         "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
     }
+    if mocap_replay is not None:
+        extra.update(mocap_replay=str(mocap_replay), mocap_replay_frames=replay_frames, replay_exit_code=replay_code)
     if result.data is None or not len(result.data.t_ns):
         (out / "summary.json").write_text(json.dumps(extra, indent=2) + "\n")
         return extra

@@ -25,6 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
+    p.add_argument("--mocap-replay", metavar="FILE", help="read the mocap from this NatNet capture (pcap/pcapng, "
+                   "e.g. from mocap-record) replayed by fake-mocap --replay, not from the simulator")
     p.set_defaults(run=run)
 
 
@@ -44,7 +46,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--drones must be at most 250, got {args.drones}")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
     faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param))
-    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer)
+    replay = None if args.mocap_replay is None else Path(args.mocap_replay)
+    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
+                      mocap_replay=replay)
     shapes = ", ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
     print(f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
           f"collisions {summary.get('collisions')}, d_min {summary.get('d_min')}, entering {shapes}, "
