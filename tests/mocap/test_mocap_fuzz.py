@@ -1,4 +1,7 @@
-"""Fuzz: 100 000 mutated NatNet packets (10 seeded batches) -> no crash, no hang, every rejection a counted kind."""
+"""Fuzz: 100 000 mutated NatNet packets (10 seeded batches) -> no crash, no hang, every rejection a counted kind.
+
+Seeded from the encoder's packets and from the conformance fixtures that `packetclient` builds in NaturalPoint's
+reading order (every frame section, every dataset type, the SDK's requests), each decoded in full."""
 
 from __future__ import annotations
 
@@ -7,7 +10,9 @@ import struct
 import time
 from collections import Counter
 
+import packetclient as pc
 import pytest
+from test_mocap_conformance import VERSIONS, content, every_dataset
 
 from mocap import natnet
 from mocap.natnet import FrameExtras, FrameOfData, RigidBody, RigidBodyDescription
@@ -48,10 +53,32 @@ def _corpus() -> list[tuple[bytes, natnet.Version]]:
         (natnet.encode_packet(natnet.NAT_REQUEST, b"Bitstream,4.1\0"), (4, 1)),
         (natnet.encode_keepalive(), (4, 1)),
     ]
+    for version in VERSIONS:  # the conformance fixtures
+        c = content(*version)
+        packets += [(pc.frame(c, *version), version), (pc.frame(c, *version, end_tag=False), version),
+                    (pc.packet(7, pc.frame(c, *version)[4:] + b"extension"), version),
+                    (pc.modeldef(every_dataset(), *version), version)]
+    packets += [
+        (pc.server_info("Motive", (2, 1, 0, 0), (3, 0, 0, 0), 3312787, 1511, True, (239, 255, 42, 99)), (3, 0)),
+        (pc.packet(2, b"service20,-1,\x00\x8f\xfe\x01\x00\xc3\x28\x07\x00"), (3, 0)),
+        (pc.request("FrameRate"), (3, 0)), (pc.packet(3, pc.f32(120.0)), (3, 0)),
+        (pc.packet(100, pc.sender("Motive", (2, 1, 0, 0), (3, 0, 0, 0))), (3, 0)),
+    ]
     return packets
 
 
 CORPUS = _corpus()
+
+
+def _decode(packet: bytes, version: natnet.Version) -> tuple[int, object]:
+    """decode_packet, and for frames and model definitions the full readers too (what tools and captures use)."""
+    message_id, content = natnet.decode_packet(packet, version)
+    payload = natnet.decode_header(packet)[1]
+    if message_id == natnet.NAT_FRAMEOFDATA:
+        natnet.decode_frame_full(payload, version)
+    elif message_id == natnet.NAT_MODELDEF:
+        natnet.decode_modeldef_datasets(payload, version)
+    return message_id, content
 
 
 def _mutate(rng: random.Random, packet: bytes) -> bytes:
@@ -93,7 +120,7 @@ def test_mutated_packets_never_crash_or_hang(seed):
         packet = _mutate(rng, original)
         start = time.perf_counter()
         try:
-            message_id, content = natnet.decode_packet(packet, version)
+            message_id, content = _decode(packet, version)
         except natnet.NatNetDecodeError as exc:
             assert exc.kind in natnet.DECODE_ERROR_KINDS, str(exc)
             assert str(exc), "a rejection must say which field"
