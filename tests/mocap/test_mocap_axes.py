@@ -8,8 +8,8 @@ from scipy.spatial.transform import Rotation
 
 from mocap import axes
 from mocap.axes import frame_to_world, stream_to_world, world_to_stream
-from mocap.natnet import FrameOfData, RigidBody
 from mocap.errors import MocapInputError
+from mocap.natnet import FrameOfData, RigidBody
 
 
 def test_y_up_axes_map_to_world_axes():

@@ -10,8 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mocap import natnet
-from mocap.natnet import FrameExtras, FrameOfData, NatNetDecodeError, RigidBody, RigidBodyDescription
 from mocap.errors import MocapInputError
+from mocap.natnet import (
+    FrameExtras,
+    FrameOfData,
+    NatNetDecodeError,
+    RigidBody,
+    RigidBodyDescription,
+)
 
 VERSIONS = natnet.SUPPORTED_VERSIONS
 

@@ -84,7 +84,7 @@ def test_multicast_round_trip_each_version_inside_a_namespace(namespace):
     )
     assert done.returncode == 0, done.stderr
     results = json.loads(done.stdout)
-    assert [r["version"] for r in results] == [[3, 0], [3, 1], [4, 0], [4, 1]]
+    assert [r["version"] for r in results] == [[3, 0], [3, 1], [4, 0], [4, 1], [4, 2]]
     for r in results:
         assert r["multicast"] and r["group"] == "239.255.42.99"
         assert r["names"] == {"1": "tello1", "2": "tello2", "3": "tello3"}

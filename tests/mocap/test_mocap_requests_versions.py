@@ -61,7 +61,7 @@ def test_no_request_however_malformed_raises_out_of_the_server(served):
     server, sock = served
     rng = random.Random(7)
     hostile = [pc.packet(2, b""), pc.packet(2, b"FrameRate"), pc.packet(2, b"\xff" * 300), pc.packet(2, b"\0" * 5),
-               pc.packet(2, b"Frame\x1bRate\0"), pc.packet(2, "Bitstream,4.1".encode() + b"\xc3")]
+               pc.packet(2, b"Frame\x1bRate\0"), pc.packet(2, b"Bitstream,4.1" + b"\xc3")]
     hostile += [pc.packet(2, rng.randbytes(rng.randint(0, 200))) for _ in range(300)]
     answers = [_ask(server.command_port, h, sock) for h in hostile]
     assert all(a == pc.packet(100, SENDER) for a in answers[:1] + answers[2:]), "unknown commands: unrecognized"
