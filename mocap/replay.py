@@ -7,8 +7,9 @@ NAT_SERVERINFO of `version` (an error without one), rigid-body descriptions of t
 (named by id), FrameRate from the frames' median interval, AnalogSamplesPerMocapFrame 0, anything else
 NAT_UNRECOGNIZED_REQUEST.
 
-The timeline starts `lead_s` after the first NAT_CONNECT (unicast: before it nobody listens) or after start()
-(multicast); with `loop` it starts over one median interval after the last frame, frame numbers as recorded.
+The timeline starts `lead_s` after the first NAT_CONNECT (before it nobody listens to a unicast server); a
+multicast one that hears none starts `MULTICAST_WAIT_S` after start() all the same (its clients need not
+connect). With `loop` it starts over one median interval after the last frame, frame numbers as recorded.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from mocap import natnet
 from mocap.capture import Capture
 from mocap.errors import MocapInputError
 from mocap.server import NatNetServer
+
+MULTICAST_WAIT_S = 2.0
 
 
 class ReplayNatNetServer(NatNetServer):
@@ -65,6 +68,7 @@ class ReplayNatNetServer(NatNetServer):
             self._close_sockets()
             raise
         self._start: float | None = None
+        self._started: float | None = None  # when the thread began, on `clock`
         self._next = 0  # index of the next frame
         self._round = 0  # loops done
         self.finished = False  # every frame sent (never, with loop)
@@ -122,7 +126,10 @@ class ReplayNatNetServer(NatNetServer):
 
     def _due(self, now: float) -> float | None:
         if self._start is None:
-            origin = self.first_connect if self._group is None else now
+            self._started = now if self._started is None else self._started
+            origin = self.first_connect
+            if origin is None and self._group is not None and now >= self._started + MULTICAST_WAIT_S:
+                origin = now
             if origin is None:
                 return None
             self._start = origin + self._lead_s

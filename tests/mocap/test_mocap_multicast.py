@@ -90,3 +90,51 @@ def test_multicast_round_trip_each_version_inside_a_namespace(namespace):
         assert r["names"] == {"1": "tello1", "2": "tello2", "3": "tello3"}
         assert r["frames"] >= 20 and r["error"] <= 2.0**-24
         assert r["malformed"] == {} and r["unicast_clients"] == 0
+
+
+RECORD_REPLAY = r"""
+import json, sys, time
+from mocap.capture import CaptureWriter, read_capture
+from mocap.client import NatNetClient
+from mocap.fake_server import FakeNatNetServer
+from mocap.replay import ReplayNatNetServer
+from mocap.sources import CircleSource
+
+group, path = "239.255.42.99", sys.argv[1]
+recorded = []
+with FakeNatNetServer(CircleSource(2), rate_hz=120, multicast_group=group, command_port=0, data_port=1511) as fake:
+    with CaptureWriter(path) as writer, NatNetClient(command_port=fake.command_port, data_port=1511,
+                                                     multicast_group=group, on_packet=writer.hook) as client:
+        client.connect()
+        client.model_definitions()
+        client.start(lambda f, ns: recorded.append(f.frame_number))
+        time.sleep(1.0)
+capture = read_capture(path)
+replayed = []
+with ReplayNatNetServer(capture, multicast_group=group, command_port=0, data_port=1511, lead_s=0.3) as replay:
+    with NatNetClient(command_port=replay.command_port, data_port=1511, multicast_group=group) as client:
+        info = client.connect()
+        names = client.model_definitions()
+        client.start(lambda f, ns: replayed.append(f.frame_number))
+        deadline = time.monotonic() + 5
+        while not replay.finished and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.1)
+from mocap import natnet
+captured = [natnet.decode_frame(natnet.decode_header(f.data)[1], (4, 1)).frame_number for f in capture.frames]
+print(json.dumps({"recorded": recorded, "captured": captured, "replayed": replayed,
+                  "multicast": info.is_multicast, "names": {str(k): v for k, v in names.items()}}))
+"""
+
+
+def test_multicast_session_recorded_and_replayed_inside_a_namespace(namespace, tmp_path):
+    done = subprocess.run(
+        ["ip", "netns", "exec", namespace, sys.executable, "-c", RECORD_REPLAY, str(tmp_path / "mc.pcapng")],
+        capture_output=True, text=True, timeout=60,
+        cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+    )
+    assert done.returncode == 0, done.stderr
+    r = json.loads(done.stdout)
+    assert len(r["recorded"]) >= 80 and set(r["recorded"]) <= set(r["captured"])
+    assert r["replayed"] == r["captured"], "the replay streams every captured multicast frame, in order"
+    assert r["multicast"] and r["names"] == {"1": "tello1", "2": "tello2"}
