@@ -564,14 +564,9 @@ def _asset_description(buf: bytes, off: int, version: Version, field: str) -> tu
     return Dataset(DATASET_ASSET, asset_id, name), off
 
 
-def _rigid_body_dataset(buf: bytes, off: int, version: Version, field: str) -> tuple[Dataset, int]:
-    body, off = _rigid_body_description(buf, off, version, field)
-    return Dataset(DATASET_RIGIDBODY, body.id, body.name), off
-
-
+# The dataset types other than rigid bodies, each walked to its end.
 _DESCRIPTIONS: dict[int, Callable[[bytes, int, Version, str], tuple[Dataset, int]]] = {
     DATASET_MARKERSET: _marker_set_description,
-    DATASET_RIGIDBODY: _rigid_body_dataset,
     DATASET_SKELETON: _skeleton_description,
     DATASET_FORCEPLATE: _force_plate_description,
     DATASET_DEVICE: _device_description,
@@ -595,22 +590,25 @@ def _walk_modeldef(payload: bytes, version: Version | None) -> tuple[list[Datase
     for i in range(n):
         field = f"NAT_MODELDEF.dataset[{i}]"
         kind, off = _int(buf, off, f"{field}.type")
-        walk = _DESCRIPTIONS.get(kind)
+        known = kind == DATASET_RIGIDBODY or kind in _DESCRIPTIONS
         end = len(buf)
         if sized:
             size, off = _byte_size(buf, off, f"{field}.nBytes", 0)
             end = off + size
-        elif walk is None:
+        elif not known:
             raise NatNetDecodeError("bad_value", f"{field}.type: {kind} cannot be skipped before NatNet 4.1")
-        if walk is None:
+        if not known:
             datasets.append(Dataset(kind, -1, ""))
             off = end
             continue
-        dataset, stop = walk(buf[:end], off, version, field)
         if kind == DATASET_RIGIDBODY:
-            if dataset.id in bodies:
-                raise NatNetDecodeError("bad_value", f"{field}.id: rigid body id {dataset.id} appears twice")
-            bodies[dataset.id] = _rigid_body_description(buf[:end], off, version, field)[0]
+            body, stop = _rigid_body_description(buf[:end], off, version, field)
+            if body.id in bodies:
+                raise NatNetDecodeError("bad_value", f"{field}.id: rigid body id {body.id} appears twice")
+            bodies[body.id] = body
+            dataset = Dataset(kind, body.id, body.name)
+        else:
+            dataset, stop = _DESCRIPTIONS[kind](buf[:end], off, version, field)
         datasets.append(dataset)
         off = end if sized else stop
     if off != len(buf):
