@@ -228,3 +228,25 @@ def test_fake_mocap_replay_of_a_bad_capture_is_one_line_and_exit_2(tmp_path):
         assert proc.returncode == 2, (name, proc.stderr)
         lines = proc.stderr.splitlines()
         assert len(lines) == 1 and str(tmp_path / name) in lines[0] and reason in lines[0], (name, proc.stderr)
+
+
+def test_fake_mocap_replay_streams_the_capture_and_ends_with_it(tmp_path):
+    path = tmp_path / "motive.pcap"
+    write_pcap(path, motive_session())
+    proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(path),
+                             "--command-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()  # type: ignore[union-attr]
+        assert f"replaying {path} ({N_FRAMES} frames at 120 Hz, Motive NatNet 3.0) unicast" in line, line
+        port = int(line.rsplit("command_port=", 1)[1].split()[0])
+        frames: list = []
+        with NatNetClient(command_port=port) as client:
+            assert client.connect().version == (3, 0)
+            assert client.model_definitions() == {1: "tello1"}
+            client.start(lambda f, ns: frames.append(f.frame_number))
+            out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert f"replay done, {N_FRAMES} frames sent" in out
+    assert frames == list(range(1000, 1000 + N_FRAMES))
