@@ -293,17 +293,7 @@ class NatNetClient:
             if pending is None:
                 self._count("ignored")
                 return
-            if message_id == natnet.NAT_SERVERINFO:
-                info = natnet.decode_server_info(payload)
-                pending.value = info
-                try:  # read frames from the first one after this reply, not from when connect() returns
-                    layout = natnet.layout_version(info.version)
-                except natnet.NatNetDecodeError:
-                    pass  # connect() refuses it
-                else:
-                    with self._lock:
-                        self._version = self._version or layout
-            elif message_id in (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST):
+            if message_id in (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST):
                 pending.value = payload if message_id == natnet.NAT_RESPONSE else None
             else:
                 pending.value = natnet.decode_payload(message_id, payload, self._version)

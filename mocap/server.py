@@ -1,6 +1,7 @@
 """What every Motive stand-in shares: the command socket, its clients, the answers to commands, the frame schedule.
 
-A subclass says what is served — `server_info`, the NAT_MODELDEF packet, the answer to a NAT_REQUEST command —
+It answers NAT_CONNECT and NAT_DISCOVERY with NAT_SERVERINFO (only a connect makes a unicast client), echo
+requests, requests for the last frame. A subclass says what is served — `server_info`, the NAT_MODELDEF packet, the answer to a NAT_REQUEST command —
 and when and what the next frame is (`_due`, `_emit`). Unicast frames go from the command socket to every client
 that connected; a client stays while it sends anything (keep-alives) and is dropped after `client_timeout_s` of
 silence or on NAT_DISCONNECT. Multicast frames go to (multicast_group, data_port) through the interface of `host`.
@@ -191,6 +192,8 @@ class NatNetServer:
         if message_id == natnet.NAT_CONNECT:
             if self.first_connect is None:
                 self.first_connect = now
+            self._reply(self._server_info_packet(), addr)
+        elif message_id == natnet.NAT_DISCOVERY:  # NatNetLib looks for servers first; Motive answers as to a connect
             self._reply(self._server_info_packet(), addr)
         elif message_id == natnet.NAT_REQUEST_MODELDEF:
             self._reply(self._modeldef_packet(), addr)

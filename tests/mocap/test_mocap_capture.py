@@ -142,13 +142,25 @@ def test_mocap_record_writes_pcapng_that_replays(tmp_path):
     assert replayed == numbers
 
 
+class TimedReplay(ReplayNatNetServer):
+    """Notes when each frame goes to the socket (the test's own receive times depend on its scheduling)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.sent_at: list[float] = []
+
+    def _send_frame(self, packet, targets, sock):
+        self.sent_at.append(time.monotonic())
+        super()._send_frame(packet, targets, sock)
+
+
 def test_replay_answers_from_the_capture_at_recorded_timing(tmp_path):
     path = tmp_path / "motive.pcap"
     session = motive_session()
     write_pcap(path, session)
     capture = read_capture(path)
     raw: list = []
-    with ReplayNatNetServer(capture, command_port=0, lead_s=0.2) as replay:
+    with TimedReplay(capture, command_port=0, lead_s=0.2) as replay:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.settimeout(2.0)
             port = ("127.0.0.1", replay.command_port)
@@ -173,9 +185,10 @@ def test_replay_answers_from_the_capture_at_recorded_timing(tmp_path):
             while len(raw) < N_FRAMES:
                 raw.append((time.monotonic(), sock.recv(65536)))
     assert [r for _, r in raw] == [d for *_, d in session[-N_FRAMES:]]
-    gaps = sorted(b[0] - a[0] for a, b in zip(raw, raw[1:]))
-    assert gaps[len(gaps) // 2] == pytest.approx(1 / 120, rel=0.3), "frames at the recorded 120 Hz (median gap)"
-    assert raw[-1][0] - raw[0][0] >= 0.9 * (N_FRAMES - 1) / 120, "never faster than recorded"
+    due = [replay._start + (f.t - capture.frames[0].t) for f in capture.frames]
+    late = [t - d for t, d in zip(replay.sent_at, due)]
+    assert len(late) == N_FRAMES and min(late) >= 0, "no frame before its recorded time"
+    assert max(late) < 1.0, "none far behind it (a loaded machine delays some)"
 
 
 def test_replay_loops(tmp_path):

@@ -46,6 +46,11 @@ def served():
 def test_connect_requests_of_the_sample_clients_are_answered_as_motive_does(served):
     server, sock = served
     port = server.command_port
+    # NatNetLib's discovery (a 264-byte sender block) and connect: NAT_SERVERINFO, as Motive answers both
+    hello = pc.sender("NatNetLib", (4, 1, 0, 0), (4, 1, 0, 0))
+    info = pc.server_info("tello-fleet fake-mocap", (3, 1, 0, 0), (4, 1, 0, 0), 10**9, 1511, False, (0, 0, 0, 0))
+    assert _ask(port, pc.packet(14, hello), sock) == info
+    assert _ask(port, pc.packet(0, hello), sock) == info
     assert _ask(port, pc.request("FrameRate"), sock) == pc.packet(3, pc.f32(50.0))
     assert _ask(port, pc.request("AnalogSamplesPerMocapFrame"), sock) == pc.packet(3, pc.i32(0))
     assert _ask(port, pc.request("TestRequest"), sock) == pc.packet(100, SENDER)
