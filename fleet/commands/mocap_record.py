@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import signal
 import struct
+import sys
 import threading
 import time
 from typing import Any
@@ -37,6 +38,15 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        return record(args)
+    except TimeoutError as exc:  # a silent server: one line, as for bad input, but not exit 2
+        print(f"tello-fleet mocap-record: error: {exc} (is Motive streaming to this address and port?)",
+              file=sys.stderr)
+        return 1
+
+
+def record(args: argparse.Namespace) -> int:
     from mocap.capture import CaptureWriter
     from mocap.client import NatNetClient
 

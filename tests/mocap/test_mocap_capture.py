@@ -263,3 +263,13 @@ def test_fake_mocap_replay_streams_the_capture_and_ends_with_it(tmp_path):
     assert proc.returncode == 0, err
     assert f"replay done, {N_FRAMES} frames sent" in out
     assert frames == list(range(1000, 1000 + N_FRAMES))
+
+
+def test_mocap_record_from_a_silent_server_is_one_line(tmp_path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "mocap-record", "--out", str(tmp_path / "x.pcapng"),
+                               "--command-port", str(silent.getsockname()[1]), "--timeout", "0.6"],
+                              capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert proc.stderr.count("\n") == 1 and "no NAT_SERVERINFO" in proc.stderr, proc.stderr
