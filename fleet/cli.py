@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "sim-tellos": "fleet.commands.sim_tellos",
     "calibrate": "fleet.commands.calibrate",
     "init": "fleet.commands.init",
+    "certs": "fleet.commands.certs",
     "planner": "fleet.commands.planner",
     "dryrun": "fleet.commands.dryrun",
     "fly": "fleet.commands.fly",

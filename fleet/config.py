@@ -153,10 +153,12 @@ class MocapConfig:
 
 @dataclass(frozen=True)
 class ZenohConfig:
-    """The fleet hub's zenoh endpoint (every process connects to it) and the transport lease [ms]."""
+    """The fleet hub's zenoh endpoint (every process connects to it, mutual TLS), the transport lease [ms] and the
+    lab's certificate directory (fleet.certs; relative to the config file's directory once loaded)."""
 
-    endpoint: str = "tcp/127.0.0.1:7447"
+    endpoint: str = "tls/127.0.0.1:7447"
     lease_ms: int = 1000
+    cert_dir: str = "certs"
 
     def __post_init__(self) -> None:
         from fleet.bus import MAX_LEASE_MS, check_endpoint  # imports zenoh
@@ -165,6 +167,12 @@ class ZenohConfig:
             check_endpoint(self.endpoint)
         except InputError as exc:
             raise FieldError("endpoint", str(exc)) from None
+        if not self.endpoint.startswith("tls/"):
+            raise FieldError("endpoint", f"must be a tls/ endpoint (every zenoh link is mutual TLS), got {self.endpoint!r}")
+        if not self.cert_dir.strip():
+            raise FieldError("cert_dir", "must name the certificate directory (`tello-fleet certs DIR` makes one)")
+        if Path(self.cert_dir).exists() and not Path(self.cert_dir).is_dir():
+            raise FieldError("cert_dir", f"{self.cert_dir} is not a directory")
         if not 1 <= self.lease_ms <= MAX_LEASE_MS:
             raise FieldError("lease_ms", f"must be within 1..{MAX_LEASE_MS}, got {self.lease_ms}")
 
@@ -624,8 +632,14 @@ def _lab(doc: dict, source: str, base_dir: Path) -> LabConfig:
         if name not in names:
             raise _Bad(f"calibration.{name}", f"no drone named {name!r}; drones: {', '.join(names)}")
     arena = _dataclass(ArenaConfig, top.get("arena", Mapping), "arena")
-    sections = {name: _dataclass(cls, doc.get(name), name) for name, cls in
-                (("mocap", MocapConfig), ("zenoh", ZenohConfig), ("planner", PlannerConfig), ("failsafe", FailsafeConfig))}
+    zenoh = doc.get("zenoh")
+    if isinstance(zenoh, dict) and isinstance(zenoh.get("cert_dir"), str) and zenoh["cert_dir"].strip():
+        zenoh = {**zenoh, "cert_dir": str(base_dir / zenoh["cert_dir"])}  # relative to the config file
+    elif zenoh is None or (isinstance(zenoh, dict) and "cert_dir" not in zenoh):
+        zenoh = {**(zenoh or {}), "cert_dir": str(base_dir / ZenohConfig.cert_dir)}
+    sections = {name: _dataclass(cls, data, name) for name, cls, data in
+                (("mocap", MocapConfig, doc.get("mocap")), ("zenoh", ZenohConfig, zenoh),
+                 ("planner", PlannerConfig, doc.get("planner")), ("failsafe", FailsafeConfig, doc.get("failsafe")))}
     mission = _mission(top.get("mission", Mapping), arena, base_dir)
     try:
         return LabConfig(source, drones, arena, mission, rc=rc, **sections)

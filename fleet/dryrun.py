@@ -84,15 +84,17 @@ def mission_of(letters: str, n: int, hold_s: float, spacing: float = 0.5, height
 
 
 def build_config(n: int, endpoints: list[tuple[str, str, int]], mocap_port: int, hub: str,
-                 mission: MissionPlan | None, failsafe: Mapping[str, Any] = {}) -> LabConfig:
+                 mission: MissionPlan | None, failsafe: Mapping[str, Any] = {}, cert_dir: Path | None = None) -> LabConfig:
     """The dry-run LabConfig: fleet.config.dryrun_config(n) with the simulator's endpoints (name, host, port),
-    its mocap command port, the hub endpoint, the mission (None: the lab's S, Y, S, U) and failsafe overrides."""
+    its mocap command port, the hub endpoint, the mission (None: the lab's S, Y, S, U), failsafe overrides and
+    the certificate directory (None: the config's)."""
     cfg = dryrun_config(n)
     by_name = {name: (host, port) for name, host, port in endpoints}
     drones = tuple(dataclasses.replace(d, host=by_name[d.name][0], port=by_name[d.name][1]) for d in cfg.drones)
     return dataclasses.replace(
         cfg, drones=drones, mocap=dataclasses.replace(cfg.mocap, command_port=mocap_port),
-        zenoh=dataclasses.replace(cfg.zenoh, endpoint=hub), mission=mission or cfg.mission,
+        zenoh=dataclasses.replace(cfg.zenoh, endpoint=hub, **({} if cert_dir is None else {"cert_dir": str(cert_dir)})),
+        mission=mission or cfg.mission,
         failsafe=dataclasses.replace(cfg.failsafe, **{**DRYRUN_FAILSAFE, **failsafe}),
     )
 
@@ -173,18 +175,26 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
 
 
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
+            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
+            certs_dir: Path | None = None) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
-    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in."""
+    hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
+    certs_dir: the lab certificates (fleet.certs) of drones tello1..tello<n> (default: a throwaway CA and
+    certificates made in DIR/certs) — every zenoh link of a dry run is mutual TLS, as in the lab."""
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
 
     from fleet import bus, recording
 
+    from fleet import certs
+
     out.mkdir(parents=True, exist_ok=True)
+    if certs_dir is None:
+        certs_dir = out / "certs"
+        certs.create(certs_dir, dryrun_config(n).names)
     sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults)
     try:
-        cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
+        cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
         manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
         t_start = time.monotonic()
         result = manager.run()

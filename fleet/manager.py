@@ -172,7 +172,8 @@ class Manager:
         self.opt.out_dir.mkdir(parents=True, exist_ok=True)
         result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
         self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms)
+        hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir,
+                           drones=self.names)
         closers: list[Callable[[], object]] = [hub.close]
         try:
             r_cover = cfg.planner.params.r_a
@@ -211,7 +212,8 @@ class Manager:
                 self._set_mode(n, Mode.CONNECTED)
 
             self.supervisor = PlannerSupervisor(hub, planner_args(cfg, self.opt.planner_args), cfg.zenoh.endpoint,
-                                                log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag)
+                                                log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag,
+                                                certs_dir=cfg.zenoh.cert_dir)
             closers.append(self.supervisor.close)
             self.supervisor.start()
             missing = self.supervisor.wait_alive(self.opt.planner_start_s)

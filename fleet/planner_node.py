@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from fleet.certs import planner_name
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.rc import RcGains, rc_command
@@ -284,6 +285,7 @@ class NodeConfig:
 
     drone   : the drone's name (its zenoh key chunk); hub : the hub's zenoh endpoint
     address : the drone's (host, port) for rc datagrams; rate_hz : control rate [Hz]
+    certs_dir : the lab's certificate directory (None: $TELLO_FLEET_CERTS); the node presents planner-<drone>
     """
 
     drone: str
@@ -294,6 +296,7 @@ class NodeConfig:
     k: int = 3
     stale_ms: float = 200.0
     gains: RcGains = field(default_factory=RcGains)
+    certs_dir: str | None = None
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 200:
@@ -325,7 +328,7 @@ class PlannerNode:
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
         self._closers: list = []
         try:
-            self.session = bus.open_client(cfg.hub)
+            self.session = bus.open_client(cfg.hub, certs_dir=cfg.certs_dir, identity=planner_name(cfg.drone))
             self._closers.append(self.session.close)
             self.token = self.session.liveliness().declare_token(bus.key_alive(cfg.drone))
             self._closers.append(self.token.undeclare)

@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 
 class PlannerSupervisor:
     """The planners of `drones` (name -> its arguments after `--drone NAME --hub HUB`, e.g. --address, --rate),
-    connected to the hub at `hub`; log_dir : where each one's stderr goes (planner-<name>.log), None for ours.
+    connected to the hub at `hub`; log_dir : where each one's stderr goes (planner-<name>.log), None for ours;
+    certs_dir : the lab's certificate directory passed to each as --certs (None: they read $TELLO_FLEET_CERTS).
     """
 
     def __init__(
@@ -40,9 +41,11 @@ class PlannerSupervisor:
         log_dir: Path | None = None,
         on_diag: Callable[[PlannerDiag, int], None] | None = None,
         clock_ns: Callable[[], int] = time.monotonic_ns,
+        certs_dir: str | Path | None = None,
     ) -> None:
         self.drones = {name: tuple(args) for name, args in drones.items()}
         self.hub, self.log_dir = hub, log_dir
+        self.certs = () if certs_dir is None else ("--certs", str(certs_dir))
         self._clock = clock_ns
         self._on_diag = on_diag
         self._lock = threading.Lock()
@@ -82,9 +85,9 @@ class PlannerSupervisor:
 
     # --- processes ---------------------------------------------------------------------------------------------
     def start(self) -> None:
-        """Spawn every planner: `python -m fleet.cli planner --drone NAME --hub HUB ARGS…`."""
+        """Spawn every planner: `python -m fleet.cli planner --drone NAME --hub HUB [--certs DIR] ARGS…`."""
         for name, args in self.drones.items():
-            cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *args]
+            cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
             err = None
             if self.log_dir is not None:
                 err = open(self.log_dir / f"planner-{name}.log", "wb")  # noqa: SIM115 - closed in close()

@@ -3,6 +3,7 @@
 It names N drones on a 0.5 m line along +y and the lab's default mission (form S, Y, S, U, then land).
 --sim fills in the addresses of `tello-fleet sim-tellos` and a loopback mocap, for a dry run; otherwise the
 addresses are placeholders (192.168.1.x) to edit. An existing file is kept unless --force is given.
+It also makes the lab's certificates in the config's cert_dir (`tello-fleet certs`; an existing CA is kept).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from fleet import certs
+    from fleet.commands.certs import hub_host
     from fleet.config import example_text, loads
     from planner.errors import InputError
 
@@ -38,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    certs.create(cfg.zenoh.cert_dir, cfg.names, hosts=[*certs.DEFAULT_HOSTS, hub_host(cfg.zenoh.endpoint)])
     print(f"wrote {path}: {len(cfg.drones)} drones, mission of {len(cfg.mission.steps)} steps "
-          f"({cfg.mission.duration:g} s in the air)")
+          f"({cfg.mission.duration:g} s in the air); certificates in {cfg.zenoh.cert_dir}")
     return 0

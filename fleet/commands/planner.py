@@ -1,7 +1,8 @@
 """`tello-fleet planner --drone NAME --hub ENDPOINT --address HOST[:PORT]`: one drone's planner process.
 
 Started by the manager (one per drone), or by hand on another lab machine: it needs only the hub's zenoh
-endpoint and its drone's address. Subscribes to the swarm state, mission, shape, obstacles and its drone's
+endpoint, its drone's address and the lab's certificate directory (its planner-NAME certificate: every zenoh
+link is mutual TLS, and the hub lets it publish only its own diagnostics and liveliness token). Subscribes to the swarm state, mission, shape, obstacles and its drone's
 mode; plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
 publishes PlannerDiag on fleet/diag/NAME and holds the liveliness token fleet/alive/NAME.
 SIGINT or SIGTERM: rc 0 0 0 0, token undeclared, session closed, exit code 0.
@@ -17,7 +18,9 @@ from fleet.commands._options import nonnegative_int, positive_float
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("planner", help="one drone's planner process", description=__doc__)
     p.add_argument("--drone", required=True, help="the drone's name (as in the lab config)")
-    p.add_argument("--hub", default="tcp/127.0.0.1:7447", help="the hub's zenoh endpoint")
+    p.add_argument("--hub", default="tls/127.0.0.1:7447", help="the hub's zenoh endpoint")
+    p.add_argument("--certs", default=None, metavar="DIR",
+                   help="the lab's certificate directory (default: $TELLO_FLEET_CERTS)")
     p.add_argument("--address", required=True, metavar="HOST[:PORT]", help="the drone's rc address (port 8889)")
     p.add_argument("--rate", type=positive_float, default=20.0, help="control rate [Hz] (default 20)")
     p.add_argument("--preset", default="real-cal", help="GRF parameter preset (default real-cal)")
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = NodeConfig(
         drone=bus.key_segment(args.drone), hub=bus.check_endpoint(args.hub), address=parse_address(args.address),
         params=preset(args.preset).with_overrides(parse_overrides(args.param)), rate_hz=args.rate, k=args.k,
-        stale_ms=args.stale_ms, gains=parse_gains(args.gains),
+        stale_ms=args.stale_ms, gains=parse_gains(args.gains), certs_dir=args.certs,
     )
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
