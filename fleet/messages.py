@@ -1,7 +1,11 @@
 """Bus message types: small frozen dataclasses, one fixed-layout little-endian codec each, and a type registry.
 
 Every message starts with two bytes, type id then layout version. `decode(payload)` dispatches on the type id;
-`Cls.decode(payload)` insists on its own type. A wrong type, version or size raises InputError naming the field.
+`Cls.decode(payload)` insists on its own type. A wrong type, version or size raises InputError naming the field,
+and so does a decoded value no fleet process sends (`_validate`, on decode only): a non-finite number where NaN
+does not mean "none", a count or size beyond the limits below, a position outside the world box (WORLD_M), a
+drone id beyond MAX_DRONES or repeated. Bus input is untrusted even behind mutual TLS: a decoder raises nothing
+but InputError (tests/fleet/test_messages_fuzz.py).
 To add a message type: a frozen dataclass subclassing `FixedMessage` with a `LAYOUT` of (field, struct code)
 pairs, decorated with `@register(type_id)`; bump `VERSION` whenever the layout changes.
 
@@ -12,6 +16,7 @@ CLOCK_MONOTONIC nanoseconds of the host that wrote them (all fleet processes sha
 from __future__ import annotations
 
 import enum
+import math
 import struct
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, TypeVar
@@ -27,6 +32,17 @@ from planner.shapes import Shape
 from planner.trajectory import Route
 
 HEADER = struct.Struct("<BB")  # type id, layout version
+
+# --- limits of decoded values (generous for any lab; what is beyond them is no fleet's message) --------------
+MAX_DRONES = 256  # drone ids 0..255 (tello-fleet init makes at most 250)
+WORLD_M = 100.0  # every position coordinate within ±WORLD_M [m]
+MAX_SPEED = 50.0  # every velocity component within ±MAX_SPEED [m/s] (a Tello flies ≤ 8 m/s)
+MAX_TIME_S = 1e6  # mission and route times within ±MAX_TIME_S [s]
+MAX_ANGLE = 100.0  # headings and yaws within ±MAX_ANGLE [rad] (unwrapped ones included)
+MAX_SHAPE_CELLS = 1 << 20  # H × W of a ShapeDef (the lab's letters: about 100 × 100)
+MAX_CIRCLES, MAX_POLYLINES, MAX_VERTICES = 4096, 1024, 65535  # of an ObstacleSet (vertices in total)
+MAX_WAYPOINTS = 65535
+RC_LIMIT = 100  # rc sticks within ±RC_LIMIT
 
 _REGISTRY: dict[int, type[Any]] = {}
 M = TypeVar("M")
@@ -62,6 +78,46 @@ def _check_header(buf: bytes, cls: type[Any]) -> None:
         raise InputError(f"{cls.__name__}: field 'type' is {type_id}, expected {cls.TYPE_ID}")
     if version != cls.VERSION:
         raise InputError(f"{cls.__name__}: field 'version' is {version}, expected {cls.VERSION}")
+
+
+def _bad(cls: type[Any] | str, name: str, reason: str) -> InputError:
+    return InputError(f"{cls if isinstance(cls, str) else cls.__name__}: field '{name}' {reason}")
+
+
+def _finite(cls: type[Any] | str, name: str, value: Any, limit: float) -> None:
+    """Every number of `value` finite and within ±limit, else InputError naming the field."""
+    a = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(a)):
+        raise _bad(cls, name, f"is not finite ({a.tolist()})")
+    if np.any(np.abs(a) > limit):
+        raise _bad(cls, name, f"is beyond ±{limit:g} ({a.tolist()})")
+
+
+def _finite_or_none(cls: type[Any] | str, name: str, value: Any, limit: float) -> None:
+    """Like _finite, but a vector that is NaN throughout (meaning 'none') passes too."""
+    a = np.asarray(value, dtype=float)
+    if not np.all(np.isnan(a)):
+        _finite(cls, name, a, limit)
+
+
+def _drone_id(cls: type[Any] | str, name: str, value: int) -> None:
+    if not 0 <= value < MAX_DRONES:
+        raise _bad(cls, name, f"is {value}, not a drone id (0..{MAX_DRONES - 1})")
+
+
+def _rows_finite_or_none(what: str, name: str, a: npt.NDArray[Any], limit: float,
+                         may_be_none: npt.NDArray[np.bool_] | None = None) -> None:
+    """Rows of `a` (N, ...) finite within ±limit, or NaN throughout where `may_be_none` (None: any row)."""
+    flat = a.reshape(len(a), int(np.prod(a.shape[1:])))
+    nan = np.isnan(flat)
+    none = nan.all(axis=1)
+    if may_be_none is not None and np.any(none & ~may_be_none):
+        i = int(np.flatnonzero(none & ~may_be_none)[0])
+        raise _bad(what, f"{name}[{i}]", "is NaN for a tracked drone")
+    ok = none | (np.isfinite(flat).all(axis=1) & (np.abs(np.where(nan, 0.0, flat)) <= limit).all(axis=1))
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise _bad(what, f"{name}[{i}]", f"is not finite within ±{limit:g} ({flat[i].tolist()})")
 
 
 def decode(payload: Any) -> Any:
@@ -149,7 +205,15 @@ class FixedMessage:
         for name, n, _ in cls._COUNTS:
             kwargs[name] = flat[i] if n == 1 else flat[i : i + n]
             i += n
-        return cls(**kwargs)
+        msg = cls(**kwargs)
+        msg._validate()  # type: ignore[attr-defined]
+        return msg
+
+    def _validate(self) -> None:
+        """Decoded values a fleet process sends (InputError naming the field otherwise); every float finite."""
+        for name, _, kind in self._COUNTS:
+            if kind in "fd":
+                _finite(type(self), name, getattr(self, name), math.inf)
 
 
 @register(1)
@@ -186,6 +250,12 @@ class DroneState(FixedMessage):
     velocity: tuple[float, float, float]
     tracking: bool
     publish_ns: int
+
+    def _validate(self) -> None:
+        _drone_id(type(self), "drone_id", self.drone_id)
+        for name, value, limit in (("position", self.position, WORLD_M), ("quaternion", self.quaternion, 2.0),
+                                   ("yaw", self.yaw, MAX_ANGLE), ("velocity", self.velocity, MAX_SPEED)):
+            (_finite if self.tracking and name != "velocity" else _finite_or_none)(type(self), name, value, limit)
 
 
 class WatchdogKind(enum.IntEnum):
@@ -229,6 +299,11 @@ class WatchdogEvent(FixedMessage):
         except ValueError:
             raise InputError(f"WatchdogEvent: field 'kind' is {self.kind}, not one of {[k.value for k in WatchdogKind]}") from None
 
+    def _validate(self) -> None:
+        for name in ("value", "limit"):  # an age may be +inf (a body never seen); NaN means nothing
+            if math.isnan(getattr(self, name)):
+                raise _bad(type(self), name, "is NaN")
+
 
 @register(3)
 @dataclass(frozen=True)
@@ -262,6 +337,12 @@ class MocapHealth(FixedMessage):
     malformed: int
     unknown_bodies: int
     publish_ns: int
+
+    def _validate(self) -> None:
+        for name in ("rate_hz", "latency_s", "max_age_s"):  # NaN: not measurable yet; +inf: a body never seen
+            value = getattr(self, name)
+            if value < 0 or value == -math.inf:
+                raise _bad(type(self), name, f"is negative ({value})")
 
 
 SWARM_RECORD = np.dtype(
@@ -338,8 +419,26 @@ class SwarmState:
         expected = _SWARM_HEAD.size + n * SWARM_RECORD.itemsize
         if len(buf) != expected:
             raise InputError(f"SwarmState: field 'size' is {len(buf)} bytes, expected {expected} for n={n} drones")
+        if n > MAX_DRONES:
+            raise _bad(cls, "n", f"is {n}, more than {MAX_DRONES} drones")
         rec = np.frombuffer(buf, SWARM_RECORD, count=n, offset=_SWARM_HEAD.size)
-        return cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in SWARM_RECORD.names})
+        msg = cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in SWARM_RECORD.names})
+        msg._validate()
+        return msg
+
+    def _validate(self) -> None:
+        """Known drone ids, each once; a tracked drone's pose finite within the world box, an untracked one's
+        finite or NaN throughout (never seen); velocities finite or NaN throughout (filter not started)."""
+        ids = self.drone_id
+        if len(ids) and int(ids.max()) >= MAX_DRONES:
+            raise _bad(type(self), "drone_id", f"holds {int(ids.max())}, not a drone id (0..{MAX_DRONES - 1})")
+        if len(np.unique(ids)) != len(ids):
+            raise _bad(type(self), "drone_id", f"repeats a drone ({ids.tolist()})")
+        tracked = np.asarray(self.tracking, bool)
+        _rows_finite_or_none("SwarmState", "position", self.position, WORLD_M, ~tracked)
+        _rows_finite_or_none("SwarmState", "quaternion", self.quaternion, 2.0, ~tracked)
+        _rows_finite_or_none("SwarmState", "yaw", self.yaw, MAX_ANGLE, ~tracked)
+        _rows_finite_or_none("SwarmState", "velocity", self.velocity, MAX_SPEED)
 
     def drone(self, i: int) -> DroneState:
         """Record i as a DroneState (same frame and stamps)."""
@@ -386,6 +485,9 @@ class DroneMode(FixedMessage):
             object.__setattr__(self, "mode", Mode(self.mode))
         except ValueError:
             raise InputError(f"DroneMode: field 'mode' is {self.mode}, not one of {[m.value for m in Mode]}") from None
+
+    def _validate(self) -> None:
+        _drone_id(type(self), "drone_id", self.drone_id)
 
 
 @register(6)
@@ -440,6 +542,18 @@ class MissionState(FixedMessage):
         super().__post_init__()
         if not 0 <= self.phase_kind < len(PHASE_KINDS):
             raise InputError(f"MissionState: field 'phase_kind' is {self.phase_kind}, not an index of {PHASE_KINDS}")
+
+    def _validate(self) -> None:
+        cls = type(self)
+        for name, limit in (("t_mission", MAX_TIME_S), ("centre", WORLD_M), ("heading", MAX_ANGLE),
+                            ("region_velocity", MAX_SPEED), ("v_d", MAX_SPEED), ("height", WORLD_M),
+                            ("t_route", MAX_TIME_S)):
+            _finite(cls, name, getattr(self, name), limit)
+        _finite_or_none(cls, "goal", self.goal, WORLD_M)  # NaN, NaN: no goal
+        if self.phase_index < -1:
+            raise _bad(cls, "phase_index", f"is {self.phase_index} (−1 before the mission, else a step index)")
+        if self.height < 0:
+            raise _bad(cls, "height", f"is negative ({self.height} m)")
 
     @property
     def kind(self) -> str:
@@ -529,6 +643,12 @@ class ShapeDef:
         _check_header(buf, cls)
         r = _Reader(buf, cls.__name__)
         shape_id, cell_size, h, w = r.take("IdHH", "shape_id")
+        if not (math.isfinite(cell_size) and 0 < cell_size <= 10.0):
+            raise _bad(cls, "cell_size", f"is {cell_size} m, not within (0, 10]")
+        if not (0 < h and 0 < w and h * w <= MAX_SHAPE_CELLS):
+            raise _bad(cls, "mask", f"is {h} x {w} cells, not 1..{MAX_SHAPE_CELLS} cells")
+        if max(h, w) * cell_size > 2 * WORLD_M:
+            raise _bad(cls, "cell_size", f"makes the shape {max(h, w) * cell_size:g} m wide, beyond the world")
         bits = r.array("u1", (h * w + 7) // 8, "mask")
         r.end()
         return cls(shape_id, cell_size, np.unpackbits(bits, count=h * w).reshape(h, w).astype(bool))
@@ -605,11 +725,22 @@ class ObstacleSet:
         _check_header(buf, cls)
         r = _Reader(buf, cls.__name__)
         n_c, n_p = r.take("HH", "counts")
+        if n_c > MAX_CIRCLES or n_p > MAX_POLYLINES:
+            raise _bad(cls, "counts", f"are {n_c} circles and {n_p} polylines, beyond {MAX_CIRCLES} and {MAX_POLYLINES}")
         circles = r.array("<f8", 3 * n_c, "circles").reshape(n_c, 3)
         table = r.array("u1", 3 * n_p, "polylines").reshape(n_p, 3)
         counts = table[:, 0].astype(np.int64) | (table[:, 1].astype(np.int64) << 8)
+        if int(counts.sum()) > MAX_VERTICES:
+            raise _bad(cls, "polylines", f"hold {int(counts.sum())} vertices, beyond {MAX_VERTICES}")
+        if np.any(table[:, 2] > 1):
+            raise _bad(cls, "polylines", "has a closed flag that is neither 0 nor 1")
         verts = r.array("<f8", 2 * int(counts.sum()), "vertices").reshape(-1, 2)
         r.end()
+        _finite(cls, "circles", circles[:, :2], WORLD_M)
+        _finite(cls, "circles", circles[:, 2], WORLD_M)
+        if np.any(circles[:, 2] <= 0):
+            raise _bad(cls, "circles", "has a radius that is not positive")
+        _finite(cls, "vertices", verts, WORLD_M)
         return cls(circles, tuple(np.split(verts, np.cumsum(counts)[:-1])) if n_p else (), tuple(table[:, 2] != 0))
 
 
@@ -674,8 +805,11 @@ class RouteDef:
         _check_header(buf, cls)
         r = _Reader(buf, cls.__name__)
         route_id, speed, w = r.take("IdH", "route_id")
+        if speed > MAX_SPEED:  # not positive or NaN: Route says so
+            raise _bad(cls, "speed", f"is {speed} m/s, beyond {MAX_SPEED:g}")
         pts = r.array("<f8", 2 * w, "waypoints").reshape(w, 2)
         r.end()
+        _finite(cls, "waypoints", pts, WORLD_M)
         return cls(route_id, speed, pts)
 
 
@@ -684,6 +818,7 @@ class RouteDef:
 class PlannerDiag(FixedMessage):
     """One planner tick, on fleet/diag/<drone> (world frame, m/s, m/s²).
 
+
     drone_id, seq  : the drone's index and the planner's tick counter; stamp_ns : when sent [ns, monotonic]
     frame          : mocap frame of the SwarmState used (0 before any)
     state_age_ms   : age of that state at the tick [ms]; compute_us : time in planner.plan.plan [µs]
@@ -691,8 +826,11 @@ class PlannerDiag(FixedMessage):
     rc             : the sticks a b c d of this tick (zeros when stale)
     terms          : the chosen candidate's energy terms in TERMS order (planner.plan.TERMS)
     stale, enabled : inputs were stale; the rc gate was open (mode PLANNER)
+    errors         : ticks so far that failed with an exception (each sent rc 0 0 0 0 instead)
+    malformed      : inputs skipped so far as malformed (InputError at decode or when applied)
     """
 
+    VERSION: ClassVar[int] = 2
     TERMS: ClassVar = TERMS
     LAYOUT: ClassVar = (
         ("drone_id", "H"),
@@ -709,6 +847,8 @@ class PlannerDiag(FixedMessage):
         ("terms", f"{len(TERMS)}f"),
         ("stale", "?"),
         ("enabled", "?"),
+        ("errors", "I"),
+        ("malformed", "I"),
     )
     drone_id: int
     seq: int
@@ -724,3 +864,15 @@ class PlannerDiag(FixedMessage):
     terms: tuple[float, ...]
     stale: bool
     enabled: bool
+    errors: int = 0
+    malformed: int = 0
+
+    def _validate(self) -> None:
+        cls = type(self)
+        _drone_id(cls, "drone_id", self.drone_id)
+        for name in ("u_star", "v_cmd", "compute_us", "state_age_ms"):
+            _finite(cls, name, getattr(self, name), math.inf)
+        if any(math.isnan(t) for t in self.terms):
+            raise _bad(cls, "terms", "holds NaN")
+        if any(abs(v) > RC_LIMIT for v in self.rc):
+            raise _bad(cls, "rc", f"is {self.rc}, beyond ±{RC_LIMIT}")

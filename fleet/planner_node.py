@@ -218,8 +218,9 @@ def _row(swarm: SwarmState, drone_id: int) -> int | None:
     return int(rows[0]) if rows.size else None
 
 
-def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> PlannerDiag:
-    """The PlannerDiag of one tick."""
+def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, errors: int = 0,
+         malformed: int = 0) -> PlannerDiag:
+    """The PlannerDiag of one tick (errors, malformed: the node's counts so far)."""
     r = tick.result
     if r is None:
         choice, sweeps, u_star, v_cmd, terms = -1, 0, (0.0, 0.0), (0.0, 0.0), (0.0,) * len(TERMS)
@@ -229,7 +230,8 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> P
         terms = tuple(float(r.terms[name][0]) for name in TERMS)
     age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
     return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
-                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled)
+                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled,
+                       errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF)
 
 
 class Newest:
@@ -322,6 +324,8 @@ class PlannerNode:
         self.mission_at = -math.inf
         self.clock = ClockOffset()
         self.malformed = 0
+        self.errors = 0  # ticks (or input updates) that failed with an exception
+        self._error_kinds: set[str] = set()
         self.ticks = 0
         self._tick_lock = threading.Lock()
         self._ticked = threading.Condition()  # notified after each tick of run()
@@ -414,17 +418,34 @@ class PlannerNode:
                 self.malformed += 1
                 log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
 
+    def _failed(self, where: str, exc: Exception) -> None:
+        """Count an exception of a tick (its kind logged once, with its traceback); the drone's input is zeroed."""
+        self.errors += 1
+        self.core.u_last = np.zeros(2)
+        kind = f"{where}: {type(exc).__name__}"
+        if kind not in self._error_kinds:
+            self._error_kinds.add(kind)
+            log.error("planner %s: %s failed (rc 0 0 0 0 sent; counted in diagnostics, logged once): %s",
+                      self.cfg.drone, where, exc, exc_info=exc)
+
     def step(self) -> Tick:
         """One control tick: take the swarm state and mode, plan, gate by mode, send rc; then take the mission
         inputs for the next tick (before this one too while there is no mission yet: they change at ≤ 10 Hz,
         and a new shape's table build must not hold up an rc) and publish the diagnostics (stamped when the rc
-        went out, so a receipt at the drone is never earlier than its diagnostics stamp)."""
+        went out, so a receipt at the drone is never earlier than its diagnostics stamp).
+
+        No exception ends it: a failing plan (or input update) sends rc 0 0 0 0 instead, counted in
+        PlannerDiag.errors and logged once per kind."""
         self.poll_swarm_and_mode()
         if self.mission is None:
-            self.poll_mission()
+            self._guarded("mission inputs", self.poll_mission)
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
-        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+        try:
+            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+        except Exception as exc:  # noqa: BLE001 - the drone gets zero sticks, the planner lives on
+            self._failed("plan", exc)
+            tick = Tick(ZERO_RC, True, None, self.swarm.frame if self.swarm is not None else 0, age, 0.0)
         enabled = self.mode == Mode.PLANNER
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()
@@ -432,11 +453,18 @@ class PlannerNode:
             self.rc.send(tick.rc)
         else:  # the drone is not flying these plans: its applied acceleration is zero
             self.core.u_last = np.zeros(2)
-        self.poll_mission()
+        self._guarded("mission inputs", self.poll_mission)
         if self.drone_id is not None:
-            self.diag_pub.put(diag(self.drone_id, self.ticks, sent_ns, tick, enabled).encode())
+            self._guarded("diagnostics", lambda: self.diag_pub.put(
+                diag(self.drone_id, self.ticks, sent_ns, tick, enabled, self.errors, self.malformed).encode()))
         self.ticks += 1
         return tick
+
+    def _guarded(self, where: str, fn: Callable[[], object]) -> None:
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - counted and logged once; the next tick goes on
+            self._failed(where, exc)
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
@@ -469,7 +497,12 @@ class PlannerNode:
     def _tick(self, turned: bool) -> None:
         """Run one tick (from either thread, one at a time) and wake the main thread's wait."""
         with self._tick_lock:
-            self.step()
+            try:
+                self.step()
+            except Exception as exc:  # noqa: BLE001 - step() guards its parts; this is the last line
+                self._failed("tick", exc)
+                self._guarded("rc", lambda: self.rc.send(ZERO_RC) if self.mode == Mode.PLANNER else None)
+                self.ticks += 1
             self._turned = turned
             with self._ticked:  # step() counted it in self.ticks
                 self._ticked.notify_all()

@@ -32,7 +32,7 @@ def _swarm(n: int) -> SwarmState:
 
 
 CASES = [
-    pytest.param(DroneState(65535, 2**32 - 1, 123_456_789_012, (1.5, -2.25, 0.75), (0.0, 0.0, 0.6, 0.8), 1.287,
+    pytest.param(DroneState(255, 2**32 - 1, 123_456_789_012, (1.5, -2.25, 0.75), (0.0, 0.0, 0.6, 0.8), 1.287,
                             (0.1, -0.2, 0.3), True, 2**63 - 1), 113, id="DroneState"),
     pytest.param(WatchdogEvent(WatchdogKind.RATE, True, -1, 61.5, 80.0, 42), 32, id="WatchdogEvent"),
     pytest.param(WatchdogEvent(WatchdogKind.UNKNOWN_BODY, False, 2**31 - 1, 0.0, 0.0, -1), 32, id="WatchdogEvent-unknown"),
