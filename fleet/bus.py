@@ -190,7 +190,8 @@ def access_control(drones: Sequence[str]) -> dict[str, Any]:
         own = [
             {"id": f"{sid}-diag", "messages": ["put"], "flows": ["ingress"], "key_exprs": [key_diag(drone)]},
             # the hub's subscriptions to its diagnostics are declared to it: without them its client drops its puts
-            {"id": f"{sid}-diag-sub", "messages": ["declare_subscriber"], "flows": ["egress"], "key_exprs": [key_diag(drone)]},
+            {"id": f"{sid}-diag-sub", "messages": ["declare_subscriber"], "flows": ["egress"],
+             "key_exprs": [key_diag(drone), key_all("diag"), "fleet/**"]},
             {"id": f"{sid}-alive", "messages": ["liveliness_token"], "flows": ["ingress"], "key_exprs": [key_alive(drone)]},
             {"id": f"{sid}-sub", "messages": ["declare_subscriber"], "flows": ["ingress"],
              "key_exprs": planner_inputs(drone)},
