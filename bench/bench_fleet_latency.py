@@ -35,7 +35,7 @@ import numpy as np
 TARGETS_MS = {"p50": 3.0, "p99": 10.0}
 
 
-def listen(hub: str, run: Future) -> tuple[list[dict[str, Any]], dict[int, int]]:
+def listen(hub: str, run: Future, cert_dir: Path) -> tuple[list[dict[str, Any]], dict[int, int]]:
     """While `run` is not done: every PlannerDiag on `hub` as a dict (drone id, frame, stamp_ns, rc, stale,
     enabled, compute_us) and every SwarmState's publish stamp by mocap frame."""
     import zenoh
@@ -47,7 +47,7 @@ def listen(hub: str, run: Future) -> tuple[list[dict[str, Any]], dict[int, int]]
     session = None
     while session is None and not run.done():
         try:
-            session = bus.open_client(hub, timeout_s=1.0)
+            session = bus.open_client(hub, timeout_s=1.0, certs_dir=cert_dir, identity="observer")
         except InputError:  # the dry run's hub is not up yet
             pass
     if session is None:
@@ -130,15 +130,18 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=20.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    from fleet import bus
+    from fleet import bus, certs
     from fleet.dryrun import MOCAP_FRAMES, RC_RECEIPTS, dry_run, mission_of
 
     hub = bus.free_endpoint()
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp, \
             ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        run = pool.submit(dry_run, args.drones, Path(tmp), mission=mission_of("S", args.drones, args.hold), hub=hub)
-        diags, published = listen(hub, run)
+        cert_dir = Path(tmp) / "certs"  # the dry run's lab certificates; this listener is the observer
+        certs.create(cert_dir, [f"tello{k}" for k in range(1, args.drones + 1)])
+        run = pool.submit(dry_run, args.drones, Path(tmp), mission=mission_of("S", args.drones, args.hold), hub=hub,
+                          certs_dir=cert_dir)
+        diags, published = listen(hub, run, cert_dir)
         s = run.result()
         transmit = {f["frame"]: f["transmit_ns"] for f in _jsonl(Path(tmp) / MOCAP_FRAMES)}
         receipts = _jsonl(Path(tmp) / RC_RECEIPTS)

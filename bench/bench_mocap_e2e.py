@@ -206,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    bus.throwaway_certs([])  # every link mutual TLS, as in a flight (the children inherit the directory)
     if args.role == "server":
         return serve(args)
     if args.role == "subscriber":

@@ -72,6 +72,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=20.0, help="planner control rate [Hz]")
     args = ap.parse_args()
 
+    bus.throwaway_certs([f"d{i}" for i in range(args.drones)])  # every link mutual TLS, as in a flight
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
     stop = threading.Event()

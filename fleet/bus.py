@@ -213,6 +213,22 @@ def cert_dir(path: str | Path | None = None) -> Path:
     return Path(path)
 
 
+def throwaway_certs(drones: Sequence[str]) -> Path:
+    """For benchmarks and scripts: $TELLO_FLEET_CERTS if set, else a new lab CA and certificates for `drones`
+    in a temporary directory (removed at exit) that $TELLO_FLEET_CERTS then names (children inherit it)."""
+    if os.environ.get(CERTS_ENV):
+        return Path(os.environ[CERTS_ENV])
+    import atexit
+    import shutil
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="tello-fleet-certs-"))
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+    certs.create(tmp / "certs", drones)
+    os.environ[CERTS_ENV] = str(tmp / "certs")
+    return tmp / "certs"
+
+
 def _is_tls(endpoint: str) -> bool:
     return endpoint.startswith("tls/")
 

@@ -1,0 +1,145 @@
+"""What mutual TLS costs on the latency path: mocap frame published on the hub → rc datagram at the drone, with
+the hub and one `tello-fleet planner` on mutual TLS (tls/, access control on) and on plain TCP, in the same run.
+
+This script is the hub and plays the manager: a SwarmState dealt to the drone every 1/--rate s (each is planned
+on at once: the receiving thread ticks), a MissionState, obstacles and mode PLANNER at 10 Hz; a UDP socket here
+stands in for the drone. Each rc is matched to the frame it was planned on through the planner's diagnostics.
+The transports alternate over --rounds rounds (a fresh hub and planner each) so that a change of load on a shared
+machine hits both alike. Prints one JSON object: p50/p90/p99 per transport and the TLS − TCP differences [ms].
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from fleet import bus, certs
+from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
+from fleet.modes import Mode
+from planner.obstacles import Obstacles
+
+DRONE, ME = "tello1", 0
+TARGET_TLS_COST_MS = 0.3  # at p50 (issue 12)
+
+
+def _swarm(frame: int, publish_ns: int) -> bytes:
+    pos = np.array([[0.0, 0.0, 1.0], [3.0, 3.0, 1.0]])
+    return SwarmState(frame, 0, publish_ns, np.array([ME, ME + 1]), pos, np.tile([0.0, 0, 0, 1], (2, 1)),
+                      np.zeros(2), np.zeros((2, 3)), np.ones(2, bool)).encode()
+
+
+def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> list[float]:
+    """Latencies [ms] frame publish → rc receipt of `frames` frames over `proto` (tls or tcp)."""
+    endpoint = bus.free_endpoint(proto=proto)
+    hub = bus.open_hub(endpoint, certs_dir=cert_dir, drones=[DRONE])
+    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    drone.bind(("127.0.0.1", 0))
+    drone.settimeout(0.2)
+    diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(100_000))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--certs", str(cert_dir),
+         "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", f"{rate:g}"], stderr=subprocess.DEVNULL)
+    published: dict[int, int] = {}
+    receipts: list[tuple[int, str]] = []
+    stop = threading.Event()
+
+    def receive() -> None:
+        while not stop.is_set():
+            try:
+                data = drone.recv(256)
+            except (TimeoutError, OSError):
+                continue
+            receipts.append((time.monotonic_ns(), data.decode()))
+
+    rx = threading.Thread(target=receive, daemon=True)
+    rx.start()
+    mission = MissionState(1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0), 1.0,
+                           True).encode()
+    obstacles = ObstacleSet.of(Obstacles.empty()).encode()
+    period, warm = 1.0 / rate, int(2.0 * rate)
+    try:
+        deadline = time.monotonic() + 20.0
+        i, next_at = 0, time.monotonic()
+        while time.monotonic() < deadline and len(published) < frames:
+            i += 1
+            if i % max(1, int(rate / 10)) == 1:
+                hub.put(bus.KEY_MISSION, mission)
+                hub.put(bus.KEY_OBSTACLES, obstacles)
+                hub.put(bus.key_mode(DRONE), DroneMode(ME, Mode.PLANNER, i, time.monotonic_ns()).encode())
+            now = time.monotonic_ns()
+            hub.put(bus.key_turn(DRONE), _swarm(i, now))
+            if receipts and i > warm:  # the planner is up and past its first plans
+                published[i] = now
+            else:
+                deadline = time.monotonic() + 20.0
+            next_at += period
+            time.sleep(max(0.0, next_at - time.monotonic()))
+        time.sleep(0.2)
+    finally:
+        stop.set()
+        proc.terminate()
+        proc.wait(5)
+        rx.join(1.0)
+        sent = [d for d in (PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)) if d.enabled]
+        diags.undeclare()
+        hub.close()
+        drone.close()
+    stamps = np.array([d.stamp_ns for d in sent])
+    out = []
+    for recv_ns, text in receipts:  # each receipt comes from the last rc sent before it
+        k = int(np.searchsorted(stamps, recv_ns, side="right")) - 1
+        if k >= 0 and recv_ns - sent[k].stamp_ns < 20e6 and sent[k].frame in published and not sent[k].stale \
+                and text == "rc " + " ".join(map(str, sent[k].rc)):
+            out.append((recv_ns - published[sent[k].frame]) / 1e6)
+    return out
+
+
+def _stats(values: list[float]) -> dict[str, float | int]:
+    a = np.asarray(values)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p90": round(float(np.percentile(a, 90)), 3),
+            "p99": round(float(np.percentile(a, 99)), 3), "n": int(a.size)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=300, help="frames measured per round and transport")
+    ap.add_argument("--rate", type=float, default=50.0, help="frames dealt to the drone per second [Hz]")
+    args = ap.parse_args()
+    load = os.getloadavg()[0]
+    lat: dict[str, list[float]] = {"tls": [], "tcp": []}
+    per_round: list[dict[str, float]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cert_dir = Path(tmp) / "certs"
+        certs.create(cert_dir, [DRONE])
+        for r in range(args.rounds):
+            row = {}
+            for proto in (("tls", "tcp") if r % 2 == 0 else ("tcp", "tls")):
+                got = one_round(proto, cert_dir, args.rate, args.frames)
+                lat[proto] += got
+                row[proto] = round(float(np.median(got)), 3) if got else float("nan")
+            per_round.append(row)
+    tls, tcp = _stats(lat["tls"]), _stats(lat["tcp"])
+    print(json.dumps({
+        "bench": "tls_latency", "what": "frame publish on the hub -> rc datagram at the drone [ms]",
+        "rate_hz": args.rate, "rounds": args.rounds, "load_avg_1min": round(load, 2),
+        "tls": tls, "tcp": tcp,
+        "tls_cost_ms": {k: round(tls[k] - tcp[k], 3) for k in ("p50", "p90", "p99")},
+        "p50_per_round": per_round, "target_tls_cost_p50_ms": TARGET_TLS_COST_MS,
+    }))
+
+
+if __name__ == "__main__":
+    main()
