@@ -120,8 +120,10 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
     certs.create(directory, DRONES)
     hub = bus.free_endpoint()
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        # a drone link silent for 1.5 s (the lab's limit) happened during take-off on this shared 2-core machine
+        # at load 6–9, with or without forgeries; the link is not what this test is about
         run = pool.submit(dry_run, 3, tmp_path / "run", mission=mission_of("S", 3, hold_s=18.0), hub=hub,
-                          certs_dir=directory)
+                          certs_dir=directory, failsafe={"link_timeout_s": 5.0})
         watch = Watch(hub, directory)
         try:
             deadline = time.monotonic() + 90
@@ -142,6 +144,8 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
         finally:
             s = run.result()
             watch.session.close()
+    print(json.dumps({"outsider": outsider, "tello2_cert": inside,
+                      "diags_during": {i: len(watch.between(i, t_a, t_c)) for i in range(3)}}))
     assert outsider["attempts"] >= 2 and outsider["connected"] == 0
     assert inside["mode"] >= 100 and inside["turn"] >= 1000 and inside["nan"] >= 200
     for drone in range(3):
