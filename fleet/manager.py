@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet import bus, failsafe
+from fleet import bus, certs, failsafe
 from fleet.config import LabConfig
 from fleet.mission import FollowRoute, Form, Hold
 from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
@@ -171,6 +171,8 @@ class Manager:
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
         self.opt.out_dir.mkdir(parents=True, exist_ok=True)
         result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
+        for name in self.names:  # the planners it starts present these: a bad one stops us here, in one line
+            certs.identity(cfg.zenoh.cert_dir, certs.planner_name(name))
         self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir,
                            drones=self.names)

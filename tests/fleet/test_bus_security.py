@@ -215,3 +215,41 @@ def test_a_ca_certificate_with_an_unknown_name_gets_nothing(hub, lab_certs, tmp_
         del tokens
     finally:
         ghost.close()
+
+
+def test_init_and_certs_commands_make_the_lab_certificates(tmp_path):
+    from fleet.config import load
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    run = subprocess.run([sys.executable, "-m", "fleet.cli", "init", "--drones", "2", str(tmp_path / "lab.toml")],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert run.returncode == 0, run.stderr
+    cfg = load(tmp_path / "lab.toml")
+    assert cfg.zenoh.endpoint.startswith("tls/") and cfg.zenoh.cert_dir == str(tmp_path / "certs")
+    for name in ("manager", "observer", "planner-tello1", "planner-tello2"):
+        assert certs.identity(cfg.zenoh.cert_dir, name).name == name
+    assert bus.drones_with_certs(cfg.zenoh.cert_dir) == ["tello1", "tello2"]
+    run = subprocess.run([sys.executable, "-m", "fleet.cli", "certs", str(tmp_path / "certs"), "--config",
+                          str(tmp_path / "lab.toml"), "--drone", "tello9", "--host", "10.1.2.3"],
+                         capture_output=True, text=True, timeout=60, env=env)
+    assert run.returncode == 0 and "wrote 5 certificates" in run.stdout, run.stderr
+    from cryptography import x509
+
+    san = x509.load_pem_x509_certificate((tmp_path / "certs" / "manager.pem").read_bytes()).extensions \
+        .get_extension_for_class(x509.SubjectAlternativeName).value
+    assert {str(ip) for ip in san.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "10.1.2.3"}
+
+
+def test_access_control_names_every_role():
+    acl = bus.access_control(["tello1", "tello2"])
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
+    assert subjects == {"manager": ["manager"], "observer": ["observer"], "planner-tello1": ["planner-tello1"],
+                        "planner-tello2": ["planner-tello2"]}
+    rules = {r["id"]: r for r in acl["rules"]}
+    ingress_puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if "put" in r["messages"] and "ingress" in r["flows"]}
+    assert ingress_puts == {"manager": ["fleet/**"], "planner-tello1-diag": ["fleet/diag/tello1"],
+                            "planner-tello2-diag": ["fleet/diag/tello2"]}
+    assert rules["planner-tello1-alive"]["key_exprs"] == ["fleet/alive/tello1"]
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    zenoh.Config.from_json5(json.dumps({"access_control": acl}))  # zenoh accepts it

@@ -163,6 +163,14 @@ def test_required_sections_and_keys():
     assert error_of("drones = 3\n") == "lab.toml: drones: must be an array, got an integer (3)"
 
 
+def test_cert_dir_is_relative_to_the_config_file(tmp_path):
+    (tmp_path / "lab.toml").write_text(SIM.replace('cert_dir = "certs"', 'cert_dir = "keys/lab"'))
+    assert load(tmp_path / "lab.toml").zenoh.cert_dir == str(tmp_path / "keys" / "lab")
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ConfigError, match="zenoh.cert_dir: .*afile is not a directory"):
+        loads(SIM.replace('cert_dir = "certs"', 'cert_dir = "afile"'), "lab.toml", tmp_path)
+
+
 def test_optional_sections_default(tmp_path):
     start = SIM.index("# ---- motion capture")
     end = SIM.index("# ---- arena")
