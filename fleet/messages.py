@@ -105,21 +105,6 @@ def _drone_id(cls: type[Any] | str, name: str, value: int) -> None:
         raise _bad(cls, name, f"is {value}, not a drone id (0..{MAX_DRONES - 1})")
 
 
-def _rows_finite_or_none(what: str, name: str, a: npt.NDArray[Any], limit: float,
-                         may_be_none: npt.NDArray[np.bool_] | None = None) -> None:
-    """Rows of `a` (N, ...) finite within ±limit, or NaN throughout where `may_be_none` (None: any row)."""
-    flat = a.reshape(len(a), int(np.prod(a.shape[1:])))
-    nan = np.isnan(flat)
-    none = nan.all(axis=1)
-    if may_be_none is not None and np.any(none & ~may_be_none):
-        i = int(np.flatnonzero(none & ~may_be_none)[0])
-        raise _bad(what, f"{name}[{i}]", "is NaN for a tracked drone")
-    ok = none | (np.isfinite(flat).all(axis=1) & (np.abs(np.where(nan, 0.0, flat)) <= limit).all(axis=1))
-    if not ok.all():
-        i = int(np.flatnonzero(~ok)[0])
-        raise _bad(what, f"{name}[{i}]", f"is not finite within ±{limit:g} ({flat[i].tolist()})")
-
-
 def decode(payload: Any) -> Any:
     """Decode any registered message from its bytes (or a zenoh ZBytes), dispatching on the type byte."""
     buf = _as_bytes(payload)
@@ -356,6 +341,10 @@ SWARM_RECORD = np.dtype(
     ]
 )
 _SWARM_HEAD = struct.Struct("<BBIqqH")  # type, version, frame, capture_ns, publish_ns, n
+# (field, its columns of a record's 11 doubles, limit, NaN throughout allowed even when tracked)
+_SWARM_GROUPS = (("position", slice(0, 3), WORLD_M, False), ("quaternion", slice(3, 7), 2.0, False),
+                 ("yaw", slice(7, 8), MAX_ANGLE, False), ("velocity", slice(8, 11), MAX_SPEED, True))
+_SWARM_LIMITS = np.concatenate([np.full(g[1].stop - g[1].start, g[2]) for g in _SWARM_GROUPS])
 Array = npt.NDArray[np.float64]
 
 
@@ -423,22 +412,31 @@ class SwarmState:
             raise _bad(cls, "n", f"is {n}, more than {MAX_DRONES} drones")
         rec = np.frombuffer(buf, SWARM_RECORD, count=n, offset=_SWARM_HEAD.size)
         msg = cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in SWARM_RECORD.names})
-        msg._validate()
+        # the 11 doubles of each record (position, quaternion, yaw, velocity) are contiguous: one (n, 11) view
+        floats = np.ndarray((n, 11), "<f8", buf, _SWARM_HEAD.size + SWARM_RECORD.fields["position"][1],
+                            (SWARM_RECORD.itemsize, 8)) if n else np.zeros((0, 11))
+        msg._validate(floats)
         return msg
 
-    def _validate(self) -> None:
+    def _validate(self, floats: Array) -> None:
         """Known drone ids, each once; a tracked drone's pose finite within the world box, an untracked one's
-        finite or NaN throughout (never seen); velocities finite or NaN throughout (filter not started)."""
-        ids = self.drone_id
-        if len(ids) and int(ids.max()) >= MAX_DRONES:
-            raise _bad(type(self), "drone_id", f"holds {int(ids.max())}, not a drone id (0..{MAX_DRONES - 1})")
-        if len(np.unique(ids)) != len(ids):
-            raise _bad(type(self), "drone_id", f"repeats a drone ({ids.tolist()})")
-        tracked = np.asarray(self.tracking, bool)
-        _rows_finite_or_none("SwarmState", "position", self.position, WORLD_M, ~tracked)
-        _rows_finite_or_none("SwarmState", "quaternion", self.quaternion, 2.0, ~tracked)
-        _rows_finite_or_none("SwarmState", "yaw", self.yaw, MAX_ANGLE, ~tracked)
-        _rows_finite_or_none("SwarmState", "velocity", self.velocity, MAX_SPEED)
+        finite or NaN throughout (never seen); velocities finite or NaN throughout (filter not started).
+        floats (N, 11): each record's position, quaternion, yaw and velocity (one pass for the common case)."""
+        ids = self.drone_id.tolist()
+        if ids and max(ids) >= MAX_DRONES:
+            raise _bad(type(self), "drone_id", f"holds {max(ids)}, not a drone id (0..{MAX_DRONES - 1})")
+        if len(set(ids)) != len(ids):
+            raise _bad(type(self), "drone_id", f"repeats a drone ({ids})")
+        bad = ~(np.abs(floats) <= _SWARM_LIMITS)  # NaN, ±inf or beyond the limit
+        if not bad.any():
+            return
+        nan = np.isnan(floats)
+        for name, cols, limit, always in _SWARM_GROUPS:
+            rows = bad[:, cols].any(axis=1) & ~(nan[:, cols].all(axis=1) & (always | ~self.tracking))
+            if rows.any():
+                i = int(np.flatnonzero(rows)[0])
+                what = "NaN for a tracked drone" if nan[i, cols].all() else f"not finite within ±{limit:g}"
+                raise _bad(type(self), f"{name}[{i}]", f"is {what} ({floats[i, cols].tolist()})")
 
     def drone(self, i: int) -> DroneState:
         """Record i as a DroneState (same frame and stamps)."""
