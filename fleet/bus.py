@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 import os
+import re
 import socket
 import time
 from collections.abc import Sequence

@@ -181,12 +181,9 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
     certs_dir: the lab certificates (fleet.certs) of drones tello1..tello<n> (default: a throwaway CA and
     certificates made in DIR/certs) — every zenoh link of a dry run is mutual TLS, as in the lab."""
+    from fleet import bus, certs, recording
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
-
-    from fleet import bus, recording
-
-    from fleet import certs
 
     out.mkdir(parents=True, exist_ok=True)
     if certs_dir is None:

@@ -85,7 +85,7 @@ def test_a_certificate_of_another_ca_cannot_connect(hub, tmp_path):
 def test_an_expired_certificate_is_refused_by_name_and_by_the_hub(hub, lab_certs, tmp_path):
     d = tmp_path / "c"
     shutil.copytree(lab_certs, d)
-    old = dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=30)
+    old = dt.datetime.now(dt.UTC) - dt.timedelta(days=30)
     certs.issue(d, "planner-tello1", days=1, not_before=old)
     with pytest.raises(InputError) as err:
         bus.open_client(hub.endpoint, certs_dir=d, identity="planner-tello1")
@@ -120,7 +120,7 @@ def test_wrong_role_unknown_and_unprotected_certificates_are_one_line_errors(lab
     # the planner process says it in one line and exits 2
     proc = subprocess.run([sys.executable, "-m", "fleet.cli", "planner", "--drone", "tello2", "--certs", str(d),
                            "--hub", "tls/127.0.0.1:9", "--address", "127.0.0.1:9"],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
     assert "planner-tello2.pem: issued to common name planner-tello1" in proc.stderr
 
@@ -222,7 +222,7 @@ def test_init_and_certs_commands_make_the_lab_certificates(tmp_path):
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     run = subprocess.run([sys.executable, "-m", "fleet.cli", "init", "--drones", "2", str(tmp_path / "lab.toml")],
-                         capture_output=True, text=True, timeout=60, env=env)
+                         capture_output=True, text=True, timeout=60, env=env, check=False)
     assert run.returncode == 0, run.stderr
     cfg = load(tmp_path / "lab.toml")
     assert cfg.zenoh.endpoint.startswith("tls/") and cfg.zenoh.cert_dir == str(tmp_path / "certs")
@@ -231,7 +231,7 @@ def test_init_and_certs_commands_make_the_lab_certificates(tmp_path):
     assert bus.drones_with_certs(cfg.zenoh.cert_dir) == ["tello1", "tello2"]
     run = subprocess.run([sys.executable, "-m", "fleet.cli", "certs", str(tmp_path / "certs"), "--config",
                           str(tmp_path / "lab.toml"), "--drone", "tello9", "--host", "10.1.2.3"],
-                         capture_output=True, text=True, timeout=60, env=env)
+                         capture_output=True, text=True, timeout=60, env=env, check=False)
     assert run.returncode == 0 and "wrote 5 certificates" in run.stdout, run.stderr
     from cryptography import x509
 

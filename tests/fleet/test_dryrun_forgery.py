@@ -132,7 +132,6 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
             assert all(watch.flying(i) for i in range(3)), "the drones never flew under their planners"
             t_a = time.monotonic()
             outsider = no_certificate(hub, str(directory / "ca.pem"), 2.0)
-            t_b = time.monotonic()
             rogue = bus.open_client(hub, certs_dir=directory, identity="planner-tello2")
             try:
                 inside = forge(rogue, 3.0)
