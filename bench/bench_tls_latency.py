@@ -5,7 +5,8 @@ This script is the hub and plays the manager: a SwarmState dealt to the drone ev
 on at once: the receiving thread ticks), a MissionState, obstacles and mode PLANNER at 10 Hz; a UDP socket here
 stands in for the drone. Each rc is matched to the frame it was planned on through the planner's diagnostics.
 The transports alternate over --rounds rounds (a fresh hub and planner each) so that a change of load on a shared
-machine hits both alike. Prints one JSON object: p50/p90/p99 per transport and the TLS − TCP differences [ms].
+machine hits both alike. Prints one JSON object: p50/p90/p99 per transport, the TLS − TCP differences [ms] and
+the CPU time per frame of the planner and of the hub (this process, feeder included) [ms].
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import zenoh
 
 from fleet import bus, certs
@@ -40,8 +42,9 @@ def _swarm(frame: int, publish_ns: int) -> bytes:
                       np.zeros(2), np.zeros((2, 3)), np.ones(2, bool)).encode()
 
 
-def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> list[float]:
-    """Latencies [ms] frame publish → rc receipt of `frames` frames over `proto` (tls or tcp)."""
+def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[list[float], float, float]:
+    """Latencies [ms] frame publish → rc receipt of `frames` frames over `proto` (tls or tcp), and the CPU time
+    [ms per frame] of the planner process and of this process (the hub and the feeder)."""
     endpoint = bus.free_endpoint(proto=proto)
     hub = bus.open_hub(endpoint, certs_dir=cert_dir, drones=[DRONE])
     drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -69,6 +72,8 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> list[floa
                            True).encode()
     obstacles = ObstacleSet.of(Obstacles.empty()).encode()
     period, warm = 1.0 / rate, int(2.0 * rate)
+    me, planner = psutil.Process(), psutil.Process(proc.pid)
+    cpu0 = None
     try:
         deadline = time.monotonic() + 20.0
         i, next_at = 0, time.monotonic()
@@ -81,11 +86,14 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> list[floa
             now = time.monotonic_ns()
             hub.put(bus.key_turn(DRONE), _swarm(i, now))
             if receipts and i > warm:  # the planner is up and past its first plans
+                if cpu0 is None:
+                    cpu0 = (sum(planner.cpu_times()[:2]), sum(me.cpu_times()[:2]))
                 published[i] = now
             else:
                 deadline = time.monotonic() + 20.0
             next_at += period
             time.sleep(max(0.0, next_at - time.monotonic()))
+        cpu1 = (sum(planner.cpu_times()[:2]), sum(me.cpu_times()[:2]))
         time.sleep(0.2)
     finally:
         stop.set()
@@ -103,7 +111,8 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> list[floa
         if k >= 0 and recv_ns - sent[k].stamp_ns < 20e6 and sent[k].frame in published and not sent[k].stale \
                 and text == "rc " + " ".join(map(str, sent[k].rc)):
             out.append((recv_ns - published[sent[k].frame]) / 1e6)
-    return out
+    per_frame = 1e3 / max(1, len(published))
+    return out, (cpu1[0] - cpu0[0]) * per_frame, (cpu1[1] - cpu0[1]) * per_frame
 
 
 def _stats(values: list[float]) -> dict[str, float | int]:
@@ -120,6 +129,7 @@ def main() -> None:
     args = ap.parse_args()
     load = os.getloadavg()[0]
     lat: dict[str, list[float]] = {"tls": [], "tcp": []}
+    cpu: dict[str, list[tuple[float, float]]] = {"tls": [], "tcp": []}
     per_round: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         cert_dir = Path(tmp) / "certs"
@@ -127,8 +137,9 @@ def main() -> None:
         for r in range(args.rounds):
             row = {}
             for proto in (("tls", "tcp") if r % 2 == 0 else ("tcp", "tls")):
-                got = one_round(proto, cert_dir, args.rate, args.frames)
+                got, planner_ms, hub_ms = one_round(proto, cert_dir, args.rate, args.frames)
                 lat[proto] += got
+                cpu[proto].append((planner_ms, hub_ms))
                 row[proto] = round(float(np.median(got)), 3) if got else float("nan")
             per_round.append(row)
     tls, tcp = _stats(lat["tls"]), _stats(lat["tcp"])
@@ -138,6 +149,8 @@ def main() -> None:
         "tls": tls, "tcp": tcp,
         "tls_cost_ms": {k: round(tls[k] - tcp[k], 3) for k in ("p50", "p90", "p99")},
         "p50_per_round": per_round, "target_tls_cost_p50_ms": TARGET_TLS_COST_MS,
+        "cpu_ms_per_frame": {p: {"planner": round(float(np.median([c[0] for c in v])), 3),
+                                 "hub": round(float(np.median([c[1] for c in v])), 3)} for p, v in cpu.items()},
     }))
 
 
