@@ -3,7 +3,8 @@
 Started by the manager (one per drone), or by hand on another lab machine: it needs only the hub's zenoh
 endpoint, its drone's address and the lab's certificate directory (--certs: its planner-NAME certificate;
 every zenoh link is mutual TLS, and the hub lets it publish only its own diagnostics and liveliness token).
-Subscribes to the frames dealt to its drone, the mission, shapes, obstacles, routes and its drone's mode; plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
+Subscribes to the frames dealt to its drone, the mission, shapes, obstacles, routes and its drone's mode;
+plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
 publishes PlannerDiag on fleet/diag/NAME and holds the liveliness token fleet/alive/NAME.
 SIGINT or SIGTERM: rc 0 0 0 0, token undeclared, session closed, exit code 0.
 """
