@@ -4,6 +4,7 @@ diagnostics and each kind is logged once. A real hub and a real PlannerNode (its
 from __future__ import annotations
 
 import logging
+import math
 import socket
 import time
 
@@ -12,7 +13,7 @@ import pytest
 import zenoh
 
 from fleet import bus
-from fleet.messages import DroneMode, PlannerDiag, SwarmState
+from fleet.messages import DroneMode, MissionState, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.planner_node import NodeConfig, PlannerNode
 from planner.params import preset
@@ -37,16 +38,26 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
                 time.sleep(0.02)
             assert node.mode == Mode.PLANNER and node.drone_id == 0
 
-            def boom(*_a: object) -> None:
-                raise ValueError("data must be finite, check for nan or inf values")  # what the KD-tree raised
+            # the crash: its own tracked record at NaN while forming a shape made the KD-tree raise
+            # ValueError in the tick (the decoder now refuses such a state; this one is put in past it)
+            mask = np.zeros((20, 20), bool)
+            mask[5:15, 5:15] = True
+            node.core.add_shape(ShapeDef(1, 0.1, mask))
+            node.mission = MissionState(1, 5.0, 1, 1, 1, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan),
+                                        (0.1, 0.0), 1.0, True)
+            pos = np.array([[math.nan, 0.0, 1.0], [0.5, 0.0, 1.0], [1.0, 0.0, 1.0]])
 
-            node.core.tick = boom  # type: ignore[method-assign]
-            swarm = SwarmState(1, 0, time.monotonic_ns(), np.array([0]), np.array([[0.0, 0.0, 1.0]]),
-                               np.array([[0.0, 0, 0, 1]]), np.zeros(1), np.zeros((1, 3)), np.ones(1, bool))
-            node.swarm = swarm
+            def poison() -> None:
+                now = time.monotonic_ns()
+                node.swarm = SwarmState(1, 0, now, np.arange(3), pos, np.tile([0.0, 0, 0, 1], (3, 1)), np.zeros(3),
+                                        np.zeros((3, 3)), np.ones(3, bool))
+                node.clock.update(now, now)
+                node.mission_at = now / 1e9
+
             with caplog.at_level(logging.ERROR, logger="fleet.planner_node"):
                 ticks = []
                 for _ in range(3):
+                    poison()
                     ticks.append(node.step())
                     time.sleep(0.05)  # the sender's rate limit (2 × 20 Hz)
             assert [t.rc for t in ticks] == [(0, 0, 0, 0)] * 3 and all(t.stale for t in ticks)
@@ -54,6 +65,7 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
             assert sent == [b"rc 0 0 0 0"] * 3
             assert node.errors == 3
             assert sum("plan failed" in r.getMessage() for r in caplog.records) == 1  # the kind logged once
+            assert "must be finite" in caplog.text
             got = []
             deadline = time.monotonic() + 2.0
             while len(got) < 3 and time.monotonic() < deadline:
