@@ -120,10 +120,13 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
     certs.create(directory, DRONES)
     hub = bus.free_endpoint()
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        # a drone link silent for 1.5 s (the lab's limit) happened during take-off on this shared 2-core machine
-        # at load 6–9, with or without forgeries; the link is not what this test is about
+        # On this shared 2-core machine at load 8–20 a dry run (main's code too) sees a drone link silent for the
+        # lab's 1.5 s and the mocap stream stale for its 0.25 s now and then, and hovers the fleet: those limits
+        # are relaxed here, as they are not what this test is about; the planner's (forgeries could kill or
+        # hang one) stays the dry run's.
         run = pool.submit(dry_run, 3, tmp_path / "run", mission=mission_of("S", 3, hold_s=18.0), hub=hub,
-                          certs_dir=directory, failsafe={"link_timeout_s": 5.0})
+                          certs_dir=directory,
+                          failsafe={"link_timeout_s": 5.0, "mocap_stale_s": 1.0, "pose_stale_s": 1.0})
         watch = Watch(hub, directory)
         try:
             deadline = time.monotonic() + 90
