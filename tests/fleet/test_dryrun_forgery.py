@@ -150,6 +150,7 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
                       "diags_during": {i: len(watch.between(i, t_a, t_c)) for i in range(3)}}))
     assert outsider["attempts"] >= 2 and outsider["connected"] == 0
     assert inside["mode"] >= 100 and inside["turn"] >= 1000 and inside["nan"] >= 200
+    assert s["failsafe_events"] == [], s["failsafe_events"]  # first: it says why a gate closed, if one did
     for drone in range(3):
         during = watch.between(drone, t_a, t_c)
         assert len(during) >= 20 * (t_c - t_a) * 0.5, (drone, len(during))  # alive, ticking at ≈ 20 Hz
@@ -160,5 +161,4 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
     assert not any("ghost" in t for t in tokens)
     assert sum("fleet/alive/tello1 SampleKind.PUT" in t for t in tokens) == 1  # the real planner's token only
     assert s["modes"] == {n: NORMAL for n in DRONES}, s["modes"]
-    assert s["failsafe_events"] == [], s["failsafe_events"]
     assert s["collisions"] == 0 and s["exit_code"] == 0
