@@ -92,7 +92,10 @@ BAD = [
     ('multicast_group = "239.255.42.99"', 'multicast_group = "10.0.0.1"', "mocap.multicast_group: '10.0.0.1' is not a multicast"),
     ('transport = "unicast"', 'transport = "broadcast"', "mocap.transport: must be 'unicast' or 'multicast'"),
     ("data_port = 1511", "data_port = 0", "mocap.data_port: port 0 is not within 1..65535"),
-    ('endpoint = "tcp/127.0.0.1:7447"', 'endpoint = "127.0.0.1:7447"', "zenoh.endpoint: zenoh endpoint '127.0.0.1:7447' must look like"),
+    ('endpoint = "tls/127.0.0.1:7447"', 'endpoint = "127.0.0.1:7447"', "zenoh.endpoint: zenoh endpoint '127.0.0.1:7447' must look like"),
+    ('endpoint = "tls/127.0.0.1:7447"', 'endpoint = "tcp/127.0.0.1:7447"', "zenoh.endpoint: must be a tls/ endpoint (every zenoh link is mutual TLS)"),
+    ('cert_dir = "certs"', 'cert_dir = ""', "zenoh.cert_dir: must name the certificate directory"),
+    ('cert_dir = "certs"', 'cert_dir = 7', "zenoh.cert_dir: must be a string, got an integer (7)"),
     ("lease_ms = 1000", "lease_ms = 5000", "zenoh.lease_ms: must be within 1..1000, got 5000"),
     ("flight_height = 1.0", "flight_height = 3.0", "arena.flight_height: 3.0 m is not below the ceiling (2.5 m)"),
     ("x = [-1.0, 4.0]", "x = [4.0, -1.0]", "arena.x: must be (min, max) with min < max"),
@@ -158,6 +161,14 @@ def test_required_sections_and_keys():
     assert error_of("drones = []\n" + SIM[SIM.index("# ---- motion"):]) == \
         "lab.toml: drones: name at least one drone ([[drones]] tables)"
     assert error_of("drones = 3\n") == "lab.toml: drones: must be an array, got an integer (3)"
+
+
+def test_cert_dir_is_relative_to_the_config_file(tmp_path):
+    (tmp_path / "lab.toml").write_text(SIM.replace('cert_dir = "certs"', 'cert_dir = "keys/lab"'))
+    assert load(tmp_path / "lab.toml").zenoh.cert_dir == str(tmp_path / "keys" / "lab")
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ConfigError, match="zenoh.cert_dir: .*afile is not a directory"):
+        loads(SIM.replace('cert_dir = "certs"', 'cert_dir = "afile"'), "lab.toml", tmp_path)
 
 
 def test_optional_sections_default(tmp_path):
