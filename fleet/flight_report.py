@@ -159,7 +159,7 @@ def mode_sequence(data: FlightData, drone: int) -> list[str]:
 
 def write_plots(out: Path, data: FlightData, table: Mapping[str, Array]) -> list[Path]:
     """trajectories.png (planar paths and the regions flown), metrics.png (order, d_min) and shapes.png."""
-    from fleet import plots
+    from viz import plots
     from planner.obstacles import Obstacles
 
     regions = []

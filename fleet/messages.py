@@ -691,8 +691,17 @@ class PlannerDiag(FixedMessage):
     rc             : the sticks a b c d of this tick (zeros when stale)
     terms          : the chosen candidate's energy terms in TERMS order (planner.plan.TERMS)
     stale, enabled : inputs were stale; the rc gate was open (mode PLANNER)
+    The tick's other inputs, so that a recording replays it exactly (fleet.replan; the frame and mission are
+    logged by the manager):
+    mission_seq    : seq of the MissionState used (0: none); ages : (state age [ms], mission age [s]) as judged
+    u_last         : the planner's last acceleration entering the tick [m/s²]; yaw : own mocap yaw [rad] (NaN: no
+                     record); yaw_ref : the held heading entering the tick [rad] (NaN: not set yet)
+    q_peak         : max_a Q_i(a) of the final marginal (NaN when no plan ran)
+    have           : bit 0 the mission's shape was known, bit 1 its route
+    obstacles_crc  : zlib.crc32 of the ObstacleSet payload in use (0: none received)
     """
 
+    VERSION: ClassVar[int] = 2
     TERMS: ClassVar = TERMS
     LAYOUT: ClassVar = (
         ("drone_id", "H"),
@@ -709,6 +718,14 @@ class PlannerDiag(FixedMessage):
         ("terms", f"{len(TERMS)}f"),
         ("stale", "?"),
         ("enabled", "?"),
+        ("mission_seq", "I"),
+        ("ages", "2d"),
+        ("u_last", "2d"),
+        ("yaw", "d"),
+        ("yaw_ref", "d"),
+        ("q_peak", "f"),
+        ("have", "B"),
+        ("obstacles_crc", "I"),
     )
     drone_id: int
     seq: int
@@ -724,3 +741,11 @@ class PlannerDiag(FixedMessage):
     terms: tuple[float, ...]
     stale: bool
     enabled: bool
+    mission_seq: int = 0
+    ages: tuple[float, float] = (float("nan"), float("nan"))
+    u_last: tuple[float, float] = (0.0, 0.0)
+    yaw: float = float("nan")
+    yaw_ref: float = float("nan")
+    q_peak: float = float("nan")
+    have: int = 0
+    obstacles_crc: int = 0

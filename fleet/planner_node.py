@@ -35,6 +35,7 @@ import logging
 import math
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -67,6 +68,7 @@ class Tick:
     """What one tick decided: sticks, whether inputs were stale, the plan (None when stale) and its cost.
 
     frame, age_ms : the mocap frame used and its age [ms] (0 / NaN when there was none)
+    yaw : own mocap yaw [rad] (NaN without a record of the drone)
     """
 
     rc: tuple[int, int, int, int]
@@ -75,6 +77,7 @@ class Tick:
     frame: int
     age_ms: float
     compute_us: float
+    yaw: float = math.nan
 
 
 class ClockOffset:
@@ -184,13 +187,14 @@ class PlannerCore:
         me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
         shape = self.shapes.get(mission.shape_id) if mission is not None else None
         route = self.routes.get(mission.route_id) if mission is not None else None
+        own_yaw = float(swarm.yaw[me]) if me is not None else math.nan  # type: ignore[union-attr]
         if (
             me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
             or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
             or (mission.route_id and route is None)
         ):
             self.u_last = np.zeros(2)
-            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0)
+            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0, own_yaw)
         assert swarm is not None and mission is not None
         yaw = float(swarm.yaw[me])
         if self.yaw_ref is None:
@@ -205,7 +209,7 @@ class PlannerCore:
         self.u_last = result.u[0].copy()
         rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
                         self.yaw_ref, self.gains)[0]
-        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us)  # type: ignore[arg-type]
+        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
 
 
 def _row(swarm: SwarmState, drone_id: int) -> int | None:
@@ -217,18 +221,35 @@ def _row(swarm: SwarmState, drone_id: int) -> int | None:
     return int(rows[0]) if rows.size else None
 
 
-def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool) -> PlannerDiag:
-    """The PlannerDiag of one tick."""
+@dataclass(frozen=True)
+class TickInputs:
+    """What a tick started from besides the frame and the mission (PlannerDiag's replay fields)."""
+
+    mission_seq: int = 0
+    mission_age_s: float = math.nan
+    u_last: tuple[float, float] = (0.0, 0.0)
+    yaw_ref: float = math.nan
+    have: int = 0  # bit 0 the mission's shape was known, bit 1 its route
+    obstacles_crc: int = 0
+
+
+def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inputs: TickInputs = TickInputs()
+         ) -> PlannerDiag:
+    """The PlannerDiag of one tick (with the inputs it started from)."""
     r = tick.result
+    q_peak = math.nan
     if r is None:
         choice, sweeps, u_star, v_cmd, terms = -1, 0, (0.0, 0.0), (0.0, 0.0), (0.0,) * len(TERMS)
     else:
         choice, sweeps = int(r.choice[0]), int(r.sweeps[0])
         u_star, v_cmd = tuple(r.u_star[0]), tuple(r.v_cmd[0])
         terms = tuple(float(r.terms[name][0]) for name in TERMS)
+        q_peak = float(r.q_peak[0]) if r.q_peak is not None else math.nan
     age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
     return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
-                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled)
+                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled, inputs.mission_seq,
+                       (tick.age_ms, inputs.mission_age_s), inputs.u_last, tick.yaw, inputs.yaw_ref, q_peak,
+                       inputs.have, inputs.obstacles_crc)
 
 
 class Newest:
@@ -320,6 +341,7 @@ class PlannerNode:
         self.clock = ClockOffset()
         self.malformed = 0
         self.ticks = 0
+        self.obstacles_crc = 0  # zlib.crc32 of the ObstacleSet payload in use
         self._tick_lock = threading.Lock()
         self._ticked = threading.Condition()  # notified after each tick of run()
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
@@ -403,10 +425,12 @@ class PlannerNode:
             route = self._decode("route", RouteDef, sample)
             if route is not None:
                 self.core.routes[route.route_id] = route.route  # type: ignore[attr-defined]
-        obstacles = self._poll("obstacles", ObstacleSet)
+        sample = self.subs["obstacles"].try_recv()
+        obstacles = None if sample is None else self._decode("obstacles", ObstacleSet, sample)
         if obstacles is not None:
             try:
                 self.core.obstacles = obstacles.obstacles()  # type: ignore[attr-defined]
+                self.obstacles_crc = zlib.crc32(sample.payload.to_bytes())
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
@@ -421,7 +445,8 @@ class PlannerNode:
             self.poll_mission()
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
-        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+        inputs = self._inputs(now / 1e9 - self.mission_at)
+        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s)
         enabled = self.mode == Mode.PLANNER
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()
@@ -431,9 +456,16 @@ class PlannerNode:
             self.core.u_last = np.zeros(2)
         self.poll_mission()
         if self.drone_id is not None:
-            self.diag_pub.put(diag(self.drone_id, self.ticks, sent_ns, tick, enabled).encode())
+            self.diag_pub.put(diag(self.drone_id, self.ticks, sent_ns, tick, enabled, inputs).encode())
         self.ticks += 1
         return tick
+
+    def _inputs(self, mission_age_s: float) -> TickInputs:
+        """The core's state and the mission inputs a tick is about to start from (logged with its diagnostics)."""
+        core, m = self.core, self.mission
+        have = 0 if m is None else (m.shape_id in core.shapes) | (m.route_id in core.routes) << 1
+        return TickInputs(0 if m is None else m.seq, mission_age_s, (float(core.u_last[0]), float(core.u_last[1])),
+                          math.nan if core.yaw_ref is None else core.yaw_ref, have, self.obstacles_crc)
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a

@@ -1,146 +1,71 @@
-"""The one module that imports rerun: recordings of batch runs and of flights (written by fleet.flight_log,
-read back by fleet.replay), each with a blueprint, and the rerun CLI (`rrd verify`).
-
-Time series are sent as whole columns (`send_columns`), static things (obstacles, styling) once.
+"""Flight recordings (written by fleet.flight_log, read back by fleet.replay and fleet.replan): the view a lab
+reads — arena in 3-D and top-down, geofence lines, drones labelled with their modes, commands in panels by unit
+per drone, the flight's events — and the planners' complete input log (entities under /inputs and /planner,
+in no view). Generic rerun helpers (closing, reading back, `rrd verify`) live in viz.rrd.
 """
 
 from __future__ import annotations
 
-import logging
-import os
-import subprocess
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
-from planner.obstacles import Obstacles
-
-log = logging.getLogger(__name__)
+from viz.rrd import APP_ID, close, read_entities, rerun_cli, verify_rrd  # noqa: F401 - the flight API re-exports them
 
 Array = npt.NDArray[np.float64]
-APP_ID = "tello_fleet"
-
-
-def blueprint() -> rrb.Blueprint:
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="world"),
-            rrb.Vertical(rrb.TimeSeriesView(origin="/metrics", name="metrics"), rrb.TextLogView(origin="/events", name="events")),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
-
-
-def open_recording(path: Path, recording_id: str) -> rr.RecordingStream:
-    """A recording stream saving to `path` (never spawns a viewer), with the blueprint and Z-up world."""
-    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-    rec.save(str(path), default_blueprint=blueprint())
-    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    return rec
-
-
-def log_obstacles(rec: rr.RecordingStream, obstacles: Obstacles, height: float = 1.0) -> None:
-    """Circles as vertical cylinders' outlines and polygons/walls as line strips at z = 0 and z = height."""
-    strips = []
-    theta = np.linspace(0.0, 2 * np.pi, 33)
-    for (x, y), r in zip(obstacles.centres, obstacles.radii):
-        ring = np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)])
-        strips += [np.column_stack([ring, np.full(len(ring), z)]) for z in (0.0, height)]
-    n_c = len(obstacles.radii)
-    for j, closed in enumerate(obstacles.closed):
-        segs = obstacles.segments[obstacles.owner == n_c + j]
-        verts = np.vstack([segs[:, 0], segs[-1:, 1]])
-        strips += [np.column_stack([verts, np.full(len(verts), z)]) for z in (0.0, height)]
-    if strips:
-        rec.log("world/obstacles", rr.LineStrips3D(strips, colors=[90, 90, 90]), static=True)
-
-
-def send_swarm(rec: rr.RecordingStream, t: Array, p: Array, v: Array, z: float = 0.0, radius: float = 0.1) -> None:
-    """Robot positions and velocity arrows over time as two column batches: p, v (T, N, 2 or 3)."""
-    steps, n = p.shape[:2]
-    pos = p if p.shape[-1] == 3 else np.concatenate([p, np.full((steps, n, 1), z)], axis=-1)
-    vel = v if v.shape[-1] == 3 else np.concatenate([v, np.zeros((steps, n, 1))], axis=-1)
-    times = [rr.TimeColumn("sim_time", duration=t)]
-    labels = [f"r{i}" for i in range(n)]
-    rec.log("world/robots", rr.Points3D.from_fields(radii=radius, labels=labels), static=True)
-    rec.send_columns("world/robots", indexes=times, columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * steps))
-    rec.send_columns(
-        "world/robots/velocity",
-        indexes=times,
-        columns=rr.Arrows3D.columns(origins=pos.reshape(-1, 3), vectors=vel.reshape(-1, 3)).partition([n] * steps),
-    )
-
-
-def log_region(rec: rr.RecordingStream, t: float, cells: Array, label: str, z: float = 0.0) -> None:
-    """The shape's cells (n, 2) at time t (subsampled to at most 4000 points for the viewer)."""
-    step = max(1, len(cells) // 4000)
-    pts = cells[::step]
-    rec.set_time("sim_time", duration=t)
-    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200]))
-    rec.log("events", rr.TextLog(f"shape {label}", level=rr.TextLogLevel.INFO))
-
-
-def send_metrics(rec: rr.RecordingStream, t: Array, columns: Mapping[str, Array]) -> None:
-    """Each metric column (T,) as its own scalar series under /metrics."""
-    times = [rr.TimeColumn("sim_time", duration=t)]
-    for name, values in columns.items():
-        data = np.asarray(values, dtype=float)
-        rec.log(f"metrics/{name}", rr.SeriesLines(names=name), static=True)
-        rec.send_columns(f"metrics/{name}", indexes=times, columns=rr.Scalars.columns(scalars=data))
-
-
-def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]) -> None:
-    """(t, level, text) events as a text log; level is one of 'INFO', 'WARN', 'ERROR'."""
-    for t, level, text in events:
-        rec.set_time("sim_time", duration=t)
-        rec.log("events", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
-
-
-def close(rec: rr.RecordingStream) -> None:
-    """Flush and close every sink; a viewer stream that cannot deliver (the viewer closed or never started, e.g.
-    `--viewer` without a display) is logged and dropped, and the file sink still gets its end."""
-    try:
-        rec.flush(timeout_sec=10.0)
-    except RuntimeError as exc:
-        log.warning("rerun: a sink could not be flushed, its data is dropped (the file is kept): %s", exc)
-    finally:
-        rec.disconnect()
-
-
-# --- flights (fleet.flight_log writes, fleet.replay reads) -----------------------------------------------------
 FLIGHT_TIME = "flight_time"  # timeline of flights: seconds since the manager started [duration]
+STICKS = ("roll a", "pitch b", "throttle c", "yaw d")  # rc a b c d (the Tello SDK's order)
+VELOCITY = ("vx", "vy")
+# one unit per series entity under /commands/<drone>/ and /metrics/ (the views never mix them)
+UNITS = {"sticks": "rc units (±100)", "velocity": "m/s", "plan_ms": "ms", "order": "1", "entering_rate": "1",
+         "coverage_rate": "1", "d_min": "m"}
+RATES = ("order", "entering_rate", "coverage_rate")
 
 
-def flight_blueprint() -> rrb.Blueprint:
-    """World (drones, region, geofence) | metrics over mode/command series and the event log."""
+def flight_blueprint(names: Sequence[str] = (), lo: Sequence[float] = (-1, -1, 0), hi: Sequence[float] = (5, 5, 2.5)
+                     ) -> rrb.Blueprint:
+    """3-D arena over a top-down one | rates, distances, one drone's commands (a tab per drone), events."""
+    lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo], dtype=float)
+    hi3 = np.asarray(hi, dtype=float)
+    centre, span = (lo3 + hi3) / 2, float(max(hi3[0] - lo3[0], hi3[1] - lo3[1], 1.0))
+    low_angle = rrb.EyeControls3D(position=(float(lo3[0]) - 0.6 * span, float(centre[1]) - 0.9 * span, 0.8 * span),
+                                  look_target=tuple(map(float, centre)), eye_up=(0.0, 0.0, 1.0))
+    from_above = rrb.EyeControls3D(position=(float(centre[0]), float(centre[1]), 1.6 * span),
+                                   look_target=(float(centre[0]), float(centre[1]), 0.0), eye_up=(1.0, 0.0, 0.0))
+    drones = [rrb.Vertical(
+        rrb.TimeSeriesView(origin=f"/commands/{n}/sticks", name=f"{n} sticks [rc]"),
+        rrb.TimeSeriesView(origin=f"/commands/{n}/velocity", name=f"{n} velocity command [m/s]"),
+        rrb.TimeSeriesView(origin=f"/commands/{n}/plan_ms", name=f"{n} plan time [ms]"),
+        name=n) for n in names]
+    right = [
+        rrb.TimeSeriesView(origin="/metrics", contents=[f"/metrics/{m}" for m in RATES], name="rates [0..1]"),
+        rrb.TimeSeriesView(origin="/metrics", contents=["/metrics/d_min"], name="nearest distance [m]"),
+        *([rrb.Tabs(*drones, name="commands")] if drones else []),
+        rrb.TextLogView(origin="/events", name="events"),
+    ]
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin="/world", name="world"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/metrics", name="metrics"),
-                rrb.TimeSeriesView(origin="/modes", name="modes"),
-                rrb.TimeSeriesView(origin="/commands", name="commands"),
-                rrb.TextLogView(origin="/events", name="events"),
-            ),
+            rrb.Vertical(rrb.Spatial3DView(origin="/world", name="arena", eye_controls=low_angle),
+                         rrb.Spatial3DView(origin="/world", name="arena from above", eye_controls=from_above),
+                         row_shares=[1, 1]),
+            rrb.Vertical(*right, row_shares=[1, 1, 3, 2][: len(right)] if drones else [1, 1, 2]),
             column_shares=[3, 2],
         ),
         collapse_panels=True,
     )
 
 
-def open_flight(path: Path, recording_id: str, viewer: bool = False) -> rr.RecordingStream:
+def open_flight(path, recording_id: str, viewer: bool = False, names: Sequence[str] = ()) -> rr.RecordingStream:
     """A flight recording saving to `path` with the flight blueprint; `viewer` also spawns a viewer and streams to it."""
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     if viewer:
         rr.spawn(connect=False, recording=rec)
-        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(), default_blueprint=flight_blueprint())
+        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(), default_blueprint=flight_blueprint(names))
     else:
-        rec.save(str(path), default_blueprint=flight_blueprint())
+        rec.save(str(path), default_blueprint=flight_blueprint(names))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     return rec
 
@@ -149,16 +74,26 @@ def _times(t_ns: npt.ArrayLike) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(FLIGHT_TIME, duration=np.asarray(t_ns, dtype="timedelta64[ns]"))]
 
 
+def _at(rec: rr.RecordingStream, t_ns: int) -> None:
+    rec.set_time(FLIGHT_TIME, duration=np.timedelta64(int(t_ns), "ns"))
+
+
 def send_frames(rec: rr.RecordingStream, t_ns: npt.ArrayLike, p: Array, v: Array, labels: Sequence[str]) -> None:
     """Drone positions p and velocity arrows v (F, N, 3) at flight times t_ns (F,) [ns], two column batches."""
     f, n = p.shape[:2]
     if f == 0:
         return
-    rec.log("world/drones", rr.Points3D.from_fields(radii=0.08, labels=list(labels)), static=True)
+    rec.log("world/drones", rr.Points3D.from_fields(radii=0.08), static=True)
     flat_p = p.reshape(-1, 3)
     rec.send_columns("world/drones", indexes=_times(t_ns), columns=rr.Points3D.columns(positions=flat_p).partition([n] * f))
     rec.send_columns("world/drones/velocity", indexes=_times(t_ns),
                      columns=rr.Arrows3D.columns(origins=flat_p, vectors=v.reshape(-1, 3)).partition([n] * f))
+
+
+def log_labels(rec: rr.RecordingStream, t_ns: int, labels: Sequence[str]) -> None:
+    """The drones' labels ('tello3 PLANNER') from flight time t_ns on."""
+    _at(rec, t_ns)
+    rec.log("world/drones", rr.Points3D.from_fields(labels=list(labels)))
 
 
 def send_series(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, values: npt.ArrayLike, names: Sequence[str] = ()) -> None:
@@ -171,17 +106,47 @@ def send_series(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, value
     rec.send_columns(entity, indexes=_times(t_ns), columns=rr.Scalars.columns(scalars=data))
 
 
+def send_values(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, **columns: npt.ArrayLike) -> None:
+    """Untyped columns (each (T,) or (T, K), any numeric dtype) at flight times t_ns as one batch (no view shows
+    them: the planners' input log)."""
+    t = np.asarray(t_ns)
+    if not len(t):
+        return
+    cols = []
+    for name, values in columns.items():
+        a = np.asarray(values)
+        if a.ndim == 1:
+            cols += list(rr.AnyValues.columns(**{name: a}))
+        else:
+            cols += list(rr.AnyValues.columns(**{name: a.reshape(-1)}).partition([int(np.prod(a.shape[1:]))] * len(a)))
+    rec.send_columns(entity, indexes=_times(t), columns=cols)
+
+
+def send_payloads(rec: rr.RecordingStream, entity: str, t_ns: Sequence[int], payloads: Sequence[bytes]) -> None:
+    """Wire messages (fleet.messages bytes) at flight times, one row each, as one batch."""
+    if not payloads:
+        return
+    flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+    rec.send_columns(entity, indexes=_times(t_ns),
+                     columns=rr.AnyValues.columns(payload=flat).partition([len(p) for p in payloads]))
+
+
+def log_payload(rec: rr.RecordingStream, entity: str, payload: bytes) -> None:
+    """One wire message, static (a ShapeDef, RouteDef or ObstacleSet is logged once under its own entity)."""
+    rec.log(entity, rr.AnyValues(payload=np.frombuffer(payload, dtype=np.uint8)), static=True)
+
+
 def log_text(rec: rr.RecordingStream, t_ns: int, level: str, text: str, entity: str = "events") -> None:
     """One text line at flight time t_ns [ns]; level 'INFO', 'WARN', 'ERROR' or 'CRITICAL'."""
-    rec.set_time(FLIGHT_TIME, duration=np.timedelta64(int(t_ns), "ns"))
+    _at(rec, t_ns)
     rec.log(entity, rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
 
 def log_region_cells(rec: rr.RecordingStream, t_ns: int, cells: Array, z: float) -> None:
     """The region's world cells (n, 2) at flight time t_ns [ns] (at most 4000 points shown)."""
     pts = cells[:: max(1, len(cells) // 4000)]
-    rec.set_time(FLIGHT_TIME, duration=np.timedelta64(int(t_ns), "ns"))
-    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200]))
+    _at(rec, t_ns)
+    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.015, colors=[160, 80, 200]))
 
 
 def log_shape(rec: rr.RecordingStream, shape_id: int, mask: npt.NDArray[np.bool_], cell_size: float, label: str) -> None:
@@ -196,38 +161,42 @@ def log_static_values(rec: rr.RecordingStream, entity: str, **values: object) ->
     rec.log(entity, rr.AnyValues(**values), static=True)
 
 
-def log_geofence(rec: rr.RecordingStream, lo: Sequence[float], hi: Sequence[float]) -> None:
-    """The geofence box lo..hi [m] (an infinite floor is drawn at z = 0)."""
-    lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo])
+def box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[Array]:
+    """The 12 edges of the box lo..hi as line strips (an infinite floor is drawn at z = 0)."""
+    lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo], dtype=float)
     hi3 = np.asarray(hi, dtype=float)
-    rec.log("world/geofence", rr.Boxes3D(centers=[(lo3 + hi3) / 2], half_sizes=[(hi3 - lo3) / 2], colors=[200, 60, 60]), static=True)
+    corner = lambda i, j, k: np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])  # noqa: E731
+    bottom = [corner(0, 0, 0), corner(1, 0, 0), corner(1, 1, 0), corner(0, 1, 0), corner(0, 0, 0)]
+    top = [c + np.array([0.0, 0.0, hi3[2] - lo3[2]]) for c in bottom]
+    posts = [np.array([b, t]) for b, t in zip(bottom[:4], top[:4])]
+    return [np.array(bottom), np.array(top), *posts]
 
 
-def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
-    """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
-    from rerun.chunk import RrdReader
-
-    out: dict[str, list[dict[str, list]]] = {}
-    for chunk in RrdReader(str(path)).store().stream().to_chunks():
-        batch = chunk.to_record_batch()
-        cols = {}
-        for name in batch.schema.names:
-            col = batch.column(name)
-            if str(col.type).startswith(("duration", "timestamp")):
-                col = col.cast("int64")
-            cols[name] = col.to_pylist()
-        out.setdefault(str(chunk.entity_path), []).append(cols)
-    return out
+def log_geofence(rec: rr.RecordingStream, lo: Sequence[float], hi: Sequence[float]) -> None:
+    """The geofence box lo..hi [m] as its edges (lines, no fill)."""
+    rec.log("world/geofence", rr.LineStrips3D(box_edges(lo, hi), colors=[200, 60, 60], radii=0.008), static=True)
 
 
-def rerun_cli() -> str:
-    """The native rerun binary (not the Python wrapper, which does not pass signals on)."""
-    import rerun_cli
-
-    return os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+def send_blueprint(rec: rr.RecordingStream, names: Sequence[str], lo: Sequence[float], hi: Sequence[float]) -> None:
+    """The flight blueprint framed on the geofence, as the recording's default."""
+    rec.send_blueprint(flight_blueprint(names, lo, hi), make_active=True, make_default=True)
 
 
-def verify_rrd(path: Path) -> tuple[bool, str]:
-    """`rerun rrd verify FILE`: (passed, its output)."""
-    res = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
-    return res.returncode == 0, (res.stdout + res.stderr).strip()
+def log_obstacle_lines(rec: rr.RecordingStream, strips: Sequence[Array], t_ns: int) -> None:
+    """Obstacle outlines (line strips, 3-D) from flight time t_ns on."""
+    _at(rec, t_ns)
+    rec.log("world/obstacles", rr.LineStrips3D(list(strips), colors=[90, 90, 90]))
+
+
+def send_commands(rec: rr.RecordingStream, drone: str, t_ns: npt.ArrayLike, rc: Array, v_cmd: Array, plan_ms: Array,
+                  first: bool) -> None:
+    """One drone's commands in three unit panels: sticks by name, velocity command [m/s], plan time [ms]."""
+    base = f"commands/{drone}"
+    send_series(rec, f"{base}/sticks", t_ns, rc, STICKS if first else ())
+    send_series(rec, f"{base}/velocity", t_ns, v_cmd, VELOCITY if first else ())
+    send_series(rec, f"{base}/plan_ms", t_ns, plan_ms, ("plan time",) if first else ())
+
+
+def mapping_text(values: Mapping[str, object]) -> str:
+    """'a=1, b=2' of a mapping (events and reports)."""
+    return ", ".join(f"{k}={v}" for k, v in values.items())

@@ -173,7 +173,7 @@ def plan(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
     u, _ = clip_speed((1.0 - params.alpha) * obs.u_last + params.alpha * u_star, params.u_max)
     v_cmd, _ = clip_speed(obs.v + u * params.t_p, params.v_max)
     return PlanResult(u=u, v_cmd=v_cmd, u_star=u_star, choice=choice.astype(np.int64), sweeps=field.sweeps,
-                      terms=_terms(choice, un, tables, field.q_j))
+                      terms=_terms(choice, un, tables, field.q_j), q_peak=field.q_i.max(axis=0).astype(float))
 
 
 def _terms(choice: npt.NDArray[np.int64], un: _Unary, tables: PairTables, q_j: Array) -> dict[str, Array]:

@@ -79,6 +79,7 @@ class PlanResult:
     choice : (M,) index of the chosen candidate (-1 for methods without candidates)
     sweeps : (M,) mean-field sweeps run (0 for methods without inference)
     terms  : energy (or control) terms of the chosen candidate, name -> (M,)
+    q_peak : (M,) max_a Q_i(a), the chosen candidate's probability (None for methods without inference)
     """
 
     u: Array
@@ -87,3 +88,4 @@ class PlanResult:
     choice: npt.NDArray[np.int64]
     sweeps: npt.NDArray[np.int64]
     terms: dict[str, Array]
+    q_peak: Array | None = None

@@ -14,7 +14,7 @@ from sim_backend.scenarios import Scenario
 
 
 def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> list[Path]:
-    from fleet import plots
+    from viz import plots
 
     paths = [out / name for name in ("trajectories.png", "order.png", "distance.png")]
     regions = []
@@ -56,7 +56,7 @@ def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np
 
 
 def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], recording_id: str) -> None:
-    from fleet import recording
+    from viz import rrd as recording
 
     rec = recording.open_recording(path, recording_id)
     recording.log_obstacles(rec, scenario.obstacles)

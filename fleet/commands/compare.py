@@ -56,7 +56,7 @@ def cell(values: list[Any]) -> tuple[str, float | None, float | None, int]:
 def run(args: argparse.Namespace) -> int:
     from planner.errors import InputError
 
-    from fleet import plots
+    from viz import plots
     from sim_backend.report import write_csv
 
     names = [m.strip() for m in args.methods.split(",") if m.strip()]

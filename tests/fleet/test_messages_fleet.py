@@ -44,7 +44,7 @@ def _diag() -> PlannerDiag:
     (_mission(), 2 + 4 + 8 + 2 + 1 + 4 + 16 + 8 + 16 + 16 + 16 + 8 + 1 + 4 + 8),
     (_mission(phase_index=3, phase_kind=1, shape_id=5, goal=(3.0, 4.0), mean_shift=False), 114),
     (_mission(phase_index=2, phase_kind=3, goal=(3.0, 4.0), route_id=3, t_route=12.5), 114),
-    (_diag(), 2 + 2 + 4 + 8 + 4 + 4 + 4 + 2 + 2 + 8 + 8 + 8 + 32 + 1 + 1),
+    (_diag(), 2 + 2 + 4 + 8 + 4 + 4 + 4 + 2 + 2 + 8 + 8 + 8 + 32 + 1 + 1 + 4 + 16 + 16 + 8 + 8 + 4 + 1 + 4),
 ], ids=["DroneMode", "MissionState", "MissionState-form", "MissionState-route", "PlannerDiag"])
 def test_fixed_round_trip(msg, size):
     wire = msg.encode()

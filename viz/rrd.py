@@ -1,0 +1,142 @@
+"""Rerun recordings of batch runs (sim_backend.outputs) and what every recording needs: closing a stream,
+reading a file back column by column, and the rerun CLI (`rrd verify`). Flights build on it in fleet.recording.
+
+Time series are sent as whole columns (`send_columns`), static things (obstacles, styling) once.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import rerun as rr
+import rerun.blueprint as rrb
+
+from planner.obstacles import Obstacles
+
+log = logging.getLogger(__name__)
+
+Array = npt.NDArray[np.float64]
+APP_ID = "tello_fleet"
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="world"),
+            rrb.Vertical(rrb.TimeSeriesView(origin="/metrics", name="metrics"), rrb.TextLogView(origin="/events", name="events")),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def open_recording(path: Path, recording_id: str) -> rr.RecordingStream:
+    """A recording stream saving to `path` (never spawns a viewer), with the blueprint and Z-up world."""
+    rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+    rec.save(str(path), default_blueprint=blueprint())
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    return rec
+
+
+def log_obstacles(rec: rr.RecordingStream, obstacles: Obstacles, height: float = 1.0) -> None:
+    """Circles as vertical cylinders' outlines and polygons/walls as line strips at z = 0 and z = height."""
+    strips = []
+    theta = np.linspace(0.0, 2 * np.pi, 33)
+    for (x, y), r in zip(obstacles.centres, obstacles.radii):
+        ring = np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)])
+        strips += [np.column_stack([ring, np.full(len(ring), z)]) for z in (0.0, height)]
+    n_c = len(obstacles.radii)
+    for j, closed in enumerate(obstacles.closed):
+        segs = obstacles.segments[obstacles.owner == n_c + j]
+        verts = np.vstack([segs[:, 0], segs[-1:, 1]])
+        strips += [np.column_stack([verts, np.full(len(verts), z)]) for z in (0.0, height)]
+    if strips:
+        rec.log("world/obstacles", rr.LineStrips3D(strips, colors=[90, 90, 90]), static=True)
+
+
+def send_swarm(rec: rr.RecordingStream, t: Array, p: Array, v: Array, z: float = 0.0, radius: float = 0.1) -> None:
+    """Robot positions and velocity arrows over time as two column batches: p, v (T, N, 2 or 3)."""
+    steps, n = p.shape[:2]
+    pos = p if p.shape[-1] == 3 else np.concatenate([p, np.full((steps, n, 1), z)], axis=-1)
+    vel = v if v.shape[-1] == 3 else np.concatenate([v, np.zeros((steps, n, 1))], axis=-1)
+    times = [rr.TimeColumn("sim_time", duration=t)]
+    labels = [f"r{i}" for i in range(n)]
+    rec.log("world/robots", rr.Points3D.from_fields(radii=radius, labels=labels), static=True)
+    rec.send_columns("world/robots", indexes=times, columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * steps))
+    rec.send_columns(
+        "world/robots/velocity",
+        indexes=times,
+        columns=rr.Arrows3D.columns(origins=pos.reshape(-1, 3), vectors=vel.reshape(-1, 3)).partition([n] * steps),
+    )
+
+
+def log_region(rec: rr.RecordingStream, t: float, cells: Array, label: str, z: float = 0.0) -> None:
+    """The shape's cells (n, 2) at time t (subsampled to at most 4000 points for the viewer)."""
+    step = max(1, len(cells) // 4000)
+    pts = cells[::step]
+    rec.set_time("sim_time", duration=t)
+    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200]))
+    rec.log("events", rr.TextLog(f"shape {label}", level=rr.TextLogLevel.INFO))
+
+
+def send_metrics(rec: rr.RecordingStream, t: Array, columns: Mapping[str, Array]) -> None:
+    """Each metric column (T,) as its own scalar series under /metrics."""
+    times = [rr.TimeColumn("sim_time", duration=t)]
+    for name, values in columns.items():
+        data = np.asarray(values, dtype=float)
+        rec.log(f"metrics/{name}", rr.SeriesLines(names=name), static=True)
+        rec.send_columns(f"metrics/{name}", indexes=times, columns=rr.Scalars.columns(scalars=data))
+
+
+def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]) -> None:
+    """(t, level, text) events as a text log; level is one of 'INFO', 'WARN', 'ERROR'."""
+    for t, level, text in events:
+        rec.set_time("sim_time", duration=t)
+        rec.log("events", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
+
+
+def close(rec: rr.RecordingStream) -> None:
+    """Flush and close every sink; a viewer stream that cannot deliver (the viewer closed or never started, e.g.
+    `--viewer` without a display) is logged and dropped, and the file sink still gets its end."""
+    try:
+        rec.flush(timeout_sec=10.0)
+    except RuntimeError as exc:
+        log.warning("rerun: a sink could not be flushed, its data is dropped (the file is kept): %s", exc)
+    finally:
+        rec.disconnect()
+
+
+def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
+    """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list[dict[str, list]]] = {}
+    for chunk in RrdReader(str(path)).store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        cols = {}
+        for name in batch.schema.names:
+            col = batch.column(name)
+            if str(col.type).startswith(("duration", "timestamp")):
+                col = col.cast("int64")
+            cols[name] = col.to_pylist()
+        out.setdefault(str(chunk.entity_path), []).append(cols)
+    return out
+
+
+def rerun_cli() -> str:
+    """The native rerun binary (not the Python wrapper, which does not pass signals on)."""
+    import rerun_cli
+
+    return os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+
+
+def verify_rrd(path: Path) -> tuple[bool, str]:
+    """`rerun rrd verify FILE`: (passed, its output)."""
+    res = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    return res.returncode == 0, (res.stdout + res.stderr).strip()
