@@ -15,6 +15,7 @@ drone drifting. Link age is the age of djitellopy's latest state packet of the d
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -180,6 +181,7 @@ class Manager:
                                         viewer=self.opt.viewer)
             closers.append(self.flight_log.close)
             self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
+            self.flight_log.planners(planner_args(cfg, self.opt.planner_args), dataclasses.asdict(cfg.planner.params))
             self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
             self._pub_shape = hub.declare_publisher(bus.KEY_SHAPE)
             self._pub_obstacles = hub.declare_publisher(bus.KEY_OBSTACLES)
@@ -221,8 +223,8 @@ class Manager:
             result.preflight = self._preflight()
             table = failsafe.format_table(result.preflight)
             print(table, file=sys.stderr, flush=True)
-            for line in table.splitlines():
-                self.flight_log.event(time.monotonic_ns(), logging.INFO, line)
+            verdict = table.splitlines()[-1]  # one entry: the verdict, then the table
+            self.flight_log.event(time.monotonic_ns(), logging.INFO, f"{verdict}\n{table}")
             if not all(r.ok for r in result.preflight) or self.signals:
                 result.code = 3
                 return result
@@ -447,7 +449,8 @@ class Manager:
                            shape_id, centre if region is not None else (0.0, 0.0), heading, vel, goal, vel,
                            self.cfg.arena.flight_height, region is not None,
                            0 if phase.route_step is None else phase.route_step + 1, phase.t_route)  # id: 1 + step
-        self._pub_mission.put(msg.encode())
+        payload = msg.encode()
+        self._pub_mission.put(payload)
         now = time.monotonic_ns()
         self.flight_log.mission(now, phase.index, shape_id, centre, heading)
         if region is not None and shape_id not in self._logged_shapes:
@@ -455,15 +458,23 @@ class Manager:
             step = self.cfg.mission.steps[shape_id - 1]
             self.flight_log.shape(shape_id, region.shape, step.shape.text or str(step.shape.image))
             self.flight_log.region_cells(now, region.cells_world(), self.cfg.arena.flight_height)
+        self.flight_log.published(now, msg, payload)
         if statics:
-            self._pub_obstacles.put(ObstacleSet.of(phase.obstacles).encode())
+            obstacles = ObstacleSet.of(phase.obstacles)
+            self._put_logged(self._pub_obstacles, obstacles, now)
             for i, step in enumerate(self.cfg.mission.steps):
                 if isinstance(step, FollowRoute):
-                    self._pub_route.put(RouteDef.of(i + 1, step.route).encode())
+                    self._put_logged(self._pub_route, RouteDef.of(i + 1, step.route), now)
         ids = self._mission_shapes()
         if seq % SHAPE_EVERY == 0 and ids:  # the current shape and, in turn, every other one (planners keep the newest)
             pick = shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]
-            self._pub_shape.put(ShapeDef.of(pick, self._form_shape(pick)).encode())
+            self._put_logged(self._pub_shape, ShapeDef.of(pick, self._form_shape(pick)), time.monotonic_ns())
+
+    def _put_logged(self, pub: Any, msg: Any, now_ns: int) -> None:
+        """Publish a planner input and log it (the flight log keeps each definition once)."""
+        payload = msg.encode()
+        pub.put(payload)
+        self.flight_log.published(now_ns, msg, payload)
 
     def _mission_shapes(self) -> list[int]:
         return [i + 1 for i, s in enumerate(self.cfg.mission.steps) if isinstance(s, Form)]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from fleet.flight_report import FlightData
+from fleet.modes import Mode
 from planner.errors import InputError
 from planner.shapes import Shape
 
@@ -24,7 +25,7 @@ def _rows(entities: dict[str, list[dict[str, list]]], path: str, column: str) ->
     t: list[int] = []
     v: list[Any] = []
     for chunk in entities.get(path, []):
-        if "flight_time" in chunk:
+        if "flight_time" in chunk and column in chunk:
             t += chunk["flight_time"]
             v += chunk[column]
     order = np.argsort(np.array(t, dtype=np.int64), kind="stable")
@@ -65,8 +66,8 @@ def load_flight(path: Path) -> FlightData:
             labels[str(shape_id)] = c["label"][0][0] if "label" in c else str(shape_id)
     modes = []
     for i, name in enumerate(names):
-        mt, codes = _rows(ent, f"/modes/{name}", "Scalars:scalars")
-        modes += [(int(a), i, int(c[0])) for a, c in zip(mt, codes)]
+        mt, texts = _rows(ent, f"/modes/{name}", "TextLog:text")
+        modes += [(int(a), i, int(Mode[c[0]])) for a, c in zip(mt, texts)]
     modes.sort()
     events = []
     for chunk in ent.get("/events", []):
