@@ -175,6 +175,21 @@ class PlannerCore:
                 here, np.zeros((1, 0, 2)), np.zeros((1, 0), bool), self.params.r_sen, self.params.r_a)
             self.shapes[shape_def.shape_id] = shape
 
+    def judge(
+        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        mission_age_s: float,
+    ) -> tuple[int | None, Shape | None, Route | None, bool]:
+        """(own record, the mission's shape and route, whether the inputs are stale) of a tick's inputs."""
+        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
+        shape = self.shapes.get(mission.shape_id) if mission is not None else None
+        route = self.routes.get(mission.route_id) if mission is not None else None
+        stale = bool(
+            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+            or (mission.route_id and route is None)
+        )
+        return me, shape, route, stale
+
     def tick(
         self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
         mission_age_s: float,
@@ -184,15 +199,9 @@ class PlannerCore:
         age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
         """
         frame = swarm.frame if swarm is not None else 0
-        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
-        shape = self.shapes.get(mission.shape_id) if mission is not None else None
-        route = self.routes.get(mission.route_id) if mission is not None else None
+        me, shape, route, stale = self.judge(drone_id, swarm, age_ms, mission, mission_age_s)
         own_yaw = float(swarm.yaw[me]) if me is not None else math.nan  # type: ignore[union-attr]
-        if (
-            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
-            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
-            or (mission.route_id and route is None)
-        ):
+        if stale:
             self.u_last = np.zeros(2)
             return Tick(ZERO_RC, True, None, frame, age_ms, 0.0, own_yaw)
         assert swarm is not None and mission is not None

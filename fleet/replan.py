@@ -268,24 +268,78 @@ def _same(tick: Tick, d: PlannerDiag) -> str | None:
     return None
 
 
-def verify(rec: Recording) -> Verdict:
-    """Replan every tick (recorded parameters and filter state); the first difference, in flight-time order."""
+def verify(rec: Recording, batch: bool = True) -> Verdict:
+    """Replan every tick (recorded parameters and filter state); the first difference, in flight-time order.
+
+    With `batch` the ticks that share a scene (a MissionState, shape and obstacle set: the drones' ticks between
+    two mission updates) are planned in one plan() call, and a tick that does not match is planned again alone
+    exactly as its planner did (M = 1), which is the verdict; without, every tick is planned alone.
+    """
     import time
 
     t0 = time.perf_counter()
     first: tuple[int, str] | None = None
     same = stale = total = 0
+    alone = _batched(rec) if batch else None
     for i, name in enumerate(rec.names):
         core = _core(rec, rec.setups[name])
-        for t_ns, d in rec.ticks[i]:
+        for k, (t_ns, d) in enumerate(rec.ticks[i]):
             total += 1
             stale += d.stale
+            if alone is not None and (i, k) not in alone:
+                same += 1
+                continue
             why = _same(replan_tick(core, rec, d), d)
             if why is None:
                 same += 1
             elif first is None or t_ns < first[0]:
                 first = (t_ns, f"{name} tick {d.seq} (frame {d.frame}, t = {t_ns / 1e9:.3f} s): replanned {why}")
     return Verdict(total, same, stale, None if first is None else first[1], time.perf_counter() - t0)
+
+
+def _batched(rec: Recording) -> set[tuple[int, int]]:
+    """Plan the non-stale ticks in groups sharing a scene; the (drone, tick index) pairs that did not decide as
+    recorded in their group (and every stale one): those to be planned alone."""
+    from fleet.rc import rc_command
+    from planner.plan import plan
+
+    alone: set[tuple[int, int]] = set()
+    groups: dict[tuple[Any, ...], list[tuple[Any, ...]]] = {}
+    for i, name in enumerate(rec.names):
+        setup = rec.setups[name]
+        core = _core(rec, setup)
+        for k, (_, d) in enumerate(rec.ticks[i]):
+            swarm, mission = _prepare(core, rec, d)
+            me, shape, route, stale = core.judge(d.drone_id, swarm, d.ages[0], mission, d.ages[1])
+            if stale or d.stale:
+                alone.add((i, k))
+                continue
+            assert swarm is not None and mission is not None and me is not None
+            obs = observation(swarm, me, mission, setup.k, np.asarray(d.u_last, dtype=float), setup.params.v_max, route)
+            yaw = float(swarm.yaw[me])
+            key = (setup.params, setup.gains, setup.k, mission.seq, mission.shape_id if shape is not None else 0,
+                   d.obstacles_crc)
+            if key not in groups:
+                groups[key] = [(mission, shape, core.obstacles)]
+            groups[key].append((i, k, d, obs, float(swarm.position[me, 2]), yaw, yaw if math.isnan(d.yaw_ref) else d.yaw_ref))
+    for (params, gains, *_), (head, *items) in groups.items():
+        mission, shape, obstacles = head
+        obs = _stack([it[3] for it in items])
+        res = plan(obs, scene(mission, shape, obstacles), params)
+        rc = rc_command(res.v_cmd, np.array([it[4] for it in items]), np.array([it[5] for it in items]),
+                        mission.height, np.array([it[6] for it in items]), gains)
+        for r, (i, k, d, *_rest) in enumerate(items):
+            if tuple(int(x) for x in rc[r]) != tuple(d.rc) or int(res.choice[r]) != d.choice:
+                alone.add((i, k))
+    return alone
+
+
+def _stack(observations: list[Any]) -> Any:
+    """One Observation of M robots from M observations of one."""
+    from planner.types import Observation
+
+    names = ("p", "v", "u_last", "v_d", "goal", "nbr_p", "nbr_v", "nbr_u", "nbr_valid")
+    return Observation(**{n: np.concatenate([getattr(o, n) for o in observations]) for n in names})
 
 
 # --- what if -----------------------------------------------------------------------------------------------------
