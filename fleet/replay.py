@@ -81,10 +81,71 @@ def load_flight(path: Path) -> FlightData:
     )
 
 
-def open_viewer(path: Path) -> int:
-    """Open the rerun viewer on a recording (blocks until it closes); its exit code."""
-    from fleet.recording import rerun_cli
+VIEWER_PORT = 9876  # the native viewer's gRPC port (rerun's default)
 
+
+def _port_busy(port: int) -> bool:
+    """Something already listens on TCP `port` (the viewer binds every interface)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return True
+    return False
+
+
+def _check_file(path: Path) -> None:
     if not Path(path).is_file():
         raise InputError(f"{path}: no such recording")
-    return subprocess.call([rerun_cli(), str(path)])
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic not in (b"RRF2", b"RRF1", b"RRIS"):
+        raise InputError(f"{path}: not a rerun recording (it starts with {magic!r}, not RRF2)")
+
+
+def open_viewer(path: Path) -> int:
+    """Open the rerun viewer on a recording (blocks until it closes). No display, a busy viewer port or a viewer
+    that fails: InputError, one line naming it and pointing at --report and --web."""
+    import os
+
+    _check_file(path)
+    hint = "use --report DIR for the numbers and plots, or --web to view it in a browser"
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise InputError(f"no display to open the viewer on (neither DISPLAY nor WAYLAND_DISPLAY is set): {hint}")
+    if _port_busy(VIEWER_PORT):
+        raise InputError(f"port {VIEWER_PORT} is busy (another rerun viewer is running?): close it, or {hint}")
+    from fleet.recording import rerun_cli
+
+    print(f"replay: opening {path} in the rerun viewer", flush=True)
+    res = subprocess.run([rerun_cli(), "--port", str(VIEWER_PORT), str(path)], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    if res.returncode != 0:
+        last = next((ln for ln in reversed(res.stderr.splitlines()) if ln.strip()), "no message")
+        raise InputError(f"the rerun viewer exited with {res.returncode} ({last.strip()[:160]}): {hint}")
+    return 0
+
+
+def serve_web(path: Path, port: int) -> int:
+    """Serve rerun's web viewer with the recording on every interface at HTTP `port` (blocks until Ctrl-C)."""
+    import socket
+
+    _check_file(path)
+    for p in (port, VIEWER_PORT + 1):
+        if _port_busy(p):
+            raise InputError(f"port {p} is busy: pick another with --port, or use --report DIR")
+    from fleet.recording import rerun_cli
+
+    host = socket.gethostname()
+    print(f"replay: serving {path} at http://{host}:{port} (this machine: http://127.0.0.1:{port}); Ctrl-C stops",
+          flush=True)
+    cmd = [rerun_cli(), "--web-viewer", "--bind", "0.0.0.0", "--web-viewer-port", str(port), "--port",
+           str(VIEWER_PORT + 1), str(path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        return 0 if proc.wait() in (0, -2, 130) else 2
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait(5)
+        return 0
