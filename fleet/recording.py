@@ -13,6 +13,7 @@ import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
+from viz import rrd
 from viz.rrd import APP_ID, close, read_entities, rerun_cli, verify_rrd  # noqa: F401 - the flight API re-exports them
 
 Array = npt.NDArray[np.float64]
@@ -107,19 +108,9 @@ def send_series(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, value
 
 
 def send_values(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, **columns: npt.ArrayLike) -> None:
-    """Untyped columns (each (T,) or (T, K), any numeric dtype) at flight times t_ns as one batch (no view shows
-    them: the planners' input log)."""
-    t = np.asarray(t_ns)
-    if not len(t):
-        return
-    cols = []
-    for name, values in columns.items():
-        a = np.asarray(values)
-        if a.ndim == 1:
-            cols += list(rr.AnyValues.columns(**{name: a}))
-        else:
-            cols += list(rr.AnyValues.columns(**{name: a.reshape(-1)}).partition([int(np.prod(a.shape[1:]))] * len(a)))
-    rec.send_columns(entity, indexes=_times(t), columns=cols)
+    """Untyped columns (each (T,) or (T, K)) at flight times t_ns as one batch (the planners' input log)."""
+    if len(np.asarray(t_ns)):
+        rrd.send_values(rec, entity, _times(t_ns), **columns)
 
 
 def send_payloads(rec: rr.RecordingStream, entity: str, t_ns: Sequence[int], payloads: Sequence[bytes]) -> None:

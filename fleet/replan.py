@@ -136,7 +136,8 @@ def _static(batches: list[Any], name: str) -> Any:
 
 
 def load_inputs(path: Path) -> Recording:
-    """The planner input log of a flight recording; InputError (one line naming the file) if it has none."""
+    """The planner input log of a flight recording (or a batch run's, fleet.batch_replay.BatchRecording);
+    InputError (one line naming the file) if it has none."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such recording")
@@ -144,10 +145,14 @@ def load_inputs(path: Path) -> Recording:
         ent = _chunks(path)
     except Exception as exc:  # noqa: BLE001 - rerun raises several kinds for a bad file
         raise InputError(f"{path}: cannot read it as a rerun recording ({str(exc).splitlines()[0][:120]})") from None
+    if "/inputs/batch" in ent:
+        from fleet.batch_replay import from_chunks
+
+        return from_chunks(path, ent)  # type: ignore[return-value]
     planners = ent.get("/inputs/planners")
     ticks_present = any(k.startswith("/planner/") for k in ent)
     if planners is None or not ticks_present or "/inputs/frames" not in ent:
-        what = "a batch simulator run" if "/world/robots" in ent else "a flight recording written before planner ticks " \
+        what = "a batch simulator run written before its inputs were logged" if "/world/robots" in ent else "a flight recording written before planner ticks " \
             "were logged" if "/fleet" in ent else "not a tello-fleet recording"
         raise InputError(f"{path}: no planner ticks to replan ({what}; record with fly or dryrun of this version)")
     names = tuple(_static(planners, "names"))
@@ -166,10 +171,12 @@ def load_inputs(path: Path) -> Recording:
         raise InputError(f"{path}: world/drones and inputs/frames do not hold the same frames ({len(t_p)} and {len(t_f)})")
     frames = frame[:, 0].astype(np.int64)
     rows = {int(f): i for i, f in enumerate(frames)}
-    missions = {}
-    for payload in _column(ent.get("/inputs/mission", []), "payload")[1]:
+    missions, mission_t = {}, {}
+    for t_ns, payload in zip(*_column(ent.get("/inputs/mission", []), "payload")):
         m = MissionState.decode(payload)
-        missions[m.seq] = m
+        missions[m.seq], mission_t[m.seq] = m, int(t_ns)
+    labels = {int(k.rsplit("/", 1)[-1]): (_static(b, "label") or ["?"])[0] for k, b in ent.items()
+              if k.startswith("/mission/shapes/")}
     shapes, routes, obstacles = {}, {}, {}
     for key, batches in ent.items():
         payload = _static(batches, "payload")
@@ -192,7 +199,8 @@ def load_inputs(path: Path) -> Recording:
         raise InputError(f"{path}: no planner ticks to replan (the planners never reported)")
     params = json.loads(_static(planners, "params")[0])
     return Recording(path, names, setups, t_f, rows, pos.reshape(-1, n, 3).astype(float), vel.reshape(-1, n, 2),
-                     trk.astype(bool), missions, shapes, routes, obstacles, ticks, {"fleet_params": params})
+                     trk.astype(bool), missions, shapes, routes, obstacles, ticks,
+                     {"fleet_params": params, "mission_t": mission_t, "labels": labels})
 
 
 # --- one tick ----------------------------------------------------------------------------------------------------

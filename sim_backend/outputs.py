@@ -55,7 +55,8 @@ def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np
     return paths
 
 
-def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], recording_id: str) -> None:
+def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], recording_id: str,
+                    method: Any, summary: dict[str, Any]) -> None:
     from viz import rrd as recording
 
     rec = recording.open_recording(path, recording_id)
@@ -69,13 +70,60 @@ def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[st
         last = idx
     metric_cols = {k: v for k, v in table.items() if k not in ("t", "phase") and not np.all(np.isnan(v))}
     recording.send_metrics(rec, trace.t, metric_cols)
+    log_inputs(rec, scenario, trace, method, summary)
     recording.close(rec)
 
 
-def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], summary: dict[str, Any]) -> None:
+def log_inputs(rec: Any, scenario: Scenario, trace: Trace, method: Any, summary: dict[str, Any]) -> None:
+    """The run's input log, so that `tello-fleet replay run.rrd --replan/--resim` can re-decide and re-fly it:
+    inputs/batch (scenario settings, method, parameters, this run's summary; static), inputs/start (p0, v0),
+    inputs/obstacles, inputs/phases/<i> (shape mask, times), and per control step inputs/steps: the states
+    planned on (p, v, u_last), v_d and goal, the region's pose (phase, centre, heading, velocity) and the
+    decision (u, v_cmd, choice) — float64 throughout."""
+    import dataclasses
+
+    import rerun as rr
+
+    from viz import rrd
+
+    n, steps = scenario.n, len(trace.t)
+    p_in = np.concatenate([scenario.p0[None].astype(float), trace.p[:-1]])
+    v0 = np.zeros_like(scenario.p0, dtype=float) if scenario.v0 is None else scenario.v0.astype(float)
+    v_in = np.concatenate([v0[None], trace.v[:-1]])
+    u_in = np.concatenate([np.zeros((1, n, 2)), trace.u[:-1]])
+    v_d, goal, pose = np.empty((steps, n, 2)), np.empty((steps, n, 2)), np.zeros((steps, 6))
+    for s in range(steps):
+        t = s * scenario.dt
+        region = scenario.region(t)
+        goal[s], v_d[s] = scenario.navigation(t, p_in[s], region, float(method.params.v_max))
+        if region is not None:
+            pose[s] = (scenario.phase_index(t), *region.centre, region.heading, *region.velocity)
+        else:
+            pose[s, 0] = -1
+    params = dataclasses.asdict(method.params) if dataclasses.is_dataclass(method.params) else {}
+    settings = {"scenario": scenario.name, "seed": scenario.seed, "n": n, "duration": scenario.duration,
+                "model": scenario.model, "dt": scenario.dt, "substeps": scenario.substeps, "r_coll": scenario.r_coll,
+                "r_body": scenario.r_body, "mean_shift": scenario.mean_shift, "grf_preset": scenario.grf_preset, "method": method.name, "k": method.k}
+    rec.log("inputs/batch", rr.AnyValues(settings=json.dumps(settings), params=json.dumps(params),
+                                          summary=json.dumps(summary)), static=True)
+    rec.log("inputs/start", rr.AnyValues(p0=scenario.p0.astype(float).reshape(-1), v0=v0.reshape(-1)), static=True)
+    rrd.log_obstacle_arrays(rec, "inputs/obstacles", scenario.obstacles)
+    for i, phase in enumerate(scenario.phases):
+        h, w = phase.shape.mask.shape
+        rec.log(f"inputs/phases/{i}", rr.AnyValues(mask=np.packbits(phase.shape.mask, axis=None), height=h, width=w,
+                                                   cell_size=float(phase.shape.cell_size), label=phase.label,
+                                                   t_start=float(phase.t_start), t_end=float(phase.t_end)), static=True)
+    index = [rr.TimeColumn("step", sequence=np.arange(steps))]
+    rrd.send_values(rec, "inputs/steps", index, t=trace.t - scenario.dt, p=p_in, v=v_in, u_last=u_in, v_d=v_d,
+                    goal=goal, region=pose, u=trace.u, v_cmd=trace.v_cmd, choice=trace.choice)
+
+
+def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], summary: dict[str, Any],
+              method: Any) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     write_csv(out / "metrics.csv", table)
     title = f"{scenario.name} · {summary['method']} · seed {scenario.seed} · N={scenario.n}"
     write_plots(out, scenario, trace, table, title)
-    write_recording(out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}")
+    write_recording(out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}",
+                    method, summary)

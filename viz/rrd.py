@@ -140,3 +140,31 @@ def verify_rrd(path: Path) -> tuple[bool, str]:
     """`rerun rrd verify FILE`: (passed, its output)."""
     res = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
     return res.returncode == 0, (res.stdout + res.stderr).strip()
+
+
+def send_values(rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColumn], **columns: npt.ArrayLike) -> None:
+    """Untyped columns (each (T,) or (T, ...), any numeric dtype) at the rows of `indexes` as one batch: data for
+    programs (input logs), in no view."""
+    cols = []
+    for name, values in columns.items():
+        a = np.asarray(values)
+        if a.ndim == 1:
+            cols += list(rr.AnyValues.columns(**{name: a}))
+        else:
+            cols += list(rr.AnyValues.columns(**{name: a.reshape(-1)}).partition([int(np.prod(a.shape[1:]))] * len(a)))
+    if cols:
+        rec.send_columns(entity, indexes=indexes, columns=cols)
+
+
+def log_obstacle_arrays(rec: rr.RecordingStream, entity: str, obstacles: Obstacles) -> None:
+    """An Obstacles' arrays, static, exactly (read back with obstacles_from_values)."""
+    rec.log(entity, rr.AnyValues(centres=obstacles.centres.reshape(-1), radii=obstacles.radii,
+                                 segments=obstacles.segments.reshape(-1), owner=obstacles.owner,
+                                 closed=obstacles.closed.astype(np.uint8), count=len(obstacles.segments)), static=True)
+
+
+def obstacles_from_values(values: Mapping[str, Sequence]) -> Obstacles:
+    """The Obstacles logged by log_obstacle_arrays (values: column -> its row's list; empty ones are not stored)."""
+    get = lambda name, dtype: np.asarray(values.get(name) or [], dtype)  # noqa: E731
+    return Obstacles(get("centres", float).reshape(-1, 2), get("radii", float), get("segments", float).reshape(-1, 2, 2),
+                     get("owner", np.int64), get("closed", bool))

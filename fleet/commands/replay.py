@@ -19,6 +19,7 @@ Bad input (not a recording, no planner ticks, unknown drone or parameter, a time
 from __future__ import annotations
 
 import argparse
+import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -78,8 +79,11 @@ def _replan(path, args: argparse.Namespace) -> int:
     import sys
 
     from fleet import replan
+    from fleet.batch_replay import BatchRecording
 
     rec = replan.load_inputs(path)
+    if isinstance(rec, BatchRecording):
+        return _replan_batch(rec, args)
     if not (args.param or args.preset):
         v = replan.verify(rec)
         if v.first_difference is not None:
@@ -100,6 +104,34 @@ def _replan(path, args: argparse.Namespace) -> int:
 
         write_comparison(Path(args.out), rec, div, summary, " ".join(args.param) or f"preset {args.preset}")
         print(f"replay --replan: comparison recording, plots and what_if.json → {args.out}")
+    return 0
+
+
+def _replan_batch(rec, args: argparse.Namespace) -> int:
+    import sys
+
+    from fleet import batch_replay
+
+    if not (args.param or args.preset):
+        v = batch_replay.verify(rec)
+        total = v.steps * v.robots
+        if v.first_difference is not None:
+            print(f"replay --replan: {rec.path.name}: {total - v.identical} of {total} robot-steps differ; first: "
+                  f"{v.first_difference}", file=sys.stderr)
+            return 1
+        print(f"replay --replan: {v.steps} steps of {v.robots} robots replanned, identical decisions in {v.identical} "
+              f"robot-steps ({100 * v.identical / max(total, 1):.1f} %); {v.seconds:.1f} s")
+        return 0
+    div = batch_replay.what_if(rec, batch_replay.params_for(rec, args.preset, args.param))
+    summary = div.summary()
+    _print_what_if(args, summary)
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "what_if.json").write_text(json.dumps({"source": str(rec.path), **summary}, indent=2) + "\n")
+        print(f"replay --replan: what_if.json → {args.out}")
     return 0
 
 

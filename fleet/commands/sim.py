@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     scenario, method = build_run(args, args.method, args.seed)
     trace, table, summary = simulate(scenario, method, f"{scenario.name}/{method.name}")
-    write_run(args.out, scenario, trace, table, summary)
+    write_run(args.out, scenario, trace, table, summary, method)
     print_summary(summary)
     print(f"  wrote {args.out}/summary.json, metrics.csv, *.png, run.rrd")
     return 0
