@@ -39,10 +39,13 @@ def main() -> None:
     else:
         from fleet.dryrun import spawned_dry_run
 
-        out = Path(tempfile.mkdtemp(prefix="bench-replan-"))
-        s = spawned_dry_run(10, out, failsafe=LENIENT)
+        for attempt in range(3):  # a loaded machine can lose a simulated take-off reply: fly again
+            out = Path(tempfile.mkdtemp(prefix="bench-replan-"))
+            s = spawned_dry_run(10, out, failsafe=LENIENT)
+            if all("PLANNER" in modes for modes in s["modes"].values()):
+                break
         path = out / s["rrd"]
-        flight = {"drones": s.get("drones"), "duration_s": s.get("duration_s"), "mission_s": s.get("mission_s"),
+        flight = {"attempts": attempt + 1, "drones": s.get("drones"), "duration_s": s.get("duration_s"), "mission_s": s.get("mission_s"),
                   "shapes": [x["label"] for x in s.get("shapes", [])], "collisions": s.get("collisions")}
     t0 = time.perf_counter()
     rec = replan.load_inputs(path)

@@ -25,9 +25,14 @@ pytestmark = pytest.mark.timeout(240)
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dryrun")
-    summary = spawned_dry_run(3, out, mission=mission_of("S", 3, hold_s=6.0))
-    assert summary["exit_code"] == 0, summary.get("failsafe_events")
+    """A dry run in which every drone flew the mission under its planner. On a loaded machine a simulated Tello's
+    take-off reply can be lost (djitellopy then reads another command's reply); that flight is flown again, once."""
+    for _ in range(2):
+        out = tmp_path_factory.mktemp("dryrun")
+        summary = spawned_dry_run(3, out, mission=mission_of("S", 3, hold_s=6.0))
+        if all("PLANNER" in modes for modes in summary["modes"].values()):
+            break
+    assert summary["exit_code"] == 0 and all("PLANNER" in m for m in summary["modes"].values()), summary["modes"]
     return out / summary["rrd"], summary
 
 
