@@ -28,7 +28,14 @@ import numpy.typing as npt
 
 from fleet import recording
 from fleet.flight_report import FlightData, frame_table
-from fleet.messages import MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
+from fleet.messages import (
+    MissionState,
+    ObstacleSet,
+    PlannerDiag,
+    RouteDef,
+    ShapeDef,
+    SwarmState,
+)
 from fleet.modes import Mode
 from planner.shapes import Shape
 

@@ -156,7 +156,7 @@ def box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[Array]:
     """The 12 edges of the box lo..hi as line strips (an infinite floor is drawn at z = 0)."""
     lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo], dtype=float)
     hi3 = np.asarray(hi, dtype=float)
-    corner = lambda i, j, k: np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])  # noqa: E731
+    corner = lambda i, j, k: np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])
     bottom = [corner(0, 0, 0), corner(1, 0, 0), corner(1, 1, 0), corner(0, 1, 0), corner(0, 0, 0)]
     top = [c + np.array([0.0, 0.0, hi3[2] - lo3[2]]) for c in bottom]
     posts = [np.array([b, t]) for b, t in zip(bottom[:4], top[:4])]

@@ -22,7 +22,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from fleet.messages import MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
+from fleet.messages import (
+    MissionState,
+    ObstacleSet,
+    PlannerDiag,
+    RouteDef,
+    ShapeDef,
+    SwarmState,
+)
 from fleet.planner_node import PlannerCore, Tick, observation, parse_gains, scene
 from planner.errors import InputError
 from planner.obstacles import Obstacles
@@ -371,7 +378,7 @@ class Divergence:
             if not len(dv):
                 continue
             k = int(np.argmax(dv))
-            out["drones"][name] = {"ticks": int(len(dv)), "mean_dv": float(dv.mean()), "max_dv": float(dv[k]),
+            out["drones"][name] = {"ticks": len(dv), "mean_dv": float(dv.mean()), "max_dv": float(dv[k]),
                                    "at_s": float(self.t[i][k]), "changed_rc_pct": float(100 * np.mean(self.drc[i] > 0)),
                                    "max_drc": int(self.drc[i].max())}
             rows += [(float(dv[j]), name, float(self.t[i][j]), int(self.ticks[i][j].seq)) for j in range(len(dv))]

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from fleet.batch_replay import BatchRecording, RecordedPose, params_for, resim_method, scenario_of
+from fleet.batch_replay import (
+    BatchRecording,
+    RecordedPose,
+    params_for,
+    resim_method,
+    scenario_of,
+)
 from fleet.replan import Recording, changed_params, load_inputs
 from planner.errors import InputError
 

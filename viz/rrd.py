@@ -165,6 +165,6 @@ def log_obstacle_arrays(rec: rr.RecordingStream, entity: str, obstacles: Obstacl
 
 def obstacles_from_values(values: Mapping[str, Sequence]) -> Obstacles:
     """The Obstacles logged by log_obstacle_arrays (values: column -> its row's list; empty ones are not stored)."""
-    get = lambda name, dtype: np.asarray(values.get(name) or [], dtype)  # noqa: E731
+    get = lambda name, dtype: np.asarray(values.get(name) or [], dtype)
     return Obstacles(get("centres", float).reshape(-1, 2), get("radii", float), get("segments", float).reshape(-1, 2, 2),
                      get("owner", np.int64), get("closed", bool))
