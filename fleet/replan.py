@@ -241,7 +241,12 @@ def _prepare(core: PlannerCore, rec: Recording, d: PlannerDiag) -> tuple[SwarmSt
             core.shapes = {mission.shape_id: rec.shapes[mission.shape_id]}
         if d.have & 2 and mission.route_id in rec.routes:
             core.routes = {mission.route_id: rec.routes[mission.route_id]}
-    core.obstacles = rec.obstacles.get(d.obstacles_crc, _EMPTY) if d.obstacles_crc else _EMPTY
+    core.obstacles = _EMPTY
+    if d.obstacles_crc:
+        if d.obstacles_crc not in rec.obstacles:
+            raise InputError(f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} used an ObstacleSet (crc32 "
+                             f"{d.obstacles_crc}) that is not in the recording")
+        core.obstacles = rec.obstacles[d.obstacles_crc]
     core.yaw_ref = None if math.isnan(d.yaw_ref) else d.yaw_ref
     swarm = swarm_at(rec, d.frame, d.drone_id, d.yaw) if d.frame else None
     if d.frame and swarm is None and not d.stale:
