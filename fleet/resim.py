@@ -136,4 +136,5 @@ def _print(path: Path, scenario: Any, recorded: dict[str, Any], flown: dict[str,
         for key, name in (("entering_rate_max", "entering"), ("coverage_rate_max", "coverage")):
             a, b = s.get(key), f.get(key)
             table.add_row(f"{s['label']} {name} (max)", "—" if a is None else f"{a:.2f}", "—" if b is None else f"{b:.2f}")
+    table.min_width = 72
     Console(width=110).print(table)
