@@ -4,7 +4,8 @@ and re-decide every tick, and what the input log adds to the recording's size. P
     python bench/bench_replan.py [FILE.rrd]    (without FILE: flies the 110 s, 10-drone lab mission as a dry run
                                                 first; run it inside a network namespace, see DEVELOPERS.md)
 The dry run is given lenient failsafe timeouts so that a loaded machine still flies the whole mission: the
-bench measures replanning, not the flight.
+bench measures replanning, not the flight. total_s is wall time (one process); cpu_s its CPU time, which is
+what a loaded machine does not inflate.
 """
 
 from __future__ import annotations
@@ -47,15 +48,16 @@ def main() -> None:
         path = out / s["rrd"]
         flight = {"attempts": attempt + 1, "drones": s.get("drones"), "duration_s": s.get("duration_s"), "mission_s": s.get("mission_s"),
                   "shapes": [x["label"] for x in s.get("shapes", [])], "collisions": s.get("collisions")}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = replan.load_inputs(path)
     t_load = time.perf_counter() - t0
     verdict = replan.verify(rec)
+    cpu = time.process_time() - c0
     result = {
         "bench": "replan", "file": str(path), **flight, "drones_recorded": len(rec.names), "ticks": verdict.ticks,
         "identical": verdict.identical, "identical_pct": 100 * verdict.identical / max(verdict.ticks, 1),
         "first_difference": verdict.first_difference, "load_s": t_load, "replan_s": verdict.seconds,
-        "total_s": t_load + verdict.seconds, "target_s": 30.0, **input_log_share(path),
+        "total_s": t_load + verdict.seconds, "cpu_s": cpu, "target_s": 30.0, **input_log_share(path),
     }
     print(json.dumps(result, indent=2))
 

@@ -79,6 +79,10 @@ class Recording:
             raise InputError(f"{self.path.name}: no drone {name!r} in this recording (drones: {', '.join(self.names)})")
         return self.names.index(name)
 
+    def __post_init__(self) -> None:
+        n = len(self.names)
+        self.ids, self.quats = np.arange(n), np.tile(NO_QUAT, (n, 1))  # the records' ids; quaternions (unused)
+
     @property
     def tick_count(self) -> int:
         return sum(len(t) for t in self.ticks)
@@ -201,13 +205,33 @@ def load_inputs(path: Path) -> Recording:
     ticks: list[list[tuple[int, PlannerDiag]]] = []
     for name in names:
         t, payloads = _column(ent.get(f"/planner/{name}", []), "payload")
-        ticks.append([(int(a), PlannerDiag.decode(b)) for a, b in zip(t, payloads)])
+        ticks.append(list(zip(t.tolist(), _diags(path, name, payloads))))
     if not any(ticks):
         raise InputError(f"{path}: no planner ticks to replan (the planners never reported)")
     params = json.loads(_static(planners, "params")[0])
     return Recording(path, names, setups, t_f, rows, pos.reshape(-1, n, 3).astype(float), vel.reshape(-1, n, 2),
                      trk.astype(bool), missions, shapes, routes, obstacles, ticks,
                      {"fleet_params": params, "mission_t": mission_t, "labels": labels})
+
+
+def _diags(path: Path, name: str, payloads: list[bytes]) -> list[PlannerDiag]:
+    """The recorded PlannerDiags of one drone: each payload's type, version and size checked, the fields taken as
+    the manager validated them when they arrived (PlannerDiag.decode per payload would take seconds per flight)."""
+    head = (PlannerDiag.TYPE_ID, PlannerDiag.VERSION)
+    size = PlannerDiag._STRUCT.size
+    out = []
+    for k, buf in enumerate(payloads):
+        if len(buf) != size or tuple(buf[:2]) != head:
+            raise InputError(f"{path.name}: planner/{name} row {k} is not a PlannerDiag v{PlannerDiag.VERSION} "
+                             f"({len(buf)} bytes, type {buf[0] if buf else None}, version {buf[1] if len(buf) > 1 else None})")
+        flat = PlannerDiag._STRUCT.unpack(buf)[2:]
+        d = object.__new__(PlannerDiag)
+        i = 0
+        for field_name, n, _ in PlannerDiag._COUNTS:
+            object.__setattr__(d, field_name, flat[i] if n == 1 else flat[i : i + n])
+            i += n
+        out.append(d)
+    return out
 
 
 # --- one tick ----------------------------------------------------------------------------------------------------
@@ -221,7 +245,7 @@ def swarm_at(rec: Recording, frame: int, me: int, yaw: float) -> SwarmState | No
     yaws[me] = yaw
     vel = np.zeros((n, 3))
     vel[:, :2] = rec.v[row]
-    return SwarmState(int(frame), 0, 0, np.arange(n), rec.p[row], np.tile(NO_QUAT, (n, 1)), yaws, vel, rec.tracking[row])
+    return SwarmState(int(frame), 0, 0, rec.ids, rec.p[row], rec.quats, yaws, vel, rec.tracking[row])
 
 
 def _core(rec: Recording, setup: PlannerSetup, params: GRFParams | None = None) -> PlannerCore:
