@@ -134,7 +134,8 @@ def test_drone_at_explains_the_tick_with_the_planners_own_terms(flight, rec, cap
     assert int(np.argmax(q)) == d.choice and q.max() == pytest.approx(d.q_peak, rel=1e-5)
     assert q.sum() == pytest.approx(1.0, abs=1e-5)
     assert ex["replanned"]["rc"] == list(d.rc) and ex["replanned"]["choice"] == d.choice
-    assert len(ex["neighbours"]) == 2 and all(nb["drone"] != rec.names[i] for nb in ex["neighbours"])
+    k = min(rec.setups[rec.names[i]].k, len(rec.names) - 1)
+    assert len(ex["neighbours"]) == k and all(nb["drone"] != rec.names[i] for nb in ex["neighbours"])
     assert main(["replay", str(flight[0]), "--drone", rec.names[i], "--at", f"{at:.4f}"]) == 0
     text = capsys.readouterr().out
     assert f"{rec.names[i]} tick {d.seq} on mocap frame {d.frame}" in text
