@@ -159,6 +159,10 @@ def _explain(path, args: argparse.Namespace) -> int:
     from fleet import replan
 
     rec = replan.load_inputs(path)
+    if not isinstance(rec, replan.Recording):
+        from planner.errors import InputError
+
+        raise InputError(f"{path.name}: a batch simulator run; --drone/--at explains a flight's planner ticks")
     _, d = replan.tick_at(rec, args.drone, args.at)
     params = None
     if args.param or args.preset:
