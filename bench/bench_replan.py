@@ -42,8 +42,12 @@ def main() -> None:
 
         for attempt in range(3):  # a loaded machine can lose a simulated take-off reply: fly again
             out = Path(tempfile.mkdtemp(prefix="bench-replan-"))
-            s = spawned_dry_run(10, out, failsafe=LENIENT)
-            if all("PLANNER" in modes for modes in s["modes"].values()):
+            try:
+                s = spawned_dry_run(10, out, failsafe=LENIENT)
+            except Exception as exc:  # noqa: BLE001 - e.g. a drone that did not answer 'command' in time
+                print(f"bench_replan: dry run {attempt + 1} failed: {exc}", file=sys.stderr)
+                continue
+            if all("PLANNER" in modes for modes in s.get("modes", {}).values()):
                 break
         path = out / s["rrd"]
         flight = {"attempts": attempt + 1, "flew_under_planner": all("PLANNER" in m for m in s["modes"].values()),
