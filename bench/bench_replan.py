@@ -40,6 +40,7 @@ def main() -> None:
     else:
         from fleet.dryrun import spawned_dry_run
 
+        s: dict = {}
         for attempt in range(3):  # a loaded machine can lose a simulated take-off reply: fly again
             out = Path(tempfile.mkdtemp(prefix="bench-replan-"))
             try:
@@ -49,6 +50,8 @@ def main() -> None:
                 continue
             if all("PLANNER" in modes for modes in s.get("modes", {}).values()):
                 break
+        if "rrd" not in s:
+            raise SystemExit("bench_replan: no dry run got as far as a recording in 3 attempts")
         path = out / s["rrd"]
         flight = {"attempts": attempt + 1, "flew_under_planner": all("PLANNER" in m for m in s["modes"].values()),
                   "drones": s.get("drones"), "duration_s": s.get("duration_s"), "mission_s": s.get("mission_s"),
