@@ -35,6 +35,7 @@ import logging
 import math
 import threading
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -68,6 +69,7 @@ class Tick:
     """What one tick decided: sticks, whether inputs were stale, the plan (None when stale) and its cost.
 
     frame, age_ms : the mocap frame used and its age [ms] (0 / NaN when there was none)
+    yaw : own mocap yaw [rad] (NaN without a record of the drone)
     """
 
     rc: tuple[int, int, int, int]
@@ -76,6 +78,7 @@ class Tick:
     frame: int
     age_ms: float
     compute_us: float
+    yaw: float = math.nan
 
 
 class ClockOffset:
@@ -173,6 +176,21 @@ class PlannerCore:
                 here, np.zeros((1, 0, 2)), np.zeros((1, 0), bool), self.params.r_sen, self.params.r_a)
             self.shapes[shape_def.shape_id] = shape
 
+    def judge(
+        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        mission_age_s: float,
+    ) -> tuple[int | None, Shape | None, Route | None, bool]:
+        """(own record, the mission's shape and route, whether the inputs are stale) of a tick's inputs."""
+        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
+        shape = self.shapes.get(mission.shape_id) if mission is not None else None
+        route = self.routes.get(mission.route_id) if mission is not None else None
+        stale = bool(
+            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+            or (mission.route_id and route is None)
+        )
+        return me, shape, route, stale
+
     def tick(
         self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
         mission_age_s: float,
@@ -182,16 +200,11 @@ class PlannerCore:
         age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
         """
         frame = swarm.frame if swarm is not None else 0
-        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
-        shape = self.shapes.get(mission.shape_id) if mission is not None else None
-        route = self.routes.get(mission.route_id) if mission is not None else None
-        if (
-            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
-            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
-            or (mission.route_id and route is None)
-        ):
+        me, shape, route, stale = self.judge(drone_id, swarm, age_ms, mission, mission_age_s)
+        own_yaw = float(swarm.yaw[me]) if me is not None else math.nan  # type: ignore[union-attr]
+        if stale:
             self.u_last = np.zeros(2)
-            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0)
+            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0, own_yaw)
         assert swarm is not None and mission is not None
         yaw = float(swarm.yaw[me])
         if self.yaw_ref is None:
@@ -206,7 +219,7 @@ class PlannerCore:
         self.u_last = result.u[0].copy()
         rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
                         self.yaw_ref, self.gains)[0]
-        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us)  # type: ignore[arg-type]
+        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
 
 
 def _row(swarm: SwarmState, drone_id: int) -> int | None:
@@ -218,20 +231,36 @@ def _row(swarm: SwarmState, drone_id: int) -> int | None:
     return int(rows[0]) if rows.size else None
 
 
-def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, errors: int = 0,
-         malformed: int = 0) -> PlannerDiag:
-    """The PlannerDiag of one tick (errors, malformed: the node's counts so far)."""
+@dataclass(frozen=True)
+class TickInputs:
+    """What a tick started from besides the frame and the mission (PlannerDiag's replay fields)."""
+
+    mission_seq: int = 0
+    mission_age_s: float = math.nan
+    u_last: tuple[float, float] = (0.0, 0.0)
+    yaw_ref: float = math.nan
+    have: int = 0  # bit 0 the mission's shape was known, bit 1 its route
+    obstacles_crc: int = 0
+
+
+def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inputs: TickInputs = TickInputs(),
+         errors: int = 0, malformed: int = 0) -> PlannerDiag:
+    """The PlannerDiag of one tick (with the inputs it started from; errors, malformed: the node's counts)."""
     r = tick.result
+    q_peak = math.nan
     if r is None:
         choice, sweeps, u_star, v_cmd, terms = -1, 0, (0.0, 0.0), (0.0, 0.0), (0.0,) * len(TERMS)
     else:
         choice, sweeps = int(r.choice[0]), int(r.sweeps[0])
         u_star, v_cmd = tuple(r.u_star[0]), tuple(r.v_cmd[0])
         terms = tuple(float(r.terms[name][0]) for name in TERMS)
+        q_peak = float(r.q_peak[0]) if r.q_peak is not None else math.nan
     age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
     return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
                        choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled,
-                       errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF)
+                       errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF, inputs.mission_seq,
+                       (tick.age_ms, inputs.mission_age_s), inputs.u_last, tick.yaw, inputs.yaw_ref, q_peak,
+                       inputs.have, inputs.obstacles_crc)
 
 
 class Newest:
@@ -327,6 +356,7 @@ class PlannerNode:
         self.errors = 0  # ticks (or input updates) that failed with an exception
         self._error_kinds: set[str] = set()
         self.ticks = 0
+        self.obstacles_crc = 0  # zlib.crc32 of the ObstacleSet payload in use
         self._tick_lock = threading.Lock()
         self._ticked = threading.Condition()  # notified after each tick of run()
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
@@ -410,10 +440,12 @@ class PlannerNode:
             route = self._decode("route", RouteDef, sample)
             if route is not None:
                 self.core.routes[route.route_id] = route.route  # type: ignore[attr-defined]
-        obstacles = self._poll("obstacles", ObstacleSet)
+        sample = self.subs["obstacles"].try_recv()
+        obstacles = None if sample is None else self._decode("obstacles", ObstacleSet, sample)
         if obstacles is not None:
             try:
                 self.core.obstacles = obstacles.obstacles()  # type: ignore[attr-defined]
+                self.obstacles_crc = zlib.crc32(sample.payload.to_bytes())
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
@@ -441,8 +473,9 @@ class PlannerNode:
             self._guarded("mission inputs", self.poll_mission)
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
+        inputs = self._inputs(now / 1e9 - self.mission_at)
         try:
-            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s)
         except Exception as exc:  # noqa: BLE001 - the drone gets zero sticks, the planner lives on
             self._failed("plan", exc)
             tick = Tick(ZERO_RC, True, None, self.swarm.frame if self.swarm is not None else 0, age, 0.0)
@@ -456,7 +489,7 @@ class PlannerNode:
         self._guarded("mission inputs", self.poll_mission)
         if self.drone_id is not None:
             self._guarded("diagnostics", lambda: self.diag_pub.put(
-                diag(self.drone_id, self.ticks, sent_ns, tick, enabled, self.errors, self.malformed).encode()))
+                diag(self.drone_id, self.ticks, sent_ns, tick, enabled, inputs, self.errors, self.malformed).encode()))
         self.ticks += 1
         return tick
 
@@ -465,6 +498,13 @@ class PlannerNode:
             fn()
         except Exception as exc:  # noqa: BLE001 - counted and logged once; the next tick goes on
             self._failed(where, exc)
+
+    def _inputs(self, mission_age_s: float) -> TickInputs:
+        """The core's state and the mission inputs a tick is about to start from (logged with its diagnostics)."""
+        core, m = self.core, self.mission
+        have = 0 if m is None else (m.shape_id in core.shapes) | (m.route_id in core.routes) << 1
+        return TickInputs(0 if m is None else m.seq, mission_age_s, (float(core.u_last[0]), float(core.u_last[1])),
+                          math.nan if core.yaw_ref is None else core.yaw_ref, have, self.obstacles_crc)
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
