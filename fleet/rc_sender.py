@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from planner.errors import InputError
-from sim_backend.tello_sdk import format_rc
+from tello.sdk import format_rc
 
 log = logging.getLogger(__name__)
 

@@ -32,7 +32,7 @@ import numpy.typing as npt
 from planner.errors import InputError
 from planner.limits import clip_norm
 from sim_backend.dynamics import first_order_lag_step
-from sim_backend.tello_sdk import Command, StateReport
+from tello.sdk import Command, StateReport
 
 Array = npt.NDArray[np.float64]
 G = 9.81  # m/s²

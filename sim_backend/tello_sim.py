@@ -30,7 +30,7 @@ import numpy as np
 
 from planner.errors import InputError
 from sim_backend.tello_model import Await
-from sim_backend.tello_sdk import MAX_DATAGRAM, parse_command
+from tello.sdk import MAX_DATAGRAM, parse_command
 from sim_backend.world import World
 
 log = logging.getLogger(__name__)

@@ -16,7 +16,7 @@ import numpy.typing as npt
 from planner.errors import InputError
 from sim_backend import tello_model
 from sim_backend.tello_model import Await, TelloParams, TelloState
-from sim_backend.tello_sdk import Command, StateReport
+from tello.sdk import Command, StateReport
 
 Array = npt.NDArray[np.float64]
 

@@ -25,7 +25,7 @@ from fleet.calibrate import (
 )
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
-from sim_backend.tello_sdk import Command
+from tello.sdk import Command
 from sim_backend.world import World, line_start
 
 TRUE = TelloParams(gain_xy=0.7, tau_xy=0.35, gain_z=0.45, tau_z=0.25, gain_yaw=1.3, tau_yaw=0.18)

@@ -9,7 +9,7 @@ import pytest
 
 from planner.errors import InputError
 from sim_backend.tello_model import Await, Mode, TelloParams
-from sim_backend.tello_sdk import Command
+from tello.sdk import Command
 from sim_backend.world import World, line_start
 
 

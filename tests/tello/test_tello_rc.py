@@ -10,7 +10,7 @@ import pytest
 from fleet.rc import RcGains, rc_command
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
-from sim_backend.tello_sdk import Command
+from tello.sdk import Command
 from sim_backend.world import World, line_start
 
 GAINS = RcGains(k_v=100.0, k_z=150.0, k_yaw=60.0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from planner.errors import InputError
-from sim_backend.tello_sdk import Command, StateReport, format_rc, parse_command, parse_state
+from tello.sdk import Command, StateReport, format_rc, parse_command, parse_state
 
 ROUND_TRIPS = [
     (b"command", Command("command")),
