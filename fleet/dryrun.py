@@ -19,6 +19,7 @@ rc was planned on, stamped when sent) they give mocap frame → rc at the drone 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -29,7 +30,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -173,9 +174,11 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
 
 
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
+            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
+            console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
-    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in."""
+    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in;
+    console(manager): a context manager around the flight (fleet.console.watch)."""
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
 
@@ -187,7 +190,8 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
         manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
         t_start = time.monotonic()
-        result = manager.run()
+        with console(manager) if console is not None else contextlib.nullcontext():
+            result = manager.run()
         wall = time.monotonic() - t_start
     finally:
         sim_code = stop_sim(sim)

@@ -22,6 +22,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -58,6 +59,22 @@ class ManagerOptions:
     planner_start_s: float = 30.0
     preflight_s: float = 2.0
     tail_s: float = 30.0  # after the mission's end, drones still in the air are landed within this
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the console shows (Manager.snapshot): the stage ('connecting', 'pre-flight', 'flying', 'down'), each
+    drone's mode, the latest health (None before the first), each planner's latest plan time [µs], the mission
+    time [s] (−1 before take-off) and step index, signals so far and failsafe events so far."""
+
+    stage: str
+    modes: dict[str, Mode]
+    health: failsafe.FleetHealth | None
+    plan_us: dict[str, float]
+    t_mission: float
+    step: int
+    signals: int
+    events: int
 
 
 @dataclass
@@ -128,8 +145,31 @@ class Manager:
         self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
         self._logged_shapes: set[int] = set()
         self.link: Any = None
+        # read by the console (snapshot, events_since); written by the manager's thread
+        self.stage = "connecting"
+        self.health: failsafe.FleetHealth | None = None
+        self.plan_us: dict[str, float] = {}
+        self.t_mission, self.step = -1.0, 0
+        self.events: deque[tuple[float, failsafe.Event]] = deque(maxlen=500)  # (monotonic [s], event)
+        self.event_count = 0
+
+    # --- the console's read-only view --------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        """The fleet now, for the console (any thread; copies)."""
+        return Snapshot(self.stage, dict(self.modes), self.health, dict(self.plan_us), self.t_mission, self.step,
+                        self.signals, self.event_count)
+
+    def events_since(self, count: int) -> list[tuple[float, failsafe.Event]]:
+        """The failsafe events after the first `count` (as many as are kept), oldest first."""
+        new = min(self.event_count - count, len(self.events))
+        return list(self.events)[len(self.events) - new:] if new > 0 else []
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
+    def _on_diag(self, diag: Any, recv_ns: int) -> None:
+        if 0 <= diag.drone_id < len(self.names) and diag.choice >= 0:
+            self.plan_us[self.names[diag.drone_id]] = float(diag.compute_us)
+        self.flight_log.on_diag(diag, recv_ns)
+
     def _on_frame(self, frame: Any, recv_ns: int) -> None:
         self.frames_in += 1
         span = self.frame_span
@@ -211,13 +251,14 @@ class Manager:
                 self._set_mode(n, Mode.CONNECTED)
 
             self.supervisor = PlannerSupervisor(hub, planner_args(cfg, self.opt.planner_args), cfg.zenoh.endpoint,
-                                                log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag)
+                                                log_dir=self.opt.out_dir, on_diag=self._on_diag)
             closers.append(self.supervisor.close)
             self.supervisor.start()
             missing = self.supervisor.wait_alive(self.opt.planner_start_s)
             if missing:
                 log.error("planners not alive after %.0f s: %s", self.opt.planner_start_s, ", ".join(missing))
 
+            self.stage = "pre-flight"
             result.preflight = self._preflight()
             table = failsafe.format_table(result.preflight)
             print(table, file=sys.stderr, flush=True)
@@ -232,6 +273,7 @@ class Manager:
             result.code = 0 if self.signals == 0 else 130
             return result
         finally:
+            self.stage = "down"
             for close in reversed(closers):
                 try:
                     close()
@@ -274,7 +316,8 @@ class Manager:
                 planner_alive=self.supervisor.alive(name), planner_age_s=self.supervisor.command_age_s(name),
                 link_age_s=self._ages.age(name), battery_pct=math.nan if bat is None else float(bat))
         mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
-        return failsafe.FleetHealth(drones, mocap_age, self.signals)
+        self.health = failsafe.FleetHealth(drones, mocap_age, self.signals)
+        return self.health
 
     def mocap_rate_hz(self) -> float:
         """Frames received over the last second [Hz]."""
@@ -323,6 +366,7 @@ class Manager:
         self._pool = ThreadPoolExecutor(max_workers=len(self.names) + 1, thread_name_prefix="manager")
         self._landings: dict[str, Future] = {}
         state = failsafe.FailsafeState()
+        self.stage = "flying"
         for n in self.names:
             self._set_mode(n, Mode.TAKING_OFF)
         takeoff = self._pool.submit(self.link.takeoff)
@@ -341,6 +385,7 @@ class Manager:
                     mission_t0 = self.mission_t0 = now
                 t_mission = -1.0 if mission_t0 is None else now - mission_t0
                 phase = plan.phase_at(min(t_mission, plan.duration + 1.0) if mission_t0 is not None else -1.0)
+                self.t_mission, self.step = t_mission, phase.index
                 if phase.kind == "land" and not landing_phase:
                     landing_phase = True
                     for n, mode in self.modes.items():
@@ -360,6 +405,8 @@ class Manager:
                     log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
                     self.flight_log.event(time.monotonic_ns(), event.level,
                                           f"{event.drone}: {event.text}" if event.drone else event.text)
+                    self.events.append((now, event))
+                    self.event_count += 1
                 for n, mode in decision.modes.items():
                     self._set_mode(n, mode)
                 for n, actions in decision.actions.items():

@@ -28,10 +28,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
+STARTUP_S = 15.0  # connect, start the planners, pre-flight, take off; refined by the console after take-off
+
+
+def summary_line(summary: dict, out: str) -> str:
+    """The dry run's result for people: figures rounded (summary.json keeps them in full)."""
+    shapes = " ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
+    d_min = summary.get("d_min")
+    d_min_text = f"{d_min:.3f} m" if isinstance(d_min, (int, float)) else "—"
+    return (f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
+            f"collisions {summary.get('collisions')}, d_min {d_min_text}, entering {shapes or '—'}, "
+            f"rrd verified {summary.get('rrd_verified')} → {out}/summary.json")
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
 
+    from fleet.console import watch
     from fleet.dryrun import DryRunFaults, dry_run, mission_of
 
     logging.basicConfig(level=logging.WARNING, format="dryrun: %(levelname)s %(name)s: %(message)s")
@@ -44,9 +58,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--drones must be at most 250, got {args.drones}")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
     faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param))
-    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer)
-    shapes = ", ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
-    print(f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
-          f"collisions {summary.get('collisions')}, d_min {summary.get('d_min')}, entering {shapes}, "
-          f"rrd verified {summary.get('rrd_verified')} → {args.out}/summary.json")
+    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
+                      console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration))
+    print(summary_line(summary, args.out))
     return 0 if summary.get("exit_code") == 0 and summary.get("collisions") == 0 else 1

@@ -27,11 +27,14 @@ def run(args: argparse.Namespace) -> int:
     import djitellopy  # noqa: F401 - it sets its logger to INFO on import
 
     from fleet.config import load
+    from fleet.console import watch
     from fleet.manager import Manager, ManagerOptions
 
     logging.basicConfig(level=logging.INFO, format="fly: %(levelname)s %(message)s")
     logging.getLogger("djitellopy").setLevel(logging.WARNING)
     cfg = load(args.config)
-    result = Manager(cfg, ManagerOptions(Path(args.out), viewer=args.viewer)).run()
+    manager = Manager(cfg, ManagerOptions(Path(args.out), viewer=args.viewer))
+    with watch(manager):
+        result = manager.run()
     print(f"fly: exit {result.code}, recording {result.rrd}")
     return result.code

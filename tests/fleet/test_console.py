@@ -1,0 +1,203 @@
+"""The operator's console (fleet.console): the live view through a pseudo-terminal and plain lines in a pipe,
+each in a shortened dry run with an injected fault; the rows, the mission line and Ctrl-C's banner from a
+scripted manager snapshot."""
+
+from __future__ import annotations
+
+import fcntl
+import io
+import logging
+import math
+import os
+import pty
+import re
+import select
+import struct
+import subprocess
+import sys
+import termios
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from fleet import failsafe
+from fleet.config import FailsafeConfig
+from fleet.console import _Watch, mission_line, watch
+from fleet.dryrun import mission_of
+from fleet.manager import Snapshot
+from fleet.modes import Mode
+
+ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
+DRONES = [f"tello{k}" for k in range(1, 5)]
+# tello1's body is lost at simulator time 12 s: the mission (one 10 s letter) starts 4–6 s after sim-tellos, later
+# on a loaded machine (then it is lost while taking off: same rule, same hover)
+DRYRUN = [sys.executable, "-m", "fleet.cli", "dryrun", "--drones", "4", "--mission", "S", "--hold", "10",
+          "--fault", "tello1:untracked_after=12"]
+ROW = re.compile(r"(tello\d)\s+(PLANNER|HOVER|LANDING|LANDED|TAKING_OFF)\s+(\d+) %\s+(\d+\.\d) s\s+(tracked|LOST)"
+                 r"\s+(alive|DEAD)\s+(\d+\.\d ms|—)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)")
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+
+
+def _run_in_pty(cmd: list[str], timeout_s: float, cols: int = 150, rows: int = 50) -> tuple[int, str]:
+    """Run cmd with stdin/stdout/stderr on a pseudo-terminal of cols × rows; its exit code and all it wrote."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
+    proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=_env(), close_fds=True)
+    os.close(slave)
+    chunks, deadline = [], time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    data = os.read(master, 1 << 16)
+                except OSError:  # EIO: every writer closed the terminal
+                    break
+                if not data:
+                    break
+                chunks.append(data)
+            elif proc.poll() is not None:
+                break
+        code = proc.wait(10.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(master)
+    return code, b"".join(chunks).decode("utf-8", "replace")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path):
+    code, raw = _run_in_pty([*DRYRUN, "--out", str(tmp_path)], 160)
+    text = ANSI.sub("", raw)
+    assert code == 0, text[-3000:]
+    assert "\x1b[" in raw  # drawn with cursor movement and colour, not printed line by line
+    rows = {m.group(1): m for m in ROW.finditer(text)}
+    assert sorted(rows) == DRONES, text[-3000:]
+    for m in rows.values():
+        assert 0 <= int(m.group(3)) <= 100  # battery [%]
+        assert float(m.group(4)) < 1.5  # link age [s]: the drones answer at 10 Hz
+        assert -1.0 <= float(m.group(8)) <= 4.0 and -1.0 <= float(m.group(9)) <= 3.0  # x, y in the arena
+    assert any(m.group(7).endswith("ms") for m in ROW.finditer(text))  # a planner's plan time
+    flying = [m for m in ROW.finditer(text) if m.group(2) == "PLANNER"]
+    assert flying and all(0.5 < float(m.group(10)) < 1.5 for m in flying)  # at the flight height
+    assert re.search(r"tello1\s+HOVER\s+.*\s+LOST\s", text)  # its row, the body untracked
+    assert "failsafe events, newest first" in text
+    assert re.search(r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", text)
+    # newest on top: in the last frame drawn, the landing event sits above the hover event
+    last = text[text.rfind("failsafe events, newest first"):]
+    assert last.index("HOVER → LANDING") < last.index("→ HOVER: body untracked")
+    assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 10 s · elapsed \d+ s of ≈ \d+ s", text)
+    assert "dryrun: 4 drones" in text and re.search(r"d_min \d\.\d{3} m, entering S \d\.\d\d,", text)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_console_plain_lines_in_a_pipe(tmp_path):
+    proc = subprocess.run([*DRYRUN, "--out", str(tmp_path)], capture_output=True, text=True, env=_env(),
+                          timeout=160)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = proc.stdout
+    assert "\x1b[" not in out  # no terminal codes in a pipe
+    lines = out.splitlines()
+    stamp = r"^\s*\d+\.\d s  "
+    assert all(re.match(stamp, ln) for ln in lines[:-1]), out
+    assert re.search(stamp + r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", out, re.M)
+    assert re.search(stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out,
+                     re.M)
+    assert re.search(stamp + r"modes: PLANNER ×4$", out, re.M)
+    assert re.search(stamp + r"modes: HOVER ×1, (PLANNER|TAKING_OFF) ×3$", out, re.M)
+    assert re.search(stamp + r"modes: LANDED ×4$", out, re.M)
+    assert re.match(r"dryrun: 4 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True",
+                    lines[-1])
+
+
+# --- a scripted manager: rendering without a flight -------------------------------------------------------------
+
+
+class _FakeManager:
+    """The read-only interface the console uses (Manager.snapshot, Manager.events_since) over scripted values."""
+
+    def __init__(self) -> None:
+        self.cfg = SimpleNamespace(mission=mission_of("SY", 3, hold_s=10.0), failsafe=FailsafeConfig())
+        self.snap = Snapshot("flying", dict.fromkeys(["tello1", "tello2", "tello3"], Mode.PLANNER), None, {}, -1.0, 0,
+                             0, 0)
+        self.events: list[tuple[float, failsafe.Event]] = []
+
+    def snapshot(self) -> Snapshot:
+        return self.snap
+
+    def events_since(self, count: int) -> list[tuple[float, failsafe.Event]]:
+        return self.events[count:]
+
+    def fire(self, drone: str | None, text: str) -> None:
+        self.events.append((time.monotonic(), failsafe.Event(logging.WARNING, drone, text)))
+        self.snap = Snapshot(**{**self.snap.__dict__, "events": len(self.events)})
+
+
+def _health(battery: float, tracked: bool = True, alive: bool = True) -> failsafe.DroneHealth:
+    return failsafe.DroneHealth(position=(1.23456, 0.5, 1.0), tracked=tracked, planner_alive=alive,
+                                link_age_s=0.04, battery_pct=battery)
+
+
+def _draw(w: _Watch) -> str:
+    buf = io.StringIO()
+    from rich.console import Console
+
+    Console(file=buf, width=150, color_system=None).print(w.render())
+    return buf.getvalue()
+
+
+def test_console_rows_mission_line_and_ctrl_c_banner():
+    m = _FakeManager()
+    w = _Watch(m, io.StringIO(), expected_s=40.0)
+    first = _draw(w)
+    assert "step 1 of 4: takeoff" in first and "elapsed 0 s of ≈ 40 s" in first
+    assert all(re.search(rf"{n}\s+PLANNER\s+—", first) for n in ("tello1", "tello2", "tello3"))  # no health yet
+    health = failsafe.FleetHealth({"tello1": _health(87.0), "tello2": _health(12.0, tracked=False),
+                                   "tello3": _health(math.nan, alive=False)})
+    m.snap = Snapshot("flying", {"tello1": Mode.PLANNER, "tello2": Mode.HOVER, "tello3": Mode.PLANNER}, health,
+                      {"tello1": 3456.0}, 12.4, 2, 0, 0)
+    m.fire("tello2", "PLANNER → HOVER: body untracked")
+    m.fire("tello2", "HOVER → LANDING: hovered 2.0 s (body): land")
+    text = _draw(w)
+    assert re.search(r"tello1\s+PLANNER\s+87 %\s+0\.0 s\s+tracked\s+alive\s+3\.5 ms\s+1\.23\s+0\.50\s+1\.00", text)
+    assert re.search(r"tello2\s+HOVER\s+12 %\s+0\.0 s\s+LOST\s+alive\s+—", text)
+    assert re.search(r"tello3\s+PLANNER\s+\?\s+0\.0 s\s+tracked\s+DEAD", text)
+    assert "step 3 of 4: form Y, 8 s left · mission 12 of 20 s" in text
+    assert text.index("HOVER → LANDING") < text.index("PLANNER → HOVER")  # newest on top
+    assert "Ctrl-C" not in text
+    m.snap = Snapshot(**{**m.snap.__dict__, "signals": 1})
+    assert "Ctrl-C: landing every drone — Ctrl-C again cuts the motors" in _draw(w)
+    m.snap = Snapshot(**{**m.snap.__dict__, "signals": 2})
+    assert "second Ctrl-C: EMERGENCY, motors cut" in _draw(w)
+
+
+def test_console_plain_lines_from_a_scripted_flight():
+    m, out = _FakeManager(), io.StringIO()
+    with watch(m, out, live=False):
+        time.sleep(0.4)
+        m.snap = Snapshot(**{**m.snap.__dict__, "t_mission": 0.1, "step": 1})
+        m.fire("tello3", "PLANNER → HOVER: planner dead")
+        time.sleep(0.4)
+        m.snap = Snapshot(**{**m.snap.__dict__, "signals": 1})
+    lines = out.getvalue().splitlines()
+    text = "\n".join(lines)
+    assert re.search(r"^\s+\d\.\d s  flying$", text, re.M)
+    assert re.search(r"^\s+\d\.\d s  modes: PLANNER ×3$", text, re.M)
+    assert re.search(r"step 2 of 4: form S, 10 s left · mission 0 of 20 s", text)
+    assert re.search(r"WARNING\s+tello3: PLANNER → HOVER: planner dead$", text, re.M)
+    assert text.count("Ctrl-C: landing every drone") == 1  # printed once, after the body ended too
+    assert text.count("planner dead") == 1
+
+
+def test_mission_line_after_the_mission_end():
+    plan = mission_of("S", 2, hold_s=5.0)
+    snap = Snapshot("flying", {}, None, {}, 7.0, 2, 0, 0)
+    assert mission_line(plan, snap) == "step 3 of 3: land · mission 5 of 5 s"
