@@ -1,7 +1,7 @@
 """The lab config (TOML): load, validate, explain errors; `tello-fleet init` writes a commented example.
 
-`load(path)` reads the file with tomllib into frozen dataclasses. Every problem raises ConfigError
-"<file>: <dotted.key>: <reason>" (e.g. `lab.toml: drones[2].address: '300.1.1.1' is not an IPv4 address`,
+`load(path)` reads the file with tomllib, validates it with pydantic (the schema: the frozen dataclasses for
+the sections, TypedDicts for the other tables) and builds the config. Every problem raises ConfigError "<file>: <dotted.key>: <reason>" (e.g. `lab.toml: drones[2].address: '300.1.1.1' is not an IPv4 address`,
 array indices from 0): unknown keys (listing the known ones), wrong types and impossible values, among them
 duplicate drone names, addresses or bodies, start positions outside the geofence, a flight height above the
 ceiling, planner overrides GRFParams does not know, and shape images that do not exist (paths relative to
@@ -12,22 +12,27 @@ World frame Z-up (x forward, y left), metres, seconds; headings in the file are 
 from __future__ import annotations
 
 import dataclasses
-import ipaddress
+import json
 import math
 import re
 import tomllib
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import date
-from functools import cached_property
+from datetime import date, datetime
+from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
 from string import Template
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import ConfigDict, Discriminator, Field, Tag, TypeAdapter, ValidationError, with_config
+from typing_extensions import Annotated, Any, Literal, NotRequired, TypedDict, is_typeddict
+
+from common.addresses import AddressError, parse_ipv4, parse_port
+from common.addresses import parse_address as parse_address_text
 
 from fleet.mission import FollowRoute, Form, Hold, Land, MissionPlan, ShapeSource, Step, TakeOff
 from fleet.rc import RcGains
@@ -60,16 +65,18 @@ class FieldError(InputError):
 # ------------------------------------------------------------------------------------------ the dataclasses
 
 
-def _ipv4(name: str, text: str) -> None:
+def _ipv4(name: str, text: str, *, multicast: bool = False) -> None:
     try:
-        ipaddress.IPv4Address(text)
-    except ValueError:
-        raise FieldError(name, f"{text!r} is not an IPv4 address") from None
+        parse_ipv4(text, multicast=multicast)
+    except AddressError as exc:
+        raise FieldError(name, str(exc)) from None
 
 
 def _port(name: str, port: int) -> None:
-    if not 1 <= port <= 65535:
-        raise FieldError(name, f"port {port} is not within 1..65535")
+    try:
+        parse_port(port)
+    except AddressError as exc:
+        raise FieldError(name, str(exc)) from None
 
 
 def _positive(obj: object, *names: str) -> None:
@@ -81,14 +88,10 @@ def _positive(obj: object, *names: str) -> None:
 
 def parse_address(text: str) -> tuple[str, int]:
     """'HOST' → (HOST, 8889), a real Tello; 'HOST:PORT' → (HOST, PORT), a simulated one. HOST is IPv4."""
-    host, sep, port_text = text.partition(":")
-    _ipv4("address", host)
-    if not sep:
-        return host, TELLO_PORT
-    if not port_text.isdigit():
-        raise FieldError("address", f"{text!r}: port {port_text!r} is not a number")
-    _port("address", int(port_text))
-    return host, int(port_text)
+    try:
+        return parse_address_text(text, TELLO_PORT, version=4)
+    except AddressError as exc:
+        raise FieldError("address", str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -137,9 +140,7 @@ class MocapConfig:
         _ipv4("interface", self.interface)
         if self.transport not in ("unicast", "multicast"):
             raise FieldError("transport", f"must be 'unicast' or 'multicast', got {self.transport!r}")
-        _ipv4("multicast_group", self.multicast_group)
-        if not ipaddress.IPv4Address(self.multicast_group).is_multicast:
-            raise FieldError("multicast_group", f"{self.multicast_group!r} is not a multicast address (224.0.0.0/4)")
+        _ipv4("multicast_group", self.multicast_group, multicast=True)
         _port("command_port", self.command_port)
         _port("data_port", self.data_port)
         if self.up_axis not in ("y", "z"):
@@ -337,6 +338,144 @@ def _fence_text(fence: Geofence) -> str:
 
 
 # ------------------------------------------------------------------------------------------ reading TOML
+# The file's schema: TypedDicts for the tables that are not dataclasses, the dataclasses above for the sections.
+# pydantic validates the whole document (strict types, no unknown keys, finite numbers, the dataclasses'
+# __post_init__ checks); _explain turns its first error into "<dotted.key>: <reason>".
+
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+_Positive = Annotated[float, Field(gt=0)]
+_NonNegative = Annotated[float, Field(ge=0)]
+_XY = tuple[float, float]
+
+
+@with_config(_STRICT)
+class _DroneTable(TypedDict):
+    name: str
+    address: str
+    body: str | int
+    start: _XY
+
+
+@with_config(_STRICT)
+class _CalibrationTable(TypedDict, total=False):
+    gain_xy: _Positive
+    tau_xy: _Positive
+    delay_xy: _NonNegative
+    gain_z: _Positive
+    tau_z: _Positive
+    delay_z: _NonNegative
+    gain_yaw: _Positive
+    tau_yaw: _Positive
+    delay_yaw: _NonNegative
+    calibrated_at: datetime | date | str
+
+
+@with_config(_STRICT)
+class _ObstacleTable(TypedDict, total=False):
+    circles: list[tuple[float, float, float]]
+    polygons: list[list[_XY]]
+    walls: list[list[_XY]]
+
+
+def _kind(default: str | None) -> Callable[[object], str | None]:
+    """A pydantic discriminator: the table's `kind` (`default` when absent)."""
+    return lambda value: value.get("kind", default) if isinstance(value, dict) else None
+
+
+@with_config(_STRICT)
+class _StaticTable(TypedDict):
+    kind: NotRequired[Literal["static"]]
+
+
+@with_config(_STRICT)
+class _RouteTable(TypedDict):
+    kind: Literal["route"]
+    waypoints: list[_XY]
+    speed: float
+
+
+@with_config(_STRICT)
+class _SCurveTable(TypedDict):
+    kind: Literal["scurve"]
+    end: _XY
+    speed: float
+    amplitude: float
+
+
+_Trajectory = Annotated[
+    Annotated[_StaticTable, Tag("static")] | Annotated[_RouteTable, Tag("route")] | Annotated[_SCurveTable, Tag("scurve")],
+    Discriminator(_kind("static")),
+]
+
+
+@with_config(_STRICT)
+class _TakeOffStep(TypedDict):
+    kind: Literal["takeoff"]
+    height: NotRequired[float]
+
+
+@with_config(_STRICT)
+class _FormStep(TypedDict):
+    kind: Literal["form"]
+    text: NotRequired[str]
+    image: NotRequired[str]
+    size: float
+    cell_size: NotRequired[float]
+    centre: _XY
+    heading_deg: NotRequired[float]
+    trajectory: NotRequired[_Trajectory]
+    hold_s: float
+    obstacles: NotRequired[_ObstacleTable]
+
+
+@with_config(_STRICT)
+class _HoldStep(TypedDict):
+    kind: Literal["hold"]
+    seconds: float
+
+
+@with_config(_STRICT)
+class _RouteStep(TypedDict):
+    kind: Literal["route"]
+    waypoints: list[_XY]
+    speed: float
+    obstacles: NotRequired[_ObstacleTable]
+
+
+@with_config(_STRICT)
+class _LandStep(TypedDict):
+    kind: Literal["land"]
+
+
+_Step = Annotated[
+    Annotated[_TakeOffStep, Tag("takeoff")] | Annotated[_FormStep, Tag("form")] | Annotated[_HoldStep, Tag("hold")]
+    | Annotated[_RouteStep, Tag("route")] | Annotated[_LandStep, Tag("land")],
+    Discriminator(_kind(None)),
+]
+
+
+@with_config(_STRICT)
+class _MissionTable(TypedDict):
+    steps: list[_Step]
+
+
+@with_config(_STRICT)
+class _LabFile(TypedDict):
+    version: NotRequired[int]
+    drones: list[_DroneTable]
+    mocap: NotRequired[MocapConfig]
+    zenoh: NotRequired[ZenohConfig]
+    arena: ArenaConfig
+    planner: NotRequired[PlannerConfig]
+    rc: NotRequired[RcGains]
+    failsafe: NotRequired[FailsafeConfig]
+    mission: _MissionTable
+    calibration: NotRequired[dict[str, _CalibrationTable]]
+
+
+@cache
+def _schema() -> TypeAdapter[_LabFile]:
+    return TypeAdapter(_LabFile)
 
 
 class _Bad(Exception):
@@ -347,74 +486,120 @@ class _Bad(Exception):
         self.key, self.reason = key, reason
 
 
-_REQUIRED = object()
-
-
 def _key(path: str, name: str) -> str:
     return f"{path}.{name}" if path else name
 
 
 def _type_name(value: object) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-            dict: "a table"}.get(type(value), type(value).__name__)
+            dict: "a table", type(None): "nothing"}.get(type(value), type(value).__name__)
 
 
-def _convert(value: object, typ: object, key: str) -> object:
-    """`value` read from TOML as `typ` (float, int, str, bool, tuple[...], list[...], a union, a Mapping)."""
-    origin, args = typing.get_origin(typ), typing.get_args(typ)
-    if typ is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _Bad(key, f"must be a number, got {_type_name(value)} ({value!r})")
-        if not math.isfinite(value):
-            raise _Bad(key, f"must be finite, got {value!r}")
-        return float(value)
-    if typ in (int, str, bool):
-        if type(value) is not typ:
-            raise _Bad(key, f"must be {_type_name(typ())}, got {_type_name(value)} ({value!r})")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        for option in args:
-            if type(value) is option:
-                return value
-        raise _Bad(key, f"must be {' or '.join(_type_name(a()) for a in args)}, got {_type_name(value)} ({value!r})")
-    if origin is tuple or origin is list:
-        if not isinstance(value, list):
-            raise _Bad(key, f"must be an array, got {_type_name(value)} ({value!r})")
-        if origin is tuple:
-            if len(value) != len(args):
-                raise _Bad(key, f"must be an array of {len(args)}, got {len(value)} ({value!r})")
-            return tuple(_convert(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-        return [_convert(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
-    if origin is Mapping or typ is Mapping:
-        if not isinstance(value, dict):
-            raise _Bad(key, f"must be a table, got {_type_name(value)} ({value!r})")
-        return dict(value)
-    raise TypeError(f"no TOML reader for {typ!r}")  # a bug here, not in the file
+_WORDS = {str: "a string", int: "an integer", float: "a number", bool: "a boolean", datetime: "a date-time",
+          date: "a date"}
+_EXPECTED = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer", "int_parsing": "an integer",
+             "int_from_float": "an integer", "string_type": "a string", "bool_type": "a boolean",
+             "list_type": "an array", "tuple_type": "an array", "dict_type": "a table", "dataclass_type": "a table",
+             "model_type": "a table", "literal_error": "one of the listed words"}
 
 
-class _Table:
-    """A TOML table under `path` whose keys must all be among `known` (checked first)."""
-
-    def __init__(self, data: object, path: str, known: Sequence[str]) -> None:
-        if not isinstance(data, dict):
-            raise _Bad(path, f"must be a table, got {_type_name(data)} ({data!r})")
-        for name in data:
-            if name not in known:
-                raise _Bad(_key(path, name), f"unknown key; known: {', '.join(known) or '(none)'}")
-        self.data, self.path = data, path
-
-    def get(self, name: str, typ: object, default: object = _REQUIRED) -> typing.Any:
-        if name not in self.data:
-            if default is _REQUIRED:
-                raise _Bad(_key(self.path, name), "is required")
-            return default
-        return _convert(self.data[name], typ, _key(self.path, name))
+def _strip(typ: Any) -> Any:
+    """The type under Annotated and NotRequired."""
+    while typing.get_origin(typ) in (Annotated, NotRequired):
+        typ = typing.get_args(typ)[0]
+    return typ
 
 
-def _blame(path: str, names: Sequence[str], exc: Exception) -> _Bad:
-    """A _Bad for an error raised while building something from `names`: at the field the message names first."""
-    if isinstance(exc, FieldError):
-        return _Bad(_key(path, exc.field), exc.reason)
+def _branches(typ: Any) -> dict[object, Any] | None:
+    """A union's branches by the tag pydantic puts in an error's location (Tag, else the type's name)."""
+    typ = typ if typing.get_origin(typ) is not NotRequired else typing.get_args(typ)[0]
+    if typing.get_origin(typ) is Annotated:
+        typ = typing.get_args(typ)[0]
+    if typing.get_origin(typ) not in (typing.Union, types.UnionType):
+        return None
+    out = {}
+    for arg in typing.get_args(typ):
+        tags = [m.tag for m in getattr(arg, "__metadata__", ()) if isinstance(m, Tag)]
+        out[tags[0] if tags else _strip(arg).__name__] = _strip(arg)
+    return out
+
+
+def _fields(typ: Any) -> dict[str, Any] | None:
+    """A table type's keys and their types, in order (TypedDict or dataclass)."""
+    if is_typeddict(typ):
+        return typing.get_type_hints(typ, include_extras=True)
+    if dataclasses.is_dataclass(typ):
+        hints = typing.get_type_hints(typ, include_extras=True)
+        return {f.name: hints[f.name] for f in dataclasses.fields(typ) if f.init}
+    return None
+
+
+def _locate(doc: object, loc: Sequence[object]) -> tuple[str, Any, object, Any]:
+    """An error location → (dotted key, its type, its value in `doc`, the union it went through or None)."""
+    typ, value, key, union = _LabFile, doc, "", None
+    for part in loc:
+        branches = _branches(typ)
+        if branches is not None and part in branches:
+            typ, union = branches[part], branches
+            continue
+        typ = _strip(typ)
+        origin, args = typing.get_origin(typ), typing.get_args(typ)
+        if isinstance(part, int):
+            key += f"[{part}]"
+            fixed = origin is tuple and Ellipsis not in args
+            typ = (args[part] if part < len(args) else Any) if fixed else args[0] if args else Any
+            value = value[part] if isinstance(value, list) and part < len(value) else None
+        else:
+            key = _key(key, str(part))
+            fields = _fields(typ)
+            typ = fields.get(str(part), Any) if fields is not None else args[1] if len(args) == 2 else Any
+            value = value.get(part) if isinstance(value, dict) else None
+    return key, _strip(typ), value, union
+
+
+def _explain(doc: object, error: Mapping[str, Any]) -> _Bad:
+    """A pydantic error from validating `doc` as the key and reason a person reads."""
+    kind, loc, ctx = error["type"], tuple(error["loc"]), error.get("ctx") or {}
+    key, typ, value, union = _locate(doc, loc)
+    if kind in ("extra_forbidden", "unexpected_keyword_argument"):
+        known = _fields(_locate(doc, loc[:-1])[1]) or {}
+        return _Bad(key, f"unknown key; known: {', '.join(known) or '(none)'}")
+    if kind == "missing" or kind in ("too_short", "too_long"):
+        if kind == "missing" and loc and isinstance(loc[-1], int):
+            key, typ, value, _ = _locate(doc, loc[:-1])
+        if typing.get_origin(typ) is tuple and isinstance(value, list):
+            return _Bad(key, f"must be an array of {len(typing.get_args(typ))}, got {len(value)} ({value!r})")
+        return _Bad(key, "is required")
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        tags = ", ".join(str(t) for t in _branches(typ) or ())
+        if kind == "union_tag_not_found":
+            return _Bad(_key(key, "kind"), f"is required (one of {tags})")
+        return _Bad(_key(key, "kind"), f"must be one of {tags}, got {ctx.get('tag')!r}")
+    if kind in ("value_error", "assertion_error") and isinstance(ctx.get("error"), Exception):
+        exc = ctx["error"]
+        if isinstance(exc, FieldError):
+            return _Bad(_key(key, exc.field), exc.reason)
+        return _named(key, tuple(_fields(typ) or ()), exc)
+    if kind == "finite_number":
+        return _Bad(key, f"must be finite, got {value!r}")
+    if kind == "greater_than":
+        return _Bad(key, f"must be positive, got {value!r}" if ctx.get("gt") == 0 else f"must be > {ctx.get('gt'):g}, got {value!r}")
+    if kind == "greater_than_equal":
+        return _Bad(key, f"must be ≥ {ctx.get('ge'):g}, got {value!r}")
+    if union is not None and all(b in _WORDS for b in union.values()):
+        words = [_WORDS[b] for b in union.values()]
+        expected = " or ".join(words) if len(words) < 3 else f"{', '.join(words[:-1])} or {words[-1]}"
+        return _Bad(key, f"must be {expected}, got {_type_name(value)} ({value!r})")
+    if kind in _EXPECTED:
+        return _Bad(key, f"must be {_EXPECTED[kind]}, got {_type_name(value)} ({value!r})")
+    return _Bad(key, f"{error['msg']} ({value!r})")
+
+# ------------------------------------------------------------------------------------------ building the config
+# From the validated document: what needs more than one key (addresses, calibrated gains, shapes, the geofence).
+
+
+def _named(path: str, names: Sequence[str], exc: Exception) -> _Bad:
+    """An error of a constructor whose message names its argument ('hold_s must be …'): at the first named."""
     text = str(exc)
     hits = [(m.start(), n) for n in names if (m := re.search(rf"(?<!\w){re.escape(n)}(?!\w)", text))]
     if not hits:
@@ -423,155 +608,81 @@ def _blame(path: str, names: Sequence[str], exc: Exception) -> _Bad:
     return _Bad(_key(path, name), text.removeprefix(f"{name} "))
 
 
-def _dataclass(cls: type, data: object, path: str, **fixed: object) -> typing.Any:
-    """A config dataclass from a table whose keys are its fields (all but `fixed`); types from the annotations."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init and f.name not in fixed]
-    table = _Table({} if data is None else data, path, names)
-    kwargs = {n: table.get(n, hints[n]) for n in names if n in table.data}
-    missing = [f.name for f in dataclasses.fields(cls) if f.name in names and f.name not in kwargs
-               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise _Bad(_key(path, missing[0]), "is required")
-    try:
-        return cls(**kwargs, **fixed)
-    except (InputError, ValueError) as exc:
-        raise _blame(path, names, exc) from None
-
-
-_CAL_KEYS = tuple(f"{q}_{axis}" for axis in ("xy", "z", "yaw") for q in ("gain", "tau", "delay")) + ("calibrated_at",)
-
-
-def _calibration(data: object, path: str) -> dict[str, float]:
-    """A [calibration.<drone>] table: gains and time constants > 0, delays ≥ 0, calibrated_at (a date)."""
-    table = _Table(data, path, _CAL_KEYS)
-    out: dict[str, float] = {}
-    for name in _CAL_KEYS[:-1]:
-        value = table.get(name, float, None)
-        if value is None:
-            continue
-        if not (value >= 0 if name.startswith("delay") else value > 0):
-            raise _Bad(_key(path, name), f"must be {'≥ 0' if name.startswith('delay') else 'positive'}, got {value}")
-        out[name] = value
-    stamp = table.data.get("calibrated_at")
-    if stamp is not None and not isinstance(stamp, (date, str)):
-        raise _Bad(_key(path, "calibrated_at"), f"must be a date-time, got {_type_name(stamp)} ({stamp!r})")
-    return out
-
-
-def _drones(data: list, calibration: Mapping[str, dict[str, float]], rc: RcGains) -> tuple[DroneConfig, ...]:
+def _drones(tables: Sequence[Mapping[str, Any]], calibration: Mapping[str, Mapping[str, Any]],
+            rc: RcGains) -> tuple[DroneConfig, ...]:
     out = []
-    for i, raw in enumerate(data):
+    for i, t in enumerate(tables):
         path = f"drones[{i}]"
-        t = _Table(raw, path, ("name", "address", "body", "start"))
-        name = t.get("name", str)
         try:
-            host, port = parse_address(t.get("address", str))
+            host, port = parse_address(t["address"])
         except FieldError as exc:
             raise _Bad(_key(path, "address"), exc.reason) from None
-        cal = calibration.get(name, {})
-        gains = RcGains.from_calibration(cal["gain_xy"], k_z=rc.k_z, k_yaw=rc.k_yaw, rc_max=rc.rc_max) if "gain_xy" in cal else rc
-        body, start = t.get("body", str | int), t.get("start", tuple[float, float])
+        cal = {k: v for k, v in calibration.get(t["name"], {}).items() if k != "calibrated_at"}
+        gains = (RcGains.from_calibration(cal["gain_xy"], k_z=rc.k_z, k_yaw=rc.k_yaw, rc_max=rc.rc_max)
+                 if "gain_xy" in cal else rc)
         try:
-            out.append(DroneConfig(name, host, port, body, start, gains, cal))
+            out.append(DroneConfig(t["name"], host, port, t["body"], t["start"], gains, cal))
         except FieldError as exc:
             raise _Bad(_key(path, exc.field), exc.reason) from None
     return tuple(out)
 
 
-_OBSTACLE_TYPES = {
-    "circles": list[tuple[float, float, float]],
-    "polygons": list[list[tuple[float, float]]],
-    "walls": list[list[tuple[float, float]]],
-}
-
-
-def _obstacles(data: object, path: str) -> Obstacles:
+def _obstacles(t: Mapping[str, Any] | None, path: str) -> Obstacles:
     """{circles = [[x, y, r], …], polygons = [[[x, y], …], …], walls = [[[x, y], …], …]}."""
-    if data is None:
+    if t is None:
         return Obstacles.empty()
-    t = _Table(data, path, tuple(_OBSTACLE_TYPES))
-    parts = {k: t.get(k, typ, []) for k, typ in _OBSTACLE_TYPES.items()}
     try:
-        return Obstacles.build(**parts)
+        return Obstacles.build(**{k: t.get(k, []) for k in ("circles", "polygons", "walls")})
     except ValueError as exc:  # "obstacle circle …", "obstacle polygon 2 …": the key is the plural
-        kind = next((k for k in _OBSTACLE_TYPES if f"obstacle {k[:-1]}" in str(exc)), None)
+        kind = next((k for k in ("circles", "polygons", "walls") if f"obstacle {k[:-1]}" in str(exc)), None)
         raise _Bad(_key(path, kind) if kind else path, str(exc)) from None
 
 
-def _variant(data: object, path: str, keys: Mapping[str, tuple[str, ...]], default: str | None = None) -> tuple[str, _Table]:
-    """A table with a `kind` among `keys` (or `default` when absent) whose other keys are that kind's."""
-    if data is None and default is not None:
-        data = {}
-    if not isinstance(data, dict):
-        raise _Bad(path, f"must be a table, got {_type_name(data)} ({data!r})")
-    if "kind" not in data and default is None:
-        raise _Bad(_key(path, "kind"), f"is required (one of {', '.join(keys)})")
-    kind = _convert(data["kind"], str, _key(path, "kind")) if "kind" in data else default
-    if kind not in keys:
-        raise _Bad(_key(path, "kind"), f"must be one of {', '.join(keys)}, got {kind!r}")
-    return kind, _Table(data, path, ("kind", *keys[kind]))
-
-
-_TRAJECTORY_KEYS = {"static": (), "route": ("waypoints", "speed"), "scurve": ("end", "speed", "amplitude")}
-
-
-def _trajectory(data: object, path: str, centre: tuple[float, float], heading: float) -> Static | Route:
+def _trajectory(t: Mapping[str, Any] | None, path: str, centre: tuple[float, float], heading: float) -> Static | Route:
     """{kind = "static"} (the default) | {kind = "route", waypoints, speed} | {kind = "scurve", end, speed, amplitude}."""
-    kind, t = _variant(data, path, _TRAJECTORY_KEYS, "static")
+    kind = (t or {}).get("kind", "static")
     try:
         if kind == "static":
             return Static(np.array(centre), heading)
+        assert t is not None
         if kind == "route":
-            waypoints = [centre, *t.get("waypoints", list[tuple[float, float]])]
-            return Route(np.array(waypoints), t.get("speed", float), heading)
-        return SCurve(np.array(centre), np.array(t.get("end", tuple[float, float])), t.get("speed", float),
-                      t.get("amplitude", float), heading)
+            return Route(np.array([centre, *t["waypoints"]]), t["speed"], heading)
+        return SCurve(np.array(centre), np.array(t["end"]), t["speed"], t["amplitude"], heading)
     except InputError as exc:
-        raise _blame(path, _TRAJECTORY_KEYS[kind], exc) from None
+        raise _named(path, tuple(t or ()), exc) from None
 
 
-_STEP_KEYS = {
-    "takeoff": ("height",),
-    "form": ("text", "image", "size", "cell_size", "centre", "heading_deg", "trajectory", "hold_s", "obstacles"),
-    "hold": ("seconds",),
-    "route": ("waypoints", "speed", "obstacles"),
-    "land": (),
-}
-
-
-def _step(data: object, path: str, arena: ArenaConfig, base_dir: Path) -> Step:
-    kind, t = _variant(data, path, _STEP_KEYS)
+def _step(t: Mapping[str, Any], path: str, arena: ArenaConfig, base_dir: Path) -> Step:
+    kind = t["kind"]
     fence = arena.geofence
     try:
         if kind == "takeoff":
-            height = t.get("height", float, arena.flight_height)
+            height = t.get("height", arena.flight_height)
             if height >= arena.ceiling:
                 raise _Bad(_key(path, "height"), f"{height} m is not below the ceiling ({arena.ceiling} m)")
             return TakeOff(height)
         if kind == "hold":
-            return Hold(t.get("seconds", float))
+            return Hold(t["seconds"])
         if kind == "land":
             return Land()
-        obstacles = _obstacles(t.data.get("obstacles"), _key(path, "obstacles"))
+        obstacles = _obstacles(t.get("obstacles"), _key(path, "obstacles"))
         if kind == "route":
-            route = Route(np.array(t.get("waypoints", list[tuple[float, float]])), t.get("speed", float))
+            route = Route(np.array(t["waypoints"]), t["speed"])
             _inside(fence, route.waypoints, _key(path, "waypoints"))
             return FollowRoute(route, obstacles)
         shape = _shape(t, path, base_dir)
-        centre = t.get("centre", tuple[float, float])
-        trajectory = _trajectory(t.data.get("trajectory"), _key(path, "trajectory"), centre,
-                                 math.radians(t.get("heading_deg", float, 0.0)))
-        _inside(fence, trajectory.waypoints if isinstance(trajectory, Route) else [centre],
+        trajectory = _trajectory(t.get("trajectory"), _key(path, "trajectory"), t["centre"],
+                                 math.radians(t.get("heading_deg", 0.0)))
+        _inside(fence, trajectory.waypoints if isinstance(trajectory, Route) else [t["centre"]],
                 _key(path, "trajectory" if isinstance(trajectory, Route) else "centre"))
-        return Form(shape, trajectory, t.get("hold_s", float), obstacles)
+        return Form(shape, trajectory, t["hold_s"], obstacles)
     except InputError as exc:
-        raise _blame(path, _STEP_KEYS[kind], exc) from None
+        raise _named(path, tuple(t), exc) from None
 
 
-def _shape(t: _Table, path: str, base_dir: Path) -> ShapeSource:
+def _shape(t: Mapping[str, Any], path: str, base_dir: Path) -> ShapeSource:
     """The form step's shape: `text` or `image` (relative to the config file), `size` and `cell_size` [m]."""
-    text, image = t.get("text", str, None), t.get("image", str, None)
+    text, image = t.get("text"), t.get("image")
     if (text is None) == (image is None):
         raise _Bad(path, "a form step needs exactly one of text or image")
     image_path = None
@@ -579,11 +690,11 @@ def _shape(t: _Table, path: str, base_dir: Path) -> ShapeSource:
         image_path = (base_dir / image).resolve() if not Path(image).is_absolute() else Path(image)
         if not image_path.is_file():
             raise _Bad(_key(path, "image"), f"image file {str(image_path)!r} does not exist")
-    source = ShapeSource(t.get("size", float), text, image_path, t.get("cell_size", float, None))
+    source = ShapeSource(t["size"], text, image_path, t.get("cell_size"))
     try:
         source.shape  # noqa: B018 - render now: a bad image or size fails at load
     except InputError as exc:
-        bad = _blame(path, ("cell_size", "size"), exc)
+        bad = _named(path, ("cell_size", "size"), exc)
         if bad.key == path:
             bad = _Bad(_key(path, "text" if text is not None else "image"), bad.reason)
         raise bad from None
@@ -597,38 +708,29 @@ def _inside(fence: Geofence, points: npt.ArrayLike, key: str) -> None:
         raise _Bad(key, f"{pts[out[0]].round(3).tolist()} is outside the geofence {_fence_text(fence)}")
 
 
-def _mission(data: object, arena: ArenaConfig, base_dir: Path) -> MissionPlan:
-    t = _Table(data, "mission", ("steps",))
-    raw = t.get("steps", list[Mapping])
-    steps = [_step(s, f"mission.steps[{i}]", arena, base_dir) for i, s in enumerate(raw)]
-    try:
-        return MissionPlan.compile(steps)
-    except InputError as exc:
-        raise _Bad("mission.steps", str(exc)) from None
-
-
-_TOP_KEYS = ("version", "drones", "mocap", "zenoh", "arena", "planner", "rc", "failsafe", "mission", "calibration")
-
-
 def _lab(doc: dict, source: str, base_dir: Path) -> LabConfig:
-    top = _Table(doc, "", _TOP_KEYS)
-    version = top.get("version", int, VERSION)
-    if version != VERSION:
-        raise _Bad("version", f"this tello-fleet reads version {VERSION}, got {version}")
-    rc = _dataclass(RcGains, doc.get("rc"), "rc")
-    cal_tables = top.get("calibration", Mapping, {})
-    calibration = {name: _calibration(v, f"calibration.{name}") for name, v in cal_tables.items()}
-    drones = _drones(top.get("drones", list[Mapping]), calibration, rc)
+    try:
+        v = _schema().validate_json(json.dumps(doc, default=lambda x: x.isoformat()))
+    except ValidationError as exc:
+        raise _explain(doc, exc.errors()[0]) from None
+    if v.get("version", VERSION) != VERSION:
+        raise _Bad("version", f"this tello-fleet reads version {VERSION}, got {v['version']}")
+    rc = v.get("rc", RcGains())
+    calibration = v.get("calibration", {})
+    drones = _drones(v["drones"], calibration, rc)
     names = [d.name for d in drones]
     for name in calibration:
         if name not in names:
             raise _Bad(f"calibration.{name}", f"no drone named {name!r}; drones: {', '.join(names)}")
-    arena = _dataclass(ArenaConfig, top.get("arena", Mapping), "arena")
-    sections = {name: _dataclass(cls, doc.get(name), name) for name, cls in
-                (("mocap", MocapConfig), ("zenoh", ZenohConfig), ("planner", PlannerConfig), ("failsafe", FailsafeConfig))}
-    mission = _mission(top.get("mission", Mapping), arena, base_dir)
+    arena = v["arena"]
+    steps = [_step(t, f"mission.steps[{i}]", arena, base_dir) for i, t in enumerate(v["mission"]["steps"])]
     try:
-        return LabConfig(source, drones, arena, mission, rc=rc, **sections)
+        mission = MissionPlan.compile(steps)
+    except InputError as exc:
+        raise _Bad("mission.steps", str(exc)) from None
+    try:
+        return LabConfig(source, drones, arena, mission, v.get("mocap", MocapConfig()), v.get("zenoh", ZenohConfig()),
+                         v.get("planner", PlannerConfig()), rc, v.get("failsafe", FailsafeConfig()))
     except FieldError as exc:
         raise _Bad(exc.field, exc.reason) from None
 

@@ -479,17 +479,13 @@ def _ring(size: int = 1):
 
 
 def parse_address(text: str, default_port: int = 8889) -> tuple[str, int]:
-    """'HOST[:PORT]' → (host, port); InputError naming the text when the port is not 1..65535."""
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        host, port = text, str(default_port)
+    """'HOST[:PORT]' → (host, port) (common.addresses); InputError naming the text."""
+    from common.addresses import AddressError, parse_address
+
     try:
-        number = int(port)
-    except ValueError:
-        raise InputError(f"drone address {text!r} must look like HOST[:PORT]") from None
-    if not host or not 0 < number <= 65535:
-        raise InputError(f"drone address {text!r} must look like HOST[:PORT] with a port in 1..65535")
-    return host, number
+        return parse_address(text, default_port)
+    except AddressError as exc:
+        raise InputError(f"drone address {text!r} must look like HOST[:PORT]: {exc}") from None
 
 
 def parse_gains(items: list[str]) -> RcGains:

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from common.addresses import AddressError, parse_ip, parse_port
 from planner.errors import InputError
 from tello.sdk import format_rc
 
@@ -57,10 +58,10 @@ class RcSender:
         if not 0 < max_rate_hz <= 1000:
             raise InputError(f"RcSender max_rate_hz must be within (0, 1000], got {max_rate_hz}")
         try:
-            loopback = ipaddress.ip_address(address[0]).is_loopback
-        except ValueError:
-            raise InputError(f"RcSender address must be an IP literal, got {address[0]!r}") from None
-        self.address = (address[0], int(address[1]))
+            self.address = (parse_ip(address[0]), parse_port(address[1]))
+        except AddressError as exc:
+            raise InputError(f"RcSender address {address!r}: {exc}") from None
+        loopback = ipaddress.ip_address(self.address[0]).is_loopback
         self.min_interval = 1.0 / max_rate_hz
         self.stats = RcStats()
         self._clock = clock

@@ -17,6 +17,7 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from common import addresses
 from planner.errors import InputError
 
 NAT_CONNECT = 0
@@ -174,12 +175,9 @@ class RigidBodyDescription:
 def parse_ipv4(text: str, option: str, *, multicast: bool = False) -> str:
     """`text` if it is an IPv4 address (a multicast one when asked), else InputError naming the option."""
     try:
-        address = ipaddress.IPv4Address(text)
-    except ValueError:
-        raise InputError(f"{option} must be an IPv4 address, got {text!r}") from None
-    if multicast and not address.is_multicast:
-        raise InputError(f"{option} {text!r} is not a multicast address (224.0.0.0/4)")
-    return text
+        return addresses.parse_ipv4(text, multicast=multicast)
+    except addresses.AddressError as exc:
+        raise InputError(f"{option} must be an IPv4{' multicast' if multicast else ''} address: {exc}") from None
 
 
 # ---------------------------------------------------------------- reading helpers (offsets into a bytes object)

@@ -44,16 +44,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_address(text: str) -> tuple[str, int]:
+    """--address IP[:PORT] (port 8889 by default; IPv6 in brackets) → (host, port)."""
+    from common.addresses import AddressError, parse_address
     from planner.errors import InputError
 
-    import ipaddress
-
-    host, _, port = text.partition(":")
     try:
-        ipaddress.ip_address(host)
-        return host, int(port) if port else 8889
-    except ValueError:
-        raise InputError(f"--address must be IP[:PORT], got {text!r}") from None
+        return parse_address(text, 8889)
+    except AddressError as exc:
+        raise InputError(f"--address must be IP[:PORT], got {text!r}: {exc}") from None
 
 
 def fly_steps(address, read_pose, plan):

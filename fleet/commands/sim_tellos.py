@@ -88,7 +88,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import gc
-    import ipaddress
     import signal
     import sys
     import threading
@@ -99,11 +98,12 @@ def run(args: argparse.Namespace) -> int:
     from sim_backend.tello_sim import MOCAP, Faults, SimTellos, StreamFaults, parse_fault
     from sim_backend.world import World, line_start
 
+    from common.addresses import AddressError, parse_ip
+
     try:
-        if not ipaddress.ip_address(args.host_ip).is_loopback:
-            raise ValueError
-    except ValueError:
-        raise InputError(f"--host-ip must be a loopback address, got {args.host_ip!r}") from None
+        parse_ip(args.host_ip, loopback=True)
+    except AddressError as exc:
+        raise InputError(f"--host-ip must be a loopback address: {exc}") from None
     if args.frame_log is not None and args.mocap_port is None:
         raise InputError("--frame-log needs --mocap-port (the frames are the fake mocap's)")
     names = [f"tello{k}" for k in range(1, args.count + 1)]

@@ -76,7 +76,7 @@ FORM_S = 'kind = "form"\ntext = "S"\nsize = 2.4\ncentre = [1.8, 2.25]\nheading_d
 BAD = [
     ('address = "127.0.0.4:12003"', 'address = "300.1.1.1"', "drones[2].address: '300.1.1.1' is not an IPv4 address"),
     ('address = "127.0.0.4:12003"', 'address = "127.0.0.4:70000"', "drones[2].address: port 70000 is not within"),
-    ('address = "127.0.0.4:12003"', 'address = "127.0.0.4:x"', "drones[2].address: '127.0.0.4:x': port 'x'"),
+    ('address = "127.0.0.4:12003"', 'address = "127.0.0.4:x"', "drones[2].address: port 'x' is not a number"),
     ('address = "127.0.0.4:12003"', 'address = "127.0.0.3:12009"', "drones[2].address: host '127.0.0.3' is also drones[1]'s"),
     ('name = "tello2"', 'name = "tello1"', "drones[1].name: name 'tello1' is also drones[0]'s"),
     ('name = "tello2"', 'name = "tello/2"', "drones[1].name: 'tello/2' must be letters"),
@@ -139,6 +139,21 @@ BAD = [
     ("version = 1", "version = 1\n[calibration.tello9]\ngain_xy = 1.0",
      "calibration.tello9: no drone named 'tello9'; drones: tello1, tello2, tello3, tello4"),
     ("version = 1", "version = [1", "lab.toml: not valid TOML: "),
+    # the schema's own messages (pydantic errors, explained)
+    ('address = "127.0.0.4:12003"', 'address = "[::1]:12003"', "drones[2].address: '::1' is not an IPv4 address"),
+    ('address = "127.0.0.4:12003"', 'address = 12003', "drones[2].address: must be a string, got an integer (12003)"),
+    ("start = [0.0, 1.5]", 'start = "front"', "drones[3].start: must be an array, got a string ('front')"),
+    ("start = [0.0, 1.5]", "start = [0.0, 1.5, 2.0]", "drones[3].start: must be an array of 2, got 3"),
+    ("rate_hz = 20.0", "rate_hz = nan", "planner.rate_hz: must be finite, got nan"),
+    ("lease_ms = 1000", "lease_ms = 1000.0", "zenoh.lease_ms: must be an integer, got a number (1000.0)"),
+    (FORM_S, FORM_S + "obstacles = 3", "mission.steps[1].obstacles: must be a table, got an integer (3)"),
+    ('kind = "takeoff"', 'height = 1.0', "mission.steps[0].kind: is required (one of takeoff, form, hold, route, land)"),
+    (FORM_S, FORM_S + 'trajectory = { kind = "route", waypoints = [[3.0, 2.0]] }',
+     "mission.steps[1].trajectory.speed: is required"),
+    (FORM_S, FORM_S + 'obstacles = { circles = [[1.0, 1.0]] }', "mission.steps[1].obstacles.circles[0]: must be an array of 3, got 2"),
+    ("version = 1", "version = 1\n[calibration.tello2]\ndelay_z = -0.1", "calibration.tello2.delay_z: must be ≥ 0, got -0.1"),
+    ("version = 1", "version = 1\n[calibration.tello2]\ncalibrated_at = 5",
+     "calibration.tello2.calibrated_at: must be a date-time, a date or a string, got an integer (5)"),
 ]
 
 
