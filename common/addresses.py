@@ -34,7 +34,9 @@ def parse_ip(text: str, *, version: int | None = None, multicast: bool = False, 
     if version is not None and address.version != version:
         raise AddressError(f"{text!r} is not an IPv{version} address")
     if multicast and not address.is_multicast:
-        raise AddressError(f"{text!r} is not a multicast address ({'224.0.0.0/4' if address.version == 4 else 'ff00::/8'})")
+        raise AddressError(
+            f"{text!r} is not a multicast address ({'224.0.0.0/4' if address.version == 4 else 'ff00::/8'})"
+        )
     if loopback and not address.is_loopback:
         raise AddressError(f"{text!r} is not a loopback address")
     return text
@@ -60,8 +62,9 @@ def parse_address(text: str, default_port: int | None = None, *, version: int | 
         try:
             parse_ip(host, version=6)
         except AddressError:
-            raise AddressError(f"{text!r} must look like HOST:PORT (an IPv6 address with a port in brackets: "
-                               "[::1]:8889)") from None
+            raise AddressError(
+                f"{text!r} must look like HOST:PORT (an IPv6 address with a port in brackets: [::1]:8889)"
+            ) from None
     else:
         host, sep, port_text = text.partition(":")
         port_text = port_text if sep else None

@@ -1,7 +1,8 @@
 """The lab config (TOML): load, validate, explain errors; `tello-fleet init` writes a commented example.
 
 `load(path)` reads the file with tomllib, validates it with pydantic (the schema: the frozen dataclasses for
-the sections, TypedDicts for the other tables) and builds the config. Every problem raises ConfigError "<file>: <dotted.key>: <reason>" (e.g. `lab.toml: drones[2].address: '300.1.1.1' is not an IPv4 address`,
+the sections, TypedDicts for the other tables) and builds the config. Every problem raises ConfigError
+"<file>: <dotted.key>: <reason>" (e.g. `lab.toml: drones[2].address: '300.1.1.1' is not an IPv4 address`,
 array indices from 0): unknown keys (listing the known ones), wrong types and impossible values, among them
 duplicate drone names, addresses or bodies, start positions outside the geofence, a flight height above the
 ceiling, planner overrides GRFParams does not know, and shape images that do not exist (paths relative to
@@ -25,15 +26,15 @@ from functools import cache, cached_property
 from importlib import resources
 from pathlib import Path
 from string import Template
+from typing import Annotated, Any, Literal, NotRequired
 
 import numpy as np
 import numpy.typing as npt
 from pydantic import ConfigDict, Discriminator, Field, Tag, TypeAdapter, ValidationError, with_config
-from typing_extensions import Annotated, Any, Literal, NotRequired, TypedDict, is_typeddict
+from typing_extensions import TypedDict, is_typeddict  # pydantic needs typing_extensions' TypedDict before 3.12
 
 from common.addresses import AddressError, parse_ipv4, parse_port
 from common.addresses import parse_address as parse_address_text
-
 from fleet.mission import FollowRoute, Form, Hold, Land, MissionPlan, ShapeSource, Step, TakeOff
 from fleet.rc import RcGains
 from planner.errors import InputError
@@ -403,7 +404,9 @@ class _SCurveTable(TypedDict):
 
 
 _Trajectory = Annotated[
-    Annotated[_StaticTable, Tag("static")] | Annotated[_RouteTable, Tag("route")] | Annotated[_SCurveTable, Tag("scurve")],
+    Annotated[_StaticTable, Tag("static")]
+    | Annotated[_RouteTable, Tag("route")]
+    | Annotated[_SCurveTable, Tag("scurve")],
     Discriminator(_kind("static")),
 ]
 
@@ -497,8 +500,9 @@ def _type_name(value: object) -> str:
 
 _WORDS = {str: "a string", int: "an integer", float: "a number", bool: "a boolean", datetime: "a date-time",
           date: "a date"}
-_EXPECTED = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer", "int_parsing": "an integer",
-             "int_from_float": "an integer", "string_type": "a string", "bool_type": "a boolean",
+_EXPECTED = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer",
+             "int_parsing": "an integer", "int_from_float": "an integer", "string_type": "a string",
+             "bool_type": "a boolean",
              "list_type": "an array", "tuple_type": "an array", "dict_type": "a table", "dataclass_type": "a table",
              "model_type": "a table", "literal_error": "one of the listed words"}
 
@@ -536,7 +540,8 @@ def _fields(typ: Any) -> dict[str, Any] | None:
 
 def _locate(doc: object, loc: Sequence[object]) -> tuple[str, Any, object, Any]:
     """An error location → (dotted key, its type, its value in `doc`, the union it went through or None)."""
-    typ, value, key, union = _LabFile, doc, "", None
+    typ: Any = _LabFile
+    value, key, union = doc, "", None
     for part in loc:
         branches = _branches(typ)
         if branches is not None and part in branches:
@@ -583,7 +588,8 @@ def _explain(doc: object, error: Mapping[str, Any]) -> _Bad:
     if kind == "finite_number":
         return _Bad(key, f"must be finite, got {value!r}")
     if kind == "greater_than":
-        return _Bad(key, f"must be positive, got {value!r}" if ctx.get("gt") == 0 else f"must be > {ctx.get('gt'):g}, got {value!r}")
+        gt = ctx.get("gt")
+        return _Bad(key, f"must be positive, got {value!r}" if gt == 0 else f"must be > {gt:g}, got {value!r}")
     if kind == "greater_than_equal":
         return _Bad(key, f"must be ≥ {ctx.get('ge'):g}, got {value!r}")
     if union is not None and all(b in _WORDS for b in union.values()):
@@ -639,7 +645,8 @@ def _obstacles(t: Mapping[str, Any] | None, path: str) -> Obstacles:
 
 
 def _trajectory(t: Mapping[str, Any] | None, path: str, centre: tuple[float, float], heading: float) -> Static | Route:
-    """{kind = "static"} (the default) | {kind = "route", waypoints, speed} | {kind = "scurve", end, speed, amplitude}."""
+    """{kind = "static"} (the default) | {kind = "route", waypoints, speed} |
+    {kind = "scurve", end, speed, amplitude}."""
     kind = (t or {}).get("kind", "static")
     try:
         if kind == "static":

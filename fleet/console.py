@@ -131,8 +131,17 @@ class _Watch:
                 t.add_row(name, mode.name, "—", "—", "—", "—", "—", "—")
                 continue
             bat = h.battery_pct
-            bat_style = ("red" if bat <= self.fs.battery_critical + 5 else
-                         "yellow" if bat < self.fs.battery_takeoff_min else "") if math.isfinite(bat) else "dim"
+            bat_style = (
+                (
+                    "red"
+                    if bat <= self.fs.battery_critical + 5
+                    else "yellow"
+                    if bat < self.fs.battery_takeoff_min
+                    else ""
+                )
+                if math.isfinite(bat)
+                else "dim"
+            )
             link_style = "red" if h.link_age_s > self.fs.link_timeout_s else ""
             plan = snap.plan_us.get(name)
             pos = h.position
@@ -155,7 +164,9 @@ class _Watch:
         while True:
             done = stop.wait(1.0 / REFRESH_HZ)
             snap, new = self.poll()
-            census = ", ".join(f"{mode} ×{k}" for mode, k in sorted(Counter(m.name for m in snap.modes.values()).items()))
+            census = ", ".join(
+                f"{mode} ×{k}" for mode, k in sorted(Counter(m.name for m in snap.modes.values()).items())
+            )
             now = time.monotonic() - self.t0
             out = []
             if snap.stage != last[0]:
@@ -175,8 +186,9 @@ class _Watch:
 
 
 @contextlib.contextmanager
-def watch(manager: Any, out: IO[str] | None = None, *, expected_s: float | None = None,
-          live: bool | None = None) -> Iterator[None]:
+def watch(
+    manager: Any, out: IO[str] | None = None, *, expected_s: float | None = None, live: bool | None = None
+) -> Iterator[None]:
     """Show `manager` while the body runs (Manager.run()): live on a terminal, plain lines otherwise.
     out: default sys.stdout; expected_s: the run's expected length before take-off; live: force a mode."""
     out = sys.stdout if out is None else out
@@ -194,14 +206,22 @@ def watch(manager: Any, out: IO[str] | None = None, *, expected_s: float | None 
             thread.join(2.0)
         return
     console = Console(file=out)
-    with Live(console=console, get_renderable=w.render, refresh_per_second=REFRESH_HZ, redirect_stdout=True,
-              redirect_stderr=True):
+    with Live(
+        console=console,
+        get_renderable=w.render,
+        refresh_per_second=REFRESH_HZ,
+        redirect_stdout=True,
+        redirect_stderr=True,
+    ):
         # log handlers hold the real stderr: send their lines through the live display (printed above it)
-        handlers = [h for h in logging.getLogger().handlers if isinstance(h, logging.StreamHandler)
-                    and getattr(h, "stream", None) in (sys.__stderr__, sys.__stdout__)]
+        handlers = [
+            h
+            for h in logging.getLogger().handlers
+            if isinstance(h, logging.StreamHandler) and getattr(h, "stream", None) in (sys.__stderr__, sys.__stdout__)
+        ]
         old = [h.setStream(sys.stderr) for h in handlers]
         try:
             yield
         finally:
-            for h, stream in zip(handlers, old):
+            for h, stream in zip(handlers, old, strict=True):
                 h.setStream(stream)

@@ -8,30 +8,36 @@ from common.addresses import AddressError, parse_address, parse_ip, parse_ipv4, 
 from planner.errors import InputError
 
 
-@pytest.mark.parametrize("text, default, expected", [
-    ("192.168.10.1", 8889, ("192.168.10.1", 8889)),
-    ("127.0.0.5:12001", None, ("127.0.0.5", 12001)),
-    ("[::1]:8889", None, ("::1", 8889)),
-    ("[fe80::1]", 8889, ("fe80::1", 8889)),
-    ("::1", 8889, ("::1", 8889)),
-    ("127.0.0.1:65535", None, ("127.0.0.1", 65535)),
-])
+@pytest.mark.parametrize(
+    "text, default, expected",
+    [
+        ("192.168.10.1", 8889, ("192.168.10.1", 8889)),
+        ("127.0.0.5:12001", None, ("127.0.0.5", 12001)),
+        ("[::1]:8889", None, ("::1", 8889)),
+        ("[fe80::1]", 8889, ("fe80::1", 8889)),
+        ("::1", 8889, ("::1", 8889)),
+        ("127.0.0.1:65535", None, ("127.0.0.1", 65535)),
+    ],
+)
 def test_addresses_parse(text, default, expected):
     assert parse_address(text, default) == expected
 
 
-@pytest.mark.parametrize("text, default, reason", [
-    ("127.0.0.1:0", None, "port 0 is not within 1..65535"),
-    ("127.0.0.1:65536", None, "port 65536 is not within 1..65535"),
-    ("127.0.0.1:x", None, "port 'x' is not a number"),
-    ("127.0.0.1:", None, "port '' is not a number"),
-    ("127.0.0.1", None, "'127.0.0.1' must look like HOST:PORT"),
-    ("tello.local:8889", None, "'tello.local' is not an IP address"),
-    ("300.1.1.1", 8889, "'300.1.1.1' is not an IP address"),
-    ("::1:8889x", 8889, "an IPv6 address with a port in brackets: [::1]:8889"),
-    ("[::1]8889", None, "'[::1]8889' must look like [IPv6]:PORT"),
-    ("[127.0.0.1]:80", None, "'127.0.0.1' is not an IPv6 address"),
-])
+@pytest.mark.parametrize(
+    "text, default, reason",
+    [
+        ("127.0.0.1:0", None, "port 0 is not within 1..65535"),
+        ("127.0.0.1:65536", None, "port 65536 is not within 1..65535"),
+        ("127.0.0.1:x", None, "port 'x' is not a number"),
+        ("127.0.0.1:", None, "port '' is not a number"),
+        ("127.0.0.1", None, "'127.0.0.1' must look like HOST:PORT"),
+        ("tello.local:8889", None, "'tello.local' is not an IP address"),
+        ("300.1.1.1", 8889, "'300.1.1.1' is not an IP address"),
+        ("::1:8889x", 8889, "an IPv6 address with a port in brackets: [::1]:8889"),
+        ("[::1]8889", None, "'[::1]8889' must look like [IPv6]:PORT"),
+        ("[127.0.0.1]:80", None, "'127.0.0.1' is not an IPv6 address"),
+    ],
+)
 def test_addresses_refuse_with_the_reason(text, default, reason):
     with pytest.raises(AddressError) as info:
         parse_address(text, default)
@@ -56,7 +62,8 @@ def test_ip_versions_multicast_loopback_and_ports():
 
 def test_every_caller_uses_the_one_parser():
     from fleet.commands.calibrate import parse_address as calibrate_address
-    from fleet.config import FieldError, MocapConfig, parse_address as config_address
+    from fleet.config import FieldError, MocapConfig
+    from fleet.config import parse_address as config_address
     from fleet.planner_node import parse_address as planner_address
     from fleet.rc_sender import RcSender
     from mocap.natnet import parse_ipv4 as natnet_ipv4

@@ -14,8 +14,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # the commands that start simulations: the batch simulator, simulated Tellos, the comparison, calibrate --sim
-SIMULATING_COMMANDS = {"fleet/commands/sim.py", "fleet/commands/sim_tellos.py", "fleet/commands/compare.py",
-                       "fleet/commands/calibrate.py"}
+SIMULATING_COMMANDS = {
+    "fleet/commands/sim.py",
+    "fleet/commands/sim_tellos.py",
+    "fleet/commands/compare.py",
+    "fleet/commands/calibrate.py",
+}
 
 
 def imports_of(package: str) -> dict[str, set[str]]:
@@ -33,7 +37,7 @@ def imports_of(package: str) -> dict[str, set[str]]:
     return out
 
 
-def offenders(package: str, forbidden: str, allowed: set[str] = set()) -> dict[str, list[str]]:
+def offenders(package: str, forbidden: str, allowed: frozenset[str] | set[str] = frozenset()) -> dict[str, list[str]]:
     """Modules of `package` (but `allowed`) that import `forbidden` or anything under it."""
     bad = {}
     for module, names in imports_of(package).items():
@@ -53,9 +57,11 @@ def test_imports_fleet_uses_the_simulator_only_in_the_commands_that_start_simula
 
 
 def test_imports_the_flight_path_loads_no_simulator_module():
-    code = ("import sys, fleet.manager, fleet.planner_node, fleet.rc_sender, fleet.drone_link, fleet.console, "
-            "fleet.commands.fly, fleet.commands.planner, fleet.commands.dryrun, tello.sdk; "
-            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'sim_backend'))")
+    code = (
+        "import sys, fleet.manager, fleet.planner_node, fleet.rc_sender, fleet.drone_link, fleet.console, "
+        "fleet.commands.fly, fleet.commands.planner, fleet.commands.dryrun, tello.sdk; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'sim_backend'))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"
 
@@ -67,13 +73,18 @@ def test_imports_the_neutral_packages_import_no_runtime():
     assert offenders("common", "planner") == {}
 
 
-@pytest.mark.xfail(strict=False, reason="mocap/ still imports planner.errors.InputError; the merge of issue 10 "
-                                        "gives mocap its own error type")
+@pytest.mark.xfail(
+    strict=False,
+    reason="mocap/ still imports planner.errors.InputError; the merge of issue 10 gives mocap its own error type",
+)
 def test_imports_mocap_imports_nothing_of_planner():
     assert offenders("mocap", "planner") == {}
 
 
-@pytest.mark.xfail(strict=False, reason="sim_backend/outputs.py still imports fleet.plots and fleet.recording; the "
-                                        "merge of issue 15 moves them to a neutral package")
+@pytest.mark.xfail(
+    strict=False,
+    reason="sim_backend/outputs.py still imports fleet.plots and fleet.recording; the "
+    "merge of issue 15 moves them to a neutral package",
+)
 def test_imports_sim_backend_imports_nothing_of_fleet():
     assert offenders("sim_backend", "fleet") == {}

@@ -32,10 +32,24 @@ ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
 DRONES = [f"tello{k}" for k in range(1, 5)]
 # tello1's body is lost at simulator time 12 s: the mission (one 10 s letter) starts 4–6 s after sim-tellos, later
 # on a loaded machine (then it is lost while taking off: same rule, same hover)
-DRYRUN = [sys.executable, "-m", "fleet.cli", "dryrun", "--drones", "4", "--mission", "S", "--hold", "10",
-          "--fault", "tello1:untracked_after=12"]
-ROW = re.compile(r"(tello\d)\s+(PLANNER|HOVER|LANDING|LANDED|TAKING_OFF)\s+(\d+) %\s+(\d+\.\d) s\s+(tracked|LOST)"
-                 r"\s+(alive|DEAD)\s+(\d+\.\d ms|—)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)")
+DRYRUN = [
+    sys.executable,
+    "-m",
+    "fleet.cli",
+    "dryrun",
+    "--drones",
+    "4",
+    "--mission",
+    "S",
+    "--hold",
+    "10",
+    "--fault",
+    "tello1:untracked_after=12",
+]
+ROW = re.compile(
+    r"(tello\d)\s+(PLANNER|HOVER|LANDING|LANDED|TAKING_OFF)\s+(\d+) %\s+(\d+\.\d) s\s+(tracked|LOST)"
+    r"\s+(alive|DEAD)\s+(\d+\.\d ms|—)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)\s+(-?\d+\.\d\d)"
+)
 
 
 def _env() -> dict[str, str]:
@@ -91,7 +105,7 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
     assert "failsafe events, newest first" in text
     assert re.search(r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", text)
     # newest on top: in the last frame drawn, the landing event sits above the hover event
-    last = text[text.rfind("failsafe events, newest first"):]
+    last = text[text.rfind("failsafe events, newest first") :]
     assert last.index("HOVER → LANDING") < last.index("→ HOVER: body untracked")
     assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 10 s · elapsed \d+ s of ≈ \d+ s", text)
     assert "dryrun: 4 drones" in text and re.search(r"d_min \d\.\d{3} m, entering S \d\.\d\d,", text)
@@ -100,8 +114,7 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_console_plain_lines_in_a_pipe(tmp_path):
-    proc = subprocess.run([*DRYRUN, "--out", str(tmp_path)], capture_output=True, text=True, env=_env(),
-                          timeout=160)
+    proc = subprocess.run([*DRYRUN, "--out", str(tmp_path)], capture_output=True, text=True, env=_env(), timeout=160)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = proc.stdout
     assert "\x1b[" not in out  # no terminal codes in a pipe
@@ -109,13 +122,15 @@ def test_console_plain_lines_in_a_pipe(tmp_path):
     stamp = r"^\s*\d+\.\d s  "
     assert all(re.match(stamp, ln) for ln in lines[:-1]), out
     assert re.search(stamp + r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", out, re.M)
-    assert re.search(stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out,
-                     re.M)
+    assert re.search(
+        stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
+    )
     assert re.search(stamp + r"modes: PLANNER ×4$", out, re.M)
     assert re.search(stamp + r"modes: HOVER ×1, (PLANNER|TAKING_OFF) ×3$", out, re.M)
     assert re.search(stamp + r"modes: LANDED ×4$", out, re.M)
-    assert re.match(r"dryrun: 4 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True",
-                    lines[-1])
+    assert re.match(
+        r"dryrun: 4 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-1]
+    )
 
 
 # --- a scripted manager: rendering without a flight -------------------------------------------------------------
@@ -126,8 +141,9 @@ class _FakeManager:
 
     def __init__(self) -> None:
         self.cfg = SimpleNamespace(mission=mission_of("SY", 3, hold_s=10.0), failsafe=FailsafeConfig())
-        self.snap = Snapshot("flying", dict.fromkeys(["tello1", "tello2", "tello3"], Mode.PLANNER), None, {}, -1.0, 0,
-                             0, 0)
+        self.snap = Snapshot(
+            "flying", dict.fromkeys(["tello1", "tello2", "tello3"], Mode.PLANNER), None, {}, -1.0, 0, 0, 0
+        )
         self.events: list[tuple[float, failsafe.Event]] = []
 
     def snapshot(self) -> Snapshot:
@@ -142,8 +158,9 @@ class _FakeManager:
 
 
 def _health(battery: float, tracked: bool = True, alive: bool = True) -> failsafe.DroneHealth:
-    return failsafe.DroneHealth(position=(1.23456, 0.5, 1.0), tracked=tracked, planner_alive=alive,
-                                link_age_s=0.04, battery_pct=battery)
+    return failsafe.DroneHealth(
+        position=(1.23456, 0.5, 1.0), tracked=tracked, planner_alive=alive, link_age_s=0.04, battery_pct=battery
+    )
 
 
 def _draw(w: _Watch) -> str:
@@ -160,10 +177,19 @@ def test_console_rows_mission_line_and_ctrl_c_banner():
     first = _draw(w)
     assert "step 1 of 4: takeoff" in first and "elapsed 0 s of ≈ 40 s" in first
     assert all(re.search(rf"{n}\s+PLANNER\s+—", first) for n in ("tello1", "tello2", "tello3"))  # no health yet
-    health = failsafe.FleetHealth({"tello1": _health(87.0), "tello2": _health(12.0, tracked=False),
-                                   "tello3": _health(math.nan, alive=False)})
-    m.snap = Snapshot("flying", {"tello1": Mode.PLANNER, "tello2": Mode.HOVER, "tello3": Mode.PLANNER}, health,
-                      {"tello1": 3456.0}, 12.4, 2, 0, 0)
+    health = failsafe.FleetHealth(
+        {"tello1": _health(87.0), "tello2": _health(12.0, tracked=False), "tello3": _health(math.nan, alive=False)}
+    )
+    m.snap = Snapshot(
+        "flying",
+        {"tello1": Mode.PLANNER, "tello2": Mode.HOVER, "tello3": Mode.PLANNER},
+        health,
+        {"tello1": 3456.0},
+        12.4,
+        2,
+        0,
+        0,
+    )
     m.fire("tello2", "PLANNER → HOVER: body untracked")
     m.fire("tello2", "HOVER → LANDING: hovered 2.0 s (body): land")
     text = _draw(w)
