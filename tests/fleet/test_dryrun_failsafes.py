@@ -9,7 +9,7 @@ import pytest
 
 from fleet.dryrun import DryRunFaults, mission_of, spawned_dry_run as dry_run
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 FAULT_AT = 12.0  # [s] simulator time
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FAILSAFE = ["CONNECTED", "TAKING_OFF", "PLANNER", "HOVER", "LANDING", "LANDED"]

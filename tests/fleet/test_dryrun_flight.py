@@ -11,7 +11,7 @@ from fleet.flight_report import write_report
 from fleet.recording import verify_rrd
 from fleet.replay import load_flight
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 
 

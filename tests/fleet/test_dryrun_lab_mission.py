@@ -8,7 +8,7 @@ import pytest
 from fleet.dryrun import spawned_dry_run
 from fleet.recording import verify_rrd
 
-pytestmark = pytest.mark.timeout(420)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
 
 def test_full_lab_mission(tmp_path):

@@ -14,7 +14,7 @@ from fleet.replay import load_flight
 from planner.obstacles import Obstacles
 from planner.trajectory import Route
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 ROUTE = Route(np.array([(0.3, 0.5), (2.0, 0.5), (2.0, 3.0)]), speed=0.2)  # 21 s; the corner 1.7 m from the fence
 POST = (1.4, 1.15, 0.15)  # beside the first leg, in the way of the drone flying at y ≈ 1

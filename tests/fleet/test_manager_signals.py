@@ -14,7 +14,7 @@ import pytest
 from fleet.recording import verify_rrd
 from fleet.replay import load_flight
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 
 def _interrupted_run(tmp_path, signals: int):

@@ -7,6 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # end to end, 5 s of frames through three processes
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "bench_mocap_e2e.py"
 
 

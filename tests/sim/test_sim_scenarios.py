@@ -13,6 +13,7 @@ import pytest
 
 from sim_backend import batch, methods, report, scenarios
 
+pytestmark = pytest.mark.slow  # the paper's scenarios over twenty seeds
 SEEDS = range(20)
 
 
