@@ -87,8 +87,8 @@ class _Watch:
     # --- shared ------------------------------------------------------------------------------------------------
     def poll(self) -> tuple[Any, list[str]]:
         snap = self.m.snapshot()
-        new = [event_line(self.t0, at, ev) for at, ev in self.m.events_since(self.seen)]
-        self.seen = snap.events
+        self.seen, events = self.m.events_since(self.seen)
+        new = [event_line(self.t0, at, ev) for at, ev in events]
         self.recent = (new[::-1] + self.recent)[:EVENTS_SHOWN]
         if snap.t_mission >= 0 and self.takeoff_done_at is None:
             self.takeoff_done_at = time.monotonic() - snap.t_mission

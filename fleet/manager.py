@@ -159,10 +159,11 @@ class Manager:
         return Snapshot(self.stage, dict(self.modes), self.health, dict(self.plan_us), self.t_mission, self.step,
                         self.signals, self.event_count)
 
-    def events_since(self, count: int) -> list[tuple[float, failsafe.Event]]:
-        """The failsafe events after the first `count` (as many as are kept), oldest first."""
-        new = min(self.event_count - count, len(self.events))
-        return list(self.events)[len(self.events) - new:] if new > 0 else []
+    def events_since(self, count: int) -> tuple[int, list[tuple[float, failsafe.Event]]]:
+        """The failsafe events so far, and those after the first `count` (as many as are kept), oldest first."""
+        with self._lock:
+            new = min(self.event_count - count, len(self.events))
+            return self.event_count, list(self.events)[len(self.events) - new:] if new > 0 else []
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
     def _on_diag(self, diag: Any, recv_ns: int) -> None:
@@ -405,8 +406,9 @@ class Manager:
                     log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
                     self.flight_log.event(time.monotonic_ns(), event.level,
                                           f"{event.drone}: {event.text}" if event.drone else event.text)
-                    self.events.append((now, event))
-                    self.event_count += 1
+                    with self._lock:
+                        self.events.append((now, event))
+                        self.event_count += 1
                 for n, mode in decision.modes.items():
                     self._set_mode(n, mode)
                 for n, actions in decision.actions.items():

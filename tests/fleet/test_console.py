@@ -149,8 +149,8 @@ class _FakeManager:
     def snapshot(self) -> Snapshot:
         return self.snap
 
-    def events_since(self, count: int) -> list[tuple[float, failsafe.Event]]:
-        return self.events[count:]
+    def events_since(self, count: int) -> tuple[int, list[tuple[float, failsafe.Event]]]:
+        return len(self.events), self.events[count:]
 
     def fire(self, drone: str | None, text: str) -> None:
         self.events.append((time.monotonic(), failsafe.Event(logging.WARNING, drone, text)))
@@ -227,3 +227,21 @@ def test_mission_line_after_the_mission_end():
     plan = mission_of("S", 2, hold_s=5.0)
     snap = Snapshot("flying", {}, None, {}, 7.0, 2, 0, 0)
     assert mission_line(plan, snap) == "step 3 of 3: land · mission 5 of 5 s"
+
+
+def test_dryrun_summary_line_is_rounded_for_people():
+    from fleet.commands.dryrun import summary_line
+
+    summary = {
+        "drones": 10,
+        "duration_s": 131.4,
+        "collisions": 0,
+        "d_min": 0.30612345678,
+        "rrd_verified": True,
+        "shapes": [{"label": c, "entering_rate_max": v} for c, v in zip("SYSU", (1.0, 0.999999, 0.9, 1.0))],
+    }
+    assert summary_line(summary, "runs/dryrun") == (
+        "dryrun: 10 drones, 131 s, collisions 0, d_min 0.306 m, entering S 1.00 Y 1.00 S 0.90 U 1.00, "
+        "rrd verified True → runs/dryrun/summary.json"
+    )
+    assert "d_min —, entering —," in summary_line({"drones": 2}, "x")  # a run that never flew

@@ -15,6 +15,7 @@ from fleet.replay import load_flight
 pytestmark = pytest.mark.timeout(60)
 
 
+@pytest.mark.slow
 def test_a_viewer_that_never_connects_costs_the_stream_not_the_file(tmp_path, monkeypatch, caplog):
     monkeypatch.setattr(recording.rr, "spawn", lambda **kwargs: None)  # the viewer never starts
     path = tmp_path / "flight.rrd"

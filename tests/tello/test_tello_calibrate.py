@@ -137,6 +137,7 @@ def test_tello_calibrate_values_cover_the_axes_run() -> None:
     assert values["gain_xy"] == pytest.approx(0.8, rel=1e-3) and values["tau_xy"] == pytest.approx(0.3, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_tello_calibrate_cli_against_a_simulated_drone(tmp_path: Path) -> None:
     """`tello-fleet calibrate --sim`: djitellopy link, rc socket, UDP simulator, fit, TOML (xy axis only)."""
     config = tmp_path / "lab.toml"

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # three djitellopy flights end to end in a subprocess
 SCRIPT = Path(__file__).with_name("djitellopy_flight.py")
 
 

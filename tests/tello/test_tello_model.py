@@ -114,6 +114,7 @@ def test_tello_model_keeps_last_rc_until_zero_rc() -> None:
     assert abs(world.state.v[0, 0]) < 1e-3 and Mode(world.state.mode[0]) is Mode.FLYING
 
 
+@pytest.mark.slow
 def test_tello_model_auto_lands_15_s_after_the_last_command() -> None:
     world = airborne_world()
     world.command(0, Command("rc", (0, 30, 0, 0)))
@@ -137,6 +138,7 @@ def test_tello_model_command_timeout_is_configurable() -> None:
     assert Mode(world.state.mode[0]) is Mode.LANDING
 
 
+@pytest.mark.slow
 def test_tello_model_battery_drains_in_flight_and_low_battery_refuses_takeoff() -> None:
     world = World(["full", "low"], line_start(2), battery=np.array([100.0, 9.0]), physics_hz=50.0)
     assert world.command(0, Command("takeoff")) is Await.TAKEOFF
