@@ -44,6 +44,7 @@ def test_passage_summary_has_obstacle_distance(tmp_path):
     assert (out / "obstacle_distance.png").exists()
 
 
+@pytest.mark.slow
 def test_compare_writes_side_by_side_table(tmp_path):
     out = tmp_path / "cmp"
     assert main(["compare", "passage", "--seeds", "2", "--duration", "3", "--out", str(out)]) == 0

@@ -31,6 +31,7 @@ from sim_backend.world import World, line_start
 TRUE = TelloParams(gain_xy=0.7, tau_xy=0.35, gain_z=0.45, tau_z=0.25, gain_yaw=1.3, tau_yaw=0.18)
 
 
+@pytest.mark.slow
 def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -> None:
     """All three axes on a simulated clock, poses through the world's PoseSource with 1 mm / 0.3° noise."""
     world = World(["tello7"], line_start(1), yaw0=2.5, params=TRUE)
