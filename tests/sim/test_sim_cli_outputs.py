@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 
+import pytest
 import rerun_cli
 
 from fleet.cli import main
