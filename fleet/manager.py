@@ -104,20 +104,22 @@ def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[
 
 
 class _LinkAges:
-    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet."""
+    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet. The
+    last dict seen is kept (not its id: a freed dict's address is reused by a later packet's, which then looked
+    old, and drones went LOST when two packets came between ticks)."""
 
     def __init__(self, hosts: dict[str, str], clock: Callable[[], float]) -> None:
         from djitellopy import tello as dj
 
         self._dj, self._hosts, self._clock = dj, hosts, clock
-        self._last: dict[str, tuple[int, float]] = {n: (0, -math.inf) for n in hosts}
+        self._last: dict[str, tuple[object, float]] = {n: (None, -math.inf) for n in hosts}
 
     def age(self, name: str) -> float:
         state = self._dj.drones.get(self._hosts[name], {}).get("state")
         now = self._clock()
-        ident, at = self._last[name]
-        if state and id(state) != ident:
-            self._last[name] = (id(state), now)
+        seen, at = self._last[name]
+        if state and state is not seen:
+            self._last[name] = (state, now)
             return 0.0
         return now - at
 

@@ -30,7 +30,7 @@ from fleet.modes import Mode
 
 ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
 DRONES = [f"tello{k}" for k in range(1, 5)]
-# tello1's body is lost at simulator time 12 s: the mission (one 10 s letter) starts 4–6 s after sim-tellos, later
+# tello1's body is lost at simulator time 14 s: the mission (one 14 s letter) starts 4–6 s after sim-tellos, later
 # on a loaded machine (then it is lost while taking off: same rule, same hover)
 DRYRUN = [
     sys.executable,
@@ -42,9 +42,9 @@ DRYRUN = [
     "--mission",
     "S",
     "--hold",
-    "10",
+    "14",
     "--fault",
-    "tello1:untracked_after=12",
+    "tello1:untracked_after=14",
 ]
 ROW = re.compile(
     r"(tello\d)\s+(PLANNER|HOVER|LANDING|LANDED|TAKING_OFF)\s+(\d+) %\s+(\d+\.\d) s\s+(tracked|LOST)"
@@ -107,7 +107,7 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
     # newest on top: in the last frame drawn, the landing event sits above the hover event
     last = text[text.rfind("failsafe events, newest first") :]
     assert last.index("HOVER → LANDING") < last.index("→ HOVER: body untracked")
-    assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 10 s · elapsed \d+ s of ≈ \d+ s", text)
+    assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 14 s · elapsed \d+ s of ≈ \d+ s", text)
     assert "dryrun: 4 drones" in text and re.search(r"d_min \d\.\d{3} m, entering S \d\.\d\d,", text)
 
 
@@ -123,7 +123,7 @@ def test_console_plain_lines_in_a_pipe(tmp_path):
     assert all(re.match(stamp, ln) for ln in lines[:-1]), out
     assert re.search(stamp + r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", out, re.M)
     assert re.search(
-        stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
+        stamp + r"step 2 of 3: form S, 14 s left · mission 0 of 14 s · elapsed \d+ s of ≈ \d+ s", out, re.M
     )
     assert re.search(stamp + r"modes: PLANNER ×4$", out, re.M)
     assert re.search(stamp + r"modes: HOVER ×1, (PLANNER|TAKING_OFF) ×3$", out, re.M)
