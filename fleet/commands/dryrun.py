@@ -4,12 +4,14 @@ Simulated Tellos and the fake mocap (`tello-fleet sim-tellos`), this process as 
 planner process per drone fly the mission: `lab` is the lab's default (from a 0.5 m line: S, Y, S, U, 25 s
 each), LETTERS (e.g. `S` or `SYSU`) forms those letters, holding each --hold seconds. Ends with
 DIR/summary.json, DIR/flight-<time>.rrd (checked with `rerun rrd verify`) and plots; exit code 0 when the
-flight landed without a collision, 1 otherwise. Ctrl-C lands every drone (twice: emergency).
+flight landed without a collision, 1 otherwise. Ctrl-C lands every drone (twice: emergency). Faults: --fault
+(the simulated world's, in simulator seconds), --kill-planner / --stop-planner (in mission seconds).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 
 from fleet.commands._options import positive_float, positive_int
 
@@ -25,7 +27,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
+    p.add_argument("--kill-planner", action="append", default=[], type=_planner_fault, metavar="NAME=SECONDS",
+                   help="SIGKILL drone NAME's planner at mission time SECONDS (0: take-off done), e.g. tello2=5")
+    p.add_argument("--stop-planner", action="append", default=[], type=_planner_fault, metavar="NAME=SECONDS",
+                   help="SIGSTOP (hang) drone NAME's planner at mission time SECONDS")
     p.set_defaults(run=run)
+
+
+def _planner_fault(text: str) -> tuple[str, float]:
+    name, sep, seconds = text.partition("=")
+    try:
+        t = float(seconds)
+    except ValueError:
+        t = math.nan
+    if not sep or not name or not (math.isfinite(t) and t >= 0):
+        raise argparse.ArgumentTypeError(f"expected NAME=SECONDS (mission time ≥ 0), got {text!r}")
+    return name, t
 
 
 STARTUP_S = 15.0  # connect, start the planners, pre-flight, take off; refined by the console after take-off
@@ -47,17 +64,21 @@ def run(args: argparse.Namespace) -> int:
 
     from fleet.console import watch
     from fleet.dryrun import DryRunFaults, dry_run, mission_of
+    from planner.errors import InputError
 
     logging.basicConfig(level=logging.WARNING, format="dryrun: %(levelname)s %(name)s: %(message)s")
     import djitellopy  # noqa: F401 - it sets its logger to INFO on import
 
     logging.getLogger("djitellopy").setLevel(logging.WARNING)
     if args.drones > 250:
-        from planner.errors import InputError
-
         raise InputError(f"--drones must be at most 250, got {args.drones}")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
-    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param))
+    names = [f"tello{k}" for k in range(1, args.drones + 1)]
+    for name, _ in args.kill_planner + args.stop_planner:
+        if name not in names:
+            raise InputError(f"--kill-planner/--stop-planner: no drone {name!r}; drones: tello1…tello{args.drones}")
+    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param),
+                          planner_kill=dict(args.kill_planner), planner_stop=dict(args.stop_planner))
     summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
                       console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration))
     print(summary_line(summary, args.out))

@@ -30,8 +30,7 @@ from fleet.modes import Mode
 
 ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
 DRONES = [f"tello{k}" for k in range(1, 5)]
-# tello1's body is lost at simulator time 14 s: the mission (one 14 s letter) starts 4–6 s after sim-tellos, later
-# on a loaded machine (then it is lost while taking off: same rule, same hover)
+# tello2's planner is killed 3 s into the mission (one 10 s letter): it hovers, then lands; the rest go on
 DRYRUN = [
     sys.executable,
     "-m",
@@ -42,9 +41,9 @@ DRYRUN = [
     "--mission",
     "S",
     "--hold",
-    "14",
-    "--fault",
-    "tello1:untracked_after=14",
+    "10",
+    "--kill-planner",
+    "tello2=3",
 ]
 ROW = re.compile(
     r"(tello\d)\s+(PLANNER|HOVER|LANDING|LANDED|TAKING_OFF)\s+(\d+) %\s+(\d+\.\d) s\s+(tracked|LOST)"
@@ -101,13 +100,13 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
     assert any(m.group(7).endswith("ms") for m in ROW.finditer(text))  # a planner's plan time
     flying = [m for m in ROW.finditer(text) if m.group(2) == "PLANNER"]
     assert flying and all(0.5 < float(m.group(10)) < 1.5 for m in flying)  # at the flight height
-    assert re.search(r"tello1\s+HOVER\s+.*\s+LOST\s", text)  # its row, the body untracked
+    assert re.search(r"tello2\s+HOVER\s+\d+ %\s+\d\.\d s\s+tracked\s+DEAD\s", text)  # its row, the planner dead
     assert "failsafe events, newest first" in text
-    assert re.search(r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", text)
+    assert re.search(r"WARNING\s+tello2: PLANNER → HOVER: planner dead", text)
     # newest on top: in the last frame drawn, the landing event sits above the hover event
     last = text[text.rfind("failsafe events, newest first") :]
-    assert last.index("HOVER → LANDING") < last.index("→ HOVER: body untracked")
-    assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 14 s · elapsed \d+ s of ≈ \d+ s", text)
+    assert last.index("HOVER → LANDING") < last.index("PLANNER → HOVER: planner dead")
+    assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 10 s · elapsed \d+ s of ≈ \d+ s", text)
     assert "dryrun: 4 drones" in text and re.search(r"d_min \d\.\d{3} m, entering S \d\.\d\d,", text)
 
 
@@ -121,12 +120,12 @@ def test_console_plain_lines_in_a_pipe(tmp_path):
     lines = out.splitlines()
     stamp = r"^\s*\d+\.\d s  "
     assert all(re.match(stamp, ln) for ln in lines[:-1]), out
-    assert re.search(stamp + r"WARNING\s+tello1: (PLANNER|TAKING_OFF) → HOVER: body untracked", out, re.M)
+    assert re.search(stamp + r"WARNING\s+tello2: PLANNER → HOVER: planner dead", out, re.M)
     assert re.search(
-        stamp + r"step 2 of 3: form S, 14 s left · mission 0 of 14 s · elapsed \d+ s of ≈ \d+ s", out, re.M
+        stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
     )
     assert re.search(stamp + r"modes: PLANNER ×4$", out, re.M)
-    assert re.search(stamp + r"modes: HOVER ×1, (PLANNER|TAKING_OFF) ×3$", out, re.M)
+    assert re.search(stamp + r"modes: HOVER ×1, PLANNER ×3$", out, re.M)
     assert re.search(stamp + r"modes: LANDED ×4$", out, re.M)
     assert re.match(
         r"dryrun: 4 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-1]
@@ -238,10 +237,36 @@ def test_dryrun_summary_line_is_rounded_for_people():
         "collisions": 0,
         "d_min": 0.30612345678,
         "rrd_verified": True,
-        "shapes": [{"label": c, "entering_rate_max": v} for c, v in zip("SYSU", (1.0, 0.999999, 0.9, 1.0))],
+        "shapes": [
+            {"label": c, "entering_rate_max": v} for c, v in zip("SYSU", (1.0, 0.999999, 0.9, 1.0), strict=True)
+        ],
     }
     assert summary_line(summary, "runs/dryrun") == (
         "dryrun: 10 drones, 131 s, collisions 0, d_min 0.306 m, entering S 1.00 Y 1.00 S 0.90 U 1.00, "
         "rrd verified True → runs/dryrun/summary.json"
     )
     assert "d_min —, entering —," in summary_line({"drones": 2}, "x")  # a run that never flew
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["--kill-planner", "tello2"],
+            "argument --kill-planner: expected NAME=SECONDS (mission time ≥ 0), got 'tello2'",
+        ),
+        (["--stop-planner", "tello2=-1"], "argument --stop-planner: expected NAME=SECONDS"),
+        (["--drones", "2", "--kill-planner", "tello3=1"], "--kill-planner/--stop-planner: no drone 'tello3'"),
+    ],
+)
+def test_dryrun_planner_faults_are_checked_before_anything_starts(args, message, capsys, tmp_path):
+    from fleet.cli import main
+
+    try:
+        code = main(["dryrun", "--out", str(tmp_path / "out"), *args])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
