@@ -600,6 +600,7 @@ def _explain(doc: object, error: Mapping[str, Any]) -> _Bad:
         return _Bad(key, f"must be {_EXPECTED[kind]}, got {_type_name(value)} ({value!r})")
     return _Bad(key, f"{error['msg']} ({value!r})")
 
+
 # ------------------------------------------------------------------------------------------ building the config
 # From the validated document: what needs more than one key (addresses, calibrated gains, shapes, the geofence).
 
