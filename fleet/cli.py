@@ -7,8 +7,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from mocap.errors import MocapInputError
-from planner.errors import InputError
+from common.errors import InputError
 
 # name -> module; each module defines register(subparsers) and sets `run` as the parser default.
 COMMANDS: dict[str, str] = {
@@ -47,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except (InputError, MocapInputError) as exc:
+    except InputError as exc:  # mocap's MocapInputError too
         print(f"tello-fleet {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

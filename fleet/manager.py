@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -61,6 +62,22 @@ class ManagerOptions:
     tail_s: float = 30.0  # after the mission's end, drones still in the air are landed within this
 
 
+@dataclass(frozen=True)
+class Snapshot:
+    """What the console shows (Manager.snapshot): the stage ('connecting', 'pre-flight', 'flying', 'down'), each
+    drone's mode, the latest health (None before the first), each planner's latest plan time [µs], the mission
+    time [s] (−1 before take-off) and step index, signals so far and failsafe events so far."""
+
+    stage: str
+    modes: dict[str, Mode]
+    health: failsafe.FleetHealth | None
+    plan_us: dict[str, float]
+    t_mission: float
+    step: int
+    signals: int
+    events: int
+
+
 @dataclass
 class FlightResult:
     """What a run leaves: its recording, the exit code, counters end to end and the pre-flight table."""
@@ -88,20 +105,22 @@ def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[
 
 
 class _LinkAges:
-    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet."""
+    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet. The
+    last dict seen is kept (not its id: a freed dict's address is reused by a later packet's, which then looked
+    old, and drones went LOST when two packets came between ticks)."""
 
     def __init__(self, hosts: dict[str, str], clock: Callable[[], float]) -> None:
         from djitellopy import tello as dj
 
         self._dj, self._hosts, self._clock = dj, hosts, clock
-        self._last: dict[str, tuple[int, float]] = {n: (0, -math.inf) for n in hosts}
+        self._last: dict[str, tuple[object, float]] = {n: (None, -math.inf) for n in hosts}
 
     def age(self, name: str) -> float:
         state = self._dj.drones.get(self._hosts[name], {}).get("state")
         now = self._clock()
-        ident, at = self._last[name]
-        if state and id(state) != ident:
-            self._last[name] = (id(state), now)
+        seen, at = self._last[name]
+        if state and state is not seen:
+            self._last[name] = (state, now)
             return 0.0
         return now - at
 
@@ -129,8 +148,32 @@ class Manager:
         self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
         self._logged_shapes: set[int] = set()
         self.link: Any = None
+        # read by the console (snapshot, events_since); written by the manager's thread
+        self.stage = "connecting"
+        self.health: failsafe.FleetHealth | None = None
+        self.plan_us: dict[str, float] = {}
+        self.t_mission, self.step = -1.0, 0
+        self.events: deque[tuple[float, failsafe.Event]] = deque(maxlen=500)  # (monotonic [s], event)
+        self.event_count = 0
+
+    # --- the console's read-only view --------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        """The fleet now, for the console (any thread; copies)."""
+        return Snapshot(self.stage, dict(self.modes), self.health, dict(self.plan_us), self.t_mission, self.step,
+                        self.signals, self.event_count)
+
+    def events_since(self, count: int) -> tuple[int, list[tuple[float, failsafe.Event]]]:
+        """The failsafe events so far, and those after the first `count` (as many as are kept), oldest first."""
+        with self._lock:
+            new = min(self.event_count - count, len(self.events))
+            return self.event_count, list(self.events)[len(self.events) - new:] if new > 0 else []
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
+    def _on_diag(self, diag: Any, recv_ns: int) -> None:
+        if 0 <= diag.drone_id < len(self.names) and diag.choice >= 0:
+            self.plan_us[self.names[diag.drone_id]] = float(diag.compute_us)
+        self.flight_log.on_diag(diag, recv_ns)
+
     def _on_frame(self, frame: Any, recv_ns: int) -> None:
         self.frames_in += 1
         span = self.frame_span
@@ -216,7 +259,7 @@ class Manager:
                 self._set_mode(n, Mode.CONNECTED)
 
             self.supervisor = PlannerSupervisor(hub, planner_args(cfg, self.opt.planner_args), cfg.zenoh.endpoint,
-                                                log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag,
+                                                log_dir=self.opt.out_dir, on_diag=self._on_diag,
                                                 certs_dir=cfg.zenoh.cert_dir)
             closers.append(self.supervisor.close)
             self.supervisor.start()
@@ -224,6 +267,7 @@ class Manager:
             if missing:
                 log.error("planners not alive after %.0f s: %s", self.opt.planner_start_s, ", ".join(missing))
 
+            self.stage = "pre-flight"
             result.preflight = self._preflight()
             table = failsafe.format_table(result.preflight)
             print(table, file=sys.stderr, flush=True)
@@ -238,6 +282,7 @@ class Manager:
             result.code = 0 if self.signals == 0 else 130
             return result
         finally:
+            self.stage = "down"
             for close in reversed(closers):
                 try:
                     close()
@@ -280,7 +325,8 @@ class Manager:
                 planner_alive=self.supervisor.alive(name), planner_age_s=self.supervisor.command_age_s(name),
                 link_age_s=self._ages.age(name), battery_pct=math.nan if bat is None else float(bat))
         mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
-        return failsafe.FleetHealth(drones, mocap_age, self.signals)
+        self.health = failsafe.FleetHealth(drones, mocap_age, self.signals)
+        return self.health
 
     def mocap_rate_hz(self) -> float:
         """Frames received over the last second [Hz]."""
@@ -329,6 +375,7 @@ class Manager:
         self._pool = ThreadPoolExecutor(max_workers=len(self.names) + 1, thread_name_prefix="manager")
         self._landings: dict[str, Future] = {}
         state = failsafe.FailsafeState()
+        self.stage = "flying"
         for n in self.names:
             self._set_mode(n, Mode.TAKING_OFF)
         takeoff = self._pool.submit(self.link.takeoff)
@@ -347,6 +394,7 @@ class Manager:
                     mission_t0 = self.mission_t0 = now
                 t_mission = -1.0 if mission_t0 is None else now - mission_t0
                 phase = plan.phase_at(min(t_mission, plan.duration + 1.0) if mission_t0 is not None else -1.0)
+                self.t_mission, self.step = t_mission, phase.index
                 if phase.kind == "land" and not landing_phase:
                     landing_phase = True
                     for n, mode in self.modes.items():
@@ -366,6 +414,9 @@ class Manager:
                     log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
                     self.flight_log.event(time.monotonic_ns(), event.level,
                                           f"{event.drone}: {event.text}" if event.drone else event.text)
+                    with self._lock:
+                        self.events.append((now, event))
+                        self.event_count += 1
                 for n, mode in decision.modes.items():
                     self._set_mode(n, mode)
                 for n, actions in decision.actions.items():

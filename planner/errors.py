@@ -1,5 +1,5 @@
-"""The one error type for bad input anywhere in tello-fleet; the CLI turns it into a one-line message and exit 2."""
+"""The planner's name for the project's one bad-input error (common.errors.InputError)."""
 
+from common.errors import InputError
 
-class InputError(ValueError):
-    """Bad user input (a parameter, a shape, a config key, a packet field); the message names the culprit."""
+__all__ = ["InputError"]

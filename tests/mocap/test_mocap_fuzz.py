@@ -136,4 +136,6 @@ def test_mutated_packets_never_crash_or_hang(seed):
     assert sum(rejected.values()) > PER_BATCH // 2, "the mutator must mostly produce broken packets"
     for kind in ("truncated", "bad_count", "oversized", "bad_size", "bad_string", "bad_message_id", "bad_value"):
         assert rejected[kind] > 0, f"no {kind} in batch {seed}: {dict(rejected)}"
-    assert slowest < 0.25, f"one decode took {slowest * 1e3:.1f} ms"
+    # a hang guard, not a speed target (bench/bench_natnet_decode.py measures speed): a decode that loops on a
+    # hostile count would take seconds; a preempted one on a loaded 2-core host takes well under 2 s
+    assert slowest < 2.0, f"one decode took {slowest * 1e3:.1f} ms"

@@ -25,12 +25,13 @@ from fleet.calibrate import (
 )
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
-from sim_backend.tello_sdk import Command
+from tello.sdk import Command
 from sim_backend.world import World, line_start
 
 TRUE = TelloParams(gain_xy=0.7, tau_xy=0.35, gain_z=0.45, tau_z=0.25, gain_yaw=1.3, tau_yaw=0.18)
 
 
+@pytest.mark.slow
 def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -> None:
     """All three axes on a simulated clock, poses through the world's PoseSource with 1 mm / 0.3° noise."""
     world = World(["tello7"], line_start(1), yaw0=2.5, params=TRUE)
@@ -137,6 +138,7 @@ def test_tello_calibrate_values_cover_the_axes_run() -> None:
     assert values["gain_xy"] == pytest.approx(0.8, rel=1e-3) and values["tau_xy"] == pytest.approx(0.3, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_tello_calibrate_cli_against_a_simulated_drone(tmp_path: Path) -> None:
     """`tello-fleet calibrate --sim`: djitellopy link, rc socket, UDP simulator, fit, TOML (xy axis only)."""
     config = tmp_path / "lab.toml"
