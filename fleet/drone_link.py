@@ -1,15 +1,19 @@
 """The drone link: the one process on a host that owns djitellopy `Tello` objects, for the session commands.
 
-djitellopy binds UDP 8889 (replies) and 8890 (state) on all interfaces in its first `Tello()`, so only one
-process per host can use it; the planners send rc over their own sockets (`fleet.rc_sender`). The link works
-for real and simulated drones alike: a drone is (name, host, port) and the link sets `tello.address` to
-(host, port) — a real Tello is (its IP, 8889), a simulated one is its `sim-tellos` endpoint — without
-changing djitellopy (it matches replies and state by the sender's IP, which is the drone's own address).
+djitellopy binds UDP 8889 (replies) and 8890 (state) on all interfaces, so only one process per host can use
+it; the planners send rc over their own sockets (`fleet.rc_sender`). The link works for real and simulated
+drones alike: a drone is (name, host, port) and the link sets `tello.address` to (host, port) — a real Tello is
+(its IP, 8889), a simulated one is its `sim-tellos` endpoint. Reception is ours (`fleet.tello_rx`: no datagram
+can stop it, a reply is taken only while its command is outstanding); commands go out through djitellopy.
 
-Commands: connect (`command`, then wait for the first state packet), takeoff, land, emergency (sent at once,
-never waiting behind another command), battery and state (from the 10 Hz state stream). A keep-alive thread
-asks each connected drone `battery?` when the link has sent it nothing for `keepalive_s` (default 5 s, well
-inside the Tello's 15 s auto-land). Every failure names the drone and its address.
+Commands are confirmed by the drone's state, not by one reply, and re-sent while unconfirmed (a lost datagram
+costs at most RESEND_S): connect sends `command` every REPLY_S until an `ok` (for connect_s) and waits for
+state; takeoff is done once the state shows the drone up (height ≥ AIRBORNE_CM, motor time running) and
+no longer climbing, or its `ok` with the drone up; land is done once the state shows it on the ground
+(height ≤ GROUND_CM and the motor time stopped for MOTOR_STOP_S, or its `ok` with the drone down); it is
+given up only when the drone's link has been silent for give_up_s. A keep-alive thread asks each connected
+drone `battery?` when the link has sent it nothing for `keepalive_s` (default 5 s, well inside the Tello's
+15 s auto-land). Every failure names the drone and its address.
 """
 
 from __future__ import annotations
@@ -28,6 +32,12 @@ from planner.errors import InputError
 log = logging.getLogger(__name__)
 
 STATE_WAIT_S = 1.0  # connect waits this long for the first state packet (as djitellopy's connect does)
+REPLY_S = 0.5  # one try of a command waits this long for its reply
+RESEND_S = 1.0  # takeoff / land re-sent this often while the state does not confirm them
+AIRBORNE_CM = 30  # the state's height at or above this: off the ground
+GROUND_CM = 10  # at or below this: on the ground (with the motors stopped)
+MOTOR_STOP_S = 1.5  # the state's motor time (whole seconds) unchanged this long: the motors are off
+TAKEOFF_S = 15.0  # a take-off not confirmed within this fails
 
 
 @dataclass(frozen=True)
@@ -85,16 +95,18 @@ class DroneLink:
 
     Methods taking `*names` act on those drones (all when none are given) in parallel and raise
     `DroneLinkError` listing every drone that failed, after all have been tried.
-    timeout_s: reply timeout of connect / keep-alive [whole s]; retries: djitellopy's tries per command.
+    timeout_s: how long connect keeps trying `command` [s]; retries: kept for callers (tries are by time now);
+    give_up_s: land gives up on a drone whose link has been silent this long [s].
     """
 
     def __init__(
         self,
         drones: Sequence[DroneAddress],
-        timeout_s: int = 3,
+        timeout_s: float = 5.0,
         retries: int = 2,
         keepalive_s: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
+        give_up_s: float = 10.0,
     ) -> None:
         names = [d.name for d in drones]
         if not drones or len(set(names)) != len(names):
@@ -107,24 +119,27 @@ class DroneLink:
         hosts = [d.host for d in drones]
         if len(set(hosts)) != len(hosts):
             raise InputError(f"drone link needs one IP per drone (djitellopy matches replies by IP), got {hosts}")
-        if not (isinstance(timeout_s, int) and timeout_s >= 1) or retries < 1 or not 0 < keepalive_s < 15:
+        if not 0 < timeout_s <= 60 or retries < 1 or not 0 < keepalive_s < 15 or not 0 < give_up_s <= 600:
             raise InputError(
-                f"drone link: timeout_s must be a whole number ≥ 1, retries ≥ 1, keepalive_s in (0, 15); "
-                f"got {timeout_s!r}, {retries!r}, {keepalive_s!r}"
+                f"drone link: timeout_s must be within (0, 60] s, retries ≥ 1, keepalive_s in (0, 15), give_up_s in "
+                f"(0, 600]; got {timeout_s!r}, {retries!r}, {keepalive_s!r}, {give_up_s!r}"
             )
         from djitellopy import Tello  # heavy (PyAV); only the link process needs it
 
-        self.timeout_s, self.keepalive_s = timeout_s, keepalive_s
+        from fleet.tello_rx import TelloRx
+
+        self.timeout_s, self.keepalive_s, self.give_up_s = timeout_s, keepalive_s, give_up_s
         self._clock = clock
         self._drones: dict[str, _Drone] = {}
+        try:
+            self.rx = TelloRx(clock)
+        except OSError as exc:
+            raise DroneLinkError({d.name: f"{d}: cannot bind UDP 8889/8890 ({exc}); is another drone link running "
+                                  "on this host?" for d in drones}) from None
         for d in drones:
-            try:
-                tello = Tello(d.host, retry_count=retries)
-            except OSError as exc:
-                self._end_all()
-                raise DroneLinkError({d.name: f"{d}: cannot bind djitellopy's UDP 8889 ({exc}); is another "
-                                      "drone link running on this host?"}) from None
+            tello = Tello(d.host, retry_count=retries)
             tello.address = (d.host, d.port)
+            self.rx.register(tello.address)
             self._drones[d.name] = _Drone(d, tello)
         self._pool = ThreadPoolExecutor(max_workers=len(drones), thread_name_prefix="drone-link")
         self._stop = threading.Event()
@@ -139,15 +154,16 @@ class DroneLink:
         self.close()
 
     def close(self) -> None:
-        """Land the drones that are flying (once, in parallel), stop the keep-alive and release djitellopy."""
+        """Land the drones that may be up (in parallel, until confirmed or silent), stop the keep-alive, release
+        djitellopy and the receivers."""
         if self._stop.is_set():
             return
         self._stop.set()
-        self._keepalive.join(timeout=self.timeout_s + 1.0)
-        flying = [n for n, d in self._drones.items() if d.tello.is_flying]
+        self._keepalive.join(timeout=REPLY_S + 1.5)
+        up = [n for n in self._drones if not self.on_ground(n) and self.link_age(n) < self.give_up_s]
         try:
-            if flying:
-                self.land(*flying)
+            if up:
+                self.land(*up)
         except DroneLinkError as exc:
             log.error("drone link closing: %s", exc)
         finally:
@@ -156,21 +172,23 @@ class DroneLink:
 
     def _end_all(self) -> None:
         for d in self._drones.values():
-            d.tello.is_flying = False  # close() already tried to land; end() would try again
+            d.tello.is_flying = False  # close() already landed what it could; end() would try again
             d.tello.end()
+        self.rx.close()
 
     # --- commands ---
     def connect(self, *names: str) -> None:
-        """Enter SDK mode (`command`) and wait for the first state packet."""
+        """Enter SDK mode (`command`, re-sent every REPLY_S for timeout_s) and wait for the first state packet."""
         self._each(names, self._connect_one)
 
     def takeoff(self, *names: str) -> None:
-        """Take off and wait for the drone's `ok` (djitellopy waits up to 20 s)."""
-        self._each(names, lambda d: self._checked(d, d.tello.takeoff))
+        """Take off, confirmed by the state (re-sent every RESEND_S while the drone shows no sign of it)."""
+        self._each(names, self._takeoff_one)
 
-    def land(self, *names: str) -> None:
-        """Land and wait for the drone's `ok`."""
-        self._each(names, lambda d: self._checked(d, d.tello.land))
+    def land(self, *names: str, cut: Callable[[], bool] | None = None) -> None:
+        """Land, re-sent every RESEND_S until the state shows the drone on the ground; fails for a drone whose
+        link stays silent give_up_s. `cut()` true (a second Ctrl-C): `emergency` instead, once."""
+        self._each(names, lambda d: self._land_one(d, cut))
 
     def emergency(self, *names: str) -> None:
         """Stop the motors now: sent at once to each drone without waiting for a command in flight or a reply."""
@@ -188,6 +206,25 @@ class DroneLink:
         """The latest state packet of a drone, parsed by djitellopy (empty before the first one)."""
         return dict(self._select((name,))[0].tello.get_current_state())
 
+    def link_age(self, name: str) -> float:
+        """Seconds since the drone's latest valid state packet (inf before any)."""
+        d = self._select((name,))[0]
+        return self._clock() - self.rx.counters(d.address.host).last_state_at
+
+    def on_ground(self, name: str) -> bool:
+        """The state shows the drone on the ground with its motors stopped (False before any state)."""
+        c = self.rx.counters(self._select((name,))[0].address.host)
+        return c.state is not None and c.state.h <= GROUND_CM and self._clock() - c.motor_since >= MOTOR_STOP_S
+
+    def airborne(self, name: str) -> bool:
+        """The state shows the drone up (height ≥ AIRBORNE_CM)."""
+        c = self.rx.counters(self._select((name,))[0].address.host)
+        return c.state is not None and c.state.h >= AIRBORNE_CM
+
+    def rx_counts(self) -> dict[str, dict[str, Any]]:
+        """Per drone: datagrams accepted and dropped by kind (fleet.tello_rx)."""
+        return {n: self.rx.counters(d.address.host).as_dict() for n, d in self._drones.items()}
+
     def battery(self, name: str) -> int:
         """Battery [%] from the state stream, or from the last keep-alive `battery?`."""
         d = self._select((name,))[0]
@@ -200,7 +237,7 @@ class DroneLink:
         out = {}
         for name, d in self._drones.items():
             bat = d.tello.get_current_state().get("bat", d.battery)
-            out[name] = LinkStatus(name, d.address.host, d.address.port, d.connected, bool(d.tello.is_flying),
+            out[name] = LinkStatus(name, d.address.host, d.address.port, d.connected, not self.on_ground(name),
                                    None if bat is None else int(bat), d.keepalive_failures)
         return out
 
@@ -226,44 +263,98 @@ class DroneLink:
             finally:
                 d.last_sent = self._clock()
 
-    def _checked(self, d: _Drone, call: Callable[[], object]) -> None:
-        from djitellopy import TelloException
-
+    def _send(self, d: _Drone, command: str) -> None:
+        """Send one command through djitellopy's socket, its reply awaited from now on."""
+        self.rx.expect(d.address.host, command)
         try:
-            call()
-        except (TelloException, OSError) as exc:
-            raise RuntimeError(f"{d.address}: {exc}") from None
+            d.tello.send_command_without_return(command)
+        except OSError as exc:
+            log.warning("%s: %r not sent: %s", d.address, command, exc)
+        d.last_sent = self._clock()
+
+    def _exchange(self, d: _Drone, command: str, timeout_s: float = REPLY_S) -> str | None:
+        self._send(d, command)
+        return self.rx.wait_reply(d.address.host, timeout_s)
 
     def _connect_one(self, d: _Drone) -> None:
-        from djitellopy import TelloException
-
-        try:
-            d.tello.send_control_command("command", timeout=self.timeout_s)
-        except (TelloException, OSError) as exc:
-            raise RuntimeError(f"{d.address}: no 'ok' to 'command' within {self.timeout_s} s: {exc}") from None
-        deadline = self._clock() + STATE_WAIT_S
-        while not d.tello.get_current_state() and self._clock() < deadline:
+        deadline = self._clock() + self.timeout_s
+        tries, reply = 0, None
+        while reply != "ok" and self._clock() < deadline:
+            reply = self._exchange(d, "command")
+            tries += 1
+        if reply != "ok":
+            raise RuntimeError(f"{d.address}: no 'ok' to 'command' in {tries} tries over {self.timeout_s:g} s"
+                               + (f" (last reply {reply!r})" if reply else " (no reply)"))
+        c = self.rx.counters(d.address.host)
+        state_deadline = self._clock() + STATE_WAIT_S
+        while c.state is None and self._clock() < state_deadline:
             time.sleep(0.05)
-        if not d.tello.get_current_state():
+        if c.state is None:
             raise RuntimeError(f"{d.address}: answered 'command' but sent no state packet within {STATE_WAIT_S} s "
                                "(is UDP 8890 free on this host and reachable from the drone?)")
         d.connected = True
+
+    def _takeoff_one(self, d: _Drone) -> None:
+        c = self.rx.counters(d.address.host)
+        motor0 = c.state.time if c.state is not None else None
+
+        def started() -> bool:  # any sign of a take-off in the state
+            s = c.state
+            return s is not None and (s.time != motor0 or s.h > GROUND_CM or s.vgz != 0)
+
+        t0 = self._clock()
+        ok_seen = False
+        while self._clock() - t0 < TAKEOFF_S:
+            if not started():
+                self._send(d, "takeoff")  # again: the last one (or its effect) was lost
+            wait_until = self._clock() + RESEND_S
+            while self._clock() < wait_until:
+                reply = self.rx.wait_reply(d.address.host, 0.1)
+                if reply is not None and reply.lower().startswith("error") and not started():
+                    raise RuntimeError(f"{d.address}: refused 'takeoff': {reply!r}")
+                ok_seen = ok_seen or reply == "ok"
+                s, prev = c.state, c.state_prev
+                if s is not None and s.h >= AIRBORNE_CM and (
+                        ok_seen or (s.vgz == 0 and prev is not None and prev.vgz == 0 and prev.h >= AIRBORNE_CM)):
+                    d.tello.is_flying = True
+                    self.rx.expect(d.address.host, None)
+                    return
+        raise RuntimeError(f"{d.address}: take-off not confirmed by its state within {TAKEOFF_S:g} s")
+
+    def _land_one(self, d: _Drone, cut: Callable[[], bool] | None) -> None:
+        name = d.address.name
+        last_send = -float("inf")
+        cut_sent = False
+        while True:
+            if self.on_ground(name):
+                d.tello.is_flying = False
+                self.rx.expect(d.address.host, None)
+                return
+            age = self.link_age(name)
+            if age >= self.give_up_s:
+                raise RuntimeError(f"{d.address}: not confirmed landed, its link silent for {age:.1f} s")
+            if cut is not None and cut() and not cut_sent:
+                cut_sent = True
+                d.tello.emergency()
+                log.warning("%s: emergency sent", d.address)
+            if not cut_sent and self._clock() - last_send >= RESEND_S:
+                last_send = self._clock()
+                self._send(d, "land")
+            reply = self.rx.wait_reply(d.address.host, 0.1)
+            if reply is not None and reply.lower().startswith("error"):
+                log.debug("%s: 'land' answered %r", d.address, reply)
 
     def _keepalive_one(self, d: _Drone) -> None:
         if not d.lock.acquire(blocking=False):
             return  # a command is in flight: that keeps the drone alive
         try:
-            reply = d.tello.send_command_with_return("battery?", timeout=self.timeout_s)
-            d.last_sent = self._clock()
+            reply = self._exchange(d, "battery?", 1.0)
             try:
-                d.battery = int(reply)
+                d.battery = int(reply or "")
                 d.keepalive_failures = 0
             except ValueError:
                 d.keepalive_failures += 1
                 log.warning("%s: keep-alive 'battery?' got %r", d.address, reply)
-        except OSError as exc:
-            d.keepalive_failures += 1
-            log.warning("%s: keep-alive failed: %s", d.address, exc)
         finally:
             d.lock.release()
 

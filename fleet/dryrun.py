@@ -69,6 +69,8 @@ class DryRunFaults:
     sim_params: tuple[str, ...] = ()
     planner_kill: Mapping[str, float] = field(default_factory=dict)
     planner_stop: Mapping[str, float] = field(default_factory=dict)
+    link: tuple[str, ...] = ()  # sim-tellos --link items: typical, bad, delay=MS,jitter=MS,loss=P[,burst=N]
+    seed: int = 0  # sim-tellos --seed (loss faults and the radio)
 
 
 def mission_of(letters: str, n: int, hold_s: float, spacing: float = 0.5, height: float = 1.0) -> MissionPlan:
@@ -120,6 +122,9 @@ def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen
         cmd += ["--fault", spec]
     for spec in faults.sim_params:
         cmd += ["--param", spec]
+    for spec in faults.link:
+        cmd += ["--link", spec]
+    cmd += ["--seed", str(faults.seed)]
     err_path = out / "sim-tellos.log"
     with open(err_path, "wb") as err:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)

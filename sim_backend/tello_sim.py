@@ -7,9 +7,13 @@ port (default 127.0.0.1:8890) once it received `command` — so unmodified djite
 Tellos. One thread runs a selector loop over all sockets and the world's physics (`SimTellos.serve`).
 
 Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
-start when the drone stops answering and sending state, as if out of Wi-Fi range; it keeps flying its last rc
-until the command timeout lands it) and a start `battery` level; the world and the fake mocap of
+start when the drone stops answering and sending state, as if out of Wi-Fi range, for `silent_for` seconds; it
+keeps flying its last rc until the command timeout lands it), `garbage` (probability that a reply is replaced
+by the non-ASCII bytes real firmware sometimes sends, DJITelloPy#214) and a start `battery` level; the world and the fake mocap of
 `tello-fleet sim-tellos` take the others (`Faults`, `StreamFaults`). Fault times are simulator seconds.
+
+The radio (`links`, sim_backend.radio): per drone and direction, delay, jitter and (burst) loss of every datagram,
+commands and rc on the way up, replies and state on the way down.
 
 `on_rc(drone index, receive ns, sticks)` (optional) hears of every rc datagram a drone accepts, stamped with
 time.monotonic_ns() on receipt — the far end of the fleet's latency path (mocap frame → rc at the drone).
@@ -29,6 +33,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from planner.errors import InputError
+from sim_backend.radio import Link, LinkSpec, Radio
 from sim_backend.tello_model import Await
 from sim_backend.tello_sdk import MAX_DATAGRAM, parse_command
 from sim_backend.world import World
@@ -54,7 +59,9 @@ class Faults:
     """Faults injected into one simulated drone."""
 
     loss: float = 0.0  # probability that a received datagram is dropped
-    silent_after: float | None = None  # s after the start when the drone stops answering (None: never)
+    silent_after: float | None = None  # s after the start when the drone stops answering (None: never) …
+    silent_for: float = math.inf  # … for this long [s]
+    garbage: float = 0.0  # probability that a reply is replaced by non-ASCII bytes (real firmware, DJITelloPy#214)
     battery: float = 100.0  # start battery [%]
     untracked_after: float | None = None  # s from which the mocap loses the drone's body (None: never) …
     untracked_for: float = math.inf  # … for this long [s]
@@ -65,8 +72,11 @@ class Faults:
     def __post_init__(self) -> None:
         if not 0.0 <= self.loss <= 1.0:
             raise InputError(f"fault loss must be within 0..1, got {self.loss}")
-        if self.silent_after is not None and not self.silent_after >= 0:
-            raise InputError(f"fault silent_after must be ≥ 0 s, got {self.silent_after}")
+        if self.silent_after is not None and not (self.silent_after >= 0 and self.silent_for > 0):
+            raise InputError(f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, "
+                             f"{self.silent_for}")
+        if not 0.0 <= self.garbage <= 1.0:
+            raise InputError(f"fault garbage must be within 0..1, got {self.garbage}")
         if not 0.0 <= self.battery <= 100.0:
             raise InputError(f"fault battery must be within 0..100 %, got {self.battery}")
         if not (math.isfinite(self.drift_vx) and math.isfinite(self.drift_vy) and self.drift_after >= 0):
@@ -155,6 +165,7 @@ class SimTellos:
         clock: Callable[[], float] = time.monotonic,
         seed: int = 0,
         on_rc: Callable[[int, int, tuple[int, ...]], None] | None = None,
+        links: Mapping[str, tuple[LinkSpec, LinkSpec]] | None = None,
     ) -> None:
         faults = dict(faults or {})
         unknown = set(faults) - set(world.names)
@@ -165,6 +176,15 @@ class SimTellos:
         self.world = world
         self.state_addr = state_addr
         self.faults = [faults.get(name, Faults()) for name in world.names]
+        links = dict(links or {})
+        unknown = set(links) - set(world.names) - {"*"}
+        if unknown:
+            raise InputError(f"links given for unknown drones {sorted(unknown)} (have {list(world.names)})")
+        both = [links.get(name, links.get("*", (LinkSpec(), LinkSpec()))) for name in world.names]
+        link_rng = np.random.default_rng(seed + 1)
+        self._up = [None if up.ideal else Link(up, link_rng) for up, _ in both]
+        self._down = [None if down.ideal else Link(down, link_rng) for _, down in both]
+        self._radio = Radio()
         self.counters = [DroneCounters() for _ in world.names]
         self._clock = clock
         self._on_rc = on_rc
@@ -223,9 +243,14 @@ class SimTellos:
     def serve_once(self) -> None:
         """One turn of the loop: wait at most one physics period for datagrams, then catch physics up."""
         assert self._selector is not None
-        timeout = max(0.0, self.world.t + self.world.dt - self.now())
+        timeout = max(0.0, min(self.world.t + self.world.dt - self.now(), self._radio.next_due() - self._clock()))
         for key, _ in self._selector.select(timeout):
             self._drain(key.fileobj, key.data)  # type: ignore[arg-type]
+        for item in self._radio.pop_due(self._clock()):
+            if item[0] == "up":
+                self._handle(*item[1:])  # type: ignore[misc]
+            else:
+                self._transmit(*item[1:])  # type: ignore[misc]
         self.world.step_to(self.now())
         self._settle()
         if self.world.t >= self._next_state:
@@ -236,8 +261,8 @@ class SimTellos:
 
     # --- internals ---
     def _silent(self, i: int) -> bool:
-        after = self.faults[i].silent_after
-        return after is not None and self.now() >= after
+        f = self.faults[i]
+        return f.silent_after is not None and f.silent_after <= self.now() < f.silent_after + f.silent_for
 
     def _drain(self, sock: socket.socket, i: int) -> None:
         for _ in range(MAX_READS_PER_WAKE):
@@ -248,10 +273,14 @@ class SimTellos:
             except OSError as exc:  # e.g. ICMP port unreachable reported on the socket
                 log.debug("drone %s: recv error %s", self.world.names[i], exc)
                 continue
-            self._handle(sock, i, data, addr)
+            up = self._up[i]
+            if up is None:
+                self._handle(sock, i, data, addr)
+            elif not self._radio.push(up, self._clock(), ("up", sock, i, data, addr, time.monotonic_ns())):
+                self.counters[i].lost += 1
 
-    def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int]) -> None:
-        recv_ns = time.monotonic_ns()
+    def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int], sent_ns: int = 0) -> None:
+        recv_ns = time.monotonic_ns()  # the datagram reaches the drone now (after the radio's delay)
         counters = self.counters[i]
         counters.received += 1
         if self._silent(i) or self._rng.random() < self.faults[i].loss:
@@ -276,11 +305,24 @@ class SimTellos:
             self._reply(sock, i, reply, addr)
 
     def _reply(self, sock: socket.socket, i: int, text: str, addr: tuple[str, int]) -> None:
+        data = text.encode("ascii")
+        if self.faults[i].garbage and self._rng.random() < self.faults[i].garbage:
+            data = b"\xcc\x18\x01\xb9\x88V\x00\xe2\x07\x00\x00\x00\x00"  # as DJITelloPy#214 reports
+        self.counters[i].replies += 1
+        self._out(sock, i, data, addr)
+
+    def _out(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        down = self._down[i]
+        if down is None:
+            self._transmit(sock, i, data, addr)
+        elif not self._radio.push(down, self._clock(), ("down", sock, i, data, addr)):
+            self.counters[i].lost += 1
+
+    def _transmit(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int]) -> None:
         try:
-            sock.sendto(text.encode("ascii"), addr)
-            self.counters[i].replies += 1
+            sock.sendto(data, addr)
         except OSError as exc:
-            log.debug("drone %s: reply to %s failed: %s", self.world.names[i], addr, exc)
+            log.debug("drone %s: datagram to %s failed: %s", self.world.names[i], addr, exc)
 
     def _settle(self) -> None:
         for i, waiting in enumerate(self._waiting):
@@ -297,11 +339,8 @@ class SimTellos:
         for i, sock in enumerate(self._socks):
             if not self._sdk[i] or self._silent(i):
                 continue
-            try:
-                sock.sendto(self.world.report(i).encode(), self.state_addr)
-                self.counters[i].states += 1
-            except OSError as exc:
-                log.debug("drone %s: state to %s failed: %s", self.world.names[i], self.state_addr, exc)
+            self.counters[i].states += 1
+            self._out(sock, i, self.world.report(i).encode(), self.state_addr)
 
 
 def start_in_thread(sim: SimTellos) -> tuple[threading.Thread, threading.Event]:

@@ -24,6 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
+    p.add_argument("--link", action="append", default=[], metavar="[NAME:][up:|down:]SPEC",
+                   help="the simulated radio: typical (40 ± 20 ms, 3 %% loss), bad (80 ± 40 ms, 10 %%) or "
+                        "delay=MS,jitter=MS,loss=P[,burst=N] (sim-tellos --link)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated radio and loss faults")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
     p.set_defaults(run=run)
 
@@ -43,7 +47,11 @@ def run(args: argparse.Namespace) -> int:
 
         raise InputError(f"--drones must be at most 250, got {args.drones}")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
-    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param))
+    from fleet.commands.sim_tellos import links_of
+
+    links_of(args.link, [f"tello{k}" for k in range(1, args.drones + 1)])  # a bad --link fails here, named
+    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param), link=tuple(args.link),
+                          seed=args.seed)
     summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer)
     shapes = ", ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
     print(f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "

@@ -8,6 +8,8 @@ default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigi
 --fault NAME:KEY=VALUE[,…] injects faults, times in simulator seconds (0 = when the drones started; printed on
 stderr on the monotonic clock): a drone's datagram loss, silence, battery, drift (sim_backend.tello_sim.Faults)
 and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream (StreamFaults).
+--link [NAME:][up:|down:]SPEC impairs the radio (sim_backend.radio): SPEC is typical, bad or
+delay=MS,jitter=MS,loss=P[,burst=N]; without NAME every drone, without up/down both directions (up: to the drone).
 --rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
 with time.monotonic_ns()), --frame-log FILE one {"frame", "transmit_ns"} per mocap frame sent; each stops at
 LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0.
@@ -77,7 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
              "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
              "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
     )
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the loss fault")
+    p.add_argument("--link", action="append", default=[], metavar="[NAME:][up:|down:]SPEC",
+                   help="radio impairment: SPEC = typical | bad | delay=MS,jitter=MS,loss=P[,burst=N]")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the loss fault and the radio")
     p.add_argument("--mocap-port", type=nonnegative_int, default=None,
                    help="also serve the true poses over NatNet on this command port (0: any free port)")
     p.add_argument("--rc-log", type=Path, metavar="FILE", help="JSON lines: every rc datagram received, stamped")
@@ -127,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             frame_log = _open_log(stack, args.frame_log, "--frame-log")
             on_frame = lambda k, ns: frame_log.write({"frame": k, "transmit_ns": ns})  # noqa: E731
         sim = stack.enter_context(SimTellos(world, args.base_port, (args.host_ip, args.state_port), faults,
-                                            seed=args.seed, on_rc=on_rc))
+                                            seed=args.seed, on_rc=on_rc, links=links_of(args.link, names)))
         if args.mocap_port is not None:  # on the simulator's clock: frame timestamps are simulator time
             from mocap.fake_server import FakeNatNetServer
             from mocap.fake_server import Faults as MocapFaults
@@ -167,3 +171,20 @@ def _open_log(stack, path: Path, option: str) -> JsonLines:
 
     stack.callback(close)
     return log
+
+
+def links_of(specs: list[str], names: list[str]) -> dict:
+    """--link items → {drone or '*': (up, down)}, later items overriding earlier ones per direction."""
+    from planner.errors import InputError
+    from sim_backend.radio import LinkSpec, parse_link
+
+    out: dict = {}
+    for text in specs:
+        name, direction, spec = parse_link(text)
+        if name is not None and name not in names:
+            raise InputError(f"--link {text!r}: no drone named {name!r} (have {', '.join(names)})")
+        targets = ["*", *names] if name is None else [name]
+        for target in targets:
+            up, down = out.get(target, out.get("*", (LinkSpec(), LinkSpec())))
+            out[target] = (spec if direction != "down" else up, spec if direction != "up" else down)
+    return out
