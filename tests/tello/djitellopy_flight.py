@@ -117,7 +117,9 @@ def main() -> int:
     with SimTellos(world, state_addr=("127.0.0.1", 8890)) as sim:
         thread, stop = start_in_thread(sim)
         try:
-            result = {"single": single_drone(world, sim), "three": three_drones(world, sim), "dead": dead_drone()}
+            # the drone link (its own receivers) first: plain djitellopy's threads keep the ports for the process
+            result = {"three": three_drones(world, sim), "dead": dead_drone()}
+            result["single"] = single_drone(world, sim)
         finally:
             stop.set()
             thread.join(timeout=2.0)
