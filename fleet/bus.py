@@ -76,6 +76,11 @@ def key_alive(drone: str) -> str:
     return _per_drone("alive", drone)
 
 
+def key_hub(instance: str) -> str:
+    """Key of one hub instance's beat (fleet.hub_beacon): fleet/hub/<instance>, the instance id its planners got."""
+    return f"fleet/hub/{key_segment(instance)}"
+
+
 def key_all(kind: str) -> str:
     """Wildcard over every drone for one per-drone kind, e.g. key_all('state') = 'fleet/state/*'."""
     if kind not in _PER_DRONE:

@@ -249,6 +249,11 @@ class PlannerConfig:
         return preset(self.preset).with_overrides({**self.overrides, "k_neighbours": self.k_neighbours})
 
 
+# upper bounds of the failsafe times [s]: the link one stays well inside the Tello's own 15 s auto-land
+FAILSAFE_MAX_S = {"pose_stale_s": 2.0, "mocap_stale_s": 2.0, "mocap_land_after_s": 10.0, "planner_timeout_s": 3.0,
+                  "hover_then_land_s": 10.0, "link_timeout_s": 5.0, "land_give_up_s": 120.0}
+
+
 @dataclass(frozen=True)
 class FailsafeConfig:
     """Failsafe and pre-flight thresholds (fleet.failsafe). Times [s], battery [%], rates [Hz].
@@ -262,6 +267,10 @@ class FailsafeConfig:
     battery_takeoff_min : pre-flight: every battery at least this
     battery_critical    : in flight: a battery at or below this lands its drone
     mocap_rate_band_hz  : pre-flight: the mocap frame rate within (low, high)
+    land_give_up_s      : landing at the end is re-sent until the state shows the drone down, or its link has
+                          been silent this long
+    out_min_free_mb     : pre-flight: the output directory has at least this much free space [MB]
+    Every time has an upper bound (FAILSAFE_MAX_S): a huge value would switch its failsafe off.
     """
 
     pose_stale_s: float = 0.25
@@ -273,10 +282,17 @@ class FailsafeConfig:
     battery_takeoff_min: float = 40.0
     battery_critical: float = 15.0
     mocap_rate_band_hz: tuple[float, float] = (80.0, 140.0)
+    land_give_up_s: float = 10.0
+    out_min_free_mb: float = 200.0
 
     def __post_init__(self) -> None:
-        _positive(self, "pose_stale_s", "mocap_stale_s", "mocap_land_after_s", "planner_timeout_s",
-                  "hover_then_land_s", "link_timeout_s")
+        _positive(self, *FAILSAFE_MAX_S)
+        for name, bound in FAILSAFE_MAX_S.items():
+            if getattr(self, name) > bound:
+                raise FieldError(name, f"must be at most {bound:g} s (larger switches the failsafe off), "
+                                 f"got {getattr(self, name)!r}")
+        if not 0 <= self.out_min_free_mb <= 1e6:
+            raise FieldError("out_min_free_mb", f"must be within 0..1e6 MB, got {self.out_min_free_mb!r}")
         if self.mocap_land_after_s < self.mocap_stale_s:
             raise FieldError("mocap_land_after_s", f"must be at least mocap_stale_s ({self.mocap_stale_s} s)")
         if not 0 <= self.battery_critical < self.battery_takeoff_min <= 100:

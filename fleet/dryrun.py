@@ -205,6 +205,7 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         "preflight": [dataclasses.asdict(r) for r in result.preflight], **result.counts,
         "mission_s": cfg.mission.duration, "resources": result.resources,
         "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
+        "not_landed": result.not_landed, "link": result.link, "events": result.events,
     }
     if result.data is None or not len(result.data.t_ns):
         (out / "summary.json").write_text(json.dumps(extra, indent=2) + "\n")

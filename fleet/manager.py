@@ -10,7 +10,12 @@ emergency) → publish the mission (MissionState every tick, ShapeDef, ObstacleS
 A lost or landed drone keeps its last pose in SwarmState (the state publisher holds it while untracked), and
 planners treat every drone in SwarmState as a neighbour, so the others keep avoiding it. The manager sends
 rc 0 0 0 0 itself (its own socket, fleet.rc_sender) to a drone in HOVER, so a dead planner cannot leave its
-drone drifting. Link age is the age of djitellopy's latest state packet of the drone (10 Hz).
+drone drone). Link age is the age of the drone's latest valid state packet (fleet.tello_rx, 10 Hz).
+
+The manager beats on fleet/hub/<instance> (fleet.hub_beacon) while its loop ticks; its planners serve only that
+instance and land their drones themselves when the beat stops. At the end every drone not confirmed on the
+ground by its state is landed again (fleet.landing) until it is, or its link has been silent land_give_up_s;
+those left are named in `FlightResult.not_landed` and the exit code is NOT_LANDED.
 """
 
 from __future__ import annotations
@@ -36,12 +41,15 @@ from fleet.config import LabConfig
 from fleet.mission import FollowRoute, Form, Hold
 from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode, transition
+from planner.errors import InputError
 
 log = logging.getLogger(__name__)
 
 TICK_HZ = 20.0
 PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
 SHAPE_EVERY = 5  # ticks between ShapeDefs: the current phase's and the next of the mission's, alternately
+NOT_LANDED = 4  # exit code: some drone not confirmed landed
+BEAT_STALE_S = 0.3  # in flight, the hub beats only while the loop ticked within this
 _DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENCY, Mode.LOST})
 
 
@@ -70,6 +78,9 @@ class FlightResult:
     counts: dict[str, int] = field(default_factory=dict)
     data: Any = None  # fleet.flight_report.FlightData
     resources: dict[str, Any] = field(default_factory=dict)
+    not_landed: dict[str, str] = field(default_factory=dict)  # drone -> why it is not confirmed landed
+    events: list[str] = field(default_factory=list)  # warnings and errors of the flight (e.g. a recording failure)
+    link: dict[str, Any] = field(default_factory=dict)  # per drone: datagrams accepted / dropped, max state age
 
 
 def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[str]]:
@@ -84,25 +95,6 @@ def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[
         out[d.name] = ["--address", d.address, *common, "--gains",
                        f"k_v={g.k_v:g},k_z={g.k_z:g},k_yaw={g.k_yaw:g},rc_max={g.rc_max}", *extra]
     return out
-
-
-class _LinkAges:
-    """Age of each drone's latest djitellopy state packet: djitellopy replaces the state dict per packet."""
-
-    def __init__(self, hosts: dict[str, str], clock: Callable[[], float]) -> None:
-        from djitellopy import tello as dj
-
-        self._dj, self._hosts, self._clock = dj, hosts, clock
-        self._last: dict[str, tuple[int, float]] = {n: (0, -math.inf) for n in hosts}
-
-    def age(self, name: str) -> float:
-        state = self._dj.drones.get(self._hosts[name], {}).get("state")
-        now = self._clock()
-        ident, at = self._last[name]
-        if state and id(state) != ident:
-            self._last[name] = (id(state), now)
-            return 0.0
-        return now - at
 
 
 class Manager:
@@ -128,6 +120,10 @@ class Manager:
         self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
         self._logged_shapes: set[int] = set()
         self.link: Any = None
+        self.hub_id = ""
+        self._last_tick = -math.inf  # monotonic [s] of the flight loop's latest tick (inf: not flying yet)
+        self._took_off = False
+        self._max_link_age: dict[str, float] = dict.fromkeys(self.names, 0.0)
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
     def _on_frame(self, frame: Any, recv_ns: int) -> None:
@@ -169,12 +165,20 @@ class Manager:
         cfg = self.cfg
         self.t0_ns = time.monotonic_ns()
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-        self.opt.out_dir.mkdir(parents=True, exist_ok=True)
+        from fleet.drone_link import DroneLinkError
+        from fleet.out_dir import check_out_dir
+
+        check_out_dir(self.opt.out_dir, cfg.failsafe.out_min_free_mb)
         result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
         self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        from fleet.hub_beacon import Beacon, new_instance_id
+
         hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms)
         closers: list[Callable[[], object]] = [hub.close]
         try:
+            self.hub_id = new_instance_id()
+            beacon = Beacon(hub, self.hub_id, self._beat_ok)
+            closers.append(beacon.close)
             r_cover = cfg.planner.params.r_a
             self.flight_log = FlightLog(result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover,
                                         viewer=self.opt.viewer)
@@ -192,7 +196,11 @@ class Manager:
             client = NatNetClient(m.server, local_ip=m.interface, command_port=m.command_port, data_port=m.data_port,
                                   multicast_group=m.group, up_axis=m.up_axis)
             closers.append(client.close)
-            client.connect()
+            try:
+                client.connect()
+            except (TimeoutError, OSError) as exc:
+                raise InputError(f"mocap: Motive at {m.server}:{m.command_port} did not answer: "
+                                 f"{exc or type(exc).__name__}") from None
             model_defs = client.model_definitions()
             self._publisher = StatePublisher(
                 hub, DroneMap.from_pairs((d.name, d.body) for d in cfg.drones), model_defs=model_defs,
@@ -201,16 +209,23 @@ class Manager:
             closers.insert(closers.index(client.close), self._publisher.close)  # the client stops first
             client.start(self._on_frame)
 
-            self.link = DroneLink([DroneAddress(d.name, d.host, d.port) for d in cfg.drones])
+            try:
+                self.link = DroneLink([DroneAddress(d.name, d.host, d.port) for d in cfg.drones],
+                                      give_up_s=cfg.failsafe.land_give_up_s)
+            except DroneLinkError as exc:
+                raise InputError(f"drone link: {exc}") from None
             closers.append(self.link.close)
-            self._ages = _LinkAges({d.name: d.host for d in cfg.drones}, time.monotonic)
             self._hover = {d.name: RcSender((d.host, d.port)) for d in cfg.drones}
             closers += [s.close for s in self._hover.values()]
-            self.link.connect()
+            try:
+                self.link.connect()
+            except DroneLinkError as exc:
+                raise InputError(f"connect: {exc}") from None
             for n in self.names:
                 self._set_mode(n, Mode.CONNECTED)
 
-            self.supervisor = PlannerSupervisor(hub, planner_args(cfg, self.opt.planner_args), cfg.zenoh.endpoint,
+            self.supervisor = PlannerSupervisor(hub, planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
+                                                cfg.zenoh.endpoint,
                                                 log_dir=self.opt.out_dir, on_diag=self.flight_log.on_diag)
             closers.append(self.supervisor.close)
             self.supervisor.start()
@@ -228,10 +243,18 @@ class Manager:
                 return result
             gc.collect()
             gc.freeze()  # what the start-up built is not scanned again: a full collection mid-flight took 40 ms
-            self._fly()
-            result.code = 0 if self.signals == 0 else 130
+            try:
+                self._fly()
+            finally:
+                result.not_landed = self._land_the_rest()
+            result.code = NOT_LANDED if result.not_landed else 0 if self.signals == 0 else 130
             return result
         finally:
+            if self.link is not None:
+                result.link = {n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
+                               for n, c in self.link.rx_counts().items()}
+            if hasattr(self, "flight_log"):
+                result.events += getattr(self.flight_log, "failures", [])
             for close in reversed(closers):
                 try:
                     close()
@@ -255,6 +278,23 @@ class Manager:
                 result.data = self.flight_log.data()
                 result.counts["states_logged"] = len(result.data.t_ns)
 
+    def _beat_ok(self) -> bool:
+        """The hub beats before the flight loop starts and, in flight, only while the loop ticks."""
+        return not math.isfinite(self._last_tick) or time.monotonic() - self._last_tick < BEAT_STALE_S
+
+    def _land_the_rest(self) -> dict[str, str]:
+        """After the flight loop: land every drone not confirmed on the ground (fleet.landing)."""
+        if not self._took_off:
+            return {}
+        from fleet.landing import land_the_rest
+
+        self._last_tick = -math.inf  # the loop is over: the hub keeps beating while it lands the rest
+        left = land_the_rest(self.link, self.names, cut=lambda: self.signals >= 2)
+        for n in self.names:
+            if n not in left and self.modes[n] in (Mode.LANDING, Mode.LOST):
+                self._set_mode(n, Mode.LANDED if self.modes[n] == Mode.LANDING else Mode.CONNECTED)
+        return left
+
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.signals += 1
         log.warning("signal %d (%d so far)", signum, self.signals)
@@ -272,7 +312,7 @@ class Manager:
                 position=tuple(pos[i]), tracked=bool(tracked[i]) and last >= 0 and now - last < 5e8,
                 pose_age_s=(now - seen[i]) / 1e9 if seen[i] >= 0 else math.inf,
                 planner_alive=self.supervisor.alive(name), planner_age_s=self.supervisor.command_age_s(name),
-                link_age_s=self._ages.age(name), battery_pct=math.nan if bat is None else float(bat))
+                link_age_s=self.link.link_age(name), battery_pct=math.nan if bat is None else float(bat))
         mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
         return failsafe.FleetHealth(drones, mocap_age, self.signals)
 
@@ -310,7 +350,7 @@ class Manager:
             self._hover[name].set_enabled(True)
             self._hover[name].send((0, 0, 0, 0))
         elif action is failsafe.Action.LAND:
-            self._landings[name] = self._pool.submit(self.link.land, name)
+            self._landings[name] = self._pool.submit(self.link.land, name, cut=lambda: self.signals >= 2)
         else:
             try:
                 self.link.emergency(name)
@@ -325,6 +365,7 @@ class Manager:
         state = failsafe.FailsafeState()
         for n in self.names:
             self._set_mode(n, Mode.TAKING_OFF)
+        self._took_off = True
         takeoff = self._pool.submit(self.link.takeoff)
         mission_t0: float | None = None
         self.mission_t0 = None
@@ -336,6 +377,10 @@ class Manager:
         try:
             while True:
                 now = time.monotonic()
+                self._last_tick = now
+                for n in self.names:
+                    if mission_t0 is not None:
+                        self._max_link_age[n] = max(self._max_link_age[n], self.link.link_age(n))
                 if mission_t0 is None and takeoff.done():
                     self._after_takeoff(takeoff)
                     mission_t0 = self.mission_t0 = now
@@ -432,6 +477,8 @@ class Manager:
                 del self._landings[n]
                 if fut.exception() is not None:
                     log.error("%s: land: %s", n, fut.exception())
+                    if self.modes[n] == Mode.LANDING:
+                        self._set_mode(n, Mode.LOST)  # its link is silent: fleet.landing tries again at the end
                 elif self.modes[n] == Mode.LANDING:
                     self._set_mode(n, Mode.LANDED)
 

@@ -24,6 +24,10 @@ machine (a different monotonic clock) and equals the plain stamp age on one host
 latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
 mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
 
+Hub: a planner serves only the hub instance it was started for (`hub_id`, fleet.hub_beacon): its rc gate opens
+only while that hub's beat is fresh, and once the beat is gone for LOSS_S (a dead, hung or stopped manager) it
+sends `land` to its drone itself every SELF_LAND_EVERY_S for SELF_LAND_S and exits.
+
 Route phases fly planner.navigation.follow_route on the mission's RouteDef at its t_route, the law of the
 batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the manager sends them all at 1 Hz).
 """
@@ -60,6 +64,8 @@ FRESH_WAIT = 1.0  # after a dealt frame, the next is waited for this fraction of
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
+SELF_LAND_S = 3.0  # the hub gone: `land` is sent to the drone for this long …
+SELF_LAND_EVERY_S = 0.25  # … this often (a datagram or two may be lost)
 
 
 @dataclass(frozen=True)
@@ -294,6 +300,7 @@ class NodeConfig:
     k: int = 3
     stale_ms: float = 200.0
     gains: RcGains = field(default_factory=RcGains)
+    hub_id: str | None = None  # the hub instance served (fleet.hub_beacon); None: no hub watch (tests only)
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 200:
@@ -324,9 +331,16 @@ class PlannerNode:
         self._ticked = threading.Condition()  # notified after each tick of run()
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
         self._closers: list = []
+        self.hub: object = None
+        self.hub_lost: str | None = None
         try:
             self.session = bus.open_client(cfg.hub)
             self._closers.append(self.session.close)
+            if cfg.hub_id is not None:
+                from fleet.hub_beacon import HubWatch
+
+                self.hub = HubWatch(self.session, cfg.hub_id)
+                self._closers.append(self.hub.close)
             self.token = self.session.liveliness().declare_token(bus.key_alive(cfg.drone))
             self._closers.append(self.token.undeclare)
             self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz))
@@ -422,7 +436,7 @@ class PlannerNode:
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
         tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
-        enabled = self.mode == Mode.PLANNER
+        enabled = self.mode == Mode.PLANNER and (self.hub is None or self.hub.fresh())  # type: ignore[attr-defined]
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()
         if enabled:
@@ -437,7 +451,8 @@ class PlannerNode:
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
-        period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set. Returns the number of ticks."""
+        period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set or the hub is lost (then the drone
+        is landed from here: `hub_lost` says why). Returns the number of ticks."""
         first = self.ticks
         gc.collect()
         gc.freeze()  # the imports and set-up are not scanned by later collections (a full one takes ≈ 25 ms)
@@ -449,11 +464,26 @@ class PlannerNode:
                     self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)
                 if self.ticks == ticks and not stop.is_set():
                     self._tick(turned=False)
+                if self.hub is not None and (reason := self.hub.lost()) is not None:  # type: ignore[attr-defined]
+                    self.hub_lost = reason
+                    break
         finally:
             self.swarm_in.on_arrival = None
             with self._tick_lock:  # a tick running in the swarm thread ends before the node closes
                 pass
+        if self.hub_lost is not None:
+            self.land_self()
         return self.ticks - first
+
+    def land_self(self) -> None:
+        """The hub is gone: rc gate closed (rc 0 0 0 0 if it moved), then `land` every SELF_LAND_EVERY_S for
+        SELF_LAND_S (a landed Tello answers `error`: harmless)."""
+        log.error("planner %s: %s: landing the drone at %s:%d", self.cfg.drone, self.hub_lost, *self.cfg.address)
+        self.rc.set_enabled(False)
+        t_end = time.monotonic() + SELF_LAND_S
+        while time.monotonic() < t_end:
+            self.rc.send_command("land")
+            time.sleep(SELF_LAND_EVERY_S)
 
     def _on_turn(self) -> None:
         """A frame was dealt: tick on it unless the last frame ticked on was less than half a period ago (a main

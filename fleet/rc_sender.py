@@ -115,6 +115,19 @@ class RcSender:
                 return False
             return self._send_locked(values)  # type: ignore[arg-type]
 
+    def send_command(self, word: str) -> bool:
+        """Send one SDK command (e.g. `land`) past the gate and the rate limit, its reply drained later; True if
+        sent. The planner lands its drone this way when its hub is gone (fleet.hub_beacon)."""
+        with self._lock:
+            self._drain_locked()
+            try:
+                self._sock.sendto(word.encode("ascii"), self.address)
+            except OSError as exc:
+                log.warning("%r to %s:%d failed: %s", word, *self.address, exc)
+                return False
+            self._last_rc = (0, 0, 0, 0)  # land / emergency end any stick motion
+            return True
+
     def _send_locked(self, values: tuple[int, int, int, int]) -> bool:
         try:
             self._sock.sendto(format_rc(*values), self.address)

@@ -57,4 +57,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
           f"collisions {summary.get('collisions')}, d_min {summary.get('d_min')}, entering {shapes}, "
           f"rrd verified {summary.get('rrd_verified')} → {args.out}/summary.json")
+    from fleet.landing import summary_line
+
+    if summary.get("not_landed"):
+        print(f"dryrun: {summary_line(summary['not_landed'])}")
     return 0 if summary.get("exit_code") == 0 and summary.get("collisions") == 0 else 1

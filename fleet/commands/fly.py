@@ -4,7 +4,8 @@ This process is the fleet manager: the zenoh hub, the mocap → drone-state stre
 every drone, one planner process per drone, the pre-flight table (the flight starts only if every check
 passes), take-off, the mission, the failsafes and the landing. It records DIR/flight-<time>.rrd (--viewer
 also streams it to a spawned rerun viewer). Ctrl-C or SIGTERM lands every drone; a second Ctrl-C cuts the
-motors. Exit code 0 when flown and landed, 3 when the pre-flight failed, 130 when interrupted.
+motors. Exit code 0 when flown and landed, 3 when the pre-flight failed, 4 when a drone is not confirmed landed
+(the last line names each), 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -33,5 +34,8 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("djitellopy").setLevel(logging.WARNING)
     cfg = load(args.config)
     result = Manager(cfg, ManagerOptions(Path(args.out), viewer=args.viewer)).run()
-    print(f"fly: exit {result.code}, recording {result.rrd}")
+    from fleet.landing import summary_line
+
+    left = summary_line(result.not_landed)
+    print(f"fly: exit {result.code}, recording {result.rrd}" + (f"; {left}" if left else ""))
     return result.code

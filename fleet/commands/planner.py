@@ -4,6 +4,8 @@ Started by the manager (one per drone), or by hand on another lab machine: it ne
 endpoint and its drone's address. Subscribes to the swarm state, mission, shape, obstacles and its drone's
 mode; plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
 publishes PlannerDiag on fleet/diag/NAME and holds the liveliness token fleet/alive/NAME.
+--hub-id is the hub instance this planner serves (the manager passes it; fleet.hub_beacon): without a fresh
+beat of that instance no rc goes out, and once it is gone for 0.5 s the planner lands its drone and exits 3.
 SIGINT or SIGTERM: rc 0 0 0 0, token undeclared, session closed, exit code 0.
 """
 
@@ -18,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("planner", help="one drone's planner process", description=__doc__)
     p.add_argument("--drone", required=True, help="the drone's name (as in the lab config)")
     p.add_argument("--hub", default="tcp/127.0.0.1:7447", help="the hub's zenoh endpoint")
+    p.add_argument("--hub-id", required=True, help="the hub instance served (the manager passes it)")
     p.add_argument("--address", required=True, metavar="HOST[:PORT]", help="the drone's rc address (port 8889)")
     p.add_argument("--rate", type=positive_float, default=20.0, help="control rate [Hz] (default 20)")
     p.add_argument("--preset", default="real-cal", help="GRF parameter preset (default real-cal)")
@@ -35,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
     import threading
 
     from fleet import bus
+    from fleet.hub_beacon import check_instance_id
     from fleet.planner_node import NodeConfig, PlannerNode, parse_address, parse_gains
     from planner.params import parse_overrides, preset
 
@@ -42,14 +46,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = NodeConfig(
         drone=bus.key_segment(args.drone), hub=bus.check_endpoint(args.hub), address=parse_address(args.address),
         params=preset(args.preset).with_overrides(parse_overrides(args.param)), rate_hz=args.rate, k=args.k,
-        stale_ms=args.stale_ms, gains=parse_gains(args.gains),
+        stale_ms=args.stale_ms, gains=parse_gains(args.gains), hub_id=check_instance_id(args.hub_id),
     )
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         with PlannerNode(cfg) as node:
             node.run(stop)
+            lost = node.hub_lost
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return 0
+    return 3 if lost else 0
