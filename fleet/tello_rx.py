@@ -136,13 +136,13 @@ class TelloRx:
         """A reply to `command` is awaited from `host` now (None: no more): clears djitellopy's reply queue."""
         with self._lock:
             self._drones[host].expecting = command
-            self._dj.drones[host]["responses"].clear()
+            self._dj.drones.setdefault(host, {"responses": [], "state": {}})["responses"].clear()
 
     def wait_reply(self, host: str, timeout_s: float) -> str | None:
         """The reply to the outstanding command within timeout_s (taken off djitellopy's queue), else None."""
         deadline = self._clock() + timeout_s
         with self._lock:
-            queue = self._dj.drones[host]["responses"]
+            queue = self._dj.drones.setdefault(host, {"responses": [], "state": {}})["responses"]
             while not queue:
                 left = deadline - self._clock()
                 if left <= 0 or self._stop.is_set():
@@ -213,7 +213,9 @@ class TelloRx:
             c.state_prev, c.state_prev_at, c.state = c.state, c.last_state_at, report
             c.states += 1
             c.last_state_at = c.last_heard_at = now
-            self._dj.drones[addr[0]]["state"] = parsed
+            slot = self._dj.drones.get(addr[0])  # gone after the Tello's end()
+            if slot is not None:
+                slot["state"] = parsed
 
     def _on_reply(self, data: bytes, addr: tuple[str, int]) -> None:
         drone = self._source(data, addr)
@@ -228,5 +230,7 @@ class TelloRx:
             c.replies += 1
             c.last_heard_at = self._clock()
             drone.expecting = None  # one reply per command
-            self._dj.drones[addr[0]]["responses"].append(data)
+            slot = self._dj.drones.get(addr[0])
+            if slot is not None:
+                slot["responses"].append(data)
             self.arrived.notify_all()

@@ -44,6 +44,7 @@ STATE_PERIOD = 0.1  # s, the Tello's 10 Hz state stream
 MAX_READS_PER_WAKE = 64  # datagrams read from one socket before physics gets its turn
 
 
+HOSTILE_KINDS = ("non-ascii", "truncated", "out-of-range", "oversized", "empty", "stray-reply")
 MOCAP = "mocap"  # the fault target naming the fake NatNet stream, not a drone
 
 
@@ -62,6 +63,7 @@ class Faults:
     silent_after: float | None = None  # s after the start when the drone stops answering (None: never) …
     silent_for: float = math.inf  # … for this long [s]
     garbage: float = 0.0  # probability that a reply is replaced by non-ASCII bytes (real firmware, DJITelloPy#214)
+    hostile: float = 0.0  # hostile datagrams per second sent from the drone's own address (HOSTILE_KINDS)
     battery: float = 100.0  # start battery [%]
     untracked_after: float | None = None  # s from which the mocap loses the drone's body (None: never) …
     untracked_for: float = math.inf  # … for this long [s]
@@ -75,6 +77,8 @@ class Faults:
         if self.silent_after is not None and not (self.silent_after >= 0 and self.silent_for > 0):
             raise InputError(f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, "
                              f"{self.silent_for}")
+        if not 0.0 <= self.hostile <= 10000.0:
+            raise InputError(f"fault hostile must be within 0..10000 datagrams/s, got {self.hostile}")
         if not 0.0 <= self.garbage <= 1.0:
             raise InputError(f"fault garbage must be within 0..1, got {self.garbage}")
         if not 0.0 <= self.battery <= 100.0:
@@ -196,6 +200,8 @@ class SimTellos:
         self._sdk = [False] * len(world.names)
         self._waiting: list[tuple[tuple[str, int], Await] | None] = [None] * len(world.names)
         self._next_state = 0.0
+        self._controller: list[tuple[str, int] | None] = [None] * len(world.names)  # who sent `command`
+        self.hostile_sent = [dict.fromkeys(HOSTILE_KINDS, 0) for _ in world.names]
         self.endpoints: list[Endpoint] = []
 
     # --- lifetime ---
@@ -299,6 +305,7 @@ class SimTellos:
         reply = self.world.command(i, cmd)
         if cmd.word == "command":
             self._sdk[i] = True
+            self._controller[i] = addr
         if isinstance(reply, Await):
             self._waiting[i] = (addr, reply)
         elif reply is not None:
@@ -340,7 +347,35 @@ class SimTellos:
             if not self._sdk[i] or self._silent(i):
                 continue
             self.counters[i].states += 1
-            self._out(sock, i, self.world.report(i).encode(), self.state_addr)
+            report = self.world.report(i).encode()
+            self._out(sock, i, report, self.state_addr)
+            if self.faults[i].hostile:
+                self._send_hostile(sock, i, report)
+
+    def _send_hostile(self, sock: socket.socket, i: int, report: bytes) -> None:
+        """The hostile fault: datagrams a receiver must drop, from the drone's own address, on the wire."""
+        for _ in range(self._rng.poisson(self.faults[i].hostile * STATE_PERIOD)):
+            kind = HOSTILE_KINDS[int(self._rng.integers(len(HOSTILE_KINDS)))]
+            to = self.state_addr
+            if kind == "non-ascii":
+                data = bytes(self._rng.integers(128, 256, int(self._rng.integers(1, 200)), dtype=np.uint8))
+            elif kind == "truncated":
+                data = report[: int(self._rng.integers(1, len(report) - 40))]
+            elif kind == "out-of-range":
+                data = report.replace(b";bat:", b";bat:9", 1).replace(b";h:", b";h:77777", 1)
+            elif kind == "oversized":
+                data = report * 20
+            elif kind == "empty":
+                data = b""
+            else:
+                if self._controller[i] is None:
+                    continue
+                data, to = (b"ok" if self._rng.random() < 0.5 else b"error"), self._controller[i]
+            self.hostile_sent[i][kind] += 1
+            try:
+                sock.sendto(data, to)
+            except OSError:
+                pass
 
 
 def start_in_thread(sim: SimTellos) -> tuple[threading.Thread, threading.Event]:
