@@ -16,6 +16,7 @@ import pytest
 import zenoh
 
 from fleet import bus
+from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
 from fleet.bus import KEY_OBSTACLES
@@ -91,8 +92,10 @@ def test_rc_follows_a_fresh_state_within_a_few_ms_at_the_control_rate():
     drone.bind(("127.0.0.1", 0))
     diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(4096))
     frames = Frames(hub)
+    hub_id = new_instance_id()
+    beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint,
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--hub-id", hub_id,
          "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20"],
         stderr=subprocess.DEVNULL,
     )
@@ -108,6 +111,7 @@ def test_rc_follows_a_fresh_state_within_a_few_ms_at_the_control_rate():
         proc.kill()
         proc.wait(5)
         frames.close()
+        beacon.close()
         diags.undeclare()
         hub.close()
         drone.close()

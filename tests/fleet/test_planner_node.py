@@ -17,6 +17,7 @@ import pytest
 import zenoh
 
 from fleet import bus
+from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.turns import TurnDealer
@@ -134,8 +135,10 @@ def _start_rig(yaw: float):
     drone.bind(("127.0.0.1", 0))
     fleet = FakeFleet(hub, yaw)
     diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(4096))
+    hub_id = new_instance_id()
+    fleet.beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint,
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--hub-id", hub_id,
          "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20", "--stale-ms", "200"],
         stderr=subprocess.PIPE, text=True,
     )
@@ -147,6 +150,7 @@ def _stop_rig(rig: Rig) -> None:
         rig.proc.kill()
     rig.proc.wait(5)
     rig.proc.stderr.close()
+    rig.fleet.beacon.close()
     rig.fleet.close()
     rig.diags.undeclare()
     rig.hub.close()
@@ -263,10 +267,54 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
         _stop_rig(rig)
 
 
+def test_hub_gone_the_planner_lands_its_drone_within_1s_and_exits():
+    rig = _start_rig(yaw=0.0)
+    try:
+        assert _wait(lambda: _alive(rig.hub), 10.0)
+        assert _wait(lambda: rig.collect(0.2) != [], 10.0), "no rc while the hub beats"
+        rig.fleet.beacon.close()  # the manager hangs: no more beats (the hub session itself stays up)
+        t0 = time.monotonic()
+        words: list[tuple[float, bytes]] = []
+        rig.drone.settimeout(0.1)
+        while time.monotonic() - t0 < 5.0 and rig.proc.poll() is None:
+            try:
+                words.append((time.monotonic() - t0, rig.drone.recv(64)))
+            except TimeoutError:
+                pass
+        lands = [t for t, w in words if w == b"land"]
+        assert lands and lands[0] < 1.0 and len(lands) >= 5, words[-5:]
+        assert not any(w.startswith(b"rc ") and w != b"rc 0 0 0 0" for t, w in words if t > lands[0])
+        assert rig.proc.wait(5) == 3
+        rig.fleet.beacon = Beacon(rig.hub, new_instance_id())  # for _stop_rig
+    finally:
+        _stop_rig(rig)
+
+
+def test_a_planner_never_serves_another_hub_instance():
+    rig = _start_rig(yaw=0.0)
+    try:
+        assert _wait(lambda: _alive(rig.hub), 10.0)
+        rig.fleet.beacon.close()
+        rig.fleet.beacon = Beacon(rig.hub, new_instance_id())  # a new manager on the same endpoint
+        time.sleep(1.0)
+        rig.drone.settimeout(0.1)
+        got = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            try:
+                got.append(rig.drone.recv(64))
+            except TimeoutError:
+                pass
+        assert not any(w.startswith(b"rc ") and w != b"rc 0 0 0 0" for w in got), got[:5]
+        assert rig.proc.wait(5) == 3  # it landed its drone and left
+    finally:
+        _stop_rig(rig)
+
+
 def test_hub_missing_is_a_one_line_error():
     proc = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", bus.free_endpoint(),
-         "--address", "127.0.0.1:9"], capture_output=True, text=True, timeout=30,
+         "--hub-id", new_instance_id(), "--address", "127.0.0.1:9"], capture_output=True, text=True, timeout=30,
     )
     assert proc.returncode == 2 and "no zenoh hub answered" in proc.stderr and proc.stderr.count("\n") == 1
 
