@@ -67,7 +67,7 @@ def test_all_links_lost_names_every_drone_and_lands_those_that_answer_again(tmp_
     faults = DryRunFaults(sim=("tello1:silent_after=12,silent_for=4", "tello2:silent_after=12,silent_for=4",
                                "tello3:silent_after=12", "tello4:silent_after=12"))
     t0 = time.monotonic()
-    s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=20.0), faults=faults, failsafe={"land_give_up_s": 8.0})
+    s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=20.0), faults=faults)
     assert time.monotonic() - t0 < 120
     assert s["exit_code"] == 4
     assert sorted(s["not_landed"]) == ["tello3", "tello4"], s["not_landed"]
