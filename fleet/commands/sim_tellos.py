@@ -75,7 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_tello_param_option(p)
     p.add_argument(
         "--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]",
-        help="inject a fault: loss=P (datagram loss), silent_after=S (stops answering), battery=PCT, "
+        help="inject a fault: loss=P (datagram loss), silent_after=S[,silent_for=D] (stops answering), "
+             "garbage=P (a reply replaced by non-ASCII bytes), hostile=RATE (hostile datagrams/s from the drone), "
+             "battery=PCT, "
              "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
              "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
     )

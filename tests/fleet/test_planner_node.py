@@ -271,6 +271,7 @@ def test_hub_gone_the_planner_lands_its_drone_within_1s_and_exits():
     rig = _start_rig(yaw=0.0)
     try:
         assert _wait(lambda: _alive(rig.hub), 10.0)
+        rig.fleet.mode = Mode.PLANNER
         assert _wait(lambda: rig.collect(0.2) != [], 10.0), "no rc while the hub beats"
         rig.fleet.beacon.close()  # the manager hangs: no more beats (the hub session itself stays up)
         t0 = time.monotonic()
@@ -294,19 +295,28 @@ def test_a_planner_never_serves_another_hub_instance():
     rig = _start_rig(yaw=0.0)
     try:
         assert _wait(lambda: _alive(rig.hub), 10.0)
+        rig.fleet.mode = Mode.PLANNER
+        assert _wait(lambda: rig.collect(0.2) != [], 10.0), "no rc while the hub beats"
         rig.fleet.beacon.close()
         rig.fleet.beacon = Beacon(rig.hub, new_instance_id())  # a new manager on the same endpoint
-        time.sleep(1.0)
+        time.sleep(1.0)  # its beat gone for 0.5 s: no rc since (what came before is drained here)
+        rig.drone.setblocking(False)
+        while True:
+            try:
+                rig.drone.recv(64)
+            except BlockingIOError:
+                break
         rig.drone.settimeout(0.1)
         got = []
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 3.0:
+        while time.monotonic() - t0 < 2.0:
             try:
                 got.append(rig.drone.recv(64))
             except TimeoutError:
                 pass
         assert not any(w.startswith(b"rc ") and w != b"rc 0 0 0 0" for w in got), got[:5]
-        assert rig.proc.wait(5) == 3  # it landed its drone and left
+        assert b"land" in got
+        assert rig.proc.wait(5) == 3, rig.proc.stderr.read()  # it landed its drone and left
     finally:
         _stop_rig(rig)
 
