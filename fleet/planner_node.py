@@ -24,6 +24,10 @@ machine (a different monotonic clock) and equals the plain stamp age on one host
 latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
 mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
 
+Delay: a command planned now takes effect when it reaches the drone, so every state (own and neighbours') is
+predicted ahead by the pose's age at plan time plus the radio's one-way delay (RcSender.one_way_s, measured by
+`battery?` round trips on the rc socket) before planning (planner.plan.advance).
+
 Hub: a planner serves only the hub instance it was started for (`hub_id`, fleet.hub_beacon): its rc gate opens
 only while that hub's beat is fresh, and once the beat is gone for LOSS_S (a dead, hung or stopped manager) it
 sends `land` to its drone itself every SELF_LAND_EVERY_S for SELF_LAND_S and exits.
@@ -52,7 +56,7 @@ from planner.errors import InputError
 from planner.navigation import follow_route
 from planner.obstacles import Obstacles
 from planner.params import GRFParams
-from planner.plan import TERMS, plan
+from planner.plan import TERMS, advance, plan
 from planner.shapes import RegionView, Shape
 from planner.trajectory import Route
 from planner.types import Observation, PlanResult, Scene
@@ -180,11 +184,13 @@ class PlannerCore:
 
     def tick(
         self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
-        mission_age_s: float,
+        mission_age_s: float, link_delay_s: float = 0.0,
     ) -> Tick:
         """Plan one step for drone `drone_id` (its SwarmState drone_id; None while unknown).
 
         age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
+        link_delay_s: the radio's one-way delay [s]; every state is predicted age + link delay ahead (planner.plan
+        advance), to when the command takes effect.
         """
         frame = swarm.frame if swarm is not None else 0
         me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
@@ -203,6 +209,7 @@ class PlannerCore:
             self.yaw_ref = yaw
         t0 = time.perf_counter()
         obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route)
+        obs = advance(obs, max(0.0, age_ms) / 1e3 + link_delay_s, self.params.v_max)
         if self._scene is None or self._scene[0] is not mission or self._scene[1] is not shape \
                 or self._scene[2] is not self.obstacles:  # a new mission state (≤ 10 Hz), shape or obstacle set
             self._scene = (mission, shape, self.obstacles, scene(mission, shape, self.obstacles))
@@ -435,7 +442,8 @@ class PlannerNode:
             self.poll_mission()
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
-        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at)
+        tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, now / 1e9 - self.mission_at,
+                              self.rc.one_way_s())
         enabled = self.mode == Mode.PLANNER and (self.hub is None or self.hub.fresh())  # type: ignore[attr-defined]
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()

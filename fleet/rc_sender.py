@@ -5,6 +5,10 @@ drone-link process owns djitellopy (ports 8889/8890) for the session commands. A
 this socket (e.g. `error Not joystick` for rc while landed) is drained and counted, never mixed into the
 drone link's reply queue.
 
+Link delay: while the gate is open, `battery?` goes out every PROBE_S on the same socket; the round trip to
+its numeric reply is sampled and `one_way_s()` is half the median of the last RTT_SAMPLES (the planner plans
+for when its rc lands, fleet.planner_node). A reply after PROBE_TIMEOUT_S is not sampled.
+
 The `enabled` gate is set by the planner from the fleet's mode messages (flying and under planner control).
 A Tello keeps executing its last rc, so closing the gate sends one `rc 0 0 0 0` if the last rc sent moved
 the drone.
@@ -26,6 +30,9 @@ from sim_backend.tello_sdk import format_rc
 log = logging.getLogger(__name__)
 
 MAX_DRAIN = 16  # replies read per send
+PROBE_S = 1.0  # a `battery?` round trip is measured this often while the gate is open
+PROBE_TIMEOUT_S = 0.8  # a reply later than this is not counted as the probe's
+RTT_SAMPLES = 9  # the one-way estimate is half the median of this many round trips
 
 
 @dataclass
@@ -37,6 +44,8 @@ class RcStats:
     gated: int = 0  # dropped: the gate was closed
     replies: int = 0  # datagrams the drone sent back (rc normally gets none)
     last_reply: str = ""
+    probes: int = 0  # `battery?` round trips started …
+    rtt_samples: int = 0  # … and measured
 
 
 class RcSender:
@@ -68,6 +77,9 @@ class RcSender:
         self._enabled = False
         self._last_sent_at = -float("inf")
         self._last_rc: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self._probe_at = -float("inf")  # when the outstanding probe went out (-inf: none)
+        self._last_probe = -float("inf")
+        self._rtts: list[float] = []
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((bind_host if bind_host is not None else ("127.0.0.1" if loopback else ""), 0))
@@ -113,7 +125,23 @@ class RcSender:
             if self._clock() - self._last_sent_at < self.min_interval:
                 self.stats.rate_limited += 1
                 return False
-            return self._send_locked(values)  # type: ignore[arg-type]
+            sent = self._send_locked(values)  # type: ignore[arg-type]
+            now = self._clock()
+            if sent and now - self._last_probe >= PROBE_S:
+                self._last_probe = now
+                try:
+                    self._sock.sendto(b"battery?", self.address)
+                    self._probe_at = now
+                    self.stats.probes += 1
+                except OSError:
+                    pass
+            return sent
+
+    def one_way_s(self) -> float:
+        """Estimated one-way delay to the drone [s]: half the median measured round trip (0 before 3 samples)."""
+        with self._lock:
+            rtts = sorted(self._rtts)
+        return rtts[len(rtts) // 2] / 2 if len(rtts) >= 3 else 0.0
 
     def send_command(self, word: str) -> bool:
         """Send one SDK command (e.g. `land`) past the gate and the rate limit, its reply drained later; True if
@@ -149,3 +177,8 @@ class RcSender:
                 continue
             self.stats.replies += 1
             self.stats.last_reply = data[:64].decode("ascii", "replace")
+            rtt = self._clock() - self._probe_at
+            if data.strip().isdigit() and rtt <= PROBE_TIMEOUT_S:
+                self._probe_at = -float("inf")
+                self._rtts = [*self._rtts[-(RTT_SAMPLES - 1):], rtt]
+                self.stats.rtt_samples += 1

@@ -28,7 +28,9 @@ PlanResult.terms holds, for the chosen candidate of each robot, the terms of its
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 import threading
 from dataclasses import dataclass
 
@@ -156,6 +158,20 @@ def _unary(cl: _Clique, obs: Observation, scene: Scene, const: _Constants, param
         vel=params.k_vel * np.expm1(np.sqrt(dvx * dvx + dvy * dvy) / params.k_v),
         obstacle=obstacle, region_out=region_out, region_in=region_in, w=w,
     )
+
+
+def advance(obs: Observation, delay_s: float, v_max: float = math.inf) -> Observation:
+    """obs as it will be delay_s [s] later, when a command planned now takes effect (eq. dynamics): each robot
+    under its last input u_last, each neighbour under its nbr_u (zero when unknown), speeds clipped at v_max.
+    The planner process passes the pose age plus the radio's one-way delay (fleet.planner_node)."""
+    if not (math.isfinite(delay_s) and delay_s >= 0):
+        raise ValueError(f"advance: delay_s must be finite and ≥ 0, got {delay_s!r}")
+    if delay_s == 0:
+        return obs
+    p, v = predict(obs.p, obs.v, obs.u_last, delay_s, v_max)
+    nbr_p, nbr_v = predict(obs.nbr_p, obs.nbr_v, obs.nbr_u, delay_s, v_max)
+    return dataclasses.replace(obs, p=p, v=v, nbr_p=np.where(obs.nbr_valid[..., None], nbr_p, obs.nbr_p),
+                               nbr_v=np.where(obs.nbr_valid[..., None], nbr_v, obs.nbr_v))
 
 
 def plan(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:

@@ -79,3 +79,63 @@ def test_out_dir_is_checked_before_take_off(tmp_path: Path) -> None:
         ro.chmod(0o700)
     with pytest.raises(InputError, match=r"MB free, below failsafe.out_min_free_mb = 1e\+09 MB"):
         check_out_dir(tmp_path, 1e9)
+
+
+def test_advance_predicts_own_and_neighbour_states_by_the_delay() -> None:
+    from planner.plan import advance
+    from planner.types import Observation
+
+    obs = Observation(p=np.zeros((1, 2)), v=np.array([[0.2, 0.0]]), u_last=np.array([[0.5, 0.0]]),
+                      v_d=np.zeros((1, 2)), goal=np.zeros((1, 2)), nbr_p=np.ones((1, 2, 2)),
+                      nbr_v=np.array([[[0.0, 0.1], [0.0, 0.1]]]), nbr_u=np.zeros((1, 2, 2)),
+                      nbr_valid=np.array([[True, False]]))
+    a = advance(obs, 0.2, v_max=0.5)
+    assert a.p[0].tolist() == pytest.approx([0.2 * 0.2 + 0.5 * 0.5 * 0.04, 0.0])  # p + v t + ½ u t²
+    assert a.v[0].tolist() == pytest.approx([0.3, 0.0])
+    assert np.allclose(a.nbr_p[0], [[1.0, 1.02], [1.0, 1.0]])  # a padding slot is left alone
+    assert advance(obs, 0.0) is obs
+    with pytest.raises(ValueError, match="delay_s"):
+        advance(obs, math.nan)
+
+
+def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
+    import socket
+    import threading
+    import time
+
+    from fleet import rc_sender
+    from fleet.rc_sender import RcSender
+
+    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    drone.bind(("127.0.0.1", 0))
+    drone.settimeout(0.2)
+    stop = threading.Event()
+
+    def answer() -> None:  # a drone 60 ms away each way: `battery?` answered after 120 ms, rc never
+        while not stop.is_set():
+            try:
+                data, addr = drone.recvfrom(64)
+            except TimeoutError:
+                continue
+            if data == b"battery?":
+                threading.Timer(0.12, drone.sendto, (b"87\r\n", addr)).start()
+
+    t = threading.Thread(target=answer, daemon=True)
+    t.start()
+    old = rc_sender.PROBE_S
+    rc_sender.PROBE_S = 0.2
+    try:
+        with RcSender(drone.getsockname(), max_rate_hz=50) as rc:
+            rc.set_enabled(True)
+            assert rc.one_way_s() == 0.0
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 2.0:
+                rc.send((0, 10, 0, 0))
+                time.sleep(0.03)
+            assert rc.stats.rtt_samples >= 5
+            assert 0.055 <= rc.one_way_s() <= 0.08
+    finally:
+        rc_sender.PROBE_S = old
+        stop.set()
+        t.join(1.0)
+        drone.close()
