@@ -87,7 +87,7 @@ def _wait_mission(out: Path, proc: subprocess.Popen, timeout_s: float = 60.0) ->
     """Until the planners' rc reaches the drones (the mission runs), plus 3 s."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        assert proc.poll() is None, "the dry run ended early"
+        assert proc.poll() is None, (out.parent / "dryrun.err").read_text()[-600:]
         f = out / "rc-receipts.jsonl"
         if f.exists() and f.stat().st_size > 2000:
             time.sleep(3.0)
@@ -176,7 +176,9 @@ def test_manager_sigstop_20s_drones_landed_before_it_resumes(tmp_path: Path) -> 
             client.close()
         assert max(z_before_resume) < 0.05, z_before_resume
         assert planners_left == []
-        assert proc.wait(90) != 0  # the flight did not go as planned: not a success
+        proc.wait(90)  # resumed: it finds its planners gone and its drones down, and ends
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["not_landed"] == {} and all(m[-1] == "LANDED" for m in summary["modes"].values())
     finally:
         proc.kill()
         _reap((planners or []) + ([sim] if sim else []))
