@@ -170,7 +170,12 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
     """What the fake NatNet server says it sent (its frame log): the frames from the first to the last one the
     manager received (all of which must have arrived), and those sent before it listened or after it closed."""
     text = frame_log.read_text() if frame_log.exists() else ""
-    frames = [json.loads(line)["frame"] for line in text.splitlines() if line.strip()]
+    frames = []
+    for line in text.splitlines():  # a line cut by a full disk is skipped
+        try:
+            frames.append(int(json.loads(line)["frame"]))
+        except (ValueError, KeyError, TypeError):
+            continue
     if first is None or last is None:
         return {"mocap_frames_sent": 0, "mocap_frames_sent_outside": len(frames)}
     inside = sum(first <= f <= last for f in frames)

@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 TICK_HZ = 20.0
 PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
 SHAPE_EVERY = 5  # ticks between ShapeDefs: the current phase's and the next of the mission's, alternately
+RECORDING_LOW_MB = 20.0  # in flight, less free space than this on the output disk is an event
 NOT_LANDED = 4  # exit code: some drone not confirmed landed
 BEAT_STALE_S = 0.3  # in flight, the hub beats only while the loop ticked within this
 _DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENCY, Mode.LOST})
@@ -123,6 +124,8 @@ class Manager:
         self.hub_id = ""
         self._last_tick = -math.inf  # monotonic [s] of the flight loop's latest tick (inf: not flying yet)
         self._took_off = False
+        self.recording_events: list[str] = []
+        self._recording_events: set[str] = set()
         self._max_link_age: dict[str, float] = dict.fromkeys(self.names, 0.0)
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
@@ -253,8 +256,7 @@ class Manager:
             if self.link is not None:
                 result.link = {n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
                                for n, c in self.link.rx_counts().items()}
-            if hasattr(self, "flight_log"):
-                result.events += getattr(self.flight_log, "failures", [])
+            result.events += self.recording_events
             for close in reversed(closers):
                 try:
                     close()
@@ -416,7 +418,7 @@ class Manager:
                     self.opt.on_tick(self, t_mission)
                 if now - last_flush >= 1.0:
                     last_flush = now
-                    self.flight_log.flush()
+                    self._flush_recording()
                 if mission_t0 is not None and all(m in _DOWN for m in self.modes.values()) and not self._busy():
                     break
                 if mission_t0 is not None and t_mission > plan.duration + self.opt.tail_s:
@@ -428,6 +430,28 @@ class Manager:
         finally:
             self._pool.shutdown(wait=True)
             self.resources = self._resources()
+
+    def _flush_recording(self) -> None:
+        """Flush the flight log; a failure or the output disk running full is an event (once), never the end of
+        the flight."""
+        import shutil
+
+        problem = None
+        try:
+            self.flight_log.flush()
+            free_mb = shutil.disk_usage(self.opt.out_dir).free / 2**20
+            if free_mb < RECORDING_LOW_MB:
+                problem = f"recording: {self.opt.out_dir} has {free_mb:.0f} MB free, the recording may be cut"
+        except Exception as exc:  # noqa: BLE001 - the flight goes on without its recording
+            problem = f"recording failed: {exc}"
+        if problem and problem.split(":")[0] not in self._recording_events:
+            self._recording_events.add(problem.split(":")[0])
+            self.recording_events.append(problem)
+            log.error("%s", problem)
+            try:
+                self.flight_log.event(time.monotonic_ns(), logging.ERROR, problem)
+            except Exception:  # noqa: BLE001
+                pass
 
     def _resources(self) -> dict[str, Any]:
         """CPU [% of one core, since start] and memory [MB RSS] of this process and of each planner."""
