@@ -283,8 +283,11 @@ class DroneLink:
             reply = self._exchange(d, "command")
             tries += 1
         if reply != "ok":
+            c = self.rx.counters(d.address.host)
+            heard = sum(c.dropped.values()) + c.states + c.replies
             raise RuntimeError(f"{d.address}: no 'ok' to 'command' in {tries} tries over {self.timeout_s:g} s"
-                               + (f" (last reply {reply!r})" if reply else " (no reply)"))
+                               + (f" (last reply {reply!r})" if reply else " (no reply)")
+                               + (f"; {heard} datagrams from it dropped: {c.dropped}" if heard else ""))
         c = self.rx.counters(d.address.host)
         state_deadline = self._clock() + STATE_WAIT_S
         while c.state is None and self._clock() < state_deadline:

@@ -41,6 +41,7 @@ from sim_backend.world import World
 log = logging.getLogger(__name__)
 
 STATE_PERIOD = 0.1  # s, the Tello's 10 Hz state stream
+MAX_CATCHUP_S = 0.05  # simulated seconds of physics per loop turn at most (then sockets get their turn)
 MAX_READS_PER_WAKE = 64  # datagrams read from one socket before physics gets its turn
 
 
@@ -257,7 +258,7 @@ class SimTellos:
                 self._handle(*item[1:])  # type: ignore[misc]
             else:
                 self._transmit(*item[1:])  # type: ignore[misc]
-        self.world.step_to(self.now())
+        self._catch_up()
         self._settle()
         if self.world.t >= self._next_state:
             self._next_state += STATE_PERIOD
@@ -266,6 +267,11 @@ class SimTellos:
             self._send_states()
 
     # --- internals ---
+    def _catch_up(self) -> None:
+        """Physics up to now, but at most MAX_CATCHUP_S per call: a starved process (an overloaded host) keeps
+        answering datagrams between chunks instead of spiralling into ever longer catch-ups."""
+        self.world.step_to(min(self.now(), self.world.t + MAX_CATCHUP_S))
+
     def _silent(self, i: int) -> bool:
         f = self.faults[i]
         return f.silent_after is not None and f.silent_after <= self.now() < f.silent_after + f.silent_for
@@ -301,7 +307,7 @@ class SimTellos:
             return
         if cmd.word == "rc" and self._on_rc is not None:
             self._on_rc(i, recv_ns, cmd.args)  # type: ignore[arg-type]
-        self.world.step_to(self.now())
+        self._catch_up()
         reply = self.world.command(i, cmd)
         if cmd.word == "command":
             self._sdk[i] = True
