@@ -37,7 +37,7 @@ RESEND_S = 1.0  # takeoff / land re-sent this often while the state does not con
 AIRBORNE_CM = 30  # the state's height at or above this: off the ground
 GROUND_CM = 10  # at or below this: on the ground (with the motors stopped)
 MOTOR_STOP_S = 1.5  # the state's motor time (whole seconds) unchanged this long: the motors are off
-TAKEOFF_S = 15.0  # a take-off not confirmed within this fails
+TAKEOFF_S = 20.0  # a take-off not confirmed within this fails (djitellopy's own take-off timeout)
 
 
 @dataclass(frozen=True)

@@ -350,7 +350,7 @@ class PlannerNode:
                 self._closers.append(self.hub.close)
             self.token = self.session.liveliness().declare_token(bus.key_alive(cfg.drone))
             self._closers.append(self.token.undeclare)
-            self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz))
+            self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz), probe=True)
             self._closers.append(self.rc.close)
             self.diag_pub = self.session.declare_publisher(bus.key_diag(cfg.drone))
             self._closers.append(self.diag_pub.undeclare)

@@ -5,7 +5,7 @@ drone-link process owns djitellopy (ports 8889/8890) for the session commands. A
 this socket (e.g. `error Not joystick` for rc while landed) is drained and counted, never mixed into the
 drone link's reply queue.
 
-Link delay: while the gate is open, `battery?` goes out every PROBE_S on the same socket; the round trip to
+Link delay (with `probe`, as the planner uses it): while the gate is open, `battery?` goes out every PROBE_S on the same socket; the round trip to
 its numeric reply is sampled and `one_way_s()` is half the median of the last RTT_SAMPLES (the planner plans
 for when its rc lands, fleet.planner_node). A reply after PROBE_TIMEOUT_S is not sampled.
 
@@ -42,7 +42,7 @@ class RcStats:
     sent: int = 0
     rate_limited: int = 0  # dropped: closer than 1/max_rate_hz to the previous datagram
     gated: int = 0  # dropped: the gate was closed
-    replies: int = 0  # datagrams the drone sent back (rc normally gets none)
+    replies: int = 0  # datagrams the drone sent back, probe answers aside (rc normally gets none)
     last_reply: str = ""
     probes: int = 0  # `battery?` round trips started …
     rtt_samples: int = 0  # … and measured
@@ -54,6 +54,7 @@ class RcSender:
     address     : the drone's (host, port) — a real Tello's 8889 or a simulated drone's endpoint
     max_rate_hz : at most this many datagrams per second; faster calls are dropped (the next one goes out)
     bind_host   : local address; default 127.0.0.1 for a loopback drone, else all interfaces (Wi-Fi)
+    probe       : measure the link's round trip with `battery?` every PROBE_S (see `one_way_s`)
     """
 
     def __init__(
@@ -62,6 +63,7 @@ class RcSender:
         max_rate_hz: float = 30.0,
         bind_host: str | None = None,
         clock: Callable[[], float] = time.monotonic,
+        probe: bool = False,
     ) -> None:
         if not 0 < max_rate_hz <= 1000:
             raise InputError(f"RcSender max_rate_hz must be within (0, 1000], got {max_rate_hz}")
@@ -77,6 +79,7 @@ class RcSender:
         self._enabled = False
         self._last_sent_at = -float("inf")
         self._last_rc: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self._probe = probe
         self._probe_at = -float("inf")  # when the outstanding probe went out (-inf: none)
         self._last_probe = -float("inf")
         self._rtts: list[float] = []
@@ -127,7 +130,7 @@ class RcSender:
                 return False
             sent = self._send_locked(values)  # type: ignore[arg-type]
             now = self._clock()
-            if sent and now - self._last_probe >= PROBE_S:
+            if sent and self._probe and now - self._last_probe >= PROBE_S:
                 self._last_probe = now
                 try:
                     self._sock.sendto(b"battery?", self.address)
@@ -175,10 +178,11 @@ class RcSender:
                 return
             except OSError:  # ICMP errors of an earlier datagram
                 continue
-            self.stats.replies += 1
-            self.stats.last_reply = data[:64].decode("ascii", "replace")
             rtt = self._clock() - self._probe_at
-            if data.strip().isdigit() and rtt <= PROBE_TIMEOUT_S:
+            if data.strip().isdigit() and rtt <= PROBE_TIMEOUT_S:  # the probe's answer, not the drone's to rc
                 self._probe_at = -float("inf")
                 self._rtts = [*self._rtts[-(RTT_SAMPLES - 1):], rtt]
                 self.stats.rtt_samples += 1
+                continue
+            self.stats.replies += 1
+            self.stats.last_reply = data[:64].decode("ascii", "replace")

@@ -125,7 +125,7 @@ def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
     old = rc_sender.PROBE_S
     rc_sender.PROBE_S = 0.2
     try:
-        with RcSender(drone.getsockname(), max_rate_hz=50) as rc:
+        with RcSender(drone.getsockname(), max_rate_hz=50, probe=True) as rc:
             rc.set_enabled(True)
             assert rc.one_way_s() == 0.0
             t0 = time.monotonic()
