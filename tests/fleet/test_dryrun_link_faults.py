@@ -63,11 +63,13 @@ def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) ->
 
 
 def test_all_links_lost_names_every_drone_and_lands_those_that_answer_again(tmp_path: Path) -> None:
-    # every drone's radio goes silent at 12 s; tello1 and tello2 come back after 4 s, tello3/4 never do
-    faults = DryRunFaults(sim=("tello1:silent_after=12,silent_for=4", "tello2:silent_after=12,silent_for=4",
-                               "tello3:silent_after=12", "tello4:silent_after=12"))
+    # every drone's radio goes silent at 18 s (simulator time, after the take-off even on a loaded host);
+    # tello1 and tello2 come back after 4 s, tello3 and tello4 never do
+    faults = DryRunFaults(sim=("tello1:silent_after=18,silent_for=4", "tello2:silent_after=18,silent_for=4",
+                               "tello3:silent_after=18", "tello4:silent_after=18"))
     t0 = time.monotonic()
-    s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=20.0), faults=faults)
+    s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=24.0), faults=faults)
+    assert s["sim_mission_start_s"] < 17.0, "the radio went silent before the mission started"
     assert time.monotonic() - t0 < 120
     assert s["exit_code"] == 4
     assert sorted(s["not_landed"]) == ["tello3", "tello4"], s["not_landed"]

@@ -104,6 +104,8 @@ class Rig:
             except TimeoutError:
                 break
             words = data.decode().split()
+            if words == ["battery?"]:  # the planner's link-delay probe (fleet.rc_sender)
+                continue
             assert words[0] == "rc" and len(words) == 5, data
             out.append((time.monotonic(), tuple(int(w) for w in words[1:])))
         return out
