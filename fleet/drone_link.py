@@ -31,7 +31,7 @@ from planner.errors import InputError
 
 log = logging.getLogger(__name__)
 
-STATE_WAIT_S = 1.0  # connect waits this long for the first state packet (as djitellopy's connect does)
+STATE_WAIT_S = 3.0  # connect waits this long for the first state packet after the ok (djitellopy: 1 s)
 REPLY_S = 0.5  # one try of a command waits this long for its reply
 RESEND_S = 1.0  # takeoff / land re-sent this often while the state does not confirm them
 AIRBORNE_CM = 30  # the state's height at or above this: off the ground
