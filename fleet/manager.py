@@ -10,7 +10,7 @@ emergency) → publish the mission (MissionState every tick, ShapeDef, ObstacleS
 A lost or landed drone keeps its last pose in SwarmState (the state publisher holds it while untracked), and
 planners treat every drone in SwarmState as a neighbour, so the others keep avoiding it. The manager sends
 rc 0 0 0 0 itself (its own socket, fleet.rc_sender) to a drone in HOVER, so a dead planner cannot leave its
-drone drone). Link age is the age of the drone's latest valid state packet (fleet.tello_rx, 10 Hz).
+drone drifting. Link age is the age of the drone's latest valid state packet (fleet.tello_rx, 10 Hz).
 
 The manager beats on fleet/hub/<instance> (fleet.hub_beacon) while its loop ticks; its planners serve only that
 instance and land their drones themselves when the beat stops. At the end every drone not confirmed on the
