@@ -450,8 +450,8 @@ class Manager:
             log.error("%s", problem)
             try:
                 self.flight_log.event(time.monotonic_ns(), logging.ERROR, problem)
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - the console line above stands
+                log.debug("recording event not logged: %s", exc)
 
     def _resources(self) -> dict[str, Any]:
         """CPU [% of one core, since start] and memory [MB RSS] of this process and of each planner."""

@@ -177,7 +177,7 @@ class TelloRx:
                 continue
             try:
                 handle(data, addr)
-            except Exception:  # noqa: BLE001 - nothing a datagram does may end reception
+            except Exception:  # nothing a datagram does may end reception
                 log.exception("tello rx: datagram from %s dropped", addr)
 
     def _source(self, data: bytes, addr: tuple[str, int]) -> _Drone | None:

@@ -17,7 +17,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from fleet.dryrun import DryRunFaults, mission_of, spawned_dry_run as dry_run
+from fleet.dryrun import DryRunFaults, mission_of
+from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = pytest.mark.timeout(200)
 N = 4

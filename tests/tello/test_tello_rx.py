@@ -3,6 +3,7 @@ and the failsafe bounds (one-line errors naming the directory / key)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -44,7 +45,7 @@ def test_radio_loss_delay_burst_and_order() -> None:
     assert 0.09 < 1 - len(kept) / len(due) < 0.11
     delays = np.array([d - t for t, d in kept])
     assert 0.075 < delays.mean() < 0.085 and delays.min() >= 0.04 - 1e-9 and delays.max() <= 0.12 + 1e-9
-    assert all(a[1] <= b[1] for a, b in zip(kept, kept[1:]))  # one queue: order kept
+    assert all(a[1] <= b[1] for a, b in itertools.pairwise(kept))  # one queue: order kept
     bursty = Link(parse_spec("loss=0.1,burst=5"), np.random.default_rng(2))
     lost = np.array([bursty.due(0.0) is None for _ in range(50000)])
     edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))  # starts and ends of the loss runs
