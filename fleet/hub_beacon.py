@@ -23,7 +23,7 @@ from planner.errors import InputError
 log = logging.getLogger(__name__)
 
 BEAT_S = 0.05  # the manager beats this often
-LOSS_S = 0.5  # a planner that heard no beat this long has lost its hub (detected within 1 s)
+LOSS_S = 0.8  # no beat this long: the hub is lost (within 1 s; 0.5 s fired falsely on an overloaded host)
 FIRST_BEAT_S = 30.0  # a planner that never heard its hub this long after its start gives up
 ID_BYTES = 8
 

@@ -5,7 +5,7 @@ endpoint and its drone's address. Subscribes to the swarm state, mission, shape,
 mode; plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
 publishes PlannerDiag on fleet/diag/NAME and holds the liveliness token fleet/alive/NAME.
 --hub-id is the hub instance this planner serves (the manager passes it; fleet.hub_beacon): without a fresh
-beat of that instance no rc goes out, and once it is gone for 0.5 s the planner lands its drone and exits 3.
+beat of that instance no rc goes out, and once it is gone for 0.8 s the planner lands its drone and exits 3.
 SIGINT or SIGTERM: rc 0 0 0 0, token undeclared, session closed, exit code 0.
 """
 
