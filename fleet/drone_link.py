@@ -37,6 +37,7 @@ RESEND_S = 1.0  # takeoff / land re-sent this often while the state does not con
 AIRBORNE_CM = 30  # the state's height at or above this: off the ground
 GROUND_CM = 10  # at or below this: on the ground (with the motors stopped)
 MOTOR_STOP_S = 1.5  # the state's motor time (whole seconds) unchanged this long: the motors are off
+TAKEOFF_SENDS = 3  # a drone whose state shows no take-off after this many sends has refused it
 TAKEOFF_S = 20.0  # a take-off not confirmed within this fails (djitellopy's own take-off timeout)
 
 
@@ -307,14 +308,19 @@ class DroneLink:
 
         t0 = self._clock()
         ok_seen = False
+        sends, errors = 0, []
         while self._clock() - t0 < TAKEOFF_S:
             if not started():
+                if sends >= TAKEOFF_SENDS:  # its state never moved: refused (low battery …) or not listening
+                    raise RuntimeError(f"{d.address}: no take-off after {sends} 'takeoff' over {sends * RESEND_S:g} s"
+                                       + (f" (replies {errors[-3:]})" if errors else " (no reply)"))
                 self._send(d, "takeoff")  # again: the last one (or its effect) was lost
+                sends += 1
             wait_until = self._clock() + RESEND_S
             while self._clock() < wait_until:
                 reply = self.rx.wait_reply(d.address.host, 0.1)
-                if reply is not None and reply.lower().startswith("error") and not started():
-                    raise RuntimeError(f"{d.address}: refused 'takeoff': {reply!r}")
+                if reply is not None and reply.lower().startswith("error"):
+                    errors.append(reply)  # one `error` may be a stray: only the state decides
                 ok_seen = ok_seen or reply == "ok"
                 s, prev = c.state, c.state_prev
                 if s is not None and s.h >= AIRBORNE_CM and (
