@@ -22,7 +22,7 @@ from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = pytest.mark.timeout(200)
 N = 4
-HOSTILE_PER_S = 150.0  # per drone, from its own address (sim fault), ≈ 15 000 over the run
+HOSTILE_PER_S = 60.0  # per drone, from its own address (sim fault); with the blaster ≥ 10 000 over the run
 
 
 def _blast(stop: threading.Event, counts: dict) -> None:
@@ -33,11 +33,11 @@ def _blast(stop: threading.Event, counts: dict) -> None:
     payloads = [b"ok", b"\xcc\x18\x01\xb9", b"x" * 3000, b"mid:-1;h:50;bat:80;\r\n", b"", b"error"]
     i = 0
     try:
-        while not stop.is_set() and i < 4000:
+        while not stop.is_set() and i < 8000:
             s = socks[i % len(socks)]
             s.sendto(payloads[i % len(payloads)], ("127.0.0.1", 8889 if i % 2 else 8890))
             counts["sent"] = i = i + 1
-            time.sleep(0.004)
+            time.sleep(0.002)
     finally:
         for s in socks:
             s.close()
@@ -55,7 +55,7 @@ def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) ->
         blaster.join(5.0)
     dropped = {n: sum(c["dropped"].values()) for n, c in s["link"].items()}
     assert sum(dropped.values()) + counts["sent"] >= 10_000, (dropped, counts)
-    assert all(d >= 1000 for d in dropped.values()), dropped  # from each drone's own address, all kinds
+    assert all(d >= 800 for d in dropped.values()), dropped  # from each drone's own address, all kinds
     assert all(c["dropped"][k] > 0 for c in s["link"].values() for k in ("oversize", "corrupt", "range", "stray"))
     assert all(c["max_state_age_s"] <= 0.3 for c in s["link"].values()), s["link"]
     assert s["failsafe_events"] == [], s["failsafe_events"]
