@@ -23,6 +23,7 @@ import psutil
 import zenoh
 
 from fleet import bus
+from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.turns import TurnDealer
@@ -75,6 +76,8 @@ def main() -> int:
     bus.throwaway_certs([f"d{i}" for i in range(args.drones)])  # every link mutual TLS, as in a flight
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
+    hub_id = new_instance_id()
+    beacon = Beacon(hub, hub_id)
     stop = threading.Event()
     published: dict[int, int] = {}
     feeder = threading.Thread(target=publish, args=(hub, args.drones, args.rate, stop, published), daemon=True)
@@ -88,7 +91,7 @@ def main() -> int:
         feeder.start()
         for i, s in enumerate(sinks):
             procs.append(subprocess.Popen(
-                [sys.executable, "-m", "fleet.cli", "planner", "--drone", f"d{i}", "--hub", endpoint,
+                [sys.executable, "-m", "fleet.cli", "planner", "--drone", f"d{i}", "--hub", endpoint, "--hub-id", hub_id,
                  "--address", f"127.0.0.1:{s.getsockname()[1]}", "--rate", str(args.rate)]))
 
         def drain() -> list[int]:
@@ -155,6 +158,7 @@ def main() -> int:
                 p.wait(5)
         feeder.join(2.0)
         diags.undeclare()
+        beacon.close()
         hub.close()
         for s in sinks:
             s.close()

@@ -25,6 +25,7 @@ import zenoh
 
 from fleet import bus
 from fleet.bus import KEY_OBSTACLES
+from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
 from fleet.turns import TurnDealer
@@ -99,8 +100,10 @@ def measure(seconds: float = 3.0) -> dict[str, Any]:
     drone.bind(("127.0.0.1", 0))
     diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(4096))
     frames = Frames(hub)
+    hub_id = new_instance_id()
+    beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint,
+        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--hub-id", hub_id,
          "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20"],
         stderr=subprocess.DEVNULL,
     )
@@ -116,6 +119,7 @@ def measure(seconds: float = 3.0) -> dict[str, Any]:
         proc.kill()
         proc.wait(5)
         frames.close()
+        beacon.close()
         diags.undeclare()
         hub.close()
         drone.close()

@@ -28,6 +28,7 @@ import psutil
 import zenoh
 
 from fleet import bus, certs
+from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
 from fleet.modes import Mode
 from planner.obstacles import Obstacles
@@ -51,8 +52,11 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
     drone.bind(("127.0.0.1", 0))
     drone.settimeout(0.2)
     diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(100_000))
+    hub_id = new_instance_id()
+    beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--certs", str(cert_dir),
+         "--hub-id", hub_id,
          "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", f"{rate:g}"], stderr=subprocess.DEVNULL)
     published: dict[int, int] = {}
     receipts: list[tuple[int, str]] = []
@@ -102,6 +106,7 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
         rx.join(1.0)
         sent = [d for d in (PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)) if d.enabled]
         diags.undeclare()
+        beacon.close()
         hub.close()
         drone.close()
     stamps = np.array([d.stamp_ns for d in sent])

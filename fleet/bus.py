@@ -87,6 +87,11 @@ def key_alive(drone: str) -> str:
     return _per_drone("alive", drone)
 
 
+def key_hub(instance: str) -> str:
+    """Key of one hub instance's beat (fleet.hub_beacon): fleet/hub/<instance>, the instance id its planners got."""
+    return f"fleet/hub/{key_segment(instance)}"
+
+
 def key_all(kind: str) -> str:
     """Wildcard over every drone for one per-drone kind, e.g. key_all('state') = 'fleet/state/*'."""
     if kind not in _PER_DRONE:
@@ -160,8 +165,9 @@ _ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_querya
 
 
 def planner_inputs(drone: str) -> list[str]:
-    """The keys a drone's planner subscribes to: its turns and mode, the mission, shapes, obstacles and routes."""
-    return [key_turn(drone), key_mode(drone), KEY_MISSION, KEY_SHAPE, KEY_OBSTACLES, KEY_ROUTE]
+    """The keys a drone's planner subscribes to: its turns and mode, the mission, shapes, obstacles and routes, and
+    the hub's beat (fleet.hub_beacon: a planner that loses it lands its drone)."""
+    return [key_turn(drone), key_mode(drone), KEY_MISSION, KEY_SHAPE, KEY_OBSTACLES, KEY_ROUTE, "fleet/hub/*"]
 
 
 def access_control(drones: Sequence[str]) -> dict[str, Any]:

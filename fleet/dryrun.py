@@ -75,6 +75,8 @@ class DryRunFaults:
     sim_params: tuple[str, ...] = ()
     planner_kill: Mapping[str, float] = field(default_factory=dict)
     planner_stop: Mapping[str, float] = field(default_factory=dict)
+    link: tuple[str, ...] = ()  # sim-tellos --link items: typical, bad, delay=MS,jitter=MS,loss=P[,burst=N]
+    seed: int = 0  # sim-tellos --seed (loss faults and the radio)
 
 
 def mission_of(letters: str, n: int, hold_s: float, spacing: float = 0.5, height: float = 1.0) -> MissionPlan:
@@ -128,6 +130,9 @@ def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen
         cmd += ["--fault", spec]
     for spec in faults.sim_params:
         cmd += ["--param", spec]
+    for spec in faults.link:
+        cmd += ["--link", spec]
+    cmd += ["--seed", str(faults.seed)]
     err_path = out / "sim-tellos.log"
     with open(err_path, "wb") as err:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
@@ -191,7 +196,12 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
     """What the fake NatNet server says it sent (its frame log): the frames from the first to the last one the
     manager received (all of which must have arrived), and those sent before it listened or after it closed."""
     text = frame_log.read_text() if frame_log.exists() else ""
-    frames = [json.loads(line)["frame"] for line in text.splitlines() if line.strip()]
+    frames = []
+    for line in text.splitlines():  # a line cut by a full disk is skipped
+        try:
+            frames.append(int(json.loads(line)["frame"]))
+        except (ValueError, KeyError, TypeError):
+            continue
     if first is None or last is None:
         return {"mocap_frames_sent": 0, "mocap_frames_sent_outside": len(frames)}
     inside = sum(first <= f <= last for f in frames)
@@ -239,6 +249,7 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         "preflight": [dataclasses.asdict(r) for r in result.preflight], **result.counts,
         "mission_s": cfg.mission.duration, "resources": result.resources,
         "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
+        "not_landed": result.not_landed, "link": result.link, "events": result.events,
     }
     if mocap_replay is not None:
         extra.update(mocap_replay=str(mocap_replay), mocap_replay_frames=replay_frames, replay_exit_code=replay_code)

@@ -834,6 +834,7 @@ class PlannerDiag(FixedMessage):
     q_peak         : max_a Q_i(a) of the final marginal (NaN when no plan ran)
     have           : bit 0 the mission's shape was known, bit 1 its route
     obstacles_crc  : zlib.crc32 of the ObstacleSet payload in use (0: none received)
+    link_delay_s   : the radio's one-way delay [s] the tick predicted its states ahead by, beside the state age
     """
 
     VERSION: ClassVar[int] = 3
@@ -863,6 +864,7 @@ class PlannerDiag(FixedMessage):
         ("q_peak", "f"),
         ("have", "B"),
         ("obstacles_crc", "I"),
+        ("link_delay_s", "d"),
     )
     drone_id: int
     seq: int
@@ -888,10 +890,13 @@ class PlannerDiag(FixedMessage):
     q_peak: float = float("nan")
     have: int = 0
     obstacles_crc: int = 0
+    link_delay_s: float = 0.0
 
     def _validate(self) -> None:
         cls = type(self)
         _drone_id(cls, "drone_id", self.drone_id)
+        if not 0.0 <= self.link_delay_s <= 10.0:
+            raise _bad(cls, "link_delay_s", f"is {self.link_delay_s}, not within 0..10 s")
         for name in ("u_star", "v_cmd", "compute_us", "state_age_ms"):
             _finite(cls, name, getattr(self, name), math.inf)
         if any(math.isnan(t) for t in self.terms):

@@ -24,6 +24,14 @@ machine (a different monotonic clock) and equals the plain stamp age on one host
 latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
 mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
 
+Delay: a command planned now takes effect when it reaches the drone, so every state (own and neighbours') is
+predicted ahead by the pose's age at plan time plus the radio's one-way delay (RcSender.one_way_s, measured by
+`battery?` round trips on the rc socket) before planning (planner.plan.advance).
+
+Hub: a planner serves only the hub instance it was started for (`hub_id`, fleet.hub_beacon): its rc gate opens
+only while that hub's beat is fresh, and once the beat is gone for LOSS_S (a dead, hung or stopped manager) it
+sends `land` to its drone itself every SELF_LAND_EVERY_S for SELF_LAND_S and exits.
+
 Route phases fly planner.navigation.follow_route on the mission's RouteDef at its t_route, the law of the
 batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the manager sends them all at 1 Hz).
 """
@@ -50,7 +58,7 @@ from planner.errors import InputError
 from planner.navigation import follow_route
 from planner.obstacles import Obstacles
 from planner.params import GRFParams
-from planner.plan import TERMS, plan
+from planner.plan import TERMS, advance, plan
 from planner.shapes import RegionView, Shape
 from planner.trajectory import Route
 from planner.types import Observation, PlanResult, Scene
@@ -62,6 +70,8 @@ FRESH_WAIT = 1.0  # after a dealt frame, the next is waited for this fraction of
 MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
 ROUTE_QUEUE = 64  # RouteDefs kept between two ticks (the newest; every route of a mission at 1 Hz)
 ZERO_RC = (0, 0, 0, 0)
+SELF_LAND_S = 3.0  # the hub gone: `land` is sent to the drone for this long …
+SELF_LAND_EVERY_S = 0.25  # … this often (a datagram or two may be lost)
 
 
 @dataclass(frozen=True)
@@ -193,11 +203,13 @@ class PlannerCore:
 
     def tick(
         self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
-        mission_age_s: float,
+        mission_age_s: float, link_delay_s: float = 0.0,
     ) -> Tick:
         """Plan one step for drone `drone_id` (its SwarmState drone_id; None while unknown).
 
         age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
+        link_delay_s: the radio's one-way delay [s]; every state is predicted age + link delay ahead (planner.plan
+        advance), to when the command takes effect.
         """
         frame = swarm.frame if swarm is not None else 0
         me, shape, route, stale = self.judge(drone_id, swarm, age_ms, mission, mission_age_s)
@@ -210,7 +222,8 @@ class PlannerCore:
         if self.yaw_ref is None:
             self.yaw_ref = yaw
         t0 = time.perf_counter()
-        obs = observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route)
+        obs = planned_observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route, age_ms,
+                                  link_delay_s)
         if self._scene is None or self._scene[0] is not mission or self._scene[1] is not shape \
                 or self._scene[2] is not self.obstacles:  # a new mission state (≤ 10 Hz), shape or obstacle set
             self._scene = (mission, shape, self.obstacles, scene(mission, shape, self.obstacles))
@@ -220,6 +233,14 @@ class PlannerCore:
         rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
                         self.yaw_ref, self.gains)[0]
         return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
+
+
+def planned_observation(swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: np.ndarray,
+                        v_max: float, route: Route | None, age_ms: float, link_delay_s: float) -> Observation:
+    """What a tick plans on: the observation of record `me`, predicted the pose age plus the radio's one-way delay
+    ahead (planner.plan.advance), to when the command takes effect."""
+    obs = observation(swarm, me, mission, k, u_last, v_max, route)
+    return advance(obs, max(0.0, age_ms) / 1e3 + link_delay_s, v_max)
 
 
 def _row(swarm: SwarmState, drone_id: int) -> int | None:
@@ -241,6 +262,7 @@ class TickInputs:
     yaw_ref: float = math.nan
     have: int = 0  # bit 0 the mission's shape was known, bit 1 its route
     obstacles_crc: int = 0
+    link_delay_s: float = 0.0  # the radio's one-way delay the tick predicted ahead by
 
 
 def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inputs: TickInputs = TickInputs(),
@@ -260,7 +282,7 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inpu
                        choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled,
                        errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF, inputs.mission_seq,
                        (tick.age_ms, inputs.mission_age_s), inputs.u_last, tick.yaw, inputs.yaw_ref, q_peak,
-                       inputs.have, inputs.obstacles_crc)
+                       inputs.have, inputs.obstacles_crc, inputs.link_delay_s)
 
 
 class Newest:
@@ -328,6 +350,7 @@ class NodeConfig:
     stale_ms: float = 200.0
     gains: RcGains = field(default_factory=RcGains)
     certs_dir: str | None = None
+    hub_id: str | None = None  # the hub instance served (fleet.hub_beacon); None: no hub watch (tests only)
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 200:
@@ -361,12 +384,19 @@ class PlannerNode:
         self._ticked = threading.Condition()  # notified after each tick of run()
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
         self._closers: list = []
+        self.hub: object = None
+        self.hub_lost: str | None = None
         try:
             self.session = bus.open_client(cfg.hub, certs_dir=cfg.certs_dir, identity=planner_name(cfg.drone))
             self._closers.append(self.session.close)
+            if cfg.hub_id is not None:
+                from fleet.hub_beacon import HubWatch
+
+                self.hub = HubWatch(self.session, cfg.hub_id)
+                self._closers.append(self.hub.close)
             self.token = self.session.liveliness().declare_token(bus.key_alive(cfg.drone))
             self._closers.append(self.token.undeclare)
-            self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz))
+            self.rc = RcSender(cfg.address, max_rate_hz=min(1000.0, 2.0 * cfg.rate_hz), probe=True)
             self._closers.append(self.rc.close)
             self.diag_pub = self.session.declare_publisher(bus.key_diag(cfg.drone))
             self._closers.append(self.diag_pub.undeclare)
@@ -473,13 +503,14 @@ class PlannerNode:
             self._guarded("mission inputs", self.poll_mission)
         now = time.monotonic_ns()
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
-        inputs = self._inputs(now / 1e9 - self.mission_at)
+        inputs = self._inputs(now / 1e9 - self.mission_at, self.rc.one_way_s())
         try:
-            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s)
+            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s,
+                                  inputs.link_delay_s)
         except Exception as exc:  # noqa: BLE001 - the drone gets zero sticks, the planner lives on
             self._failed("plan", exc)
             tick = Tick(ZERO_RC, True, None, self.swarm.frame if self.swarm is not None else 0, age, 0.0)
-        enabled = self.mode == Mode.PLANNER
+        enabled = self.mode == Mode.PLANNER and (self.hub is None or self.hub.fresh())  # type: ignore[attr-defined]
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()
         if enabled:
@@ -499,16 +530,18 @@ class PlannerNode:
         except Exception as exc:  # noqa: BLE001 - counted and logged once; the next tick goes on
             self._failed(where, exc)
 
-    def _inputs(self, mission_age_s: float) -> TickInputs:
+    def _inputs(self, mission_age_s: float, link_delay_s: float) -> TickInputs:
         """The core's state and the mission inputs a tick is about to start from (logged with its diagnostics)."""
         core, m = self.core, self.mission
         have = 0 if m is None else (m.shape_id in core.shapes) | (m.route_id in core.routes) << 1
         return TickInputs(0 if m is None else m.seq, mission_age_s, (float(core.u_last[0]), float(core.u_last[1])),
-                          math.nan if core.yaw_ref is None else core.yaw_ref, have, self.obstacles_crc)
+                          math.nan if core.yaw_ref is None else core.yaw_ref, have, self.obstacles_crc,
+                          link_delay_s)
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a
-        period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set. Returns the number of ticks."""
+        period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set or the hub is lost (then the drone
+        is landed from here: `hub_lost` says why). Returns the number of ticks."""
         first = self.ticks
         gc.collect()
         gc.freeze()  # the imports and set-up are not scanned by later collections (a full one takes ≈ 25 ms)
@@ -520,11 +553,26 @@ class PlannerNode:
                     self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)
                 if self.ticks == ticks and not stop.is_set():
                     self._tick(turned=False)
+                if self.hub is not None and (reason := self.hub.lost()) is not None:  # type: ignore[attr-defined]
+                    self.hub_lost = reason
+                    break
         finally:
             self.swarm_in.on_arrival = None
             with self._tick_lock:  # a tick running in the swarm thread ends before the node closes
                 pass
+        if self.hub_lost is not None:
+            self.land_self()
         return self.ticks - first
+
+    def land_self(self) -> None:
+        """The hub is gone: rc gate closed (rc 0 0 0 0 if it moved), then `land` every SELF_LAND_EVERY_S for
+        SELF_LAND_S (a landed Tello answers `error`: harmless)."""
+        log.error("planner %s: %s: landing the drone at %s:%d", self.cfg.drone, self.hub_lost, *self.cfg.address)
+        self.rc.set_enabled(False)
+        t_end = time.monotonic() + SELF_LAND_S
+        while time.monotonic() < t_end:
+            self.rc.send_command("land")
+            time.sleep(SELF_LAND_EVERY_S)
 
     def _on_turn(self) -> None:
         """A frame was dealt: tick on it unless the last frame ticked on was less than half a period ago (a main

@@ -30,7 +30,7 @@ from fleet.messages import (
     ShapeDef,
     SwarmState,
 )
-from fleet.planner_node import PlannerCore, Tick, observation, parse_gains, scene
+from fleet.planner_node import PlannerCore, Tick, parse_gains, planned_observation, scene
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import GRFParams, parse_overrides, preset
@@ -286,7 +286,7 @@ def replan_tick(core: PlannerCore, rec: Recording, d: PlannerDiag, u_last: Array
     """Re-decide recorded tick `d` with `core`'s parameters; u_last: the filter state (default: the recorded one)."""
     swarm, mission = _prepare(core, rec, d)
     core.u_last = np.array(d.u_last if u_last is None else u_last, dtype=float)
-    return core.tick(d.drone_id, swarm, d.ages[0], mission, d.ages[1])
+    return core.tick(d.drone_id, swarm, d.ages[0], mission, d.ages[1], d.link_delay_s)
 
 
 # --- the check ---------------------------------------------------------------------------------------------------
@@ -359,7 +359,8 @@ def _batched(rec: Recording) -> set[tuple[int, int]]:
                 alone.add((i, k))
                 continue
             assert swarm is not None and mission is not None and me is not None
-            obs = observation(swarm, me, mission, setup.k, np.asarray(d.u_last, dtype=float), setup.params.v_max, route)
+            obs = planned_observation(swarm, me, mission, setup.k, np.asarray(d.u_last, dtype=float),
+                                      setup.params.v_max, route, d.ages[0], d.link_delay_s)
             yaw = float(swarm.yaw[me])
             key = (setup.params, setup.gains, setup.k, mission.seq, mission.shape_id if shape is not None else 0,
                    d.obstacles_crc)
@@ -492,7 +493,8 @@ def explain_tick(rec: Recording, d: PlannerDiag, params: GRFParams | None = None
         return out
     me = d.drone_id
     route = core.routes.get(mission.route_id)
-    obs = observation(swarm, me, mission, setup.k, np.asarray(d.u_last), core.params.v_max, route)
+    obs = planned_observation(swarm, me, mission, setup.k, np.asarray(d.u_last), core.params.v_max, route,
+                              d.ages[0], d.link_delay_s)
     scn = scene(mission, core.shapes.get(mission.shape_id), core.obstacles)
     ex = explain(obs, scn, core.params)
     p_all = swarm.position[:, :2]

@@ -26,6 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
+    p.add_argument("--link", action="append", default=[], metavar="[NAME:][up:|down:]SPEC",
+                   help="the simulated radio: typical (40 ± 20 ms, 3 %% loss), bad (80 ± 40 ms, 10 %%) or "
+                        "delay=MS,jitter=MS,loss=P[,burst=N] (sim-tellos --link)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated radio and loss faults")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
     p.add_argument("--mocap-replay", metavar="FILE", help="read the mocap from this NatNet capture (pcap/pcapng, "
                    "e.g. from mocap-record) replayed by fake-mocap --replay, not from the simulator")
@@ -79,11 +83,17 @@ def run(args: argparse.Namespace) -> int:
     for name, _ in args.kill_planner + args.stop_planner:
         if name not in names:
             raise InputError(f"--kill-planner/--stop-planner: no drone {name!r}; drones: tello1…tello{args.drones}")
-    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param),
-                          planner_kill=dict(args.kill_planner), planner_stop=dict(args.stop_planner))
+    from fleet.commands.sim_tellos import links_of
+    from fleet.landing import summary_line as not_landed_line
+
+    links_of(args.link, names)  # a bad --link fails here, named
+    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param), link=tuple(args.link),
+                          seed=args.seed, planner_kill=dict(args.kill_planner), planner_stop=dict(args.stop_planner))
     replay = None if args.mocap_replay is None else Path(args.mocap_replay)
     summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
                       mocap_replay=replay,
                       console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration))
     print(summary_line(summary, args.out))
+    if summary.get("not_landed"):
+        print(f"dryrun: {not_landed_line(summary['not_landed'])}")
     return 0 if summary.get("exit_code") == 0 and summary.get("collisions") == 0 else 1

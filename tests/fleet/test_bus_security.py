@@ -119,7 +119,7 @@ def test_wrong_role_unknown_and_unprotected_certificates_are_one_line_errors(lab
         certs.identity(d, "root")
     # the planner process says it in one line and exits 2
     proc = subprocess.run([sys.executable, "-m", "fleet.cli", "planner", "--drone", "tello2", "--certs", str(d),
-                           "--hub", "tls/127.0.0.1:9", "--address", "127.0.0.1:9"],
+                           "--hub", "tls/127.0.0.1:9", "--hub-id", "00" * 8, "--address", "127.0.0.1:9"],
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
     assert "planner-tello2.pem: issued to common name planner-tello1" in proc.stderr
