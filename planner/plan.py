@@ -37,6 +37,7 @@ import numpy.typing as npt
 
 from planner.candidates import candidate_inputs, clip_speed, predict
 from planner.energies import EPS, phi_beta, psi_o, psi_ri_at, psi_ro_at, w_o
+from planner.errors import InputError
 from planner.inference import PairTables, Scratch, mean_field, pair_tables
 from planner.params import GRFParams
 from planner.types import Observation, PlanResult, Scene
@@ -158,8 +159,35 @@ def _unary(cl: _Clique, obs: Observation, scene: Scene, const: _Constants, param
     )
 
 
-def plan(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
-    """One GRF step for the M robots of obs: (u, v_cmd, u*, choice, sweeps, terms), see the module docstring."""
+KERNELS = ("numba", "numpy")
+_DEFAULT = ["numba"]
+
+
+def set_default_kernel(kernel: str) -> None:
+    """Choose the implementation plan() uses when its `kernel` is None: "numba" (compiled) or "numpy" (reference)."""
+    _DEFAULT[0] = _kernel_name(kernel)
+
+
+def _kernel_name(kernel: str) -> str:
+    if kernel not in KERNELS:
+        raise InputError(f"unknown planner kernel {kernel!r}; known: {', '.join(KERNELS)}")
+    return kernel
+
+
+def plan(obs: Observation, scene: Scene, params: GRFParams, kernel: str | None = None) -> PlanResult:
+    """One GRF step for the M robots of obs: (u, v_cmd, u*, choice, sweeps, terms), see the module docstring.
+
+    kernel: "numba" (planner.kernel, compiled) or "numpy" (this module, the reference); None: the default
+    (set_default_kernel, initially "numba"). Both compute the same numbers (tests/planner/test_grf_kernel.py).
+    """
+    if (kernel or _DEFAULT[0]) == "numba":
+        return _plan_numba(obs, scene, params)
+    _kernel_name(kernel or _DEFAULT[0])
+    return plan_numpy(obs, scene, params)
+
+
+def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
+    """plan() by the numpy reference implementation."""
     const = _constants(params)
     cl = _clique(obs, const, params)
     un = _unary(cl, obs, scene, const, params)
@@ -259,3 +287,84 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     if not scene.mean_shift:
         return out, None
     return out, np.where(inside.reshape(nodes, 1, m), psi_ri_at(d, params.k_ri), 0.0)
+
+
+# ---- the compiled kernel (planner.kernel): argument packing --------------------------------------------------
+
+_NO_REGION = (
+    np.zeros(10), np.zeros(7, dtype=np.int64), np.zeros((1, 1), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
+    np.zeros((1, 1), dtype=np.uint8), np.zeros((3, 256)), np.zeros((1, 1), dtype=np.int32),
+    np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 2), dtype=np.int64),
+    np.zeros((1, 2)),
+)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
+    """Candidates (C, 2), their (acc_mag, heading, moving) (3, C) and the scalar parameters the kernel reads."""
+    const = _constants(params)
+    f32 = np.float32
+    # ψ_a at d ≥ r_a as the float32 reference computes it (sin of the float32 π/2 is not exactly 1)
+    floor = f32(np.sin(f32(params.r_a) * f32(np.pi / (2.0 * params.r_a)))) * f32(-params.k_a) + f32(params.k_a)
+    par = np.array([
+        params.horizon, params.v_max, params.u_max, params.k_acc, params.k_d, params.k_vel, params.k_v,
+        params.k_a, params.r_a, params.k_align, params.k_l, params.tol, params.max_sweeps,
+        params.k_o, params.d_beta, params.h, params.k_ro, params.ro_lin, params.k_ri, params.alpha, params.t_p,
+        float(floor),
+    ], dtype=float)
+    cand_f = np.ascontiguousarray(np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float)
+    for a in (par, cand_f):
+        a.setflags(write=False)
+    return np.ascontiguousarray(const.u), cand_f, par
+
+
+def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
+    """The region's pose (rg), sizes (ri) and the shape's grid tables, as planner.kernel.plan_kernel reads them."""
+    from planner.shapes import _nearest_tables, _stencil_tables
+
+    region = scene.region
+    if region is None:
+        return _NO_REGION
+    shape = region.shape
+    st = _stencil_tables(shape, float(params.r_sen), float(params.r_a))
+    nt = _nearest_tables(shape)
+    r0, c0 = shape.origin
+    shift = region.velocity * params.horizon
+    rg = np.array([region.centre[0], region.centre[1], np.cos(region.heading), np.sin(region.heading),
+                   shape.cell_size, r0, c0, shift[0], shift[1], params.r_a])
+    ri = np.array([1, int(scene.mean_shift), st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64)
+    return (rg, ri, st.patches, st.inside, st.occupied, st.byte_sums, nt.near, nt.index, nt.cell_rc, nt.offsets,
+            np.ascontiguousarray(shape.cells))
+
+
+def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array, Array, np.ndarray]:
+    """β-agents every clique node perceives: q (M, 1+k, B, 2), distance and seen (M, 1+k, B); B = 0 without obstacles."""
+    m, k = obs.m, obs.k
+    if scene.obstacles.count == 0:
+        return _NO_BETA
+    pts = np.concatenate([obs.p[:, None, :], obs.nbr_p], axis=1).reshape(-1, 2)
+    q, dist, seen = scene.obstacles.beta_agents(pts, params.d_beta)
+    b = q.shape[1]
+    seen = seen.reshape(m, 1 + k, b)
+    seen[:, 1:] &= obs.nbr_valid[:, :, None]
+    return q.reshape(m, 1 + k, b, 2), dist.reshape(m, 1 + k, b), seen
+
+
+_NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dtype=np.bool_))
+
+
+def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
+    """plan() by planner.kernel.plan_kernel."""
+    from planner.kernel import plan_kernel
+
+    cand, cand_f, par = _kernel_constants(params)
+    m = obs.m
+    f = np.ascontiguousarray
+    out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
+    choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
+    plan_kernel(f(obs.p, dtype=float), f(obs.v, dtype=float), f(obs.u_last, dtype=float), f(obs.v_d, dtype=float),
+                f(obs.nbr_p, dtype=float), f(obs.nbr_v, dtype=float), f(obs.nbr_u, dtype=float),
+                f(obs.nbr_valid, dtype=np.bool_), cand, cand_f, par, *_beta_args(obs, scene, params),
+                *_region_args(scene, params), out_u, out_vcmd, out_ustar, choice, sweeps, terms)
+    return PlanResult(u=out_u, v_cmd=out_vcmd, u_star=out_ustar, choice=choice, sweeps=sweeps,
+                      terms=dict(zip(TERMS, terms)))

@@ -328,26 +328,39 @@ class RegionView:
         return self.to_world(self.shape.cells[idx])
 
     def nearest_free_cell(
-        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float, candidates: int = 64
+        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
-        (lies within r_occ of); among the `candidates` nearest cells, falling back to the nearest cell.
-        The nearest cell is tried first; only points whose nearest cell is occupied search further."""
+        (lies within r_occ of), answered on the grid from the shape's `_Nearest` tables: the cell nearest to the
+        point's grid cell (a distance transform), or if that one is occupied the first free shape cell among the
+        FREE_SEARCH cell offsets nearest to it (nearest first), falling back to the nearest cell."""
         pts = _points(points, "points")
-        others = np.asarray(others, dtype=float)
-        valid = np.asarray(others_valid, dtype=bool)
-        target = self.nearest_cell(pts)
+        row, col = self._cell(pts)
+        return self._nearest_free(row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
+                                  float(r_occ))
+
+    def _nearest_free(self, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
+                      valid: npt.NDArray[np.bool_], r_occ: float) -> Array:
+        """nearest_free_cell for points in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
+        tab = _nearest_tables(self.shape)
+        h, w = tab.near.shape
+        first = tab.near[np.clip(row + tab.pad, 0, h - 1), np.clip(col + tab.pad, 0, w - 1)]
+        target = self.to_world(self.shape.cells[first])
         gap = np.linalg.norm(target[:, None, :] - others, axis=-1)
         taken = np.flatnonzero(np.any((gap < r_occ) & valid, axis=1))
         if not taken.size:
             return target
-        k = min(candidates, self.shape.n)
-        _, idx = self.shape.tree.query(self.to_local(pts[taken]), k=k)
-        cells = self.to_world(self.shape.cells[np.asarray(idx).reshape(-1)]).reshape(len(taken), k, 2)
+        mh, mw = self.shape.mask.shape
+        c_row = tab.cell_rc[first[taken], 0][:, None] + tab.offsets[None, :, 0]
+        c_col = tab.cell_rc[first[taken], 1][:, None] + tab.offsets[None, :, 1]
+        on = (c_row >= 0) & (c_row < mh) & (c_col >= 0) & (c_col < mw)
+        idx = np.where(on, tab.index[np.clip(c_row, 0, mh - 1), np.clip(c_col, 0, mw - 1)], -1)
+        cells = self.to_world(self.shape.cells[np.maximum(idx, 0)])  # (T, O, 2)
         gap = np.linalg.norm(cells[:, :, None, :] - others[taken][:, None, :, :], axis=-1)
-        occupied = np.any((gap < r_occ) & valid[taken][:, None, :], axis=-1)
-        first = np.where(occupied.all(axis=1), 0, np.argmax(~occupied, axis=1))
-        target[taken] = cells[np.arange(len(taken)), first]
+        blocked = np.any((gap < r_occ) & valid[taken][:, None, :], axis=-1) | (idx < 0)
+        free = ~blocked.all(axis=1)
+        pick = np.argmax(~blocked, axis=1)
+        target[taken[free]] = cells[np.flatnonzero(free), pick[free]]
         return target
 
     def mean_shift_target(
@@ -398,7 +411,7 @@ class RegionView:
         if outside.any():
             at = np.flatnonzero(outside)
             fellows = others[at]
-            target[at] = self.nearest_free_cell(points[at], points[fellows], valid[fellows], r_occ)
+            target[at] = self._nearest_free(row[at], col[at], points[fellows], valid[fellows], float(r_occ))
         if mean_shift and inside.any():
             at = np.flatnonzero(inside)
             fellows = others[at]
@@ -506,6 +519,57 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     for table in (patches, inside, occupied, byte_sums, byte_base):
         table.setflags(write=False)
     return _Stencil(radius, (h + 2 * radius, w + 2 * radius), patches, inside, reach, occupied, byte_sums, byte_base)
+
+
+FREE_SEARCH = 64
+"""Cell offsets (the nearest to the nearest cell, itself first) searched for a free cell by nearest_free_cell."""
+
+
+class _Nearest(NamedTuple):
+    """Grid tables of one shape for nearest_free_cell.
+
+    pad     : cells of padding on every side of the bitmap; near (H + 2·pad, W + 2·pad) int32: the index (into
+              Shape.cells) of the shape cell nearest to every cell of the padded grid (points beyond it are
+              clamped onto its border)
+    index   : (H, W) int32 the Shape.cells index of each bitmap cell, −1 off the shape; cell_rc (n, 2) int64 the
+              (row, column) of each shape cell
+    offsets : (FREE_SEARCH, 2) int64 (d_row, d_col) offsets nearest to (0, 0) first (ties row-major)
+    """
+
+    pad: int
+    near: npt.NDArray[np.int32]
+    index: npt.NDArray[np.int32]
+    cell_rc: npt.NDArray[np.int64]
+    offsets: npt.NDArray[np.int64]
+
+
+@lru_cache(maxsize=16)
+def _nearest_tables(shape: Shape) -> _Nearest:
+    """Build the `_Nearest` tables of a shape once (scipy's exact Euclidean distance transform)."""
+    from scipy.ndimage import distance_transform_edt
+
+    h, w = shape.mask.shape
+    pad = max(h, w)
+    rows, cols = np.nonzero(shape.mask)
+    index = np.full((h, w), -1, dtype=np.int32)
+    index[rows, cols] = np.arange(len(rows), dtype=np.int32)
+    padded = np.pad(shape.mask, pad)
+    at = distance_transform_edt(~padded, return_distances=False, return_indices=True)
+    near = np.ascontiguousarray(index[at[0] - pad, at[1] - pad])
+    span = math.ceil(math.sqrt(FREE_SEARCH)) + 1
+    d_row, d_col = (a.ravel() for a in np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1), indexing="ij"))
+    order = np.argsort(d_row * d_row + d_col * d_col, kind="stable")[:FREE_SEARCH]
+    offsets = np.ascontiguousarray(np.stack([d_row[order], d_col[order]], axis=1).astype(np.int64))
+    cell_rc = np.ascontiguousarray(np.stack([rows, cols], axis=1).astype(np.int64))
+    for table in (near, index, cell_rc, offsets):
+        table.setflags(write=False)
+    return _Nearest(pad, near, index, cell_rc, offsets)
+
+
+def prepare(shape: Shape, r_sen: float, r_occ: float) -> None:
+    """Build a shape's lookup tables now (the costly part of the first plan in it): nearest cells and mean shift."""
+    _nearest_tables(shape)
+    _stencil_tables(shape, float(r_sen), float(r_occ))
 
 
 def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]

@@ -1,0 +1,538 @@
+"""The compiled (numba) GRF step behind planner.plan: the numpy code of planner.plan is its reference.
+
+One call plans M cliques (M = 1 in a drone's process, M = N in the batch simulator) with the arithmetic of
+the numpy reference, clique by clique: predicted states, unary energies (obstacles from β-agents found in
+numpy, the shape term from the shape's grid tables: planner.shapes `_Nearest` and `_Stencil`), the float32
+ψ_inter tables, the Gauss–Seidel mean-field sweeps, the MAP choice, the filter and the terms.
+
+Exponentials are inlined polynomials (Cody–Waite range reduction, 2ⁿ from the exponent bits): they contain no
+calls, so LLVM vectorises the table loops (PyPI's llvmlite has no SVML, and libm's exp is scalar).
+Compiled code is cached on disk (numba's cache=True: __pycache__ beside this file, or NUMBA_CACHE_DIR); `warm()`
+compiles or loads it, `python -m planner.kernel` does so once before planners are spawned.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+_F32 = np.float32
+_LOG2E = 1.4426950408889634
+_LN2_HI = 0.693145751953125  # ln 2 split so that n·_LN2_HI is exact for |n| < 2¹¹
+_LN2_LO = 1.4286068203094172321e-6
+_PI = math.pi
+_OPTS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+N_TERMS = 8  # planner.plan.TERMS order
+
+
+@intrinsic
+def _f32_bits(typingctx, bits):
+    """The float32 whose IEEE bits are the int32 `bits`."""
+    if bits != types.int32:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.FloatType())
+
+    return types.float32(types.int32), codegen
+
+
+@intrinsic
+def _f64_bits(typingctx, bits):
+    """The float64 whose IEEE bits are the int64 `bits`."""
+    if bits != types.int64:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+@njit(inline="always", **_OPTS)
+def exp32(x):
+    """e^x for float32 x ∈ [−87, 88] (clamped): degree-6 polynomial after Cody–Waite reduction, rel. err ≈ 1e-7."""
+    x = min(max(x, _F32(-87.0)), _F32(88.0))
+    n = np.floor(x * _F32(_LOG2E) + _F32(0.5))
+    r = x - n * _F32(_LN2_HI) - n * _F32(_LN2_LO)
+    p = _F32(1.0 / 720.0)
+    p = p * r + _F32(1.0 / 120.0)
+    p = p * r + _F32(1.0 / 24.0)
+    p = p * r + _F32(1.0 / 6.0)
+    p = p * r + _F32(0.5)
+    p = p * r + _F32(1.0)
+    p = p * r + _F32(1.0)
+    return p * _f32_bits(np.int32((np.int64(n) + 127) << 23))
+
+
+@njit(inline="always", **_OPTS)
+def _expm1_poly(r):
+    """e^r − 1 for |r| ≤ ln2/2 (Taylor to r¹³, rel. err < 1e-15)."""
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    return p * r
+
+
+@njit(inline="always", **_OPTS)
+def exp64(x):
+    """e^x for float64 x ∈ [−708, 709] (clamped), rel. err ≈ 1e-15."""
+    x = min(max(x, -708.0), 709.0)
+    n = np.floor(x * _LOG2E + 0.5)
+    r = x - n * _LN2_HI - n * _LN2_LO
+    return (1.0 + _expm1_poly(r)) * _f64_bits((np.int64(n) + np.int64(1023)) << np.int64(52))
+
+
+@njit(inline="always", **_OPTS)
+def expm1_64(x):
+    """e^x − 1, accurate near 0 as well."""
+    if abs(x) < 0.34657359027997264:
+        return _expm1_poly(x)
+    return exp64(x) - 1.0
+
+
+@njit(inline="always", **_OPTS)
+def atan2_64(y, x):
+    """atan2(y, x) [rad] with abs. err < 1e-9 (octant reduction, |t| ≤ tan π/8, odd Taylor series to t¹⁹)."""
+    ax, ay = abs(x), abs(y)
+    hi, lo = max(ax, ay), min(ax, ay)
+    t = lo / hi if hi > 0.0 else 0.0
+    big = t > 0.41421356237309503
+    if big:
+        t = (t - 1.0) / (t + 1.0)
+    s = t * t
+    p = -1.0 / 19.0
+    p = p * s + 1.0 / 17.0
+    p = p * s - 1.0 / 15.0
+    p = p * s + 1.0 / 13.0
+    p = p * s - 1.0 / 11.0
+    p = p * s + 1.0 / 9.0
+    p = p * s - 1.0 / 7.0
+    p = p * s + 1.0 / 5.0
+    p = p * s - 1.0 / 3.0
+    a = t + t * s * p
+    if big:
+        a += 0.25 * _PI
+    if ay > ax:
+        a = 0.5 * _PI - a
+    if x < 0.0:
+        a = _PI - a
+    return -a if y < 0.0 else a
+
+
+@njit(inline="always", **_OPTS)
+def _phi_beta(z, d_beta, h):
+    """φ_β(z) = ρ_h(z/d_β)(σ(z − d_β) − 1) (planner.energies.phi_beta)."""
+    q = z / d_beta
+    if q >= 0.0 and q < h:
+        rho = 1.0
+    elif q >= h and q < 1.0:
+        rho = 0.5 * (1.0 + math.cos(_PI * (q - h) / (1.0 - h)))
+    else:
+        rho = 0.0
+    e = z - d_beta
+    return rho * (e / math.sqrt(1.0 + e * e) - 1.0)
+
+
+@njit(inline="always", **_OPTS)
+def _clip2(x, y, limit):
+    """(x, y) scaled down to norm ≤ limit (planner.candidates.clip_speed)."""
+    s = math.sqrt(x * x + y * y)
+    if s > limit:
+        f = limit / s
+        return x * f, y * f
+    return x, y
+
+
+@njit(inline="always", **_OPTS)
+def _softmin(e, q):
+    """q ∝ exp(−e), normalised, exponents floored at −80 (planner.inference.softmin); e, q (C,) float32."""
+    c = e.shape[0]
+    mn = e[0]
+    for a in range(1, c):
+        mn = min(mn, e[a])
+    total = _F32(0.0)
+    for a in range(c):
+        v = exp32(max(mn - e[a], _F32(-80.0)))
+        q[a] = v
+        total += v
+    for a in range(c):
+        q[a] /= total
+
+
+@njit(inline="always", **_OPTS)
+def _cell(x, y, rg):
+    """Grid (row, col) of world point (x, y) in region rg (RegionView._cell)."""
+    dx, dy = x - rg[0], y - rg[1]
+    c, s, l = rg[2], rg[3], rg[4]
+    gr = dx * (s / l) + dy * (-c / l) + rg[5]
+    gc = dx * (c / l) + dy * (s / l) + rg[6]
+    big = 4.0 * 2.0**40
+    gr = np.rint(min(max(gr, -big), big))
+    gc = np.rint(min(max(gc, -big), big))
+    return np.int64(gr), np.int64(gc)
+
+
+@njit(inline="always", **_OPTS)
+def _cell_world(k, cells, rg):
+    """World centre of shape cell k (RegionView.to_world of Shape.cells[k])."""
+    qx, qy = cells[k, 0], cells[k, 1]
+    c, s = rg[2], rg[3]
+    return c * qx - s * qy + rg[0], s * qx + c * qy + rg[1]
+
+
+@njit(**_OPTS)
+def _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
+    """Whether a valid clique node other than n lies within r_occ of (wx, wy)."""
+    for f in range(nodes):
+        if f != n and ok[f]:
+            dx, dy = wx - px[f], wy - py[f]
+            if math.sqrt(dx * dx + dy * dy) < r_occ:
+                return True
+    return False
+
+
+@njit(**_OPTS)
+def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, index, cell_rc, offsets, cells):
+    """RegionView._nearest_free for clique node n (its fellows: the other valid nodes)."""
+    pad, hn, wn, mh, mw = ri[4], near.shape[0], near.shape[1], index.shape[0], index.shape[1]
+    r_occ = rg[9]
+    k0 = near[min(max(row + pad, 0), hn - 1), min(max(col + pad, 0), wn - 1)]
+    wx, wy = _cell_world(k0, cells, rg)
+    if not _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
+        return wx, wy
+    r0, c0 = cell_rc[k0, 0], cell_rc[k0, 1]
+    for o in range(offsets.shape[0]):
+        cr, cc = r0 + offsets[o, 0], c0 + offsets[o, 1]
+        if cr < 0 or cr >= mh or cc < 0 or cc >= mw:
+            continue
+        k = index[cr, cc]
+        if k < 0:
+            continue
+        x, y = _cell_world(k, cells, rg)
+        if not _occupied(x, y, n, nodes, px, py, ok, r_occ):
+            return x, y
+    return wx, wy
+
+
+@njit(**_OPTS)
+def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums):
+    """RegionView._mean_shift for clique node n from the bit-packed stencil tables."""
+    reach = ri[3]
+    span = 2 * reach + 1
+    n_bytes = patches.shape[1]
+    last = occupied.shape[0] - 1
+    w_sum = w_row = w_col = 0.0
+    for b in range(n_bytes):
+        taken = 0
+        for f in range(nodes):
+            if f == n or not ok[f]:
+                continue
+            d_row, d_col = rows[f] - rows[n] + reach, cols[f] - cols[n] + reach
+            idx = d_row * span + d_col if 0 <= d_row < span and 0 <= d_col < span else last
+            taken |= np.int64(occupied[idx, b])
+        free = np.int64(patches[patch, b]) & ~taken
+        at = 256 * b + free
+        w_sum += byte_sums[0, at]
+        w_row += byte_sums[1, at]
+        w_col += byte_sums[2, at]
+    if not w_sum > 0.0:
+        return px[n], py[n]
+    gr = w_row / w_sum + rows[n] - rg[5]
+    gc = w_col / w_sum + cols[n] - rg[6]
+    c, s, l = rg[2], rg[3], rg[4]
+    return gr * (l * s) + gc * (l * c) + rg[0], gr * (-l * c) + gc * (l * s) + rg[1]
+
+
+@njit(**_OPTS)
+def plan_kernel(
+    p, v, u_last, v_d, nbr_p, nbr_v, nbr_u, nbr_valid,
+    cand, cand_f, par,
+    beta_q, beta_d, beta_seen,
+    rg, ri, patches, tab_inside, occupied, byte_sums, near, index, cell_rc, offsets, cells,
+    out_u, out_vcmd, out_ustar, out_choice, out_sweeps, out_terms,
+):
+    """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
+
+    p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
+    moving; par: see planner.plan._par; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B) (B = 0 without
+    obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the shape's
+    tables; out_terms (8, M) in planner.plan.TERMS order.
+    """
+    m, k = nbr_valid.shape
+    c = cand.shape[0]
+    nodes = k + 1
+    t, v_max, u_max, k_acc, k_d, k_vel, k_v = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    k_a, r_a, k_align, k_l, tol, max_sweeps = par[7], par[8], par[9], par[10], par[11], np.int64(par[12])
+    k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p, rep_floor = (
+        par[13], par[14], par[15], par[16], par[17], par[18], par[19], par[20], par[21])
+    eps = 1e-9
+    has_region, mean_shift = ri[0] != 0, ri[1] != 0
+    radius, pad_h, pad_w = ri[2], ri[5], ri[6]
+    last_patch = tab_inside.shape[0] - 1
+    n_beta = beta_q.shape[2]
+    beta_range = 1.0 + d_beta / math.sqrt(1.0 + d_beta * d_beta)
+    exp_lin = math.exp(ro_lin) if ro_lin < np.inf else 0.0
+    r_a32, reps32, k_a32 = _F32(r_a), _F32(_PI / (2.0 * r_a)), _F32(k_a)
+    two_pi32, k_align32, tol32 = _F32(2.0 * _PI), _F32(k_align), _F32(tol)
+    gain_scale = t / k_l
+
+    px, py = np.empty(nodes), np.empty(nodes)
+    vx, vy = np.empty(nodes), np.empty(nodes)
+    ok = np.empty(nodes, dtype=np.bool_)
+    reach = np.empty(nodes)
+    ppx, ppy = np.empty((nodes, c)), np.empty((nodes, c))
+    x32, y32 = np.empty((nodes, c), dtype=np.float32), np.empty((nodes, c), dtype=np.float32)
+    th = np.empty((nodes, c), dtype=np.float32)
+    gain = np.empty((nodes, c), dtype=np.float32)
+    moving = np.empty((nodes, c), dtype=np.bool_)
+    acc = np.empty((nodes, c))
+    vel = np.empty((nodes, c))
+    obst = np.zeros((nodes, c))
+    r_out = np.zeros((nodes, c))
+    r_in = np.zeros((nodes, c))
+    w = np.ones(nodes)
+    unary = np.empty((nodes, c), dtype=np.float32)
+    rows, cols = np.empty(nodes, dtype=np.int64), np.empty(nodes, dtype=np.int64)
+    psi_i = np.empty((k, c, c), dtype=np.float32)
+    psi_j = np.empty((k, c, c), dtype=np.float32)
+    rep = np.zeros((k, c, c), dtype=np.float32)
+    q = np.zeros((nodes, c), dtype=np.float32)
+    new = np.zeros((nodes, c), dtype=np.float32)
+    e = np.empty(c, dtype=np.float32)
+
+    for r in range(m):
+        # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
+        for n in range(nodes):
+            if n == 0:
+                px[n], py[n], vx[n], vy[n], lx, ly, ok[n] = p[r, 0], p[r, 1], v[r, 0], v[r, 1], u_last[r, 0], u_last[r, 1], True
+            else:
+                px[n], py[n], vx[n], vy[n] = nbr_p[r, n - 1, 0], nbr_p[r, n - 1, 1], nbr_v[r, n - 1, 0], nbr_v[r, n - 1, 1]
+                lx, ly, ok[n] = nbr_u[r, n - 1, 0], nbr_u[r, n - 1, 1], nbr_valid[r, n - 1]
+            s0 = math.sqrt(vx[n] * vx[n] + vy[n] * vy[n])
+            reach[n] = 0.5 * t * (s0 + min(s0 + u_max * t, v_max))
+            turn0 = math.atan2(ly, lx)
+            last_moving = math.sqrt(lx * lx + ly * ly) > eps
+            for a in range(c):
+                wx, wy = _clip2(vx[n] + cand[a, 0] * t, vy[n] + cand[a, 1] * t, v_max)
+                ppx[n, a] = px[n] + 0.5 * t * (vx[n] + wx)
+                ppy[n, a] = py[n] + 0.5 * t * (vy[n] + wy)
+                x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
+                speed = math.sqrt(wx * wx + wy * wy)
+                th[n, a] = _F32(atan2_64(wy, wx))
+                gain[n, a] = _F32(speed * gain_scale)
+                moving[n, a] = speed > eps
+                turn = abs(cand_f[1, a] - turn0)
+                turn = min(turn, 2.0 * _PI - turn)
+                if not (last_moving and cand_f[2, a] != 0.0):
+                    turn = 0.0
+                acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
+                dvx, dvy = wx - v_d[r, 0], wy - v_d[r, 1]
+                vel[n, a] = k_vel * expm1_64(math.sqrt(dvx * dvx + dvy * dvy) / k_v)
+        # 2a. obstacles: Σ_β Q_β ψ_o over the β-agents each valid node perceives, w_o of the nearest
+        for n in range(nodes):
+            w[n] = 1.0
+            seen, nearest = 0, np.inf
+            for b in range(n_beta):
+                if beta_seen[r, n, b]:
+                    seen += 1
+                    nearest = min(nearest, max(beta_d[r, n, b], 0.0))
+            for a in range(c):
+                obst[n, a] = 0.0
+            if seen == 0 or not ok[n]:
+                continue
+            for b in range(n_beta):
+                if not beta_seen[r, n, b]:
+                    continue
+                qx, qy = beta_q[r, n, b, 0], beta_q[r, n, b, 1]
+                sg = np.sign(beta_d[r, n, b])
+                ox, oy = (px[n] - qx) * sg, (py[n] - qy) * sg
+                for a in range(c):
+                    rx, ry = ppx[n, a] - qx, ppy[n, a] - qy
+                    d = math.sqrt(rx * rx + ry * ry)
+                    if rx * ox + ry * oy < 0.0:
+                        d = 0.0
+                    obst[n, a] += k_o * exp64(-_phi_beta(d, d_beta, h))
+            for a in range(c):
+                obst[n, a] /= seen
+            w[n] = min(max(1.0 - abs(_phi_beta(nearest, d_beta, h)) / beta_range, 0.0), 1.0)
+        # 2b. shape: ψ_ro towards the nearest free cell outside, ψ_ri towards the mean-shift target inside
+        if has_region:
+            for n in range(nodes):
+                rows[n], cols[n] = _cell(px[n], py[n], rg)
+            for n in range(nodes):
+                for a in range(c):
+                    r_out[n, a] = 0.0
+                    r_in[n, a] = 0.0
+                if not ok[n]:
+                    continue
+                pr, pc = rows[n] + radius, cols[n] + radius
+                patch = pr * pad_w + pc if 0 <= pr < pad_h and 0 <= pc < pad_w else last_patch
+                if mean_shift:
+                    inside = tab_inside[patch]
+                else:
+                    inside = 0 <= rows[n] < index.shape[0] and 0 <= cols[n] < index.shape[1] and index[rows[n], cols[n]] >= 0
+                if not inside:
+                    tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, index, cell_rc,
+                                           offsets, cells)
+                elif mean_shift:
+                    tx, ty = _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums)
+                else:
+                    continue
+                tx += rg[7]
+                ty += rg[8]
+                for a in range(c):
+                    dx, dy = ppx[n, a] - tx, ppy[n, a] - ty
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if inside:
+                        r_in[n, a] = k_ri * expm1_64(d)
+                    elif d <= ro_lin:
+                        r_out[n, a] = k_ro * expm1_64(d)
+                    else:
+                        r_out[n, a] = k_ro * (exp_lin * (1.0 + d - ro_lin) - 1.0)
+        # unaries shifted to a 0 minimum, in the tables' precision
+        for n in range(nodes):
+            mn = np.inf
+            for a in range(c):
+                mn = min(mn, acc[n, a] + vel[n, a] + obst[n, a] + r_out[n, a] + r_in[n, a])
+            for a in range(c):
+                unary[n, a] = _F32(acc[n, a] + vel[n, a] + obst[n, a] + r_out[n, a] + r_in[n, a] - mn)
+        # 3. ψ_inter tables of the valid edges (repulsion only when a pair can come within r_a)
+        near_pair = False
+        active = False
+        for j in range(1, nodes):
+            if ok[j]:
+                active = True
+                gx, gy = px[j] - px[0], py[j] - py[0]
+                if math.sqrt(gx * gx + gy * gy) - reach[j] - reach[0] < r_a:
+                    near_pair = True
+        for j in range(1, nodes):
+            if not ok[j]:
+                continue
+            for a in range(c):
+                x0, y0, t0, g0, m0 = x32[0, a], y32[0, a], th[0, a], gain[0, a], moving[0, a]
+                for b in range(c):
+                    dt = abs(t0 - th[j, b])
+                    dt = min(dt, two_pi32 - dt)
+                    if not (m0 and moving[j, b]):
+                        dt = _F32(0.0)
+                    psi_i[j - 1, a, b] = k_align32 * exp32(dt * g0)
+                    psi_j[j - 1, a, b] = k_align32 * exp32(dt * gain[j, b])
+                if near_pair:
+                    for b in range(c):
+                        dx, dy = x0 - x32[j, b], y0 - y32[j, b]
+                        d = math.sqrt(dx * dx + dy * dy)
+                        if d < r_a32:
+                            ra = k_a32 - k_a32 * math.sin(d * reps32)
+                        else:
+                            ra = _F32(rep_floor)
+                        rep[j - 1, a, b] = ra
+                        psi_i[j - 1, a, b] += ra
+                        psi_j[j - 1, a, b] += ra
+        # 4. mean field over the star (planner.inference.mean_field), clique by clique
+        w_i = _F32(w[0])
+        sweeps = 0
+        for a in range(c):
+            for n in range(1, nodes):
+                q[n, a] = _F32(1.0) / _F32(c) if ok[n] else _F32(0.0)
+        if active:
+            for a in range(c):
+                q[0, a] = _F32(1.0 / c)
+        else:
+            _softmin(unary[0], q[0])
+        while active and sweeps < max_sweeps:
+            for a in range(c):
+                acc_e = _F32(0.0)
+                for j in range(1, nodes):
+                    if ok[j]:
+                        for b in range(c):
+                            acc_e += psi_i[j - 1, a, b] * q[j, b]
+                e[a] = acc_e * w_i + unary[0, a]
+            _softmin(e, new[0])
+            change = _F32(0.0)
+            for a in range(c):
+                change = max(change, abs(new[0, a] - q[0, a]))
+            for j in range(1, nodes):
+                if not ok[j]:
+                    continue
+                for b in range(c):
+                    e[b] = _F32(0.0)
+                for a in range(c):
+                    qa = new[0, a]
+                    for b in range(c):
+                        e[b] += psi_j[j - 1, a, b] * qa
+                w_j = _F32(w[j])
+                for b in range(c):
+                    e[b] = e[b] * w_j + unary[j, b]
+                _softmin(e, new[j])
+                for b in range(c):
+                    change = max(change, abs(new[j, b] - q[j, b]))
+            for n in range(nodes):
+                for a in range(c):
+                    q[n, a] = new[n, a]
+            sweeps += 1
+            active = change >= tol32
+        # 5. MAP, terms, filter and limits
+        best = 0
+        for a in range(1, c):
+            if q[0, a] > q[0, best]:
+                best = a
+        pair = _F32(0.0)
+        rep_e = _F32(0.0)
+        for j in range(1, nodes):
+            if ok[j]:
+                for b in range(c):
+                    pair += psi_i[j - 1, best, b] * q[j, b]
+                    if near_pair:
+                        rep_e += rep[j - 1, best, b] * q[j, b]
+        out_terms[0, r] = rep_e
+        out_terms[1, r] = np.float64(pair) - np.float64(rep_e)
+        out_terms[2, r] = obst[0, best]
+        out_terms[3, r] = acc[0, best]
+        out_terms[4, r] = vel[0, best]
+        out_terms[5, r] = r_out[0, best]
+        out_terms[6, r] = r_in[0, best]
+        out_terms[7, r] = w[0] * np.float64(pair) + (obst[0, best] + acc[0, best] + vel[0, best] + r_out[0, best]
+                                                     + r_in[0, best])
+        out_choice[r] = best
+        out_sweeps[r] = sweeps
+        usx, usy = cand[best, 0], cand[best, 1]
+        out_ustar[r, 0], out_ustar[r, 1] = usx, usy
+        ux, uy = _clip2((1.0 - alpha) * u_last[r, 0] + alpha * usx, (1.0 - alpha) * u_last[r, 1] + alpha * usy, u_max)
+        out_u[r, 0], out_u[r, 1] = ux, uy
+        out_vcmd[r, 0], out_vcmd[r, 1] = _clip2(v[r, 0] + ux * t_p, v[r, 1] + uy * t_p, v_max)
+
+
+def warm() -> float:
+    """Compile (first run) or load (cached) the kernel by planning one small clique; returns the seconds it took."""
+    import time
+
+    from planner.params import preset
+    from planner.plan import plan
+    from planner.shapes import RegionView, Shape
+    from planner.types import Observation, Scene
+
+    t0 = time.perf_counter()
+    z = np.zeros((1, 2))
+    obs = Observation(p=z, v=z, u_last=z, v_d=z, goal=z, nbr_p=np.ones((1, 1, 2)), nbr_v=np.zeros((1, 1, 2)),
+                      nbr_u=np.zeros((1, 1, 2)), nbr_valid=np.ones((1, 1), dtype=bool))
+    plan(obs, Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1))), preset("real-cal"), kernel="numba")
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"planner kernel ready in {warm():.1f} s")
