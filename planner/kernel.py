@@ -107,13 +107,13 @@ def expm1_64(x):
 
 @njit(inline="always", **_OPTS)
 def atan2_64(y, x):
-    """atan2(y, x) [rad] with abs. err < 1e-9 (octant reduction, |t| ≤ tan π/8, odd Taylor series to t¹⁹)."""
+    """atan2(y, x) [rad] up to a sign at y = ±0, abs. err < 1e-9: octant reduction, |t| ≤ tan π/8, odd Taylor
+    series to t¹⁹; written with selects only, so that loops over it vectorise."""
     ax, ay = abs(x), abs(y)
     hi, lo = max(ax, ay), min(ax, ay)
-    t = lo / hi if hi > 0.0 else 0.0
+    t = lo / max(hi, 1e-300)
     big = t > 0.41421356237309503
-    if big:
-        t = (t - 1.0) / (t + 1.0)
+    t = (t - 1.0) / (t + 1.0) if big else t
     s = t * t
     p = -1.0 / 19.0
     p = p * s + 1.0 / 17.0
@@ -124,14 +124,70 @@ def atan2_64(y, x):
     p = p * s - 1.0 / 7.0
     p = p * s + 1.0 / 5.0
     p = p * s - 1.0 / 3.0
-    a = t + t * s * p
-    if big:
-        a += 0.25 * _PI
-    if ay > ax:
-        a = 0.5 * _PI - a
-    if x < 0.0:
-        a = _PI - a
+    a = t + t * s * p + (0.25 * _PI if big else 0.0)
+    a = 0.5 * _PI - a if ay > ax else a
+    a = _PI - a if x < 0.0 else a
     return -a if y < 0.0 else a
+
+
+@njit(inline="always", **_OPTS)
+def _sin_quarter(x):
+    """sin x for float32 x ∈ [0, π/2] (odd Taylor series to x¹¹, abs. err ≈ 1e-7)."""
+    s = x * x
+    p = _F32(-1.0 / 39916800.0)
+    p = p * s + _F32(1.0 / 362880.0)
+    p = p * s + _F32(-1.0 / 5040.0)
+    p = p * s + _F32(1.0 / 120.0)
+    p = p * s + _F32(-1.0 / 6.0)
+    return x + x * s * p
+
+
+@njit(inline="always", **_OPTS)
+def _headings(vx, vy, out, n):
+    """out[n] = atan2(vy[n], vx[n]) as float32 (a branch-free loop that vectorises)."""
+    for i in range(vx.shape[1]):
+        out[n, i] = _F32(atan2_64(vy[n, i], vx[n, i]))
+
+
+@njit(inline="always", **_OPTS)
+def _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
+    """Row a of the ψ_align tables of edge (0, j): psi_i = k_align·e^{g_0(a)Δθ}, psi_j = k_align·e^{g_j(b)Δθ}."""
+    t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
+    for b in range(th.shape[1]):
+        dt = abs(t0 - th[j, b])
+        dt = min(dt, two_pi - dt) * (m0 * moving[j, b])
+        psi_i[j - 1, a, b] = k_align * exp32(dt * g0)
+        psi_j[j - 1, a, b] = k_align * exp32(dt * gain[j, b])
+
+
+@njit(inline="always", **_OPTS)
+def _repulsion_row(x, y, j, a, rep, psi_i, psi_j, r_a, k_a, scale):
+    """Row a of ψ_a = k_a(1 − sin(π d / 2r_a)) of edge (0, j), d clipped to r_a (as the float32 reference), added
+    to the ψ_inter tables."""
+    x0, y0 = x[0, a], y[0, a]
+    for b in range(x.shape[1]):
+        dx, dy = x0 - x[j, b], y0 - y[j, b]
+        d = min(math.sqrt(dx * dx + dy * dy), r_a)
+        ra = k_a - k_a * _sin_quarter(d * scale)
+        rep[j - 1, a, b] = ra
+        psi_i[j - 1, a, b] += ra
+        psi_j[j - 1, a, b] += ra
+
+
+@njit(inline="always", **_OPTS)
+def _dot(table, j, a, q):
+    """Σ_b table[j − 1, a, b]·q[j, b]."""
+    s = _F32(0.0)
+    for b in range(q.shape[1]):
+        s += table[j - 1, a, b] * q[j, b]
+    return s
+
+
+@njit(inline="always", **_OPTS)
+def _axpy(alpha, table, j, a, e):
+    """e[j, b] += alpha·table[j − 1, a, b]."""
+    for b in range(e.shape[1]):
+        e[j, b] += alpha * table[j - 1, a, b]
 
 
 @njit(inline="always", **_OPTS)
@@ -159,19 +215,21 @@ def _clip2(x, y, limit):
 
 
 @njit(inline="always", **_OPTS)
-def _softmin(e, q):
-    """q ∝ exp(−e), normalised, exponents floored at −80 (planner.inference.softmin); e, q (C,) float32."""
-    c = e.shape[0]
-    mn = e[0]
+def _softmin(e, n, q):
+    """q[n] ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e, q (1+k, C) float32.
+
+    The helpers take whole arrays and row indices: a view would cost two atomic reference-count updates."""
+    c = e.shape[1]
+    mn = e[n, 0]
     for a in range(1, c):
-        mn = min(mn, e[a])
+        mn = min(mn, e[n, a])
     total = _F32(0.0)
     for a in range(c):
-        v = exp32(max(mn - e[a], _F32(-80.0)))
-        q[a] = v
+        v = exp32(max(mn - e[n, a], _F32(-80.0)))
+        q[n, a] = v
         total += v
     for a in range(c):
-        q[a] /= total
+        q[n, a] = q[n, a] / total
 
 
 @njit(inline="always", **_OPTS)
@@ -278,8 +336,7 @@ def plan_kernel(
     nodes = k + 1
     t, v_max, u_max, k_acc, k_d, k_vel, k_v = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
     k_a, r_a, k_align, k_l, tol, max_sweeps = par[7], par[8], par[9], par[10], par[11], np.int64(par[12])
-    k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p, rep_floor = (
-        par[13], par[14], par[15], par[16], par[17], par[18], par[19], par[20], par[21])
+    k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p = par[13], par[14], par[15], par[16], par[17], par[18], par[19], par[20]
     eps = 1e-9
     has_region, mean_shift = ri[0] != 0, ri[1] != 0
     radius, pad_h, pad_w = ri[2], ri[5], ri[6]
@@ -298,8 +355,9 @@ def plan_kernel(
     ppx, ppy = np.empty((nodes, c)), np.empty((nodes, c))
     x32, y32 = np.empty((nodes, c), dtype=np.float32), np.empty((nodes, c), dtype=np.float32)
     th = np.empty((nodes, c), dtype=np.float32)
+    vpx, vpy = np.empty((nodes, c)), np.empty((nodes, c))
     gain = np.empty((nodes, c), dtype=np.float32)
-    moving = np.empty((nodes, c), dtype=np.bool_)
+    moving = np.empty((nodes, c), dtype=np.float32)
     acc = np.empty((nodes, c))
     vel = np.empty((nodes, c))
     obst = np.zeros((nodes, c))
@@ -313,7 +371,7 @@ def plan_kernel(
     rep = np.zeros((k, c, c), dtype=np.float32)
     q = np.zeros((nodes, c), dtype=np.float32)
     new = np.zeros((nodes, c), dtype=np.float32)
-    e = np.empty(c, dtype=np.float32)
+    e = np.empty((nodes, c), dtype=np.float32)
 
     for r in range(m):
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
@@ -333,9 +391,9 @@ def plan_kernel(
                 ppy[n, a] = py[n] + 0.5 * t * (vy[n] + wy)
                 x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
                 speed = math.sqrt(wx * wx + wy * wy)
-                th[n, a] = _F32(atan2_64(wy, wx))
+                vpx[n, a], vpy[n, a] = wx, wy
                 gain[n, a] = _F32(speed * gain_scale)
-                moving[n, a] = speed > eps
+                moving[n, a] = _F32(1.0) if speed > eps else _F32(0.0)
                 turn = abs(cand_f[1, a] - turn0)
                 turn = min(turn, 2.0 * _PI - turn)
                 if not (last_moving and cand_f[2, a] != 0.0):
@@ -343,6 +401,7 @@ def plan_kernel(
                 acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
                 dvx, dvy = wx - v_d[r, 0], wy - v_d[r, 1]
                 vel[n, a] = k_vel * expm1_64(math.sqrt(dvx * dvx + dvy * dvy) / k_v)
+            _headings(vpx, vpy, th, n)
         # 2a. obstacles: Σ_β Q_β ψ_o over the β-agents each valid node perceives, w_o of the nearest
         for n in range(nodes):
             w[n] = 1.0
@@ -424,25 +483,9 @@ def plan_kernel(
             if not ok[j]:
                 continue
             for a in range(c):
-                x0, y0, t0, g0, m0 = x32[0, a], y32[0, a], th[0, a], gain[0, a], moving[0, a]
-                for b in range(c):
-                    dt = abs(t0 - th[j, b])
-                    dt = min(dt, two_pi32 - dt)
-                    if not (m0 and moving[j, b]):
-                        dt = _F32(0.0)
-                    psi_i[j - 1, a, b] = k_align32 * exp32(dt * g0)
-                    psi_j[j - 1, a, b] = k_align32 * exp32(dt * gain[j, b])
+                _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi32, k_align32)
                 if near_pair:
-                    for b in range(c):
-                        dx, dy = x0 - x32[j, b], y0 - y32[j, b]
-                        d = math.sqrt(dx * dx + dy * dy)
-                        if d < r_a32:
-                            ra = k_a32 - k_a32 * math.sin(d * reps32)
-                        else:
-                            ra = _F32(rep_floor)
-                        rep[j - 1, a, b] = ra
-                        psi_i[j - 1, a, b] += ra
-                        psi_j[j - 1, a, b] += ra
+                    _repulsion_row(x32, y32, j, a, rep, psi_i, psi_j, r_a32, k_a32, reps32)
         # 4. mean field over the star (planner.inference.mean_field), clique by clique
         w_i = _F32(w[0])
         sweeps = 0
@@ -453,16 +496,15 @@ def plan_kernel(
             for a in range(c):
                 q[0, a] = _F32(1.0 / c)
         else:
-            _softmin(unary[0], q[0])
+            _softmin(unary, 0, q)
         while active and sweeps < max_sweeps:
             for a in range(c):
                 acc_e = _F32(0.0)
                 for j in range(1, nodes):
                     if ok[j]:
-                        for b in range(c):
-                            acc_e += psi_i[j - 1, a, b] * q[j, b]
-                e[a] = acc_e * w_i + unary[0, a]
-            _softmin(e, new[0])
+                        acc_e += _dot(psi_i, j, a, q)
+                e[0, a] = acc_e * w_i + unary[0, a]
+            _softmin(e, 0, new)
             change = _F32(0.0)
             for a in range(c):
                 change = max(change, abs(new[0, a] - q[0, a]))
@@ -470,15 +512,13 @@ def plan_kernel(
                 if not ok[j]:
                     continue
                 for b in range(c):
-                    e[b] = _F32(0.0)
+                    e[j, b] = _F32(0.0)
                 for a in range(c):
-                    qa = new[0, a]
-                    for b in range(c):
-                        e[b] += psi_j[j - 1, a, b] * qa
+                    _axpy(new[0, a], psi_j, j, a, e)
                 w_j = _F32(w[j])
                 for b in range(c):
-                    e[b] = e[b] * w_j + unary[j, b]
-                _softmin(e, new[j])
+                    e[j, b] = e[j, b] * w_j + unary[j, b]
+                _softmin(e, j, new)
                 for b in range(c):
                     change = max(change, abs(new[j, b] - q[j, b]))
             for n in range(nodes):
@@ -495,10 +535,9 @@ def plan_kernel(
         rep_e = _F32(0.0)
         for j in range(1, nodes):
             if ok[j]:
-                for b in range(c):
-                    pair += psi_i[j - 1, best, b] * q[j, b]
-                    if near_pair:
-                        rep_e += rep[j - 1, best, b] * q[j, b]
+                pair += _dot(psi_i, j, best, q)
+                if near_pair:
+                    rep_e += _dot(rep, j, best, q)
         out_terms[0, r] = rep_e
         out_terms[1, r] = np.float64(pair) - np.float64(rep_e)
         out_terms[2, r] = obst[0, best]

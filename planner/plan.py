@@ -303,14 +303,10 @@ _NO_REGION = (
 def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
     """Candidates (C, 2), their (acc_mag, heading, moving) (3, C) and the scalar parameters the kernel reads."""
     const = _constants(params)
-    f32 = np.float32
-    # ψ_a at d ≥ r_a as the float32 reference computes it (sin of the float32 π/2 is not exactly 1)
-    floor = f32(np.sin(f32(params.r_a) * f32(np.pi / (2.0 * params.r_a)))) * f32(-params.k_a) + f32(params.k_a)
     par = np.array([
         params.horizon, params.v_max, params.u_max, params.k_acc, params.k_d, params.k_vel, params.k_v,
         params.k_a, params.r_a, params.k_align, params.k_l, params.tol, params.max_sweeps,
         params.k_o, params.d_beta, params.h, params.k_ro, params.ro_lin, params.k_ri, params.alpha, params.t_p,
-        float(floor),
     ], dtype=float)
     cand_f = np.ascontiguousarray(np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float)
     for a in (par, cand_f):
