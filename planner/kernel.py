@@ -156,8 +156,48 @@ def _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
     for b in range(th.shape[1]):
         dt = abs(t0 - th[j, b])
         dt = min(dt, two_pi - dt) * (m0 * moving[j, b])
-        psi_i[j - 1, a, b] = k_align * exp32(dt * g0)
-        psi_j[j - 1, a, b] = k_align * exp32(dt * gain[j, b])
+        psi_i[a, j - 1, b] = k_align * exp32(dt * g0)
+        psi_j[a, j - 1, b] = k_align * exp32(dt * gain[j, b])
+
+
+@njit(inline="always", **_OPTS)
+def _predict(n, px, py, vx, vy, cand, t, v_max, gain_scale, eps, ppx, ppy, x32, y32, vpx, vpy, gain, moving):
+    """Node n's candidates at the horizon (planner.candidates.predict, speed clipped to v_max), branch-free."""
+    for a in range(cand.shape[0]):
+        wx, wy = vx + cand[a, 0] * t, vy + cand[a, 1] * t
+        s = math.sqrt(wx * wx + wy * wy)
+        f = v_max / s if s > v_max else 1.0
+        wx, wy = wx * f, wy * f
+        vpx[n, a], vpy[n, a] = wx, wy
+        ppx[n, a] = px + 0.5 * t * (vx + wx)
+        ppy[n, a] = py + 0.5 * t * (vy + wy)
+        x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
+        speed = math.sqrt(wx * wx + wy * wy)
+        gain[n, a] = _F32(speed * gain_scale)
+        moving[n, a] = _F32(1.0) if speed > eps else _F32(0.0)
+
+
+@njit(inline="always", **_OPTS)
+def exp32_small(x):
+    """e^x for float32 |x| ≤ ln2/2 without range reduction (Taylor to x⁶, rel. err ≈ 1.2e-7)."""
+    p = _F32(1.0 / 720.0)
+    p = p * x + _F32(1.0 / 120.0)
+    p = p * x + _F32(1.0 / 24.0)
+    p = p * x + _F32(1.0 / 6.0)
+    p = p * x + _F32(0.5)
+    p = p * x + _F32(1.0)
+    return p * x + _F32(1.0)
+
+
+@njit(inline="always", **_OPTS)
+def _align_row_small(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
+    """_align_row when every exponent is at most ln2/2 (π·v_max·t/k_l ≤ ln2/2, as in the presets)."""
+    t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
+    for b in range(th.shape[1]):
+        dt = abs(t0 - th[j, b])
+        dt = min(dt, two_pi - dt) * (m0 * moving[j, b])
+        psi_i[a, j - 1, b] = k_align * exp32_small(dt * g0)
+        psi_j[a, j - 1, b] = k_align * exp32_small(dt * gain[j, b])
 
 
 @njit(inline="always", **_OPTS)
@@ -169,25 +209,25 @@ def _repulsion_row(x, y, j, a, rep, psi_i, psi_j, r_a, k_a, scale):
         dx, dy = x0 - x[j, b], y0 - y[j, b]
         d = min(math.sqrt(dx * dx + dy * dy), r_a)
         ra = k_a - k_a * _sin_quarter(d * scale)
-        rep[j - 1, a, b] = ra
-        psi_i[j - 1, a, b] += ra
-        psi_j[j - 1, a, b] += ra
+        rep[a, j - 1, b] = ra
+        psi_i[a, j - 1, b] += ra
+        psi_j[a, j - 1, b] += ra
 
 
 @njit(inline="always", **_OPTS)
-def _dot(table, j, a, q):
-    """Σ_b table[j − 1, a, b]·q[j, b]."""
+def _dot(table, a, q):
+    """Σ_x table[a, x]·q[x]: row a of a (C, k·C) table against the neighbours' Q flattened (k·C,)."""
     s = _F32(0.0)
-    for b in range(q.shape[1]):
-        s += table[j - 1, a, b] * q[j, b]
+    for x in range(table.shape[1]):
+        s += table[a, x] * q[x]
     return s
 
 
 @njit(inline="always", **_OPTS)
-def _axpy(alpha, table, j, a, e):
-    """e[j, b] += alpha·table[j − 1, a, b]."""
-    for b in range(e.shape[1]):
-        e[j, b] += alpha * table[j - 1, a, b]
+def _axpy(alpha, table, a, e):
+    """e[x] += alpha·table[a, x] over a row of a (C, k·C) table."""
+    for x in range(table.shape[1]):
+        e[x] += alpha * table[a, x]
 
 
 @njit(inline="always", **_OPTS)
@@ -216,9 +256,10 @@ def _clip2(x, y, limit):
 
 @njit(inline="always", **_OPTS)
 def _softmin(e, n, q):
-    """q[n] ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e, q (1+k, C) float32.
+    """q[n] ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e, q (·, C) float32.
 
-    The helpers take whole arrays and row indices: a view would cost two atomic reference-count updates."""
+    The helpers take whole arrays and row indices: a view made per row would cost two atomic reference-count
+    updates, and a computed flat index a wrap-around check per element (which stops vectorisation)."""
     c = e.shape[1]
     mn = e[n, 0]
     for a in range(1, c):
@@ -288,26 +329,30 @@ def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, index, cell_rc, 
 
 
 @njit(**_OPTS)
-def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums):
-    """RegionView._mean_shift for clique node n from the bit-packed stencil tables."""
+def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ):
+    """RegionView._mean_shift for clique node n from the bit-packed stencil tables (byte_sums transposed,
+    (B·256, 3)); occ: scratch for the fellows' rows of `occupied`."""
     reach = ri[3]
     span = 2 * reach + 1
     n_bytes = patches.shape[1]
     last = occupied.shape[0] - 1
+    count = 0
+    for f in range(nodes):
+        if f == n or not ok[f]:
+            continue
+        d_row, d_col = rows[f] - rows[n] + reach, cols[f] - cols[n] + reach
+        if 0 <= d_row < span and 0 <= d_col < span:
+            occ[count] = d_row * span + d_col
+            count += 1
     w_sum = w_row = w_col = 0.0
     for b in range(n_bytes):
         taken = 0
-        for f in range(nodes):
-            if f == n or not ok[f]:
-                continue
-            d_row, d_col = rows[f] - rows[n] + reach, cols[f] - cols[n] + reach
-            idx = d_row * span + d_col if 0 <= d_row < span and 0 <= d_col < span else last
-            taken |= np.int64(occupied[idx, b])
-        free = np.int64(patches[patch, b]) & ~taken
-        at = 256 * b + free
-        w_sum += byte_sums[0, at]
-        w_row += byte_sums[1, at]
-        w_col += byte_sums[2, at]
+        for f in range(count):
+            taken |= np.int64(occupied[occ[f], b])
+        at = 256 * b + (np.int64(patches[patch, b]) & ~taken)
+        w_sum += byte_sums[at, 0]
+        w_row += byte_sums[at, 1]
+        w_col += byte_sums[at, 2]
     if not w_sum > 0.0:
         return px[n], py[n]
     gr = w_row / w_sum + rows[n] - rg[5]
@@ -347,6 +392,7 @@ def plan_kernel(
     r_a32, reps32, k_a32 = _F32(r_a), _F32(_PI / (2.0 * r_a)), _F32(k_a)
     two_pi32, k_align32, tol32 = _F32(2.0 * _PI), _F32(k_align), _F32(tol)
     gain_scale = t / k_l
+    small_align = _PI * v_max * gain_scale <= 0.34657359027997264  # the largest ψ_align exponent (speeds ≤ v_max)
 
     px, py = np.empty(nodes), np.empty(nodes)
     vx, vy = np.empty(nodes), np.empty(nodes)
@@ -364,14 +410,17 @@ def plan_kernel(
     r_out = np.zeros((nodes, c))
     r_in = np.zeros((nodes, c))
     w = np.ones(nodes)
-    unary = np.empty((nodes, c), dtype=np.float32)
+    unary = np.zeros((nodes, c), dtype=np.float32)
     rows, cols = np.empty(nodes, dtype=np.int64), np.empty(nodes, dtype=np.int64)
-    psi_i = np.empty((k, c, c), dtype=np.float32)
-    psi_j = np.empty((k, c, c), dtype=np.float32)
-    rep = np.zeros((k, c, c), dtype=np.float32)
-    q = np.zeros((nodes, c), dtype=np.float32)
-    new = np.zeros((nodes, c), dtype=np.float32)
-    e = np.empty((nodes, c), dtype=np.float32)
+    occ = np.empty(nodes, dtype=np.int64)
+    # Tables (C, k, C): [a, j − 1, b] for the robot's candidate a and neighbour j's b, also read as (C, k·C) rows;
+    # the neighbours' Q, the new Q and energies as (k, C), also read flat (k·C,); the robot's as (1, C).
+    psi_i, psi_j = np.zeros((c, k * c), dtype=np.float32), np.zeros((c, k * c), dtype=np.float32)
+    rep = np.zeros((c, k * c), dtype=np.float32)
+    psi_i3, psi_j3, rep3 = psi_i.reshape(c, k, c), psi_j.reshape(c, k, c), rep.reshape(c, k, c)
+    qn, newn, en = np.zeros(k * c, dtype=np.float32), np.zeros(k * c, dtype=np.float32), np.zeros(k * c, dtype=np.float32)
+    qn2, newn2, en2 = qn.reshape(k, c), newn.reshape(k, c), en.reshape(k, c)
+    qi, newi, ei = np.zeros((1, c), dtype=np.float32), np.zeros((1, c), dtype=np.float32), np.zeros((1, c), dtype=np.float32)
 
     for r in range(m):
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
@@ -381,27 +430,22 @@ def plan_kernel(
             else:
                 px[n], py[n], vx[n], vy[n] = nbr_p[r, n - 1, 0], nbr_p[r, n - 1, 1], nbr_v[r, n - 1, 0], nbr_v[r, n - 1, 1]
                 lx, ly, ok[n] = nbr_u[r, n - 1, 0], nbr_u[r, n - 1, 1], nbr_valid[r, n - 1]
+            if not ok[n]:
+                continue
             s0 = math.sqrt(vx[n] * vx[n] + vy[n] * vy[n])
             reach[n] = 0.5 * t * (s0 + min(s0 + u_max * t, v_max))
-            turn0 = math.atan2(ly, lx)
-            last_moving = math.sqrt(lx * lx + ly * ly) > eps
-            for a in range(c):
-                wx, wy = _clip2(vx[n] + cand[a, 0] * t, vy[n] + cand[a, 1] * t, v_max)
-                ppx[n, a] = px[n] + 0.5 * t * (vx[n] + wx)
-                ppy[n, a] = py[n] + 0.5 * t * (vy[n] + wy)
-                x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
-                speed = math.sqrt(wx * wx + wy * wy)
-                vpx[n, a], vpy[n, a] = wx, wy
-                gain[n, a] = _F32(speed * gain_scale)
-                moving[n, a] = _F32(1.0) if speed > eps else _F32(0.0)
-                turn = abs(cand_f[1, a] - turn0)
-                turn = min(turn, 2.0 * _PI - turn)
-                if not (last_moving and cand_f[2, a] != 0.0):
-                    turn = 0.0
-                acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
-                dvx, dvy = wx - v_d[r, 0], wy - v_d[r, 1]
-                vel[n, a] = k_vel * expm1_64(math.sqrt(dvx * dvx + dvy * dvy) / k_v)
+            _predict(n, px[n], py[n], vx[n], vy[n], cand, t, v_max, gain_scale, eps, ppx, ppy, x32, y32, vpx, vpy,
+                     gain, moving)
             _headings(vpx, vpy, th, n)
+            turn0 = math.atan2(ly, lx)
+            last_moving = 1.0 if math.sqrt(lx * lx + ly * ly) > eps else 0.0
+            for a in range(c):
+                turn = abs(cand_f[1, a] - turn0)
+                turn = min(turn, 2.0 * _PI - turn) * (last_moving * cand_f[2, a])
+                acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
+            for a in range(c):
+                dvx, dvy = vpx[n, a] - v_d[r, 0], vpy[n, a] - v_d[r, 1]
+                vel[n, a] = k_vel * expm1_64(math.sqrt(dvx * dvx + dvy * dvy) / k_v)
         # 2a. obstacles: Σ_β Q_β ψ_o over the β-agents each valid node perceives, w_o of the nearest
         for n in range(nodes):
             w[n] = 1.0
@@ -449,7 +493,8 @@ def plan_kernel(
                     tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, index, cell_rc,
                                            offsets, cells)
                 elif mean_shift:
-                    tx, ty = _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums)
+                    tx, ty = _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums,
+                                         occ)
                 else:
                     continue
                 tx += rg[7]
@@ -465,6 +510,8 @@ def plan_kernel(
                         r_out[n, a] = k_ro * (exp_lin * (1.0 + d - ro_lin) - 1.0)
         # unaries shifted to a 0 minimum, in the tables' precision
         for n in range(nodes):
+            if not ok[n]:
+                continue
             mn = np.inf
             for a in range(c):
                 mn = min(mn, acc[n, a] + vel[n, a] + obst[n, a] + r_out[n, a] + r_in[n, a])
@@ -483,61 +530,55 @@ def plan_kernel(
             if not ok[j]:
                 continue
             for a in range(c):
-                _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi32, k_align32)
+                if small_align:
+                    _align_row_small(th, gain, moving, j, a, psi_i3, psi_j3, two_pi32, k_align32)
+                else:
+                    _align_row(th, gain, moving, j, a, psi_i3, psi_j3, two_pi32, k_align32)
                 if near_pair:
-                    _repulsion_row(x32, y32, j, a, rep, psi_i, psi_j, r_a32, k_a32, reps32)
+                    _repulsion_row(x32, y32, j, a, rep3, psi_i3, psi_j3, r_a32, k_a32, reps32)
         # 4. mean field over the star (planner.inference.mean_field), clique by clique
         w_i = _F32(w[0])
         sweeps = 0
-        for a in range(c):
-            for n in range(1, nodes):
-                q[n, a] = _F32(1.0) / _F32(c) if ok[n] else _F32(0.0)
+        for j in range(k):
+            for b in range(c):
+                qn2[j, b] = _F32(1.0) / _F32(c) if ok[j + 1] else _F32(0.0)
+                newn2[j, b] = qn2[j, b]  # a padded neighbour's Q stays 0
         if active:
             for a in range(c):
-                q[0, a] = _F32(1.0 / c)
+                qi[0, a] = _F32(1.0 / c)
         else:
-            _softmin(unary, 0, q)
+            _softmin(unary, 0, qi)
         while active and sweeps < max_sweeps:
             for a in range(c):
-                acc_e = _F32(0.0)
-                for j in range(1, nodes):
-                    if ok[j]:
-                        acc_e += _dot(psi_i, j, a, q)
-                e[0, a] = acc_e * w_i + unary[0, a]
-            _softmin(e, 0, new)
+                ei[0, a] = _dot(psi_i, a, qn) * w_i + unary[0, a]
+            _softmin(ei, 0, newi)
             change = _F32(0.0)
             for a in range(c):
-                change = max(change, abs(new[0, a] - q[0, a]))
-            for j in range(1, nodes):
-                if not ok[j]:
+                change = max(change, abs(newi[0, a] - qi[0, a]))
+                qi[0, a] = newi[0, a]
+            for x in range(k * c):
+                en[x] = _F32(0.0)
+            for a in range(c):
+                _axpy(qi[0, a], psi_j, a, en)
+            for j in range(k):
+                if not ok[j + 1]:
                     continue
+                w_j = _F32(w[j + 1])
                 for b in range(c):
-                    e[j, b] = _F32(0.0)
-                for a in range(c):
-                    _axpy(new[0, a], psi_j, j, a, e)
-                w_j = _F32(w[j])
-                for b in range(c):
-                    e[j, b] = e[j, b] * w_j + unary[j, b]
-                _softmin(e, j, new)
-                for b in range(c):
-                    change = max(change, abs(new[j, b] - q[j, b]))
-            for n in range(nodes):
-                for a in range(c):
-                    q[n, a] = new[n, a]
+                    en2[j, b] = en2[j, b] * w_j + unary[j + 1, b]
+                _softmin(en2, j, newn2)
+            for x in range(k * c):
+                change = max(change, abs(newn[x] - qn[x]))
+                qn[x] = newn[x]
             sweeps += 1
             active = change >= tol32
         # 5. MAP, terms, filter and limits
         best = 0
         for a in range(1, c):
-            if q[0, a] > q[0, best]:
+            if qi[0, a] > qi[0, best]:
                 best = a
-        pair = _F32(0.0)
-        rep_e = _F32(0.0)
-        for j in range(1, nodes):
-            if ok[j]:
-                pair += _dot(psi_i, j, best, q)
-                if near_pair:
-                    rep_e += _dot(rep, j, best, q)
+        pair = _dot(psi_i, best, qn)
+        rep_e = _dot(rep, best, qn) if near_pair else _F32(0.0)
         out_terms[0, r] = rep_e
         out_terms[1, r] = np.float64(pair) - np.float64(rep_e)
         out_terms[2, r] = obst[0, best]

@@ -29,8 +29,10 @@ PlanResult.terms holds, for the chosen candidate of each robot, the terms of its
 from __future__ import annotations
 
 import functools
+import math
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -41,6 +43,9 @@ from planner.errors import InputError
 from planner.inference import PairTables, Scratch, mean_field, pair_tables
 from planner.params import GRFParams
 from planner.types import Observation, PlanResult, Scene
+
+if TYPE_CHECKING:
+    from planner.shapes import Shape
 
 Array = npt.NDArray[np.float64]
 _LOCAL = threading.local()  # one Scratch per thread: plan() never hands its tables out
@@ -293,7 +298,7 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
 
 _NO_REGION = (
     np.zeros(10), np.zeros(7, dtype=np.int64), np.zeros((1, 1), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
-    np.zeros((1, 1), dtype=np.uint8), np.zeros((3, 256)), np.zeros((1, 1), dtype=np.int32),
+    np.zeros((1, 1), dtype=np.uint8), np.zeros((256, 3)), np.zeros((1, 1), dtype=np.int32),
     np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 2), dtype=np.int64),
     np.zeros((1, 2)),
 )
@@ -316,21 +321,28 @@ def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
 
 def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
     """The region's pose (rg), sizes (ri) and the shape's grid tables, as planner.kernel.plan_kernel reads them."""
-    from planner.shapes import _nearest_tables, _stencil_tables
-
     region = scene.region
     if region is None:
         return _NO_REGION
     shape = region.shape
-    st = _stencil_tables(shape, float(params.r_sen), float(params.r_a))
-    nt = _nearest_tables(shape)
+    ri, tables = _region_tables(shape, float(params.r_sen), float(params.r_a))
     r0, c0 = shape.origin
     shift = region.velocity * params.horizon
-    rg = np.array([region.centre[0], region.centre[1], np.cos(region.heading), np.sin(region.heading),
+    rg = np.array([region.centre[0], region.centre[1], math.cos(region.heading), math.sin(region.heading),
                    shape.cell_size, r0, c0, shift[0], shift[1], params.r_a])
-    ri = np.array([1, int(scene.mean_shift), st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64)
-    return (rg, ri, st.patches, st.inside, st.occupied, st.byte_sums, nt.near, nt.index, nt.cell_rc, nt.offsets,
-            np.ascontiguousarray(shape.cells))
+    return (rg, ri[int(scene.mean_shift)], *tables)
+
+
+@functools.lru_cache(maxsize=16)
+def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
+    """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`, `_Nearest`)."""
+    from planner.shapes import _nearest_tables, _stencil_tables
+
+    st, nt = _stencil_tables(shape, r_sen, r_occ), _nearest_tables(shape)
+    ri = tuple(np.array([1, ms, st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64) for ms in (0, 1))
+    tables = (st.patches, st.inside, st.occupied, np.ascontiguousarray(st.byte_sums.T), nt.near, nt.index, nt.cell_rc,
+              nt.offsets, np.ascontiguousarray(shape.cells))
+    return ri, tables  # type: ignore[return-value]
 
 
 def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array, Array, np.ndarray]:
