@@ -1,0 +1,117 @@
+"""The compiled kernel (planner.kernel) against its numpy reference (planner.plan.plan_numpy) on recorded cliques.
+
+Cliques are recorded from batch-simulated flights of the three scenarios (obstacles, a moving region, a static
+one), then planned by both implementations under every preset, with the shape term (with and without mean
+shift) and without a region: the same candidate is chosen in ≥ 99.9 % of the cliques, ties are broken the same
+way, and the energies of the chosen candidate agree to 1e-4 of the clique's total energy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pytest
+
+from planner.neighbours import observe
+from planner.params import PRESETS, preset
+from planner.plan import KERNELS, TERMS, plan, plan_numpy, set_default_kernel
+from planner.errors import InputError
+from planner.shapes import RegionView, Shape
+from planner.types import Observation, Scene
+from sim_backend import batch, methods, scenarios
+
+STRIDE = 8  # record every 8th control step
+
+
+@functools.lru_cache(maxsize=1)
+def recorded() -> list[tuple[str, Observation, Scene]]:
+    """(scenario name, observation of all robots, scene) at every STRIDE-th step of three short flights."""
+    out = []
+    for name, robots, duration in (("passage", 12, 14.0), ("butterfly", 50, 4.0), ("letters", 10, 4.0)):
+        sc = scenarios.build(name, robots=robots, duration=duration, seed=3)
+        grf = methods.make_method("grf", f"{sc.grf_preset}-cal")
+        step = [0]
+
+        def record(obs, scene, grf=grf, step=step, name=name):
+            if step[0] % STRIDE == 0:
+                out.append((name, obs, scene))
+            step[0] += 1
+            return grf.plan(obs, scene)
+
+        batch.run(sc, dataclasses.replace(grf, plan=record))
+    return out
+
+
+def compare(obs: Observation, scene: Scene, params) -> tuple[int, int, float]:
+    """(cliques, cliques whose choice differs, largest |Δ term| / (1 + |total|)) between the two kernels."""
+    ref = plan_numpy(obs, scene, params)
+    got = plan(obs, scene, params, kernel="numba")
+    same = ref.choice == got.choice
+    err = 0.0
+    scale = 1.0 + np.abs(ref.terms["total"][same])
+    for name in TERMS:
+        err = max(err, float(np.max(np.abs(ref.terms[name][same] - got.terms[name][same]) / scale, initial=0.0)))
+    assert np.array_equal(ref.u_star[same], got.u_star[same])
+    np.testing.assert_allclose(got.u[same], ref.u[same], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.v_cmd[same], ref.v_cmd[same], rtol=0, atol=1e-12)
+    return obs.m, int(np.count_nonzero(~same)), err
+
+
+@pytest.mark.parametrize("preset_name", list(PRESETS))
+def test_kernel_matches_numpy_on_recorded_cliques(preset_name):
+    params = preset(preset_name)
+    total = differ = 0
+    worst = 0.0
+    kinds = set()
+    for name, obs, scene in recorded():
+        variants = [scene, Scene(scene.obstacles, None, True)]
+        if scene.region is not None:
+            variants.append(dataclasses.replace(scene, mean_shift=not scene.mean_shift))
+        for sc in variants:
+            kinds.add((sc.obstacles.count > 0, sc.region is not None, sc.region is not None and sc.mean_shift))
+            n, d, err = compare(obs, sc, params)
+            total, differ, worst = total + n, differ + d, max(worst, err)
+    assert kinds >= {(True, False, False), (False, True, True), (False, True, False), (False, False, False)}
+    assert total >= 1000
+    assert differ <= 0.001 * total, f"{differ} of {total} cliques chose another candidate"
+    assert worst <= 1e-4
+
+
+def test_recorded_cliques_exercise_every_term():
+    """The recordings cover perception of obstacles, robots outside and inside a region, and repulsion."""
+    seen = {name: 0.0 for name in TERMS}
+    for _, obs, scene in recorded():
+        for name, value in plan_numpy(obs, scene, preset(f"{'sim1' if scene.obstacles.count else 'sim2'}-cal")).terms.items():
+            seen[name] = max(seen[name], float(np.max(np.abs(value))))
+    assert all(seen[name] > 0 for name in TERMS), seen
+
+
+def test_ties_are_broken_alike():
+    # A lone robot at rest whose v_d bisects two candidate directions, with a symmetric region: mirror-image
+    # candidates have equal energies, and both kernels pick the lower index.
+    params = preset("sim2-cal").with_overrides({"k_acc": 1e-6})
+    z = np.zeros((1, 2))
+    obs = Observation(z, z, z, np.array([[0.3, 0.0]]), z, np.zeros((1, 3, 2)), np.zeros((1, 3, 2)),
+                      np.zeros((1, 3, 2)), np.zeros((1, 3), dtype=bool))
+    ref = plan_numpy(obs, Scene(), params)
+    got = plan(obs, Scene(), params, kernel="numba")
+    q_best = ref.terms["total"][0]
+    assert got.choice.tolist() == ref.choice.tolist()
+    assert got.terms["total"][0] == pytest.approx(q_best, rel=1e-6)
+    # and for a clique of two mirror-image robots around a mirror-symmetric region
+    view = RegionView(Shape(np.ones((9, 9), dtype=bool), 0.1), centre=[0.0, 0.0])
+    obs = observe(np.array([[-0.2, 0.0], [0.2, 0.0]]), np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(2), np.zeros(2), 1)
+    ref = plan_numpy(obs, Scene(region=view), params)
+    got = plan(obs, Scene(region=view), params, kernel="numba")
+    assert got.choice.tolist() == ref.choice.tolist()
+
+
+def test_kernel_is_selectable_by_name():
+    assert KERNELS == ("numba", "numpy")
+    with pytest.raises(InputError, match="kernel 'cuda'"):
+        plan(Observation(*(np.zeros((1, 2)),) * 5, *(np.zeros((1, 0, 2)),) * 3, np.zeros((1, 0), dtype=bool)),
+             Scene(), preset("sim2"), kernel="cuda")
+    with pytest.raises(InputError, match="kernel"):
+        set_default_kernel("fortran")
