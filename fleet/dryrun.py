@@ -173,9 +173,11 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
 
 
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None) -> dict[str, Any]:
+            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
+            kernel: str = "numba") -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
-    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in."""
+    hub: the zenoh hub's endpoint (default: a free loopback port), for a caller that listens in;
+    kernel: the planners' implementation (planner.plan.KERNELS)."""
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
 
@@ -185,7 +187,8 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
     sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults)
     try:
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe)
-        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
+        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults),
+                                              planner_args=("--kernel", kernel)))
         t_start = time.monotonic()
         result = manager.run()
         wall = time.monotonic() - t_start

@@ -49,7 +49,7 @@ from planner.navigation import follow_route
 from planner.obstacles import Obstacles
 from planner.params import GRFParams
 from planner.plan import TERMS, plan
-from planner.shapes import RegionView, Shape
+from planner.shapes import RegionView, Shape, prepare
 from planner.trajectory import Route
 from planner.types import Observation, PlanResult, Scene
 
@@ -164,12 +164,10 @@ class PlannerCore:
 
     def add_shape(self, shape_def: ShapeDef) -> None:
         """Cache a ShapeDef's Shape by id (rebuilt only for a new id) and build its mean-shift tables now (the
-        costly part of the first plan in it: ≈ 0.2 s of CPU)."""
+        costly part of the first plan in it)."""
         if shape_def.shape_id not in self.shapes:
             shape = shape_def.shape()
-            here = np.zeros((1, 2))
-            RegionView(shape, here[0], 0.0, here[0]).mean_shift_target(
-                here, np.zeros((1, 0, 2)), np.zeros((1, 0), bool), self.params.r_sen, self.params.r_a)
+            prepare(shape, self.params.r_sen, self.params.r_a)
             self.shapes[shape_def.shape_id] = shape
 
     def tick(

@@ -82,7 +82,11 @@ class PlannerSupervisor:
 
     # --- processes ---------------------------------------------------------------------------------------------
     def start(self) -> None:
-        """Spawn every planner: `python -m fleet.cli planner --drone NAME --hub HUB ARGS…`."""
+        """Spawn every planner: `python -m fleet.cli planner --drone NAME --hub HUB ARGS…`, after compiling (or
+        loading) the planner kernel's disk cache once here, so that ten planners never compile it at once."""
+        if any(_kernel_of(args) == "numba" for args in self.drones.values()):
+            subprocess.run([sys.executable, "-m", "planner.kernel"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                           check=False, timeout=WARM_TIMEOUT_S)
         for name, args in self.drones.items():
             cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *args]
             err = None
@@ -142,3 +146,11 @@ class PlannerSupervisor:
         for sub in (self._alive_sub, self._diag_sub):
             sub.undeclare()
         return codes
+
+
+WARM_TIMEOUT_S = 300.0  # a first compile takes ≈ 20 s on an idle 2-core machine
+
+
+def _kernel_of(args: list[str]) -> str:
+    """The --kernel a planner's arguments select (numba by default)."""
+    return args[args.index("--kernel") + 1] if "--kernel" in args[:-1] else "numba"

@@ -33,15 +33,17 @@ def parse_assignments(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def make_method(name: str, preset: str | None = None, overrides: Mapping[str, str] | None = None, k: int = 3) -> Method:
-    """Build a method by name with a named preset and NAME=VALUE overrides (unknown names are errors)."""
+def make_method(name: str, preset: str | None = None, overrides: Mapping[str, str] | None = None, k: int = 3,
+                kernel: str = "numba") -> Method:
+    """Build a method by name with a named preset and NAME=VALUE overrides (unknown names are errors); kernel:
+    the GRF implementation (planner.plan.KERNELS)."""
     overrides = dict(overrides or {})
     if name == "grf":
         from planner.params import preset as grf_preset
         from planner.plan import plan
 
         params = grf_preset(preset or "sim2-cal").with_overrides(overrides)
-        return Method(name, params, params.k_neighbours, lambda obs, scene: plan(obs, scene, params))
+        return Method(name, params, params.k_neighbours, lambda obs, scene: plan(obs, scene, params, kernel))
     if name == "olfati-saber":
         from planner.baselines import olfati_saber as module
     elif name == "vasarhelyi":

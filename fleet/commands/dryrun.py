@@ -21,6 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=positive_float, default=25.0, help="seconds each letter is held (LETTERS only)")
     p.add_argument("--out", default="dryrun", help="output directory (default ./dryrun)")
     p.add_argument("--viewer", action="store_true", help="also stream to a spawned rerun viewer")
+    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
+                   help="the planners' implementation: compiled (default) or the numpy reference")
     p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
@@ -44,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--drones must be at most 250, got {args.drones}")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
     faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param))
-    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer)
+    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
+                      kernel=args.kernel)
     shapes = ", ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
     print(f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
           f"collisions {summary.get('collisions')}, d_min {summary.get('d_min')}, entering {shapes}, "

@@ -23,6 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="real-cal", help="GRF parameter preset (default real-cal)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="override a GRF parameter")
     p.add_argument("--k", type=nonnegative_int, default=3, help="neighbours perceived (default 3)")
+    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
+                   help="planner implementation: compiled (default) or the numpy reference")
     p.add_argument("--stale-ms", type=positive_float, default=200.0, help="swarm state age limit [ms]")
     p.add_argument("--gains", action="append", default=[], metavar="NAME=VALUE[,…]",
                    help="rc gains k_v, k_z, k_yaw, rc_max (fleet.rc.RcGains)")
@@ -37,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from fleet import bus
     from fleet.planner_node import NodeConfig, PlannerNode, parse_address, parse_gains
     from planner.params import parse_overrides, preset
+    from planner.plan import set_default_kernel
 
     logging.basicConfig(level=logging.WARNING, format=f"planner {args.drone}: %(levelname)s %(message)s")
     cfg = NodeConfig(
@@ -44,6 +47,11 @@ def run(args: argparse.Namespace) -> int:
         params=preset(args.preset).with_overrides(parse_overrides(args.param)), rate_hz=args.rate, k=args.k,
         stale_ms=args.stale_ms, gains=parse_gains(args.gains),
     )
+    set_default_kernel(args.kernel)
+    if args.kernel == "numba":
+        from planner.kernel import warm
+
+        warm()  # load the compiled kernel (from its disk cache) before the first tick
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -19,6 +19,8 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-mean-shift", action="store_true", help="ablation: no mean-shift exploration energy")
     p.add_argument("--preset", default=None, help="parameter preset of the method (grf: sim1, sim2, real = Table I; sim1-cal, sim2-cal, real-cal = calibrated; default: the scenario\'s -cal)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="override one parameter")
+    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
+                   help="GRF planner implementation: compiled (default) or the numpy reference")
     p.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -46,7 +48,7 @@ def build_run(args: argparse.Namespace, method_name: str, seed: int, tuned: bool
     preset = args.preset if tuned else None
     if method_name == "grf" and preset is None:
         preset = f"{scenario.grf_preset}-cal"
-    method = methods.make_method(method_name, preset, overrides)
+    method = methods.make_method(method_name, preset, overrides, kernel=args.kernel)
     return scenario, method
 
 
