@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from planner.errors import InputError
 from planner.neighbours import knn
 from planner.obstacles import Obstacles
-from planner.shapes import RegionView
+from planner.shapes import RegionView, Shape
 
 Array = npt.NDArray[np.float64]
 
@@ -103,10 +103,40 @@ def coverage_rate(p: Array, region: RegionView, r_cover: float) -> float:
     2·r_a does not. (The disc is slightly stricter than Sun's square of the same radius.)
     """
     p = _xy(p, "p")
-    if len(p) == 0:
-        return 0.0
-    d, _ = cKDTree(p).query(region.cells_world(), distance_upper_bound=np.nextafter(r_cover, np.inf))
-    return float(np.mean(d <= r_cover))
+    return float(coverage_rates(p[None], region.shape, region.centre[None], np.array([region.heading]), r_cover)[0])
+
+
+def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_cover: float) -> Array:
+    """coverage_rate at T steps at once: robots p (T, N, 2), the region `shape` posed at centres (T, 2) and
+    headings (T,); (T,). Each robot marks the cells of its window of the grid within r_cover (exact distances)."""
+    steps, n = p.shape[:2]
+    out = np.zeros(steps)
+    if n == 0 or steps == 0:
+        return out
+    l, (r0, c0) = shape.cell_size, shape.origin
+    h, w = shape.mask.shape
+    index = np.full(h * w, -1, dtype=np.int64)
+    index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
+    half = int(math.ceil(r_cover / l)) + 1
+    span = np.arange(-half, half + 1)
+    d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
+    chunk = max(1, 2_000_000 // max(1, n * len(d_row)))
+    for s0 in range(0, steps, chunk):
+        sl = slice(s0, min(steps, s0 + chunk))
+        cos, sin = np.cos(headings[sl])[:, None], np.sin(headings[sl])[:, None]
+        d = p[sl] - centres[sl, None, :]
+        local_x, local_y = cos * d[..., 0] + sin * d[..., 1], cos * d[..., 1] - sin * d[..., 0]  # (t, N)
+        row = np.rint(r0 - local_y / l)[..., None] + d_row  # (t, N, S) cells around each robot
+        col = np.rint(local_x / l + c0)[..., None] + d_col
+        on = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        cell = np.where(on, index[np.where(on, row * w + col, 0).astype(np.int64)], -1)
+        gap_x, gap_y = (col - c0) * l - local_x[..., None], (r0 - row) * l - local_y[..., None]
+        hit = (cell >= 0) & (gap_x * gap_x + gap_y * gap_y <= r_cover * r_cover)
+        t_idx = np.broadcast_to(np.arange(sl.stop - sl.start)[:, None, None], hit.shape)
+        covered = np.zeros((sl.stop - sl.start, shape.n), dtype=bool)
+        covered[t_idx[hit], cell[hit]] = True
+        out[sl] = covered.mean(axis=1)
+    return out
 
 
 def entering_rate(p: Array, region: RegionView) -> float:

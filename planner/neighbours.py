@@ -43,17 +43,18 @@ def _rows_of(value: npt.ArrayLike, n: int, name: str) -> Array:
     return np.broadcast_to(arr, (n, 2))
 
 
-def knn(points: Array, k: int, exclude_self: bool = True) -> tuple[IntArray, BoolArray]:
+def knn(points: Array, k: int, exclude_self: bool = True, tree: cKDTree | None = None) -> tuple[IntArray, BoolArray]:
     """Indices (N, k) of each point's k nearest others (cKDTree), nearest first, and a valid mask (N, k).
 
-    With fewer than k others a row is padded with index 0 and valid False. points (N, 2) [m].
+    With fewer than k others a row is padded with index 0 and valid False. points (N, 2) [m]; tree: a cKDTree
+    of the same points, if the caller has one.
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise InputError(f"knn points must have shape (N, 2), got {pts.shape}")
     if k < 0:
         raise InputError(f"knn k must be non-negative, got {k}")
-    return _query(cKDTree(pts), pts, np.arange(len(pts)), k, exclude_self)
+    return _query(cKDTree(pts) if tree is None else tree, pts, np.arange(len(pts)), k, exclude_self)
 
 
 def observe(

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import cKDTree
 
 from planner import metrics
 from planner.neighbours import knn
@@ -25,9 +26,12 @@ ORDER_HOLD_S = 2.0  # ... for this long
 
 def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]:
     """Per-step metric columns, each (T,): the paper's order and distance metrics, obstacle clearance,
-    collisions (pairs in contact), Sun 2023's shape metrics (NaN without a shape) and planner cost."""
+    collisions (pairs in contact), Sun 2023's shape metrics (NaN without a shape) and planner cost.
+
+    The numbers of planner.metrics' per-step functions, computed with one KD-tree per step and the obstacle
+    and coverage metrics for all steps at once."""
     ref = grf_preset(scenario.grf_preset)
-    steps = len(trace.t)
+    steps, n = trace.p.shape[:2]
     cols: dict[str, Array] = {name: np.full(steps, np.nan) for name in COLUMNS}
     cols["t"] = trace.t
     cols["phase"] = trace.phase.astype(float)
@@ -35,22 +39,38 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     cols["mean_abs_du"] = du.mean(axis=1)
     cols["plan_ms"] = trace.plan_s * 1e3
     cols["sweeps_mean"] = trace.sweeps.mean(axis=1)
+    speed = np.linalg.norm(trace.v, axis=-1)
+    total = speed.sum(axis=1)
+    cols["polarisation"] = np.where(total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0)
+    r_pair = np.nextafter(scenario.r_coll, 0.0)
+    variance = np.zeros(steps)
     for s in range(steps):
-        p, v = trace.p[s], trace.v[s]
-        idx, valid = knn(p, k)
-        cols["order"][s] = metrics.order(v, idx, valid)
-        cols["d_min"][s], cols["d_avg"][s], cols["d_max"][s] = metrics.nn_distances(p)
-        cols["collisions"][s] = metrics.collisions(p, scenario.r_coll)
-        if scenario.obstacles.count:
-            cols["obstacle_d"][s] = metrics.obstacle_clearance(p, scenario.obstacles)
-            cols["obstacle_contacts"][s] = metrics.obstacle_contacts(p, scenario.obstacles, scenario.r_body)
-        cols["polarisation"][s] = metrics.polarisation(v)
-        region = scenario.region(trace.t[s] - scenario.dt)
-        if region is not None:
-            cols["entering_rate"][s] = metrics.entering_rate(p, region)
-            cols["coverage_rate"][s] = metrics.coverage_rate(p, region, ref.r_a)
-            cols["distance_variance"][s] = metrics.distance_variance(p, ref.r_sen)
-            cols["region_energy"][s] = metrics.region_attraction_energy(p, region, ref.k_ro)
+        p = trace.p[s]
+        tree = cKDTree(p)
+        idx, valid = knn(p, k, tree=tree)
+        cols["order"][s] = metrics.order(trace.v[s], idx, valid)
+        nearest = tree.query(p, k=2)[0][:, 1] if n >= 2 else np.full(n, np.inf)
+        if n:
+            cols["d_min"][s], cols["d_avg"][s], cols["d_max"][s] = nearest.min(), nearest.mean(), nearest.max()
+        cols["collisions"][s] = len(tree.query_pairs(r_pair)) if n >= 2 else 0
+        if scenario.phases and n:
+            d = np.minimum(nearest, ref.r_sen)
+            variance[s] = float(np.sum((d - d.mean()) ** 2))
+    if scenario.obstacles.count and n:
+        clearance = scenario.obstacles.distance(trace.p.reshape(-1, 2)).reshape(steps, n)
+        cols["obstacle_d"] = clearance.min(axis=1)
+        cols["obstacle_contacts"] = np.count_nonzero(clearance < scenario.r_body, axis=1).astype(float)
+    regions = [scenario.region(t - scenario.dt) for t in trace.t]
+    for shape in {id(r.shape): r.shape for r in regions if r is not None}.values():
+        sel = np.array([r is not None and r.shape is shape for r in regions])
+        at = np.flatnonzero(sel)
+        centres = np.array([regions[s].centre for s in at])
+        headings = np.array([regions[s].heading for s in at])
+        cols["distance_variance"][at] = variance[at]
+        cols["coverage_rate"][at] = metrics.coverage_rates(trace.p[at], shape, centres, headings, ref.r_a)
+        for s in at:
+            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], regions[s])
+            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], regions[s], ref.k_ro)
     return cols
 
 
