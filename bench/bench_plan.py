@@ -1,7 +1,9 @@
-"""Benchmark of planner.plan: one drone (M = 1, 3 neighbours, 25 candidates) and batches of N = 50 and 1000.
+"""Benchmark of planner.plan, compiled kernel and numpy reference side by side: one drone (M = 1, 3 neighbours,
+25 candidates, inside a region with mean shift) and batches of N = 50 and 1000 (with and without a shape).
 
-Prints one JSON object. Targets (issue 2): single median ≤ 0.3 ms; per-robot cost at N = 1000 within 2× of
-N = 50; ≤ ~20 ms per call at N = 1000 without a shape (≥ 1× real time at 20 Hz for the whole simulator).
+Prints one JSON object: per kernel, median and minimum wall time and the median CPU time of a call [ms] (CPU
+time is steadier on a shared machine). Targets (issue 13): single median ≤ 0.1 ms (numba); per-robot cost at
+N = 1000 within 2× of N = 50.
 Usage: python3 bench/bench_plan.py [--quick]
 """
 
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -16,24 +19,25 @@ import numpy as np
 
 from planner.neighbours import observe
 from planner.params import preset
-from planner.plan import plan
+from planner.plan import KERNELS, plan
 from planner.shapes import RegionView, Shape
 from planner.types import Observation, Scene
 
 SPACING = 0.35  # m between robots: a packed flock, where every pair needs repulsion
 
 
-def timed(obs: Observation, scene: Scene, params, repeats: int) -> dict[str, float]:
-    """Median and minimum wall time of plan() in ms over `repeats` calls (after two warm-up calls)."""
+def timed(obs: Observation, scene: Scene, params, repeats: int, kernel: str) -> dict[str, float]:
+    """Median and minimum wall time and median CPU time of plan() in ms over `repeats` calls (after warm-up)."""
     for _ in range(2):
-        result = plan(obs, scene, params)
-    times = []
+        result = plan(obs, scene, params, kernel)
+    times, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
-        plan(obs, scene, params)
+        start, c0 = time.perf_counter(), time.process_time()
+        plan(obs, scene, params, kernel)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - c0)
     return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
-            "sweeps_mean": float(result.sweeps.mean())}
+            "cpu_median_ms": 1e3 * statistics.median(cpu), "sweeps_mean": float(result.sweeps.mean())}
 
 
 def swarm(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,21 +51,25 @@ def swarm(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p, v, u
 
 
-def single(params, repeats: int) -> dict[str, float]:
+def single(params, repeats: int, kernel: str) -> dict[str, float]:
+    """One drone among 3 neighbours, inside a butterfly sized for 10 (the lab's mission), with mean shift."""
     p, v, u = swarm(4, seed=1)
     obs = observe(p, v, u, np.array([0.1, 0.0]), np.zeros(2), 3, rows=[0])
-    return timed(obs, Scene(), params, repeats)
+    scene = Scene(region=RegionView(Shape.butterfly().sized_for(10, 0.5), p[0], 0.0, np.array([0.05, 0.0])))
+    assert scene.region.inside(p[:1]).all()
+    return timed(obs, scene, params, repeats, kernel)
 
 
-def batch(n: int, params, repeats: int, shaped: bool) -> dict[str, float]:
+def batch(n: int, params, repeats: int, shaped: bool, kernel: str) -> dict[str, float]:
     p, v, u = swarm(n)
     scene = Scene()
     if shaped:  # a butterfly sized for the swarm, moving at 0.12 m/s, half the robots inside it
         shape = Shape.butterfly().sized_for(n, SPACING)
         scene = Scene(region=RegionView(shape, np.zeros(2), 0.0, np.array([0.12, 0.0])))
     obs = observe(p, v, u, np.array([0.12, 0.0]), np.zeros(2), params.k_neighbours)
-    out = timed(obs, scene, params, repeats)
+    out = timed(obs, scene, params, repeats, kernel)
     out["per_robot_us"] = 1e3 * out["median_ms"] / n
+    out["cpu_per_robot_us"] = 1e3 * out["cpu_median_ms"] / n
     out["realtime_20hz"] = 50.0 / out["median_ms"]
     if shaped:
         out["inside"] = float(np.mean(scene.region.inside(p)))
@@ -72,18 +80,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     args = parser.parse_args()
-    reps_single, reps_batch = (200, 5) if args.quick else (3000, 40)
-    report: dict[str, object] = {}
-    for name in ("sim2", "sim2-cal"):
-        params = preset(name)
-        entry: dict[str, object] = {"single_m1_k3_c25": single(params, reps_single)}
-        for shaped in (False, True):
-            label = "shape" if shaped else "no_shape"
-            runs = {n: batch(n, params, reps_batch, shaped) for n in (50, 1000)}
-            runs_out = {f"n{n}": r for n, r in runs.items()}
-            runs_out["per_robot_ratio_1000_vs_50"] = runs[1000]["per_robot_us"] / runs[50]["per_robot_us"]
-            entry[label] = runs_out
-        report[name] = entry
+    reps_single, reps_batch = (200, 5) if args.quick else (3000, 30)
+    report: dict[str, object] = {"load_average": list(os.getloadavg())}
+    for kernel in KERNELS:
+        for name in ("real-cal", "sim2-cal"):
+            params = preset(name)
+            entry: dict[str, object] = {"single_m1_k3_c25_mean_shift": single(params, reps_single, kernel)}
+            for shaped in (False, True):
+                label = "shape" if shaped else "no_shape"
+                runs = {n: batch(n, params, reps_batch // (4 if kernel == "numpy" and n > 50 else 1), shaped, kernel)
+                        for n in (50, 1000)}
+                runs_out: dict[str, object] = {f"n{n}": r for n, r in runs.items()}
+                runs_out["per_robot_ratio_1000_vs_50"] = runs[1000]["cpu_per_robot_us"] / runs[50]["cpu_per_robot_us"]
+                entry[label] = runs_out
+            report[f"{kernel}/{name}"] = entry
     print(json.dumps(_rounded(report), indent=2))
 
 

@@ -3,7 +3,8 @@
 One call plans M cliques (M = 1 in a drone's process, M = N in the batch simulator) with the arithmetic of
 the numpy reference, clique by clique: predicted states, unary energies (obstacles from β-agents found in
 numpy, the shape term from the shape's grid tables: planner.shapes `_Nearest` and `_Stencil`), the float32
-ψ_inter tables, the Gauss–Seidel mean-field sweeps, the MAP choice, the filter and the terms.
+ψ_inter tables, the Gauss–Seidel mean-field sweeps, the MAP choice, the filter and the terms. Also the counting
+loop of the coverage metric (planner.metrics.coverage_rates).
 
 Exponentials are inlined polynomials (Cody–Waite range reduction, 2ⁿ from the exponent bits): they contain no
 calls, so LLVM vectorises the table loops (PyPI's llvmlite has no SVML, and libm's exp is scalar).
@@ -311,10 +312,9 @@ def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, index, cell_rc, 
     pad, hn, wn, mh, mw = ri[4], near.shape[0], near.shape[1], index.shape[0], index.shape[1]
     r_occ = rg[9]
     k0 = near[min(max(row + pad, 0), hn - 1), min(max(col + pad, 0), wn - 1)]
-    wx, wy = _cell_world(k0, cells, rg)
-    if not _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
-        return wx, wy
     r0, c0 = cell_rc[k0, 0], cell_rc[k0, 1]
+    best_d2, best_x, best_y = np.inf, 0.0, 0.0
+    free_d2, free_x, free_y = np.inf, 0.0, 0.0
     for o in range(offsets.shape[0]):
         cr, cc = r0 + offsets[o, 0], c0 + offsets[o, 1]
         if cr < 0 or cr >= mh or cc < 0 or cc >= mw:
@@ -323,9 +323,15 @@ def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, index, cell_rc, 
         if k < 0:
             continue
         x, y = _cell_world(k, cells, rg)
-        if not _occupied(x, y, n, nodes, px, py, ok, r_occ):
-            return x, y
-    return wx, wy
+        dx, dy = x - px[n], y - py[n]
+        d2 = dx * dx + dy * dy
+        if d2 < best_d2:
+            best_d2, best_x, best_y = d2, x, y
+        if d2 < free_d2 and not _occupied(x, y, n, nodes, px, py, ok, r_occ):
+            free_d2, free_x, free_y = d2, x, y
+    if free_d2 < np.inf:
+        return free_x, free_y
+    return best_x, best_y
 
 
 @njit(**_OPTS)
@@ -597,6 +603,35 @@ def plan_kernel(
         out_vcmd[r, 0], out_vcmd[r, 1] = _clip2(v[r, 0] + ux * t_p, v[r, 1] + uy * t_p, v_max)
 
 
+@njit(**_OPTS)
+def cover_counts(u_row, u_col, offsets, index, reach2):
+    """Per step, the number of shape cells within √reach2 cells of some robot (planner.metrics.coverage_rates):
+    robots at fractional grid coordinates u_row, u_col (T, N); offsets (S, 2) the cell offsets to try around a
+    robot's own cell; index (H, W) each bitmap cell's number, −1 off the shape."""
+    steps, n = u_row.shape
+    h, w = index.shape
+    stamp = np.zeros(h * w, dtype=np.int64)
+    out = np.zeros(steps)
+    for t in range(steps):
+        count = 0
+        for i in range(n):
+            r0, c0 = np.rint(u_row[t, i]), np.rint(u_col[t, i])
+            f_row, f_col = r0 - u_row[t, i], c0 - u_col[t, i]
+            for s in range(offsets.shape[0]):
+                g_row, g_col = f_row + offsets[s, 0], f_col + offsets[s, 1]
+                if g_row * g_row + g_col * g_col > reach2:
+                    continue
+                row, col = r0 + offsets[s, 0], c0 + offsets[s, 1]
+                if row < 0 or row >= h or col < 0 or col >= w:
+                    continue
+                at = np.int64(row) * w + np.int64(col)
+                if index[np.int64(row), np.int64(col)] >= 0 and stamp[at] != t + 1:
+                    stamp[at] = t + 1
+                    count += 1
+        out[t] = count
+    return out
+
+
 def warm() -> float:
     """Compile (first run) or load (cached) the kernel by planning one small clique; returns the seconds it took."""
     import time
@@ -611,6 +646,7 @@ def warm() -> float:
     obs = Observation(p=z, v=z, u_last=z, v_d=z, goal=z, nbr_p=np.ones((1, 1, 2)), nbr_v=np.zeros((1, 1, 2)),
                       nbr_u=np.zeros((1, 1, 2)), nbr_valid=np.ones((1, 1), dtype=bool))
     plan(obs, Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1))), preset("real-cal"), kernel="numba")
+    cover_counts(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0)
     return time.perf_counter() - t0
 
 

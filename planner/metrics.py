@@ -110,33 +110,26 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     """coverage_rate at T steps at once: robots p (T, N, 2), the region `shape` posed at centres (T, 2) and
     headings (T,); (T,). Each robot marks the cells of its window of the grid within r_cover (exact distances)."""
     steps, n = p.shape[:2]
-    out = np.zeros(steps)
     if n == 0 or steps == 0:
-        return out
+        return np.zeros(steps)
     l, (r0, c0) = shape.cell_size, shape.origin
     h, w = shape.mask.shape
     index = np.full(h * w, -1, dtype=np.int64)
     index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
-    half = int(math.ceil(r_cover / l)) + 1
+    reach = r_cover / l  # [cells]
+    half = int(math.ceil(reach)) + 1
     span = np.arange(-half, half + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
-    chunk = max(1, 2_000_000 // max(1, n * len(d_row)))
-    for s0 in range(0, steps, chunk):
-        sl = slice(s0, min(steps, s0 + chunk))
-        cos, sin = np.cos(headings[sl])[:, None], np.sin(headings[sl])[:, None]
-        d = p[sl] - centres[sl, None, :]
-        local_x, local_y = cos * d[..., 0] + sin * d[..., 1], cos * d[..., 1] - sin * d[..., 0]  # (t, N)
-        row = np.rint(r0 - local_y / l)[..., None] + d_row  # (t, N, S) cells around each robot
-        col = np.rint(local_x / l + c0)[..., None] + d_col
-        on = (row >= 0) & (row < h) & (col >= 0) & (col < w)
-        cell = np.where(on, index[np.where(on, row * w + col, 0).astype(np.int64)], -1)
-        gap_x, gap_y = (col - c0) * l - local_x[..., None], (r0 - row) * l - local_y[..., None]
-        hit = (cell >= 0) & (gap_x * gap_x + gap_y * gap_y <= r_cover * r_cover)
-        t_idx = np.broadcast_to(np.arange(sl.stop - sl.start)[:, None, None], hit.shape)
-        covered = np.zeros((sl.stop - sl.start, shape.n), dtype=bool)
-        covered[t_idx[hit], cell[hit]] = True
-        out[sl] = covered.mean(axis=1)
-    return out
+    # only the offsets some robot within its cell (±½ a cell off the centre) can reach
+    can = np.maximum(np.abs(d_row) - 0.5, 0.0) ** 2 + np.maximum(np.abs(d_col) - 0.5, 0.0) ** 2 <= reach * reach
+    offsets = np.ascontiguousarray(np.stack([d_row[can], d_col[can]], axis=1).astype(np.int64))
+    cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    d = p - centres[:, None, :]
+    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / l)  # (T, N) fractional grid coordinates
+    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / l + c0)
+    from planner.kernel import cover_counts
+
+    return cover_counts(u_row, u_col, offsets, index.reshape(h, w), reach * reach) / shape.n
 
 
 def entering_rate(p: Array, region: RegionView) -> float:

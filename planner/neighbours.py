@@ -35,12 +35,14 @@ def _query(tree: cKDTree, points: Array, rows: IntArray, k: int, exclude_self: b
     return idx, keep
 
 
-def _rows_of(value: npt.ArrayLike, n: int, name: str) -> Array:
-    """A (2,) or (N, 2) argument as (N, 2) rows."""
+def _rows_of(value: npt.ArrayLike, n: int, name: str, sel: IntArray | None = None) -> Array:
+    """A (2,) or (N, 2) argument as the (R, 2) rows `sel` (all N when None)."""
     arr = np.asarray(value, dtype=float)
     if arr.shape not in ((2,), (n, 2)):
         raise InputError(f"observe: {name} must have shape (2,) or ({n}, 2), got {arr.shape}")
-    return np.broadcast_to(arr, (n, 2))
+    if arr.ndim == 1:
+        return np.broadcast_to(arr, (n if sel is None else len(sel), 2))
+    return arr if sel is None else arr[sel]
 
 
 def knn(points: Array, k: int, exclude_self: bool = True, tree: cKDTree | None = None) -> tuple[IntArray, BoolArray]:
@@ -70,18 +72,23 @@ def observe(
     for name, arr in (("p", p), ("v", v), ("u_last", u_last)):
         if arr.shape != (n, 2):
             raise InputError(f"observe: {name} must have shape ({n}, 2), got {arr.shape}")
-    sel = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
-    if rows is not None and sel.size and (sel.min() < 0 or sel.max() >= n):
-        raise InputError(f"observe: rows must index the {n} robots, got {sel.min()}..{sel.max()}")
     if k < 0:
         raise InputError(f"observe: k must be non-negative, got {k}")
-    own = np.stack([p, v, u_last])  # (3, N, 2)
-    mine = own[:, sel]
-    idx, valid = _query(cKDTree(p), mine[0], sel, k, exclude_self=True)
-    vd, gl = (_rows_of(a, n, name)[sel] for a, name in ((v_d, "v_d"), (goal, "goal")))
-    nbr = own[:, idx]  # (3, R, k, 2)
+    if rows is None:
+        sel = None
+        mine = (p, v, u_last)
+        idx, valid = _query(cKDTree(p), p, np.arange(n), k, exclude_self=True)
+    else:
+        sel = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if sel.size and (sel.min() < 0 or sel.max() >= n):
+            raise InputError(f"observe: rows must index the {n} robots, got {sel.min()}..{sel.max()}")
+        mine = (p[sel], v[sel], u_last[sel])
+        idx, valid = _query(cKDTree(p), mine[0], sel, k, exclude_self=True)
+    vd, gl = (_rows_of(a, n, name, sel) for a, name in ((v_d, "v_d"), (goal, "goal")))
+    nbr = [a[idx] for a in (p, v, u_last)]  # (R, k, 2) each
     if not valid.all():
-        nbr[:, ~valid] = 0.0
+        for a in nbr:
+            a[~valid] = 0.0
     return Observation(
         p=mine[0], v=mine[1], u_last=mine[2], v_d=vd, goal=gl, nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2],
         nbr_valid=valid,

@@ -314,9 +314,7 @@ def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
         params.k_o, params.d_beta, params.h, params.k_ro, params.ro_lin, params.k_ri, params.alpha, params.t_p,
     ], dtype=float)
     cand_f = np.ascontiguousarray(np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float)
-    for a in (par, cand_f):
-        a.setflags(write=False)
-    return np.ascontiguousarray(const.u), cand_f, par
+    return const.u.copy(), cand_f, par  # writable, as every kernel argument (_arg)
 
 
 def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
@@ -340,8 +338,8 @@ def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.n
 
     st, nt = _stencil_tables(shape, r_sen, r_occ), _nearest_tables(shape)
     ri = tuple(np.array([1, ms, st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64) for ms in (0, 1))
-    tables = (st.patches, st.inside, st.occupied, np.ascontiguousarray(st.byte_sums.T), nt.near, nt.index, nt.cell_rc,
-              nt.offsets, np.ascontiguousarray(shape.cells))
+    tables = tuple(_arg(a, a.dtype) for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, nt.index,
+                                            nt.cell_rc, nt.offsets, shape.cells))
     return ri, tables  # type: ignore[return-value]
 
 
@@ -355,10 +353,16 @@ def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array
     b = q.shape[1]
     seen = seen.reshape(m, 1 + k, b)
     seen[:, 1:] &= obs.nbr_valid[:, :, None]
-    return q.reshape(m, 1 + k, b, 2), dist.reshape(m, 1 + k, b), seen
+    return _arg(q.reshape(m, 1 + k, b, 2), float), _arg(dist.reshape(m, 1 + k, b), float), _arg(seen, np.bool_)
 
 
 _NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dtype=np.bool_))
+
+
+def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
+    """a as a C-contiguous, writable array of dtype (copied only if it is not): numba compiles one specialisation
+    per array type, and a read-only or strided array is another type — a compile of tens of seconds."""
+    return np.require(a, dtype, ("C", "W"))
 
 
 def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
@@ -367,7 +371,7 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
 
     cand, cand_f, par = _kernel_constants(params)
     m = obs.m
-    f = np.ascontiguousarray
+    f = _arg
     out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
     plan_kernel(f(obs.p, dtype=float), f(obs.v, dtype=float), f(obs.u_last, dtype=float), f(obs.v_d, dtype=float),

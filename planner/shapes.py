@@ -331,37 +331,36 @@ class RegionView:
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
-        (lies within r_occ of), answered on the grid from the shape's `_Nearest` tables: the cell nearest to the
-        point's grid cell (a distance transform), or if that one is occupied the first free shape cell among the
-        FREE_SEARCH cell offsets nearest to it (nearest first), falling back to the nearest cell."""
+        (lies within r_occ of), among the shape cells at the FREE_SEARCH cell offsets nearest to the cell that is
+        nearest to the point's grid cell (the shape's distance transform, `_Nearest`); the nearest of them when
+        all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
         pts = _points(points, "points")
         row, col = self._cell(pts)
-        return self._nearest_free(row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
+        return self._nearest_free(pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
                                   float(r_occ))
 
-    def _nearest_free(self, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
+    def _nearest_free(self, pts: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
                       valid: npt.NDArray[np.bool_], r_occ: float) -> Array:
-        """nearest_free_cell for points in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
+        """nearest_free_cell for points pts (P, 2) in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
         tab = _nearest_tables(self.shape)
         h, w = tab.near.shape
         first = tab.near[np.clip(row + tab.pad, 0, h - 1), np.clip(col + tab.pad, 0, w - 1)]
-        target = self.to_world(self.shape.cells[first])
-        gap = np.linalg.norm(target[:, None, :] - others, axis=-1)
-        taken = np.flatnonzero(np.any((gap < r_occ) & valid, axis=1))
-        if not taken.size:
-            return target
         mh, mw = self.shape.mask.shape
-        c_row = tab.cell_rc[first[taken], 0][:, None] + tab.offsets[None, :, 0]
-        c_col = tab.cell_rc[first[taken], 1][:, None] + tab.offsets[None, :, 1]
+        c_row = tab.cell_rc[first, 0][:, None] + tab.offsets[None, :, 0]
+        c_col = tab.cell_rc[first, 1][:, None] + tab.offsets[None, :, 1]
         on = (c_row >= 0) & (c_row < mh) & (c_col >= 0) & (c_col < mw)
         idx = np.where(on, tab.index[np.clip(c_row, 0, mh - 1), np.clip(c_col, 0, mw - 1)], -1)
-        cells = self.to_world(self.shape.cells[np.maximum(idx, 0)])  # (T, O, 2)
-        gap = np.linalg.norm(cells[:, :, None, :] - others[taken][:, None, :, :], axis=-1)
-        blocked = np.any((gap < r_occ) & valid[taken][:, None, :], axis=-1) | (idx < 0)
-        free = ~blocked.all(axis=1)
-        pick = np.argmax(~blocked, axis=1)
-        target[taken[free]] = cells[np.flatnonzero(free), pick[free]]
-        return target
+        cells = self.to_world(self.shape.cells[np.maximum(idx, 0)])  # (P, O, 2)
+        rel = cells - pts[:, None, :]
+        d2 = np.where(idx >= 0, rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1], np.inf)
+        gap = np.linalg.norm(cells[:, :, None, :] - others[:, None, :, :], axis=-1)
+        blocked = np.any((gap < r_occ) & valid[:, None, :], axis=-1)
+        free_d2 = np.where(blocked, np.inf, d2)
+        pick = np.argmin(free_d2, axis=1)
+        rows = np.arange(len(pts))
+        none = np.isinf(free_d2[rows, pick])
+        pick[none] = np.argmin(d2[none], axis=1)
+        return cells[rows, pick]
 
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
@@ -411,7 +410,8 @@ class RegionView:
         if outside.any():
             at = np.flatnonzero(outside)
             fellows = others[at]
-            target[at] = self._nearest_free(row[at], col[at], points[fellows], valid[fellows], float(r_occ))
+            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows],
+                                            float(r_occ))
         if mean_shift and inside.any():
             at = np.flatnonzero(inside)
             fellows = others[at]
@@ -522,7 +522,7 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
 
 
 FREE_SEARCH = 64
-"""Cell offsets (the nearest to the nearest cell, itself first) searched for a free cell by nearest_free_cell."""
+"""Cell offsets around a point's nearest cell (nearest first) among which nearest_free_cell picks."""
 
 
 class _Nearest(NamedTuple):

@@ -13,40 +13,81 @@ from sim_backend.report import write_csv
 from sim_backend.scenarios import Scenario
 
 
-def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> list[Path]:
-    from fleet import plots
+class Plotter:
+    """A spawned process that draws the PNG plots (matplotlib) while this one simulates and writes the recording.
 
-    paths = [out / name for name in ("trajectories.png", "order.png", "distance.png")]
-    regions = []
+    Started early, it imports matplotlib while the simulation runs; `close()` waits for its plots."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        self._pending = [self._pool.submit(_import_plots)]
+
+    def submit(self, out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> None:
+        self._pending.append(self._pool.submit(draw_plots, out, plot_inputs(scenario, trace, table), title))
+
+    def close(self) -> list[Path]:
+        """Wait for every plot (re-raising a plotting error) and stop the process; the paths written."""
+        try:
+            return [path for job in self._pending for path in (job.result() or [])]
+        finally:
+            self._pool.shutdown()
+
+
+def _import_plots() -> list[Path]:
+    from fleet import plots  # noqa: F401
+
+    return []
+
+
+def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Everything the plots of a run show, as plain arrays (to send to a Plotter)."""
+    regions, snaps = [], []
     for i, phase in enumerate(scenario.phases):
         sel = np.flatnonzero(trace.phase == i)
         if sel.size:
-            regions.append((phase.label, scenario.region(trace.t[sel[-1]] - scenario.dt).cells_world()))
-    route = None if scenario.route is None else np.asarray(scenario.route.waypoints, dtype=float)
-    plots.plot_trajectories(paths[0], trace.p, scenario.obstacles, regions, route, title)
+            last = sel[-1]
+            cells = scenario.region(trace.t[last] - scenario.dt).cells_world()
+            regions.append((phase.label, cells))
+            trail = trace.p[max(sel[0], last - int(5.0 / scenario.dt)) : last + 1]
+            speed = np.linalg.norm(trace.v[last], axis=1, keepdims=True)
+            heading = np.where(speed > 1e-3, trace.v[last] / np.maximum(speed, 1e-9), 0.0)
+            snaps.append((phase.label, cells, trail, heading))
+    return {
+        "p": trace.p, "obstacles": scenario.obstacles, "regions": regions, "snaps": snaps, "table": table,
+        "route": None if scenario.route is None else np.asarray(scenario.route.waypoints, dtype=float),
+        "shaped": bool(scenario.phases), "r_coll": scenario.r_coll, "r_body": scenario.r_body,
+    }
+
+
+def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> list[Path]:
+    return draw_plots(out, plot_inputs(scenario, trace, table), title)
+
+
+def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
+    """The PNG plots of plot_inputs(): trajectories, order, distances, and obstacle / shape ones if any."""
+    from fleet import plots
+
+    table, obstacles = inputs["table"], inputs["obstacles"]
+    paths = [out / name for name in ("trajectories.png", "order.png", "distance.png")]
+    plots.plot_trajectories(paths[0], inputs["p"], obstacles, inputs["regions"], inputs["route"], title)
     t = table["t"]
     plots.plot_series(paths[1], t, {"order": table["order"]}, "order", title, hline=0.9)
     plots.plot_series(
         paths[2], t, {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
-        "nearest-neighbour distance [m]", title, band=(table["d_min"], table["d_max"]), hline=scenario.r_coll,
+        "nearest-neighbour distance [m]", title, band=(table["d_min"], table["d_max"]), hline=inputs["r_coll"],
     )
-    if scenario.obstacles.count:
+    if obstacles.count:
         paths.append(out / "obstacle_distance.png")
-        plots.plot_series(paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title, hline=scenario.r_body)
-    if scenario.phases:
+        plots.plot_series(paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title,
+                          hline=inputs["r_body"])
+    if inputs["shaped"]:
         paths.append(out / "region_energy.png")
         plots.plot_series(paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title)
         paths.append(out / "shapes.png")
-        snaps = []
-        for i, phase in enumerate(scenario.phases):
-            sel = np.flatnonzero(trace.phase == i)
-            if sel.size:
-                last = sel[-1]
-                trail = trace.p[max(sel[0], last - int(5.0 / scenario.dt)) : last + 1]
-                speed = np.linalg.norm(trace.v[last], axis=1, keepdims=True)
-                heading = np.where(speed > 1e-3, trace.v[last] / np.maximum(speed, 1e-9), 0.0)
-                snaps.append((phase.label, scenario.region(trace.t[last] - scenario.dt).cells_world(), trail, heading))
-        plots.plot_phase_snapshots(paths[-1], snaps, title)
+        plots.plot_phase_snapshots(paths[-1], inputs["snaps"], title)
         paths.append(out / "shape_rates.png")
         plots.plot_series(
             paths[-1], t, {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
@@ -72,10 +113,15 @@ def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[st
     recording.close(rec)
 
 
-def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], summary: dict[str, Any]) -> None:
+def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], summary: dict[str, Any],
+              plotter: Plotter | None = None) -> None:
+    """summary.json, metrics.csv, the plots (by `plotter` while the recording is written, if given) and run.rrd."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    write_csv(out / "metrics.csv", table)
     title = f"{scenario.name} · {summary['method']} · seed {scenario.seed} · N={scenario.n}"
-    write_plots(out, scenario, trace, table, title)
+    if plotter is None:
+        write_plots(out, scenario, trace, table, title)
+    else:
+        plotter.submit(out, scenario, trace, table, title)
+    write_csv(out / "metrics.csv", table)
     write_recording(out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}")

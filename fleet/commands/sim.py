@@ -78,11 +78,15 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim_backend.outputs import write_run
+    from sim_backend.outputs import Plotter, write_run
 
     scenario, method = build_run(args, args.method, args.seed)
-    trace, table, summary = simulate(scenario, method, f"{scenario.name}/{method.name}")
-    write_run(args.out, scenario, trace, table, summary)
+    plotter = Plotter()  # imports matplotlib in another process while this one simulates
+    try:
+        trace, table, summary = simulate(scenario, method, f"{scenario.name}/{method.name}")
+        write_run(args.out, scenario, trace, table, summary, plotter)
+    finally:
+        plotter.close()
     print_summary(summary)
     print(f"  wrote {args.out}/summary.json, metrics.csv, *.png, run.rrd")
     return 0

@@ -115,3 +115,16 @@ def test_kernel_is_selectable_by_name():
              Scene(), preset("sim2"), kernel="cuda")
     with pytest.raises(InputError, match="kernel"):
         set_default_kernel("fortran")
+
+
+def test_one_compiled_specialisation_serves_every_scene():
+    """Every argument reaches the kernel with one array type (a second one would be compiled on the spot)."""
+    from planner.kernel import plan_kernel
+
+    for _, obs, scene in recorded()[::7]:
+        for sc in (scene, Scene(scene.obstacles, None, True), Scene()):
+            plan(obs, sc, preset("real-cal"), kernel="numba")
+    frozen = Observation(*(np.broadcast_to(np.zeros(2), (1, 2)),) * 5, *(np.zeros((1, 2, 2)),) * 3,
+                         np.ones((1, 2), dtype=bool))
+    plan(frozen, Scene(), preset("sim1"), kernel="numba")
+    assert len(plan_kernel.signatures) == 1
