@@ -307,22 +307,15 @@ def _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
 
 
 @njit(**_OPTS)
-def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, index, cell_rc, offsets, cells):
+def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, ring, cells):
     """RegionView._nearest_free for clique node n (its fellows: the other valid nodes)."""
-    pad, hn, wn, mh, mw = ri[4], near.shape[0], near.shape[1], index.shape[0], index.shape[1]
+    pad, hn, wn = ri[4], near.shape[0], near.shape[1]
     r_occ = rg[9]
     k0 = near[min(max(row + pad, 0), hn - 1), min(max(col + pad, 0), wn - 1)]
-    r0, c0 = cell_rc[k0, 0], cell_rc[k0, 1]
     best_d2, best_x, best_y = np.inf, 0.0, 0.0
     free_d2, free_x, free_y = np.inf, 0.0, 0.0
-    for o in range(offsets.shape[0]):
-        cr, cc = r0 + offsets[o, 0], c0 + offsets[o, 1]
-        if cr < 0 or cr >= mh or cc < 0 or cc >= mw:
-            continue
-        k = index[cr, cc]
-        if k < 0:
-            continue
-        x, y = _cell_world(k, cells, rg)
+    for o in range(ring.shape[1]):
+        x, y = _cell_world(ring[k0, o], cells, rg)
         dx, dy = x - px[n], y - py[n]
         d2 = dx * dx + dy * dy
         if d2 < best_d2:
@@ -372,7 +365,7 @@ def plan_kernel(
     p, v, u_last, v_d, nbr_p, nbr_v, nbr_u, nbr_valid,
     cand, cand_f, par,
     beta_q, beta_d, beta_seen,
-    rg, ri, patches, tab_inside, occupied, byte_sums, near, index, cell_rc, offsets, cells,
+    rg, ri, patches, tab_inside, occupied, byte_sums, near, index, ring, cells,
     out_u, out_vcmd, out_ustar, out_choice, out_sweeps, out_terms,
 ):
     """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
@@ -496,8 +489,7 @@ def plan_kernel(
                 else:
                     inside = 0 <= rows[n] < index.shape[0] and 0 <= cols[n] < index.shape[1] and index[rows[n], cols[n]] >= 0
                 if not inside:
-                    tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, index, cell_rc,
-                                           offsets, cells)
+                    tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, ring, cells)
                 elif mean_shift:
                     tx, ty = _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums,
                                          occ)

@@ -299,8 +299,7 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
 _NO_REGION = (
     np.zeros(10), np.zeros(7, dtype=np.int64), np.zeros((1, 1), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
     np.zeros((1, 1), dtype=np.uint8), np.zeros((256, 3)), np.zeros((1, 1), dtype=np.int32),
-    np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 2), dtype=np.int64),
-    np.zeros((1, 2)),
+    np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 1), dtype=np.int32), np.zeros((1, 2)),
 )
 
 
@@ -338,8 +337,11 @@ def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.n
 
     st, nt = _stencil_tables(shape, r_sen, r_occ), _nearest_tables(shape)
     ri = tuple(np.array([1, ms, st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64) for ms in (0, 1))
-    tables = tuple(_arg(a, a.dtype) for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, nt.index,
-                                            nt.cell_rc, nt.offsets, shape.cells))
+    h, w = shape.mask.shape
+    index = np.full((h, w), -1, dtype=np.int32)
+    index[shape.mask] = np.arange(shape.n, dtype=np.int32)  # row-major, as Shape.cells
+    tables = tuple(_arg(a, a.dtype) for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, index,
+                                            nt.ring, shape.cells))
     return ri, tables  # type: ignore[return-value]
 
 

@@ -331,8 +331,8 @@ class RegionView:
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
-        (lies within r_occ of), among the shape cells at the FREE_SEARCH cell offsets nearest to the cell that is
-        nearest to the point's grid cell (the shape's distance transform, `_Nearest`); the nearest of them when
+        (lies within r_occ of), among the FREE_SEARCH shape cells nearest to the cell that is nearest to the
+        point's grid cell (the shape's distance transform and cell rings, `_Nearest`); the nearest of them when
         all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
         pts = _points(points, "points")
         row, col = self._cell(pts)
@@ -345,14 +345,9 @@ class RegionView:
         tab = _nearest_tables(self.shape)
         h, w = tab.near.shape
         first = tab.near[np.clip(row + tab.pad, 0, h - 1), np.clip(col + tab.pad, 0, w - 1)]
-        mh, mw = self.shape.mask.shape
-        c_row = tab.cell_rc[first, 0][:, None] + tab.offsets[None, :, 0]
-        c_col = tab.cell_rc[first, 1][:, None] + tab.offsets[None, :, 1]
-        on = (c_row >= 0) & (c_row < mh) & (c_col >= 0) & (c_col < mw)
-        idx = np.where(on, tab.index[np.clip(c_row, 0, mh - 1), np.clip(c_col, 0, mw - 1)], -1)
-        cells = self.to_world(self.shape.cells[np.maximum(idx, 0)])  # (P, O, 2)
+        cells = self.to_world(self.shape.cells[tab.ring[first]])  # (P, O, 2)
         rel = cells - pts[:, None, :]
-        d2 = np.where(idx >= 0, rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1], np.inf)
+        d2 = rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1]
         gap = np.linalg.norm(cells[:, :, None, :] - others[:, None, :, :], axis=-1)
         blocked = np.any((gap < r_occ) & valid[:, None, :], axis=-1)
         free_d2 = np.where(blocked, np.inf, d2)
@@ -522,30 +517,26 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
 
 
 FREE_SEARCH = 64
-"""Cell offsets around a point's nearest cell (nearest first) among which nearest_free_cell picks."""
+"""Shape cells around a point's nearest cell (its nearest ones) among which nearest_free_cell picks."""
 
 
 class _Nearest(NamedTuple):
     """Grid tables of one shape for nearest_free_cell.
 
-    pad     : cells of padding on every side of the bitmap; near (H + 2·pad, W + 2·pad) int32: the index (into
-              Shape.cells) of the shape cell nearest to every cell of the padded grid (points beyond it are
-              clamped onto its border)
-    index   : (H, W) int32 the Shape.cells index of each bitmap cell, −1 off the shape; cell_rc (n, 2) int64 the
-              (row, column) of each shape cell
-    offsets : (FREE_SEARCH, 2) int64 (d_row, d_col) offsets nearest to (0, 0) first (ties row-major)
+    pad  : cells of padding on every side of the bitmap; near (H + 2·pad, W + 2·pad) int32: the index (into
+           Shape.cells) of the shape cell nearest to every cell of the padded grid (points beyond it are
+           clamped onto its border)
+    ring : (n, min(n, FREE_SEARCH)) int32: each shape cell's nearest shape cells, itself first
     """
 
     pad: int
     near: npt.NDArray[np.int32]
-    index: npt.NDArray[np.int32]
-    cell_rc: npt.NDArray[np.int64]
-    offsets: npt.NDArray[np.int64]
+    ring: npt.NDArray[np.int32]
 
 
 @lru_cache(maxsize=16)
 def _nearest_tables(shape: Shape) -> _Nearest:
-    """Build the `_Nearest` tables of a shape once (scipy's exact Euclidean distance transform)."""
+    """Build the `_Nearest` tables of a shape once (scipy's exact Euclidean distance transform, a KD-tree)."""
     from scipy.ndimage import distance_transform_edt
 
     h, w = shape.mask.shape
@@ -553,17 +544,15 @@ def _nearest_tables(shape: Shape) -> _Nearest:
     rows, cols = np.nonzero(shape.mask)
     index = np.full((h, w), -1, dtype=np.int32)
     index[rows, cols] = np.arange(len(rows), dtype=np.int32)
-    padded = np.pad(shape.mask, pad)
-    at = distance_transform_edt(~padded, return_distances=False, return_indices=True)
+    at = distance_transform_edt(~np.pad(shape.mask, pad), return_distances=False, return_indices=True)
     near = np.ascontiguousarray(index[at[0] - pad, at[1] - pad])
-    span = math.ceil(math.sqrt(FREE_SEARCH)) + 1
-    d_row, d_col = (a.ravel() for a in np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1), indexing="ij"))
-    order = np.argsort(d_row * d_row + d_col * d_col, kind="stable")[:FREE_SEARCH]
-    offsets = np.ascontiguousarray(np.stack([d_row[order], d_col[order]], axis=1).astype(np.int64))
-    cell_rc = np.ascontiguousarray(np.stack([rows, cols], axis=1).astype(np.int64))
-    for table in (near, index, cell_rc, offsets):
+    k = min(shape.n, FREE_SEARCH)
+    ring = shape.tree.query(shape.cells, k=k)[1].reshape(shape.n, k)
+    ring[:, 0] = np.arange(shape.n)  # itself first, whatever the tie order among coincident distances
+    ring = np.ascontiguousarray(ring.astype(np.int32))
+    for table in (near, ring):
         table.setflags(write=False)
-    return _Nearest(pad, near, index, cell_rc, offsets)
+    return _Nearest(pad, near, ring)
 
 
 def prepare(shape: Shape, r_sen: float, r_occ: float) -> None:
