@@ -16,24 +16,44 @@ from sim_backend.scenarios import Scenario
 class Plotter:
     """A spawned process that draws the PNG plots (matplotlib) while this one simulates and writes the recording.
 
-    Started early, it imports matplotlib while the simulation runs; `close()` waits for its plots."""
+    Started early, it imports matplotlib while the simulation runs; `close()` waits for its plots. Should the
+    process not start or die (a caller's main module without the `__main__` guard spawning needs), the plots
+    are drawn here instead."""
 
     def __init__(self) -> None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-        self._pending = [self._pool.submit(_import_plots)]
+        self._jobs: list[tuple[Path, dict[str, Any], str]] = []
+        self._pending: list[Any] = []
+        try:
+            self._pool: Any = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            self._pending.append(self._pool.submit(_import_plots))
+        except (OSError, RuntimeError):
+            self._pool = None
 
     def submit(self, out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> None:
-        self._pending.append(self._pool.submit(draw_plots, out, plot_inputs(scenario, trace, table), title))
+        self._jobs.append((out, plot_inputs(scenario, trace, table), title))
+        if self._pool is not None:
+            try:
+                self._pending.append(self._pool.submit(draw_plots, *self._jobs[-1]))
+            except RuntimeError:  # the pool is broken: close() draws here
+                self._pool = None
 
     def close(self) -> list[Path]:
         """Wait for every plot (re-raising a plotting error) and stop the process; the paths written."""
+        from concurrent.futures.process import BrokenProcessPool
+
         try:
-            return [path for job in self._pending for path in (job.result() or [])]
+            if self._pool is not None:
+                try:
+                    return [path for job in self._pending for path in (job.result() or [])]
+                except (BrokenProcessPool, RuntimeError):
+                    pass
+            return [path for job in self._jobs for path in draw_plots(*job)]
         finally:
-            self._pool.shutdown()
+            if self._pool is not None:
+                self._pool.shutdown()
 
 
 def _import_plots() -> list[Path]:
