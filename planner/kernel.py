@@ -26,7 +26,7 @@ _LOG2E = 1.4426950408889634
 _LN2_HI = 0.693145751953125  # ln 2 split so that n·_LN2_HI is exact for |n| < 2¹¹
 _LN2_LO = 1.4286068203094172321e-6
 _PI = math.pi
-_OPTS = dict(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"reassoc", "contract"}}
 N_TERMS = 8  # planner.plan.TERMS order
 
 
@@ -334,7 +334,6 @@ def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupi
     reach = ri[3]
     span = 2 * reach + 1
     n_bytes = patches.shape[1]
-    last = occupied.shape[0] - 1
     count = 0
     for f in range(nodes):
         if f == n or not ok[f]:
@@ -371,8 +370,8 @@ def plan_kernel(
     """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
 
     p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
-    moving; par: see planner.plan._par; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B) (B = 0 without
-    obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the shape's
+    moving; par: see planner.plan._kernel_constants; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B)
+    (B = 0 without obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the shape's
     tables; out_terms (8, M) in planner.plan.TERMS order.
     """
     m, k = nbr_valid.shape

@@ -117,7 +117,7 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     index = np.full(h * w, -1, dtype=np.int64)
     index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
     reach = r_cover / l  # [cells]
-    half = int(math.ceil(reach)) + 1
+    half = math.ceil(reach) + 1
     span = np.arange(-half, half + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
     # only the offsets some robot within its cell (±½ a cell off the centre) can reach
@@ -297,7 +297,7 @@ def summarise(
     return {key: _json_safe(value) for key, value in out.items()}
 
 
-def _json_safe(value: float | int | None) -> float | int | None:
+def _json_safe(value: float | None) -> float | int | None:
     if value is None or isinstance(value, int):
         return value
     value = float(value)

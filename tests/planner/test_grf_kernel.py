@@ -14,10 +14,10 @@ import functools
 import numpy as np
 import pytest
 
+from planner.errors import InputError
 from planner.neighbours import observe
 from planner.params import PRESETS, preset
 from planner.plan import KERNELS, TERMS, plan, plan_numpy, set_default_kernel
-from planner.errors import InputError
 from planner.shapes import RegionView, Shape
 from planner.types import Observation, Scene
 from sim_backend import batch, methods, scenarios
