@@ -211,13 +211,15 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
 def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
             failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
             mocap_replay: Path | None = None, certs_dir: Path | None = None,
-            console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None) -> dict[str, Any]:
+            console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None,
+            kernel: str = "numba") -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
     mocap_replay: a NatNet capture the manager reads its mocap from (see the module docstring);
     certs_dir: the lab certificates (fleet.certs) of drones tello1..tello<n> (default: a throwaway CA and
     certificates made in DIR/certs) — every zenoh link of a dry run is mutual TLS, as in the lab;
-    console(manager): a context manager around the flight (fleet.console.watch)."""
+    console(manager): a context manager around the flight (fleet.console.watch);
+    kernel: the planners' implementation (planner.plan.KERNELS)."""
     from fleet import bus, certs, recording
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
@@ -232,7 +234,8 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         if mocap_replay is not None:
             replay, mocap_port, replay_frames = start_replay(mocap_replay, out)
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
-        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults)))
+        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults),
+                                              planner_args=("--kernel", kernel)))
         t_start = time.monotonic()
         with console(manager) if console is not None else contextlib.nullcontext():
             result = manager.run()

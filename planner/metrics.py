@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from planner.errors import InputError
 from planner.neighbours import knn
 from planner.obstacles import Obstacles
-from planner.shapes import RegionView
+from planner.shapes import RegionView, Shape
 
 Array = npt.NDArray[np.float64]
 
@@ -103,10 +103,33 @@ def coverage_rate(p: Array, region: RegionView, r_cover: float) -> float:
     2·r_a does not. (The disc is slightly stricter than Sun's square of the same radius.)
     """
     p = _xy(p, "p")
-    if len(p) == 0:
-        return 0.0
-    d, _ = cKDTree(p).query(region.cells_world(), distance_upper_bound=np.nextafter(r_cover, np.inf))
-    return float(np.mean(d <= r_cover))
+    return float(coverage_rates(p[None], region.shape, region.centre[None], np.array([region.heading]), r_cover)[0])
+
+
+def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_cover: float) -> Array:
+    """coverage_rate at T steps at once: robots p (T, N, 2), the region `shape` posed at centres (T, 2) and
+    headings (T,); (T,). Each robot marks the cells of its window of the grid within r_cover (exact distances)."""
+    steps, n = p.shape[:2]
+    if n == 0 or steps == 0:
+        return np.zeros(steps)
+    l, (r0, c0) = shape.cell_size, shape.origin
+    h, w = shape.mask.shape
+    index = np.full(h * w, -1, dtype=np.int64)
+    index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
+    reach = r_cover / l  # [cells]
+    half = math.ceil(reach) + 1
+    span = np.arange(-half, half + 1)
+    d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
+    # only the offsets some robot within its cell (±½ a cell off the centre) can reach
+    can = np.maximum(np.abs(d_row) - 0.5, 0.0) ** 2 + np.maximum(np.abs(d_col) - 0.5, 0.0) ** 2 <= reach * reach
+    offsets = np.ascontiguousarray(np.stack([d_row[can], d_col[can]], axis=1).astype(np.int64))
+    cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    d = p - centres[:, None, :]
+    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / l)  # (T, N) fractional grid coordinates
+    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / l + c0)
+    from planner.kernel import cover_counts
+
+    return cover_counts(u_row, u_col, offsets, index.reshape(h, w), reach * reach) / shape.n
 
 
 def entering_rate(p: Array, region: RegionView) -> float:
@@ -274,7 +297,7 @@ def summarise(
     return {key: _json_safe(value) for key, value in out.items()}
 
 
-def _json_safe(value: float | int | None) -> float | int | None:
+def _json_safe(value: float | None) -> float | int | None:
     if value is None or isinstance(value, int):
         return value
     value = float(value)

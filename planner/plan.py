@@ -33,15 +33,20 @@ import functools
 import math
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from planner.candidates import candidate_inputs, clip_speed, predict
 from planner.energies import EPS, phi_beta, psi_o, psi_ri_at, psi_ro_at, w_o
+from planner.errors import InputError
 from planner.inference import PairTables, Scratch, mean_field, pair_tables
 from planner.params import GRFParams
 from planner.types import Observation, PlanResult, Scene
+
+if TYPE_CHECKING:
+    from planner.shapes import Shape
 
 Array = npt.NDArray[np.float64]
 _LOCAL = threading.local()  # one Scratch per thread: plan() never hands its tables out
@@ -174,8 +179,35 @@ def advance(obs: Observation, delay_s: float, v_max: float = math.inf) -> Observ
                                nbr_v=np.where(obs.nbr_valid[..., None], nbr_v, obs.nbr_v))
 
 
-def plan(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
-    """One GRF step for the M robots of obs: (u, v_cmd, u*, choice, sweeps, terms), see the module docstring."""
+KERNELS = ("numba", "numpy")
+_DEFAULT = ["numba"]
+
+
+def set_default_kernel(kernel: str) -> None:
+    """Choose the implementation plan() uses when its `kernel` is None: "numba" (compiled) or "numpy" (reference)."""
+    _DEFAULT[0] = _kernel_name(kernel)
+
+
+def _kernel_name(kernel: str) -> str:
+    if kernel not in KERNELS:
+        raise InputError(f"unknown planner kernel {kernel!r}; known: {', '.join(KERNELS)}")
+    return kernel
+
+
+def plan(obs: Observation, scene: Scene, params: GRFParams, kernel: str | None = None) -> PlanResult:
+    """One GRF step for the M robots of obs: (u, v_cmd, u*, choice, sweeps, terms), see the module docstring.
+
+    kernel: "numba" (planner.kernel, compiled) or "numpy" (this module, the reference); None: the default
+    (set_default_kernel, initially "numba"). Both compute the same numbers (tests/planner/test_grf_kernel.py).
+    """
+    if (kernel or _DEFAULT[0]) == "numba":
+        return _plan_numba(obs, scene, params)
+    _kernel_name(kernel or _DEFAULT[0])
+    return plan_numpy(obs, scene, params)
+
+
+def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
+    """plan() by the numpy reference implementation."""
     const = _constants(params)
     cl = _clique(obs, const, params)
     un = _unary(cl, obs, scene, const, params)
@@ -275,3 +307,94 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     if not scene.mean_shift:
         return out, None
     return out, np.where(inside.reshape(nodes, 1, m), psi_ri_at(d, params.k_ri), 0.0)
+
+
+# ---- the compiled kernel (planner.kernel): argument packing --------------------------------------------------
+
+_NO_REGION = (
+    np.zeros(10), np.zeros(7, dtype=np.int64), np.zeros((1, 1), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
+    np.zeros((1, 1), dtype=np.uint8), np.zeros((256, 3)), np.zeros((1, 1), dtype=np.int32),
+    np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 1), dtype=np.int32), np.zeros((1, 2)),
+)
+
+
+@functools.lru_cache(maxsize=16)
+def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
+    """Candidates (C, 2), their (acc_mag, heading, moving) (3, C) and the scalar parameters the kernel reads."""
+    const = _constants(params)
+    par = np.array([
+        params.horizon, params.v_max, params.u_max, params.k_acc, params.k_d, params.k_vel, params.k_v,
+        params.k_a, params.r_a, params.k_align, params.k_l, params.tol, params.max_sweeps,
+        params.k_o, params.d_beta, params.h, params.k_ro, params.ro_lin, params.k_ri, params.alpha, params.t_p,
+    ], dtype=float)
+    cand_f = np.ascontiguousarray(np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float)
+    return const.u.copy(), cand_f, par  # writable, as every kernel argument (_arg)
+
+
+def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
+    """The region's pose (rg), sizes (ri) and the shape's grid tables, as planner.kernel.plan_kernel reads them."""
+    region = scene.region
+    if region is None:
+        return _NO_REGION
+    shape = region.shape
+    ri, tables = _region_tables(shape, float(params.r_sen), float(params.r_a))
+    r0, c0 = shape.origin
+    shift = region.velocity * params.horizon
+    rg = np.array([region.centre[0], region.centre[1], math.cos(region.heading), math.sin(region.heading),
+                   shape.cell_size, r0, c0, shift[0], shift[1], params.r_a])
+    return (rg, ri[int(scene.mean_shift)], *tables)
+
+
+@functools.lru_cache(maxsize=16)
+def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
+    """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`, `_Nearest`)."""
+    from planner.shapes import _nearest_tables, _stencil_tables
+
+    st, nt = _stencil_tables(shape, r_sen, r_occ), _nearest_tables(shape)
+    ri = tuple(np.array([1, ms, st.radius, st.reach, nt.pad, st.grid[0], st.grid[1]], dtype=np.int64) for ms in (0, 1))
+    h, w = shape.mask.shape
+    index = np.full((h, w), -1, dtype=np.int32)
+    index[shape.mask] = np.arange(shape.n, dtype=np.int32)  # row-major, as Shape.cells
+    tables = tuple(_arg(a, a.dtype) for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, index,
+                                            nt.ring, shape.cells))
+    return ri, tables  # type: ignore[return-value]
+
+
+def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array, Array, np.ndarray]:
+    """β-agents every clique node perceives: q (M, 1+k, B, 2), distance and seen (M, 1+k, B); B = 0 without obstacles."""
+    m, k = obs.m, obs.k
+    if scene.obstacles.count == 0:
+        return _NO_BETA
+    pts = np.concatenate([obs.p[:, None, :], obs.nbr_p], axis=1).reshape(-1, 2)
+    q, dist, seen = scene.obstacles.beta_agents(pts, params.d_beta)
+    b = q.shape[1]
+    seen = seen.reshape(m, 1 + k, b)
+    seen[:, 1:] &= obs.nbr_valid[:, :, None]
+    return _arg(q.reshape(m, 1 + k, b, 2), float), _arg(dist.reshape(m, 1 + k, b), float), _arg(seen, np.bool_)
+
+
+_NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dtype=np.bool_))
+
+
+def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
+    """a as a C-contiguous, writable array of dtype (copied only if it is not): numba compiles one specialisation
+    per array type, and a read-only or strided array is another type — a compile of tens of seconds."""
+    return np.require(a, dtype, ("C", "W"))
+
+
+def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
+    """plan() by planner.kernel.plan_kernel."""
+    from planner.kernel import plan_kernel
+
+    cand, cand_f, par = _kernel_constants(params)
+    m = obs.m
+    f = _arg
+    out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
+    choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
+    q_peak = np.empty(m)
+    plan_kernel(f(obs.p, dtype=float), f(obs.v, dtype=float), f(obs.u_last, dtype=float), f(obs.v_d, dtype=float),
+                f(obs.nbr_p, dtype=float), f(obs.nbr_v, dtype=float), f(obs.nbr_u, dtype=float),
+                f(obs.nbr_valid, dtype=np.bool_), cand, cand_f, par, *_beta_args(obs, scene, params),
+                *_region_args(scene, params), out_u, out_vcmd, out_ustar, choice, sweeps, terms, q_peak)
+    return PlanResult(u=out_u, v_cmd=out_vcmd, u_star=out_ustar, choice=choice, sweeps=sweeps,
+                      terms=dict(zip(TERMS, terms)), q_peak=q_peak)

@@ -328,27 +328,34 @@ class RegionView:
         return self.to_world(self.shape.cells[idx])
 
     def nearest_free_cell(
-        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float, candidates: int = 64
+        self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_occ: float
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
-        (lies within r_occ of); among the `candidates` nearest cells, falling back to the nearest cell.
-        The nearest cell is tried first; only points whose nearest cell is occupied search further."""
+        (lies within r_occ of), among the FREE_SEARCH shape cells nearest to the cell that is nearest to the
+        point's grid cell (the shape's distance transform and cell rings, `_Nearest`); the nearest of them when
+        all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
         pts = _points(points, "points")
-        others = np.asarray(others, dtype=float)
-        valid = np.asarray(others_valid, dtype=bool)
-        target = self.nearest_cell(pts)
-        gap = np.linalg.norm(target[:, None, :] - others, axis=-1)
-        taken = np.flatnonzero(np.any((gap < r_occ) & valid, axis=1))
-        if not taken.size:
-            return target
-        k = min(candidates, self.shape.n)
-        _, idx = self.shape.tree.query(self.to_local(pts[taken]), k=k)
-        cells = self.to_world(self.shape.cells[np.asarray(idx).reshape(-1)]).reshape(len(taken), k, 2)
-        gap = np.linalg.norm(cells[:, :, None, :] - others[taken][:, None, :, :], axis=-1)
-        occupied = np.any((gap < r_occ) & valid[taken][:, None, :], axis=-1)
-        first = np.where(occupied.all(axis=1), 0, np.argmax(~occupied, axis=1))
-        target[taken] = cells[np.arange(len(taken)), first]
-        return target
+        row, col = self._cell(pts)
+        return self._nearest_free(pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
+                                  float(r_occ))
+
+    def _nearest_free(self, pts: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
+                      valid: npt.NDArray[np.bool_], r_occ: float) -> Array:
+        """nearest_free_cell for points pts (P, 2) in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
+        tab = _nearest_tables(self.shape)
+        h, w = tab.near.shape
+        first = tab.near[np.clip(row + tab.pad, 0, h - 1), np.clip(col + tab.pad, 0, w - 1)]
+        cells = self.to_world(self.shape.cells[tab.ring[first]])  # (P, O, 2)
+        rel = cells - pts[:, None, :]
+        d2 = rel[..., 0] * rel[..., 0] + rel[..., 1] * rel[..., 1]
+        gap = np.linalg.norm(cells[:, :, None, :] - others[:, None, :, :], axis=-1)
+        blocked = np.any((gap < r_occ) & valid[:, None, :], axis=-1)
+        free_d2 = np.where(blocked, np.inf, d2)
+        pick = np.argmin(free_d2, axis=1)
+        rows = np.arange(len(pts))
+        none = np.isinf(free_d2[rows, pick])
+        pick[none] = np.argmin(d2[none], axis=1)
+        return cells[rows, pick]
 
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
@@ -398,7 +405,8 @@ class RegionView:
         if outside.any():
             at = np.flatnonzero(outside)
             fellows = others[at]
-            target[at] = self.nearest_free_cell(points[at], points[fellows], valid[fellows], r_occ)
+            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows],
+                                            float(r_occ))
         if mean_shift and inside.any():
             at = np.flatnonzero(inside)
             fellows = others[at]
@@ -506,6 +514,51 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     for table in (patches, inside, occupied, byte_sums, byte_base):
         table.setflags(write=False)
     return _Stencil(radius, (h + 2 * radius, w + 2 * radius), patches, inside, reach, occupied, byte_sums, byte_base)
+
+
+FREE_SEARCH = 64
+"""Shape cells around a point's nearest cell (its nearest ones) among which nearest_free_cell picks."""
+
+
+class _Nearest(NamedTuple):
+    """Grid tables of one shape for nearest_free_cell.
+
+    pad  : cells of padding on every side of the bitmap; near (H + 2·pad, W + 2·pad) int32: the index (into
+           Shape.cells) of the shape cell nearest to every cell of the padded grid (points beyond it are
+           clamped onto its border)
+    ring : (n, min(n, FREE_SEARCH)) int32: each shape cell's nearest shape cells, itself first
+    """
+
+    pad: int
+    near: npt.NDArray[np.int32]
+    ring: npt.NDArray[np.int32]
+
+
+@lru_cache(maxsize=16)
+def _nearest_tables(shape: Shape) -> _Nearest:
+    """Build the `_Nearest` tables of a shape once (scipy's exact Euclidean distance transform, a KD-tree)."""
+    from scipy.ndimage import distance_transform_edt
+
+    h, w = shape.mask.shape
+    pad = max(h, w)
+    rows, cols = np.nonzero(shape.mask)
+    index = np.full((h, w), -1, dtype=np.int32)
+    index[rows, cols] = np.arange(len(rows), dtype=np.int32)
+    at = distance_transform_edt(~np.pad(shape.mask, pad), return_distances=False, return_indices=True)
+    near = np.ascontiguousarray(index[at[0] - pad, at[1] - pad])
+    k = min(shape.n, FREE_SEARCH)
+    ring = shape.tree.query(shape.cells, k=k)[1].reshape(shape.n, k)
+    ring[:, 0] = np.arange(shape.n)  # itself first, whatever the tie order among coincident distances
+    ring = np.ascontiguousarray(ring.astype(np.int32))
+    for table in (near, ring):
+        table.setflags(write=False)
+    return _Nearest(pad, near, ring)
+
+
+def prepare(shape: Shape, r_sen: float, r_occ: float) -> None:
+    """Build a shape's lookup tables now (the costly part of the first plan in it): nearest cells and mean shift."""
+    _nearest_tables(shape)
+    _stencil_tables(shape, float(r_sen), float(r_occ))
 
 
 def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]

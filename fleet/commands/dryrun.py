@@ -23,6 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold", type=positive_float, default=25.0, help="seconds each letter is held (LETTERS only)")
     p.add_argument("--out", default="dryrun", help="output directory (default ./dryrun)")
     p.add_argument("--viewer", action="store_true", help="also stream to a spawned rerun viewer")
+    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
+                   help="the planners' implementation: compiled (default) or the numpy reference")
     p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
                    "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
                    "mocap:pause_after=12,pause_for=4, tello4:battery=18")
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
                           seed=args.seed, planner_kill=dict(args.kill_planner), planner_stop=dict(args.stop_planner))
     replay = None if args.mocap_replay is None else Path(args.mocap_replay)
     summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
-                      mocap_replay=replay,
+                      mocap_replay=replay, kernel=args.kernel,
                       console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration))
     print(summary_line(summary, args.out))
     if summary.get("not_landed"):
