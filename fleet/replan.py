@@ -1,5 +1,5 @@
 """Re-decide a recorded flight's planner ticks offline: the input log of a recording (fleet.flight_log) fed to
-fleet.planner_node.PlannerCore — the planners' own code through planner.plan.plan — tick by tick.
+fleet.planner_core.PlannerCore — the planners' own code through planner.plan.plan — tick by tick.
 
 `load_inputs(path)` reads what every tick started from: the mocap frame (world/drones positions, float32 as
 the mocap sends them, and inputs/frames' float64 velocities and tracking), the MissionState by seq, the shape,
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from fleet.commands._options import parse_gains
 from fleet.messages import (
     MissionState,
     ObstacleSet,
@@ -30,7 +31,7 @@ from fleet.messages import (
     ShapeDef,
     SwarmState,
 )
-from fleet.planner_node import PlannerCore, Tick, parse_gains, planned_observation, scene
+from fleet.planner_core import PlannerCore, Tick, planned_observation, scene
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import GRFParams, parse_overrides, preset

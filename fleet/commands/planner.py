@@ -44,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
     import threading
 
     from fleet import bus
+    from fleet.commands._options import parse_address, parse_gains
     from fleet.hub_beacon import check_instance_id
-    from fleet.planner_node import NodeConfig, PlannerNode, parse_address, parse_gains
+    from fleet.planner_node import NodeConfig, PlannerNode
     from planner.params import parse_overrides, preset
     from planner.plan import set_default_kernel
 

@@ -22,7 +22,8 @@ from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, Ro
 from fleet.modes import Mode
 from fleet.turns import TurnDealer
 from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
-from fleet.planner_node import ClockOffset, PlannerCore, observation, parse_address, parse_gains
+from fleet.commands._options import parse_address, parse_gains
+from fleet.planner_core import ClockOffset, PlannerCore, observation
 from fleet.rc import RcGains
 from planner.errors import InputError
 from planner.obstacles import Obstacles

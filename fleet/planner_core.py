@@ -1,0 +1,255 @@
+"""One drone's planning, no I/O: a tick's inputs in, a Tick (sticks, the plan) and its PlannerDiag out.
+
+PlannerCore.tick plans for M = 1 on the newest swarm state and mission (fleet.planner_node is its I/O shell,
+fleet.replan replays it from a recording). No sockets, threads or clocks here but perf_counter for compute_us.
+
+Neighbours: every other record of SwarmState is a neighbour candidate, tracked or not — the manager keeps
+publishing a lost or landed drone's last pose there, so the k nearest by position always include it and the
+planner keeps clear of it. Its velocity counts as zero when it is not tracked.
+
+Staleness: a swarm state is judged by its publish stamp against this host's monotonic clock, corrected by the
+smallest (receive − publish) offset seen so far, so the same rule works when the planner runs on another lab
+machine (a different monotonic clock) and equals the plain stamp age on one host up to the minimum transport
+latency. Stale (older than stale_ms, own drone absent or untracked, no mission for MISSION_STALE_S, or the
+mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at the rate while the gate is open.
+
+Delay: a command planned now takes effect when it reaches the drone, so every state (own and neighbours') is
+predicted ahead by the pose's age at plan time plus the radio's one-way delay (RcSender.one_way_s, measured by
+`battery?` round trips on the rc socket) before planning (planner.plan.advance).
+
+Route phases fly planner.navigation.follow_route on the mission's RouteDef at its t_route, the law of the
+batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the manager sends them all at 1 Hz).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from fleet.messages import MissionState, PlannerDiag, ShapeDef, SwarmState
+from fleet.rc import RcGains, rc_command
+from planner.errors import InputError
+from planner.navigation import follow_route
+from planner.obstacles import Obstacles
+from planner.params import GRFParams
+from planner.plan import TERMS, advance, plan
+from planner.shapes import RegionView, Shape, prepare
+from planner.trajectory import Route
+from planner.types import Observation, PlanResult, Scene
+
+Array = npt.NDArray[np.float64]
+MISSION_STALE_S = 1.0  # no MissionState for this long (≥ 10 missed at 10 Hz) → stale
+ZERO_RC = (0, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one tick decided: sticks, whether inputs were stale, the plan (None when stale) and its cost.
+
+    frame, age_ms : the mocap frame used and its age [ms] (0 / NaN when there was none)
+    yaw : own mocap yaw [rad] (NaN without a record of the drone)
+    """
+
+    rc: tuple[int, int, int, int]
+    stale: bool
+    result: PlanResult | None
+    frame: int
+    age_ms: float
+    compute_us: float
+    yaw: float = math.nan
+
+
+class ClockOffset:
+    """Age of a remote stamp on this host's clock: min over samples of (receive − publish) is the offset [ns]."""
+
+    def __init__(self) -> None:
+        self.offset_ns: int | None = None
+
+    def update(self, publish_ns: int, receive_ns: int) -> None:
+        d = receive_ns - publish_ns
+        self.offset_ns = d if self.offset_ns is None else min(self.offset_ns, d)
+
+    def age_ms(self, publish_ns: int, now_ns: int) -> float:
+        """now − (publish + offset) [ms]; +inf before any sample."""
+        if self.offset_ns is None:
+            return math.inf
+        return (now_ns - publish_ns - self.offset_ns) / 1e6
+
+
+def observation(
+    swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: Array, v_max: float,
+    route: Route | None = None,
+) -> Observation:
+    """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
+
+    u_last (2,) own last acceleration [m/s²]; neighbours' u are unknown (zeros); untracked records are kept
+    at their last pose with zero velocity (a record with no position yet is no neighbour: nothing to keep clear
+    of). v_d: mission.v_d, or with a mission.route_id planner.navigation's follow_route along `route` (that
+    route's, required then) at mission.t_route. Built with few numpy calls: it runs on the latency path.
+    """
+    p_all = swarm.position[:, :2]
+    v_raw = swarm.velocity[:, :2]
+    v_all = np.where(swarm.tracking[:, None] & np.isfinite(v_raw), v_raw, 0.0)
+    p = p_all[me]
+    d2 = np.square(p_all - p).sum(axis=1)
+    d2[me] = np.nan  # sorts after every finite distance, with the unknown positions
+    order = np.argsort(d2, kind="stable")[:k]
+    nearest = order[np.isfinite(d2[order])]
+    n = nearest.size
+    nbr = np.zeros((3, 1, k, 2))  # positions, velocities, last inputs (unknown: zero)
+    nbr[0, 0, :n], nbr[1, 0, :n] = p_all[nearest], v_all[nearest]
+    valid = np.zeros((1, k), dtype=bool)
+    valid[0, :n] = True
+    v_d = np.array([mission.v_d], dtype=float)
+    if mission.route_id:
+        if route is None:
+            raise InputError(f"mission route {mission.route_id} is needed for its v_d and was not given")
+        v_d = follow_route(route, mission.t_route, p[None], v_max).reshape(1, 2)
+    goal = np.array([mission.goal if all(map(math.isfinite, mission.goal)) else p], dtype=float)
+    return Observation(
+        p=p[None], v=v_all[me : me + 1], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d, goal=goal,
+        nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2], nbr_valid=valid,
+    )
+
+
+def scene(mission: MissionState, shape: Shape | None, obstacles: Obstacles) -> Scene:
+    """The Scene of a mission state: its region (the shape posed at centre/heading/velocity) and obstacles."""
+    region = None
+    if mission.shape_id and shape is not None:
+        region = RegionView(shape, np.asarray(mission.centre), mission.heading, np.asarray(mission.region_velocity))
+    return Scene(obstacles=obstacles, region=region, mean_shift=mission.mean_shift)
+
+
+@dataclass
+class PlannerCore:
+    """One drone's planning state, no I/O: own last input, held yaw, shape and route caches, latest obstacles.
+
+    params, k, gains : GRF parameters, neighbours perceived, rc gains; stale_ms : swarm age limit [ms]
+    """
+
+    params: GRFParams
+    k: int = 3
+    gains: RcGains = field(default_factory=RcGains)
+    stale_ms: float = 200.0
+    u_last: Array = field(default_factory=lambda: np.zeros(2))
+    yaw_ref: float | None = None
+    shapes: dict[int, Shape] = field(default_factory=dict)
+    routes: dict[int, Route] = field(default_factory=dict)
+    obstacles: Obstacles = field(default_factory=Obstacles.empty)
+    _scene: tuple[MissionState, Shape | None, Obstacles, Scene] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.k < 0:
+            raise InputError(f"planner k (neighbours) must be ≥ 0, got {self.k}")
+        if not self.stale_ms > 0:
+            raise InputError(f"planner stale_ms must be positive, got {self.stale_ms}")
+
+    def add_shape(self, shape_def: ShapeDef) -> None:
+        """Cache a ShapeDef's Shape by id (rebuilt only for a new id) and build its mean-shift tables now (the
+        costly part of the first plan in it)."""
+        if shape_def.shape_id not in self.shapes:
+            shape = shape_def.shape()
+            prepare(shape, self.params.r_sen, self.params.r_a)
+            self.shapes[shape_def.shape_id] = shape
+
+    def judge(
+        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        mission_age_s: float,
+    ) -> tuple[int | None, Shape | None, Route | None, bool]:
+        """(own record, the mission's shape and route, whether the inputs are stale) of a tick's inputs."""
+        me = _row(swarm, drone_id) if swarm is not None and drone_id is not None else None
+        shape = self.shapes.get(mission.shape_id) if mission is not None else None
+        route = self.routes.get(mission.route_id) if mission is not None else None
+        stale = bool(
+            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+            or (mission.route_id and route is None)
+        )
+        return me, shape, route, stale
+
+    def tick(
+        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        mission_age_s: float, link_delay_s: float = 0.0,
+    ) -> Tick:
+        """Plan one step for drone `drone_id` (its SwarmState drone_id; None while unknown).
+
+        age_ms: age of `swarm` [ms]; mission_age_s: since the last MissionState [s]. Stale inputs → zero sticks.
+        link_delay_s: the radio's one-way delay [s]; every state is predicted age + link delay ahead (planner.plan
+        advance), to when the command takes effect.
+        """
+        frame = swarm.frame if swarm is not None else 0
+        me, shape, route, stale = self.judge(drone_id, swarm, age_ms, mission, mission_age_s)
+        own_yaw = float(swarm.yaw[me]) if me is not None else math.nan  # type: ignore[union-attr]
+        if stale:
+            self.u_last = np.zeros(2)
+            return Tick(ZERO_RC, True, None, frame, age_ms, 0.0, own_yaw)
+        assert swarm is not None and mission is not None
+        yaw = float(swarm.yaw[me])
+        if self.yaw_ref is None:
+            self.yaw_ref = yaw
+        t0 = time.perf_counter()
+        obs = planned_observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route, age_ms,
+                                  link_delay_s)
+        if self._scene is None or self._scene[0] is not mission or self._scene[1] is not shape \
+                or self._scene[2] is not self.obstacles:  # a new mission state (≤ 10 Hz), shape or obstacle set
+            self._scene = (mission, shape, self.obstacles, scene(mission, shape, self.obstacles))
+        result = plan(obs, self._scene[3], self.params)
+        compute_us = (time.perf_counter() - t0) * 1e6
+        self.u_last = result.u[0].copy()
+        rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
+                        self.yaw_ref, self.gains)[0]
+        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
+
+
+def planned_observation(swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: np.ndarray,
+                        v_max: float, route: Route | None, age_ms: float, link_delay_s: float) -> Observation:
+    """What a tick plans on: the observation of record `me`, predicted the pose age plus the radio's one-way delay
+    ahead (planner.plan.advance), to when the command takes effect."""
+    obs = observation(swarm, me, mission, k, u_last, v_max, route)
+    return advance(obs, max(0.0, age_ms) / 1e3 + link_delay_s, v_max)
+
+
+def _row(swarm: SwarmState, drone_id: int) -> int | None:
+    """The record of `drone_id` in `swarm` (the manager's records are in drone-id order: checked first), or None."""
+    ids = swarm.drone_id
+    if 0 <= drone_id < len(ids) and ids[drone_id] == drone_id:
+        return drone_id
+    rows = np.flatnonzero(ids == drone_id)
+    return int(rows[0]) if rows.size else None
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """What a tick started from besides the frame and the mission (PlannerDiag's replay fields)."""
+
+    mission_seq: int = 0
+    mission_age_s: float = math.nan
+    u_last: tuple[float, float] = (0.0, 0.0)
+    yaw_ref: float = math.nan
+    have: int = 0  # bit 0 the mission's shape was known, bit 1 its route
+    obstacles_crc: int = 0
+    link_delay_s: float = 0.0  # the radio's one-way delay the tick predicted ahead by
+
+
+def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inputs: TickInputs = TickInputs(),
+         errors: int = 0, malformed: int = 0) -> PlannerDiag:
+    """The PlannerDiag of one tick (with the inputs it started from; errors, malformed: the node's counts)."""
+    r = tick.result
+    q_peak = math.nan
+    if r is None:
+        choice, sweeps, u_star, v_cmd, terms = -1, 0, (0.0, 0.0), (0.0, 0.0), (0.0,) * len(TERMS)
+    else:
+        choice, sweeps = int(r.choice[0]), int(r.sweeps[0])
+        u_star, v_cmd = tuple(r.u_star[0]), tuple(r.v_cmd[0])
+        terms = tuple(float(r.terms[name][0]) for name in TERMS)
+        q_peak = float(r.q_peak[0]) if r.q_peak is not None else math.nan
+    age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
+    return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
+                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled,
+                       errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF, inputs.mission_seq,
+                       (tick.age_ms, inputs.mission_age_s), inputs.u_last, tick.yaw, inputs.yaw_ref, q_peak,
+                       inputs.have, inputs.obstacles_crc, inputs.link_delay_s)
