@@ -19,7 +19,7 @@ import enum
 import math
 import struct
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Protocol, Self, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +46,18 @@ RC_LIMIT = 100  # rc sticks within ±RC_LIMIT
 
 _REGISTRY: dict[int, type[Any]] = {}
 M = TypeVar("M")
+
+
+class Message(Protocol):
+    """What every message class has: `decode` (wire bytes or a zenoh ZBytes → the message) and `encode`."""
+
+    @classmethod
+    def decode(cls, payload: Any) -> Self: ...
+
+    def encode(self) -> bytes: ...
+
+
+MessageT = TypeVar("MessageT", bound=Message)  # a message class's instances: `def f(cls: type[MessageT]) -> MessageT`
 
 
 def register(type_id: int):
@@ -178,7 +190,7 @@ class FixedMessage:
             raise InputError(f"{type(self).__name__}: a field does not fit its wire type ({exc})") from None
 
     @classmethod
-    def decode(cls: type[M], payload: Any) -> M:
+    def decode(cls, payload: Any) -> Self:
         """Parse wire bytes; InputError on the wrong type, version or size."""
         buf = _as_bytes(payload)
         _check_header(buf, cls)
@@ -191,7 +203,7 @@ class FixedMessage:
             kwargs[name] = flat[i] if n == 1 else flat[i : i + n]
             i += n
         msg = cls(**kwargs)
-        msg._validate()  # type: ignore[attr-defined]
+        msg._validate()
         return msg
 
     def _validate(self) -> None:

@@ -187,7 +187,7 @@ class PlannerCore:
         if stale:
             self.u_last = np.zeros(2)
             return Tick(ZERO_RC, True, None, frame, age_ms, 0.0, own_yaw)
-        assert swarm is not None and mission is not None
+        assert me is not None and swarm is not None and mission is not None
         yaw = float(swarm.yaw[me])
         if self.yaw_ref is None:
             self.yaw_ref = yaw

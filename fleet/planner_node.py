@@ -29,16 +29,20 @@ import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fleet.certs import planner_name
-from fleet.messages import DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
+from fleet.messages import DroneMode, MessageT, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.planner_core import ZERO_RC, ClockOffset, PlannerCore, Tick, TickInputs, diag
 from fleet.rc import RcGains
 from planner.errors import InputError
 from planner.params import GRFParams
+
+if TYPE_CHECKING:
+    from fleet.hub_beacon import HubWatch
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +58,7 @@ class Newest:
     second caller while `recv` blocks); it ends when the session closes (`recv` raises).
     """
 
-    def __init__(self, sub: object, name: str) -> None:
+    def __init__(self, sub: Any, name: str) -> None:
         self._sub = sub
         self._lock = threading.Lock()
         self._sample: object = None
@@ -68,7 +72,7 @@ class Newest:
     def _loop(self) -> None:
         while True:
             try:
-                sample = self._sub.recv()  # type: ignore[attr-defined]
+                sample = self._sub.recv()
             except Exception:  # ZError "channel is empty and closed": the session closed
                 return
             recv_ns = time.monotonic_ns()
@@ -147,7 +151,7 @@ class PlannerNode:
         self._ticked = threading.Condition()  # notified after each tick of run()
         self._period, self._last_turn, self._turned = 1.0 / cfg.rate_hz, -math.inf, False
         self._closers: list = []
-        self.hub: object = None
+        self.hub: HubWatch | None = None
         self.hub_lost: str | None = None
         try:
             self.session = bus.open_client(cfg.hub, certs_dir=cfg.certs_dir, identity=planner_name(cfg.drone))
@@ -192,11 +196,11 @@ class PlannerNode:
             except Exception as exc:  # keep closing the rest
                 log.warning("planner %s: closing failed: %s", self.cfg.drone, exc)
 
-    def _poll(self, name: str, cls: type) -> object | None:
+    def _poll(self, name: str, cls: type[MessageT]) -> MessageT | None:
         sample = self.subs[name].try_recv()
         return None if sample is None else self._decode(name, cls, sample)
 
-    def _decode(self, name: str, cls: type, sample: object) -> object | None:
+    def _decode(self, name: str, cls: type[MessageT], sample: Any) -> MessageT | None:
         try:
             return cls.decode(sample.payload)
         except InputError as exc:
@@ -207,13 +211,15 @@ class PlannerNode:
     def poll_swarm_and_mode(self) -> None:
         """Take the newest swarm state and mode (each at most once): what the rc about to go out depends on."""
         newest = self.swarm_in.take()
-        swarm = None if newest is None else self._decode("swarm", SwarmState, newest[0])
-        if swarm is not None:
-            self.swarm = swarm  # type: ignore[assignment]
-            self.clock.update(self.swarm.publish_ns, newest[1])  # type: ignore[union-attr]
+        if newest is not None:
+            sample, recv_ns = newest
+            swarm = self._decode("swarm", SwarmState, sample)
+            if swarm is not None:
+                self.swarm = swarm
+                self.clock.update(swarm.publish_ns, recv_ns)
         mode = self._poll("mode", DroneMode)
         if mode is not None:
-            self.drone_id, self.mode = mode.drone_id, mode.mode  # type: ignore[attr-defined]
+            self.drone_id, self.mode = mode.drone_id, mode.mode
 
     def poll_mission(self) -> None:
         """Take the newest mission, shape, routes and obstacles (each at most once); a new shape's tables are
@@ -221,24 +227,24 @@ class PlannerNode:
         now = time.monotonic_ns()
         mission = self._poll("mission", MissionState)
         if mission is not None:
-            self.mission, self.mission_at = mission, now / 1e9  # type: ignore[assignment]
+            self.mission, self.mission_at = mission, now / 1e9
         shape = self._poll("shape", ShapeDef)
         if shape is not None:
             try:
-                self.core.add_shape(shape)  # type: ignore[arg-type]
+                self.core.add_shape(shape)
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped shape: %s", self.cfg.drone, exc)
         for sample in iter(self.subs["route"].try_recv, None):
             route = self._decode("route", RouteDef, sample)
             if route is not None:
-                self.core.routes[route.route_id] = route.route  # type: ignore[attr-defined]
-        sample = self.subs["obstacles"].try_recv()
-        obstacles = None if sample is None else self._decode("obstacles", ObstacleSet, sample)
-        if obstacles is not None:
+                self.core.routes[route.route_id] = route.route
+        latest = self.subs["obstacles"].try_recv()
+        obstacles = None if latest is None else self._decode("obstacles", ObstacleSet, latest)
+        if latest is not None and obstacles is not None:
             try:
-                self.core.obstacles = obstacles.obstacles()  # type: ignore[attr-defined]
-                self.obstacles_crc = zlib.crc32(sample.payload.to_bytes())
+                self.core.obstacles = obstacles.obstacles()
+                self.obstacles_crc = zlib.crc32(latest.payload.to_bytes())
             except InputError as exc:
                 self.malformed += 1
                 log.warning("planner %s: skipped obstacles: %s", self.cfg.drone, exc)
@@ -273,7 +279,7 @@ class PlannerNode:
         except Exception as exc:  # noqa: BLE001 - the drone gets zero sticks, the planner lives on
             self._failed("plan", exc)
             tick = Tick(ZERO_RC, True, None, self.swarm.frame if self.swarm is not None else 0, age, 0.0)
-        enabled = self.mode == Mode.PLANNER and (self.hub is None or self.hub.fresh())  # type: ignore[attr-defined]
+        enabled = self.mode == Mode.PLANNER and (self.hub is None or self.hub.fresh())
         self.rc.set_enabled(enabled)
         sent_ns = time.monotonic_ns()
         if enabled:
@@ -281,9 +287,10 @@ class PlannerNode:
         else:  # the drone is not flying these plans: its applied acceleration is zero
             self.core.u_last = np.zeros(2)
         self._guarded("mission inputs", self.poll_mission)
-        if self.drone_id is not None:
+        drone_id = self.drone_id
+        if drone_id is not None:
             self._guarded("diagnostics", lambda: self.diag_pub.put(
-                diag(self.drone_id, self.ticks, sent_ns, tick, enabled, inputs, self.errors, self.malformed).encode()))
+                diag(drone_id, self.ticks, sent_ns, tick, enabled, inputs, self.errors, self.malformed).encode()))
         self.ticks += 1
         return tick
 
@@ -316,7 +323,7 @@ class PlannerNode:
                     self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)
                 if self.ticks == ticks and not stop.is_set():
                     self._tick(turned=False)
-                if self.hub is not None and (reason := self.hub.lost()) is not None:  # type: ignore[attr-defined]
+                if self.hub is not None and (reason := self.hub.lost()) is not None:
                     self.hub_lost = reason
                     break
         finally:
