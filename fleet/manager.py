@@ -31,6 +31,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -116,6 +117,18 @@ def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[
     return out
 
 
+def _closing(stack: ExitStack, close: Callable[[], object]) -> None:
+    """Push `close` on `stack`, its failure logged: every resource gets its turn."""
+
+    def quietly() -> None:
+        try:
+            close()
+        except Exception as exc:  # noqa: BLE001 - every resource gets its turn
+            log.error("closing: %s", exc)
+
+    stack.callback(quietly)
+
+
 class Manager:
     """One flight of the lab in `cfg` (see the module docstring)."""
 
@@ -146,6 +159,27 @@ class Manager:
         self.t_mission, self.step = -1.0, 0
         self.events: deque[tuple[float, failsafe.Event]] = deque(maxlen=500)  # (monotonic [s], event)
         self.event_count = 0
+        self.hub_id = ""
+        self._last_tick = -math.inf  # monotonic [s] of the flight loop's latest tick (inf: not flying yet)
+        self._took_off = False
+        self.recording_events: list[str] = []
+        self._recording_events: set[str] = set()
+        self._max_link_age: dict[str, float] = dict.fromkeys(self.names, 0.0)
+        # what run() opens (None / empty until then; closed by its ExitStack)
+        self.t0_ns = 0  # monotonic [ns] at the start of run()
+        self._old_handlers: dict[int, Any] = {}  # SIGINT / SIGTERM handlers before run(), restored after
+        self.flight_log: Any = None  # fleet.flight_log.FlightLog
+        self._client: Any = None  # mocap.client.NatNetClient
+        self._publisher: Any = None  # fleet.state_publisher.StatePublisher
+        self._pub_mission: Any = None
+        self._pub_shape: Any = None
+        self._pub_obstacles: Any = None
+        self._pub_route: Any = None
+        self._pub_mode: dict[str, Any] = {}
+        self._hover: dict[str, Any] = {}  # fleet.rc_sender.RcSender per drone
+        self._pool: Any = None  # the flight's ThreadPoolExecutor (take-off, landings), made by _fly
+        self._landings: dict[str, Future] = {}
+        self.resources: dict[str, Any] = {}  # CPU and memory at the end of the flight (_resources)
 
     # --- the console's read-only view --------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -158,12 +192,6 @@ class Manager:
         with self._lock:
             new = min(self.event_count - count, len(self.events))
             return self.event_count, list(self.events)[len(self.events) - new:] if new > 0 else []
-        self.hub_id = ""
-        self._last_tick = -math.inf  # monotonic [s] of the flight loop's latest tick (inf: not flying yet)
-        self._took_off = False
-        self.recording_events: list[str] = []
-        self._recording_events: set[str] = set()
-        self._max_link_age: dict[str, float] = dict.fromkeys(self.names, 0.0)
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
     def _on_diag(self, diag: Any, recv_ns: int) -> None:
@@ -217,20 +245,22 @@ class Manager:
         result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
         for name in self.names:  # the planners it starts present these: a bad one stops us here, in one line
             certs.identity(cfg.zenoh.cert_dir, certs.planner_name(name))
-        self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         from fleet.hub_beacon import Beacon, new_instance_id
 
-        hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir,
-                           drones=self.names)
-        closers: list[Callable[[], object]] = [hub.close]
+        stack = ExitStack()  # closed last thing in the finally below, in the reverse order of opening
         try:
+            self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+            stack.callback(self._restore_signals)
+            hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir,
+                               drones=self.names)
+            _closing(stack, hub.close)
             self.hub_id = new_instance_id()
             beacon = Beacon(hub, self.hub_id, self._beat_ok)
-            closers.append(beacon.close)
+            _closing(stack, beacon.close)
             r_cover = cfg.planner.params.r_a
             self.flight_log = FlightLog(result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover,
                                         viewer=self.opt.viewer)
-            closers.append(self.flight_log.close)
+            _closing(stack, self.flight_log.close)
             self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
             self.flight_log.planners(planner_args(cfg, self.opt.planner_args), dataclasses.asdict(cfg.planner.params))
             self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
@@ -239,12 +269,14 @@ class Manager:
             self._pub_route = hub.declare_publisher(bus.KEY_ROUTE)
             self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
             swarm_sub = hub.declare_subscriber(bus.KEY_SWARM, self._on_swarm)
-            closers.append(swarm_sub.undeclare)
+            _closing(stack, swarm_sub.undeclare)
 
             m = cfg.mocap
             client = NatNetClient(m.server, local_ip=m.interface, command_port=m.command_port, data_port=m.data_port,
                                   multicast_group=m.group, up_axis=m.up_axis)
-            closers.append(client.close)
+            self._client = client
+            after_client = stack.enter_context(ExitStack())  # what the client feeds, closed once it stopped
+            _closing(stack, client.close)
             try:
                 client.connect()
             except (TimeoutError, OSError) as exc:
@@ -255,7 +287,7 @@ class Manager:
                 hub, DroneMap.from_pairs((d.name, d.body) for d in cfg.drones), model_defs=model_defs,
                 latency_s=client.latency_s, malformed=lambda: sum(client.stats.malformed.values()),
                 turn_hz=cfg.planner.rate_hz)
-            closers.insert(closers.index(client.close), self._publisher.close)  # the client stops first
+            _closing(after_client, self._publisher.close)  # the client stops first
             client.start(self._on_frame)
 
             try:
@@ -263,9 +295,10 @@ class Manager:
                                       give_up_s=cfg.failsafe.land_give_up_s)
             except DroneLinkError as exc:
                 raise InputError(f"drone link: {exc}") from None
-            closers.append(self.link.close)
+            _closing(stack, self.link.close)
             self._hover = {d.name: RcSender((d.host, d.port)) for d in cfg.drones}
-            closers += [s.close for s in self._hover.values()]
+            for sender in self._hover.values():
+                _closing(stack, sender.close)
             try:
                 self.link.connect()
             except DroneLinkError as exc:
@@ -276,7 +309,7 @@ class Manager:
             self.supervisor = PlannerSupervisor(hub, planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
                                                 cfg.zenoh.endpoint, log_dir=self.opt.out_dir, on_diag=self._on_diag,
                                                 certs_dir=cfg.zenoh.cert_dir)
-            closers.append(self.supervisor.close)
+            _closing(stack, self.supervisor.close)
             self.supervisor.start()
             missing = self.supervisor.wait_alive(self.opt.planner_start_s)
             if missing:
@@ -305,17 +338,10 @@ class Manager:
                 result.link = {n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
                                for n, c in self.link.rx_counts().items()}
             result.events += self.recording_events
-            for close in reversed(closers):
-                try:
-                    close()
-                except Exception as exc:  # noqa: BLE001 - every resource gets its turn
-                    log.error("closing: %s", exc)
-            for s, h in self._old_handlers.items():
-                signal.signal(s, h)
-            stats = getattr(self, "_publisher", None)
-            stats = stats.stats if stats is not None else None
-            if "client" in locals():
-                cs = client.stats
+            stack.close()
+            stats = self._publisher.stats if self._publisher is not None else None
+            if self._client is not None:
+                cs = self._client.stats
                 span = self.frame_span or (None, None)
                 result.counts = {
                     "mocap_frames_received": self.frames_in, "mocap_frames_missed": cs.missed_frames,
@@ -323,10 +349,14 @@ class Manager:
                     "states_published": stats.frames_published if stats else 0,
                     "states_received": self.states_received,
                 }
-            result.resources = getattr(self, "resources", {})
-            if hasattr(self, "flight_log"):
+            result.resources = self.resources
+            if self.flight_log is not None:
                 result.data = self.flight_log.data()
                 result.counts["states_logged"] = len(result.data.t_ns)
+
+    def _restore_signals(self) -> None:
+        for s, h in self._old_handlers.items():
+            signal.signal(s, h)
 
     def _beat_ok(self) -> bool:
         """The hub beats before the flight loop starts and, in flight, only while the loop ticks."""
@@ -412,7 +442,7 @@ class Manager:
     def _fly(self) -> None:
         plan = self.cfg.mission
         self._pool = ThreadPoolExecutor(max_workers=len(self.names) + 1, thread_name_prefix="manager")
-        self._landings: dict[str, Future] = {}
+        self._landings = {}
         state = failsafe.FailsafeState()
         self.stage = "flying"
         for n in self.names:
