@@ -166,6 +166,7 @@ class PlannerCore:
         route = self.routes.get(mission.route_id) if mission is not None else None
         stale = bool(
             me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
+            or not np.isfinite(swarm.position[me]).all()  # type: ignore[union-attr]  # a NaN pose is no pose
             or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
             or (mission.route_id and route is None)
         )

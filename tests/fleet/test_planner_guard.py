@@ -21,7 +21,7 @@ from planner.params import preset
 pytestmark = pytest.mark.timeout(60)
 
 
-def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
+def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog, monkeypatch):
     endpoint = bus.free_endpoint()
     hub = bus.open_hub(endpoint)
     drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -54,12 +54,27 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
                 node.clock.update(now, now)
                 node.mission_at = now / 1e9
 
+            # a tracked record at NaN is no pose: stale, zero sticks, and no plan runs on it
+            ticks = []
+            for _ in range(2):
+                poison()
+                ticks.append(node.step())
+                time.sleep(0.05)  # the sender's rate limit (2 × 20 Hz)
+            assert [t.rc for t in ticks] == [(0, 0, 0, 0)] * 2 and all(t.stale for t in ticks) and node.errors == 0
+            [drone.recv(64) for _ in range(2)]
+            # a plan that raises (as the KD-tree did on that NaN before the core judged it stale)
+            pos[0, 0] = 0.0
+
+            def boom(*_args, **_kwargs):
+                raise ValueError("v_cmd must be finite")
+
+            monkeypatch.setattr("fleet.planner_core.plan", boom)
             with caplog.at_level(logging.ERROR, logger="fleet.planner_node"):
                 ticks = []
                 for _ in range(3):
                     poison()
                     ticks.append(node.step())
-                    time.sleep(0.05)  # the sender's rate limit (2 × 20 Hz)
+                    time.sleep(0.05)
             assert [t.rc for t in ticks] == [(0, 0, 0, 0)] * 3 and all(t.stale for t in ticks)
             sent = [drone.recv(64) for _ in range(3)]
             assert sent == [b"rc 0 0 0 0"] * 3
@@ -68,10 +83,10 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
             assert "must be finite" in caplog.text
             got = []
             deadline = time.monotonic() + 2.0
-            while len(got) < 3 and time.monotonic() < deadline:
+            while len(got) < 5 and time.monotonic() < deadline:  # 2 stale ticks, then the 3 that failed
                 s = diags.try_recv()
                 got.append(PlannerDiag.decode(s.payload)) if s is not None else time.sleep(0.01)
-            assert [d.errors for d in got] == [1, 2, 3] and all(d.rc == (0, 0, 0, 0) for d in got)
+            assert [d.errors for d in got] == [0, 0, 1, 2, 3] and all(d.rc == (0, 0, 0, 0) for d in got)
     finally:
         drone.close()
         hub.close()
