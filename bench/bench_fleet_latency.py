@@ -64,8 +64,17 @@ def listen(hub: str, run: Future, cert_dir: Path) -> tuple[list[dict[str, Any]],
                 published[state.frame] = state.publish_ns
             for sample in iter(sub.try_recv, None):
                 d = PlannerDiag.decode(sample.payload)
-                out.append({"drone": d.drone_id, "frame": d.frame, "stamp_ns": d.stamp_ns, "rc": list(d.rc),
-                            "stale": d.stale, "enabled": d.enabled, "compute_us": d.compute_us})
+                out.append(
+                    {
+                        "drone": d.drone_id,
+                        "frame": d.frame,
+                        "stamp_ns": d.stamp_ns,
+                        "rc": list(d.rc),
+                        "stale": d.stale,
+                        "enabled": d.enabled,
+                        "compute_us": d.compute_us,
+                    }
+                )
     finally:
         session.close()
     return out, published
@@ -75,8 +84,9 @@ def _jsonl(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
-def match(sends: list[dict[str, Any]], receipts: list[dict[str, Any]], transmit: dict[int, int],
-          published: dict[int, int]) -> dict[str, Any]:
+def match(
+    sends: list[dict[str, Any]], receipts: list[dict[str, Any]], transmit: dict[int, int], published: dict[int, int]
+) -> dict[str, Any]:
     """Latencies [ms] of rc receipts matched to the planners' sends (module doc), their parts and the counts.
 
     sends: diagnostics of enabled ticks, keyed by drone *name*; receipts: the simulator's rc log rows;
@@ -111,17 +121,28 @@ def match(sends: list[dict[str, Any]], receipts: list[dict[str, Any]], transmit:
                     to_publish.append((pub_ns - sent_ns) / 1e6)
                     to_send.append((s["stamp_ns"] - pub_ns) / 1e6)
         counts["dropped"] += len(out) - j
-    return {"frame_to_rc_ms": _stats(total), "parts_ms": {
-        "frame_to_publish": _stats(to_publish), "publish_to_send": _stats(to_send), "plan": _stats(plan),
-        "send_to_rc": _stats(to_rc)}, "rc": counts}
+    return {
+        "frame_to_rc_ms": _stats(total),
+        "parts_ms": {
+            "frame_to_publish": _stats(to_publish),
+            "publish_to_send": _stats(to_send),
+            "plan": _stats(plan),
+            "send_to_rc": _stats(to_rc),
+        },
+        "rc": counts,
+    }
 
 
 def _stats(values: list[float]) -> dict[str, float] | None:
     if not values:
         return None
     a = np.asarray(values)
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
-            "max": round(float(a.max()), 3), "n": int(a.size)}
+    return {
+        "p50": round(float(np.percentile(a, 50)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "max": round(float(a.max()), 3),
+        "n": int(a.size),
+    }
 
 
 def main() -> None:
@@ -135,12 +156,20 @@ def main() -> None:
 
     hub = bus.free_endpoint()
     load = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory() as tmp, \
-            ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool,
+    ):
         cert_dir = Path(tmp) / "certs"  # the dry run's lab certificates; this listener is the observer
         certs.create(cert_dir, [f"tello{k}" for k in range(1, args.drones + 1)])
-        run = pool.submit(dry_run, args.drones, Path(tmp), mission=mission_of("S", args.drones, args.hold), hub=hub,
-                          certs_dir=cert_dir)
+        run = pool.submit(
+            dry_run,
+            args.drones,
+            Path(tmp),
+            mission=mission_of("S", args.drones, args.hold),
+            hub=hub,
+            certs_dir=cert_dir,
+        )
         diags, published = listen(hub, run, cert_dir)
         s = run.result()
         transmit = {f["frame"]: f["transmit_ns"] for f in _jsonl(Path(tmp) / MOCAP_FRAMES)}
@@ -149,16 +178,27 @@ def main() -> None:
     sends = [{**d, "drone": names[d["drone"]]} for d in diags if d["enabled"] and 0 <= d["drone"] < len(names)]
     res = s.get("resources", {})
     planners = {k: (round(v, 1) if v is not None else None) for k, v in res.get("planner_cpu_pct", {}).items()}
-    print(json.dumps({
-        "bench": "fleet_latency", "drones": args.drones, "load_avg_1min": round(load, 2), "duration_s": round(s.get("duration_s", 0.0), 1),
-        **match(sends, receipts, transmit, published), "targets_ms": TARGETS_MS, "mocap_frames_logged": len(transmit),
-        "state_to_rc_ms": res.get("state_to_rc_ms"),
-        "manager_cpu_pct": round(res.get("manager_cpu_pct", float("nan")), 1),
-        "manager_rss_mb": round(res.get("manager_rss_mb", float("nan")), 1),
-        "planner_cpu_pct": planners,
-        "collisions": s.get("collisions"), "mocap_frames_missed": s.get("mocap_frames_missed"),
-        "states_published": s.get("states_published"), "states_logged": s.get("states_logged"),
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "fleet_latency",
+                "drones": args.drones,
+                "load_avg_1min": round(load, 2),
+                "duration_s": round(s.get("duration_s", 0.0), 1),
+                **match(sends, receipts, transmit, published),
+                "targets_ms": TARGETS_MS,
+                "mocap_frames_logged": len(transmit),
+                "state_to_rc_ms": res.get("state_to_rc_ms"),
+                "manager_cpu_pct": round(res.get("manager_cpu_pct", float("nan")), 1),
+                "manager_rss_mb": round(res.get("manager_rss_mb", float("nan")), 1),
+                "planner_cpu_pct": planners,
+                "collisions": s.get("collisions"),
+                "mocap_frames_missed": s.get("mocap_frames_missed"),
+                "states_published": s.get("states_published"),
+                "states_logged": s.get("states_logged"),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -24,12 +24,17 @@ def main() -> None:
     runs = []
     for seed in args.seeds:
         s = spawned_dry_run(args.drones, args.out / f"seed{seed}", faults=DryRunFaults(link=(args.link,), seed=seed))
-        runs.append({
-            "seed": seed, "exit_code": s["exit_code"], "collisions": s.get("collisions"),
-            "entering": {sh["label"]: sh["entering_rate_max"] for sh in s.get("shapes", [])},
-            "max_state_age_s": max(c["max_state_age_s"] for c in s["link"].values()),
-            "not_landed": s["not_landed"], "failsafe_events": len(s.get("failsafe_events", [])),
-        })
+        runs.append(
+            {
+                "seed": seed,
+                "exit_code": s["exit_code"],
+                "collisions": s.get("collisions"),
+                "entering": {sh["label"]: sh["entering_rate_max"] for sh in s.get("shapes", [])},
+                "max_state_age_s": max(c["max_state_age_s"] for c in s["link"].values()),
+                "not_landed": s["not_landed"],
+                "failsafe_events": len(s.get("failsafe_events", [])),
+            }
+        )
     print(json.dumps({"link": args.link, "drones": args.drones, "runs": runs}, indent=2))
 
 

@@ -38,8 +38,9 @@ def serve(args: argparse.Namespace) -> int:
     from mocap.fake_server import FakeNatNetServer
     from mocap.sources import CircleSource
 
-    with FakeNatNetServer(CircleSource(args.bodies, radius=2.0, speed=0.5), host="127.0.0.1",
-                          command_port=args.port, rate_hz=args.rate) as server:
+    with FakeNatNetServer(
+        CircleSource(args.bodies, radius=2.0, speed=0.5), host="127.0.0.1", command_port=args.port, rate_hz=args.rate
+    ) as server:
         print("ready", flush=True)
         sys.stdin.read()
         print(json.dumps({"frames_sent": server.frames_sent}), flush=True)
@@ -53,6 +54,7 @@ def subscribe(args: argparse.Namespace) -> int:
     rows: list[tuple[int, int, int]] = []
     session = bus.open_client(args.endpoint, timeout_s=READY_TIMEOUT_S)
     try:
+
         def on_sample(sample) -> None:  # zenoh's callback thread
             now = time.monotonic_ns()
             m = SwarmState.decode(sample.payload)
@@ -103,7 +105,11 @@ def _pct(x_ns: np.ndarray) -> dict[str, float]:
     if len(x_ns) == 0:
         return {"p50_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
     p50, p99 = np.percentile(x_ns, [50, 99]) * 1e-6
-    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3), "max_ms": round(float(x_ns.max()) * 1e-6, 3)}
+    return {
+        "p50_ms": round(float(p50), 3),
+        "p99_ms": round(float(p99), 3),
+        "max_ms": round(float(x_ns.max()) * 1e-6, 3),
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, object]:
@@ -130,8 +136,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         client.connect(timeout=5.0)
         names = client.model_definitions(timeout=5.0)
         drone_map = DroneMap.from_pairs([(f"d{i}", name) for i, name in enumerate(sorted(names.values()))])
-        sp = StatePublisher(pub_session, drone_map, model_defs=names, latency_s=client.latency_s,
-                            malformed=lambda: sum(client.stats.malformed.values()))
+        sp = StatePublisher(
+            pub_session,
+            drone_map,
+            model_defs=names,
+            latency_s=client.latency_s,
+            malformed=lambda: sum(client.stats.malformed.values()),
+        )
         time.sleep(0.3)  # let the subscriber's declaration reach the publisher's session
         running = threading.Event()
         running.set()

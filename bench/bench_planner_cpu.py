@@ -42,8 +42,9 @@ def publish(hub: zenoh.Session, n: int, rate: float, stop: threading.Event, publ
     modes)."""
     shape = ShapeDef.of(1, Shape.from_text("S", 2.0, cell_size=0.05)).encode()
     obstacles = ObstacleSet.of(Obstacles.build(circles=[(3.0, 3.0, 0.3)])).encode()
-    mission = MissionState(0, 10.0, 1, 1, 1, (1.0, 2.25), 0.0, (0.05, 0.0), (1.0, 2.25), (0.05, 0.0), 1.0,
-                           True).encode()
+    mission = MissionState(
+        0, 10.0, 1, 1, 1, (1.0, 2.25), 0.0, (0.05, 0.0), (1.0, 2.25), (0.05, 0.0), 1.0, True
+    ).encode()
     rng = np.random.default_rng(0)
     base = np.column_stack([np.zeros(n), 0.5 * np.arange(n), np.ones(n)])
     period, start, frame, dealer = 1 / 120, time.monotonic(), 0, TurnDealer(n, rate)
@@ -52,8 +53,9 @@ def publish(hub: zenoh.Session, n: int, rate: float, stop: threading.Event, publ
         pos = base + rng.normal(0.0, 0.01, base.shape)
         vel = rng.normal(0.0, 0.05, base.shape)
         stamp = time.monotonic_ns()
-        payload = SwarmState(frame, 0, stamp, np.arange(n), pos, np.tile([0.0, 0, 0, 1], (n, 1)), np.zeros(n), vel,
-                             np.ones(n, bool)).encode()
+        payload = SwarmState(
+            frame, 0, stamp, np.arange(n), pos, np.tile([0.0, 0, 0, 1], (n, 1)), np.zeros(n), vel, np.ones(n, bool)
+        ).encode()
         for i in dealer.deal(frame * period):  # dealt to the planners at their rate, as the manager does
             hub.put(bus.key_turn(f"d{i}"), payload)
         published[frame] = stamp
@@ -90,9 +92,26 @@ def main() -> int:
             s.setblocking(False)
         feeder.start()
         for i, s in enumerate(sinks):
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "fleet.cli", "planner", "--drone", f"d{i}", "--hub", endpoint, "--hub-id", hub_id,
-                 "--address", f"127.0.0.1:{s.getsockname()[1]}", "--rate", str(args.rate)]))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "fleet.cli",
+                        "planner",
+                        "--drone",
+                        f"d{i}",
+                        "--hub",
+                        endpoint,
+                        "--hub-id",
+                        hub_id,
+                        "--address",
+                        f"127.0.0.1:{s.getsockname()[1]}",
+                        "--rate",
+                        str(args.rate),
+                    ]
+                )
+            )
 
         def drain() -> list[int]:
             counts = []
@@ -128,24 +147,38 @@ def main() -> int:
         rss = np.array([p.memory_info().rss for p in ps]) / 2**20
         msgs = [PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)]
         compute = np.array([m.compute_us for m in msgs if not m.stale])
-        to_send = np.array([(m.stamp_ns - published[m.frame]) / 1e6 for m in msgs if not m.stale and m.frame in published])
+        to_send = np.array(
+            [(m.stamp_ns - published[m.frame]) / 1e6 for m in msgs if not m.stale and m.frame in published]
+        )
         stale = sum(m.stale for m in msgs)
-        print(json.dumps({
-            "bench": "planner_cpu",
-            "drones": args.drones,
-            "rate_hz": args.rate,
-            "seconds": round(wall, 2),
-            "cpu_core_fraction_each": {"mean": round(float(cpu.mean()), 4), "max": round(float(cpu.max()), 4)},
-            "cpu_core_fraction_total": round(float(cpu.sum()), 3),
-            "rss_mb_each": {"mean": round(float(rss.mean()), 1), "max": round(float(rss.max()), 1)},
-            "rc_hz_each": {"min": round(float(rc.min() / wall), 2), "mean": round(float(rc.mean() / wall), 2)},
-            "plan_compute_us": {"p50": round(float(np.percentile(compute, 50)), 1),
-                                "p99": round(float(np.percentile(compute, 99)), 1)} if compute.size else None,
-            "publish_to_send_ms": {"p50": round(float(np.percentile(to_send, 50)), 3),
-                                   "p99": round(float(np.percentile(to_send, 99)), 3)} if to_send.size else None,
-            "diag_received": len(msgs),
-            "diag_stale": int(stale),
-        }))
+        print(
+            json.dumps(
+                {
+                    "bench": "planner_cpu",
+                    "drones": args.drones,
+                    "rate_hz": args.rate,
+                    "seconds": round(wall, 2),
+                    "cpu_core_fraction_each": {"mean": round(float(cpu.mean()), 4), "max": round(float(cpu.max()), 4)},
+                    "cpu_core_fraction_total": round(float(cpu.sum()), 3),
+                    "rss_mb_each": {"mean": round(float(rss.mean()), 1), "max": round(float(rss.max()), 1)},
+                    "rc_hz_each": {"min": round(float(rc.min() / wall), 2), "mean": round(float(rc.mean() / wall), 2)},
+                    "plan_compute_us": {
+                        "p50": round(float(np.percentile(compute, 50)), 1),
+                        "p99": round(float(np.percentile(compute, 99)), 1),
+                    }
+                    if compute.size
+                    else None,
+                    "publish_to_send_ms": {
+                        "p50": round(float(np.percentile(to_send, 50)), 3),
+                        "p99": round(float(np.percentile(to_send, 99)), 3),
+                    }
+                    if to_send.size
+                    else None,
+                    "diag_received": len(msgs),
+                    "diag_stale": int(stale),
+                }
+            )
+        )
     finally:
         stop.set()
         for p in procs:

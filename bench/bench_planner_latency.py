@@ -38,8 +38,17 @@ TARGETS_MS = {"p50": 3.0, "p90": 6.0}
 
 def _swarm(frame: int, publish_ns: int) -> SwarmState:
     pos = np.array([[0.0, 0.0, 1.0], [3.0, 3.0, 1.0]])
-    return SwarmState(frame, 0, publish_ns, np.array([ME, ME + 1]), pos, np.tile([0.0, 0, 0, 1], (2, 1)),
-                      np.zeros(2), np.zeros((2, 3)), np.ones(2, bool))
+    return SwarmState(
+        frame,
+        0,
+        publish_ns,
+        np.array([ME, ME + 1]),
+        pos,
+        np.tile([0.0, 0, 0, 1], (2, 1)),
+        np.zeros(2),
+        np.zeros((2, 3)),
+        np.ones(2, bool),
+    )
 
 
 class Frames:
@@ -54,8 +63,9 @@ class Frames:
         self._thread.start()
 
     def _loop(self) -> None:
-        mission = MissionState(1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0),
-                               1.0, True).encode()
+        mission = MissionState(
+            1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0), 1.0, True
+        ).encode()
         obstacles = ObstacleSet.of(Obstacles.empty()).encode()
         rng, i, dealer = np.random.default_rng(5), 0, TurnDealer(1, 20.0)
         while not self._stop.wait(rng.uniform(*GAP_S)):
@@ -103,8 +113,22 @@ def measure(seconds: float = 3.0) -> dict[str, Any]:
     hub_id = new_instance_id()
     beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--hub-id", hub_id,
-         "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20"],
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "planner",
+            "--drone",
+            DRONE,
+            "--hub",
+            endpoint,
+            "--hub-id",
+            hub_id,
+            "--address",
+            f"127.0.0.1:{drone.getsockname()[1]}",
+            "--rate",
+            "20",
+        ],
         stderr=subprocess.DEVNULL,
     )
     try:
@@ -113,8 +137,9 @@ def measure(seconds: float = 3.0) -> dict[str, Any]:
             pass
         _receipts(drone, 0.5)  # past the first plans
         got = _receipts(drone, seconds)
-        sent = [d for d in (PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None))
-                if d.enabled and not d.stale]
+        sent = [
+            d for d in (PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)) if d.enabled and not d.stale
+        ]
     finally:
         proc.kill()
         proc.wait(5)
@@ -132,9 +157,14 @@ def measure(seconds: float = 3.0) -> dict[str, Any]:
             latency.append((recv_ns - frames.published[sent[k].frame]) / 1e6)
     lat = np.array(latency) if latency else np.array([math.nan])
     p50, p90 = float(np.median(lat)), float(np.percentile(lat, 90))
-    return {"rate_hz": len(got) / seconds, "received": len(got), "matched": matched,
-            "latency_ms": {"p50": p50, "p90": p90, "max": float(lat.max()), "min": float(lat.min())},
-            "targets_ms": TARGETS_MS, "meets_targets": p50 < TARGETS_MS["p50"] and p90 < TARGETS_MS["p90"]}
+    return {
+        "rate_hz": len(got) / seconds,
+        "received": len(got),
+        "matched": matched,
+        "latency_ms": {"p50": p50, "p90": p90, "max": float(lat.max()), "min": float(lat.min())},
+        "targets_ms": TARGETS_MS,
+        "meets_targets": p50 < TARGETS_MS["p50"] and p90 < TARGETS_MS["p90"],
+    }
 
 
 def main() -> None:

@@ -31,8 +31,12 @@ def serve(conn, n: int, physics_hz: float) -> None:
             if i == 0 and data.startswith(b"rc "):
                 receipts.append(time.monotonic())
 
-    world = World([f"tello{k + 1}" for k in range(n)], line_start(n), params=TelloParams(takeoff_height=0.3),
-                  physics_hz=physics_hz)
+    world = World(
+        [f"tello{k + 1}" for k in range(n)],
+        line_start(n),
+        params=TelloParams(takeoff_height=0.3),
+        physics_hz=physics_hz,
+    )
     stop = threading.Event()
     with Stamping(world) as sim:
         conn.send([(e.host, e.port) for e in sim.endpoints])
@@ -85,12 +89,21 @@ def main() -> int:
         if proc.is_alive():
             proc.terminate()
     lat_ms = (np.array(receipts) - np.array(sends[: len(receipts)])) * 1e3
-    print(json.dumps({
-        "bench": "rc_latency", "drones": args.drones, "physics_hz": args.physics_hz, "rate_hz": args.rate,
-        "sent": len(sends), "received": len(receipts),
-        "p50_ms": round(float(np.percentile(lat_ms, 50)), 3), "p99_ms": round(float(np.percentile(lat_ms, 99)), 3),
-        "max_ms": round(float(lat_ms.max()), 3),
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "rc_latency",
+                "drones": args.drones,
+                "physics_hz": args.physics_hz,
+                "rate_hz": args.rate,
+                "sent": len(sends),
+                "received": len(receipts),
+                "p50_ms": round(float(np.percentile(lat_ms, 50)), 3),
+                "p99_ms": round(float(np.percentile(lat_ms, 99)), 3),
+                "max_ms": round(float(lat_ms.max()), 3),
+            }
+        )
+    )
     return 0
 
 

@@ -53,20 +53,37 @@ def main() -> None:
         if "rrd" not in s:
             raise SystemExit("bench_replan: no dry run got as far as a recording in 3 attempts")
         path = out / s["rrd"]
-        flight = {"attempts": attempt + 1, "flew_under_planner": all("PLANNER" in m for m in s["modes"].values()),
-                  "drones": s.get("drones"), "duration_s": s.get("duration_s"), "mission_s": s.get("mission_s"),
-                  "shapes": [x["label"] for x in s.get("shapes", [])], "collisions": s.get("collisions")}
+        flight = {
+            "attempts": attempt + 1,
+            "flew_under_planner": all("PLANNER" in m for m in s["modes"].values()),
+            "drones": s.get("drones"),
+            "duration_s": s.get("duration_s"),
+            "mission_s": s.get("mission_s"),
+            "shapes": [x["label"] for x in s.get("shapes", [])],
+            "collisions": s.get("collisions"),
+        }
     t0, c0 = time.perf_counter(), time.process_time()
     rec = replan.load_inputs(path)
     t_load = time.perf_counter() - t0
     verdict = replan.verify(rec)
     cpu = time.process_time() - c0
     result = {
-        "bench": "replan", "file": str(path), **flight, "drones_recorded": len(rec.names), "ticks": verdict.ticks,
-        "identical": verdict.identical, "stale": verdict.stale,
-        "gate_open": sum(d.enabled for ticks in rec.ticks for _, d in ticks), "identical_pct": 100 * verdict.identical / max(verdict.ticks, 1),
-        "first_difference": verdict.first_difference, "load_s": t_load, "replan_s": verdict.seconds,
-        "total_s": t_load + verdict.seconds, "cpu_s": cpu, "target_s": 30.0, **input_log_share(path),
+        "bench": "replan",
+        "file": str(path),
+        **flight,
+        "drones_recorded": len(rec.names),
+        "ticks": verdict.ticks,
+        "identical": verdict.identical,
+        "stale": verdict.stale,
+        "gate_open": sum(d.enabled for ticks in rec.ticks for _, d in ticks),
+        "identical_pct": 100 * verdict.identical / max(verdict.ticks, 1),
+        "first_difference": verdict.first_difference,
+        "load_s": t_load,
+        "replan_s": verdict.seconds,
+        "total_s": t_load + verdict.seconds,
+        "cpu_s": cpu,
+        "target_s": 30.0,
+        **input_log_share(path),
     }
     print(json.dumps(result, indent=2))
 

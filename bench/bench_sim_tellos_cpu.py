@@ -36,9 +36,22 @@ def main() -> int:
     state.bind(("127.0.0.1", 0))
     client.bind(("127.0.0.1", 0))
     client.settimeout(10.0)
-    cmd = [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(args.drones), "--base-port", "0",
-           "--state-port", str(state.getsockname()[1]), "--physics-hz", str(args.physics_hz),
-           "--param", "takeoff_height=0.3"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "fleet.cli",
+        "sim-tellos",
+        "--count",
+        str(args.drones),
+        "--base-port",
+        "0",
+        "--state-port",
+        str(state.getsockname()[1]),
+        "--physics-hz",
+        str(args.physics_hz),
+        "--param",
+        "takeoff_height=0.3",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -71,11 +84,20 @@ def main() -> int:
         proc.wait(timeout=5)
         state.close()
         client.close()
-    print(json.dumps({
-        "bench": "sim_tellos_cpu", "drones": args.drones, "physics_hz": args.physics_hz, "rc_hz": args.rc_hz,
-        "cpu_core_fraction_landed": round(landed, 4), "cpu_core_fraction_flying": round(flying, 4),
-        "share_of_2_cores_flying": round(flying / 2, 4), "within_budget": flying < 0.25,
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "sim_tellos_cpu",
+                "drones": args.drones,
+                "physics_hz": args.physics_hz,
+                "rc_hz": args.rc_hz,
+                "cpu_core_fraction_landed": round(landed, 4),
+                "cpu_core_fraction_flying": round(flying, 4),
+                "share_of_2_cores_flying": round(flying / 2, 4),
+                "within_budget": flying < 0.25,
+            }
+        )
+    )
     return 0
 
 

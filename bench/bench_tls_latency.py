@@ -39,8 +39,17 @@ TARGET_TLS_COST_MS = 0.3  # at p50 (issue 12)
 
 def _swarm(frame: int, publish_ns: int) -> bytes:
     pos = np.array([[0.0, 0.0, 1.0], [3.0, 3.0, 1.0]])
-    return SwarmState(frame, 0, publish_ns, np.array([ME, ME + 1]), pos, np.tile([0.0, 0, 0, 1], (2, 1)),
-                      np.zeros(2), np.zeros((2, 3)), np.ones(2, bool)).encode()
+    return SwarmState(
+        frame,
+        0,
+        publish_ns,
+        np.array([ME, ME + 1]),
+        pos,
+        np.tile([0.0, 0, 0, 1], (2, 1)),
+        np.zeros(2),
+        np.zeros((2, 3)),
+        np.ones(2, bool),
+    ).encode()
 
 
 def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[list[float], float, float]:
@@ -55,9 +64,26 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
     hub_id = new_instance_id()
     beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--certs", str(cert_dir),
-         "--hub-id", hub_id,
-         "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", f"{rate:g}"], stderr=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "planner",
+            "--drone",
+            DRONE,
+            "--hub",
+            endpoint,
+            "--certs",
+            str(cert_dir),
+            "--hub-id",
+            hub_id,
+            "--address",
+            f"127.0.0.1:{drone.getsockname()[1]}",
+            "--rate",
+            f"{rate:g}",
+        ],
+        stderr=subprocess.DEVNULL,
+    )
     published: dict[int, int] = {}
     receipts: list[tuple[int, str]] = []
     stop = threading.Event()
@@ -72,8 +98,9 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
 
     rx = threading.Thread(target=receive, daemon=True)
     rx.start()
-    mission = MissionState(1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0), 1.0,
-                           True).encode()
+    mission = MissionState(
+        1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0), 1.0, True
+    ).encode()
     obstacles = ObstacleSet.of(Obstacles.empty()).encode()
     period, warm = 1.0 / rate, int(2.0 * rate)
     me, planner = psutil.Process(), psutil.Process(proc.pid)
@@ -113,8 +140,13 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
     out = []
     for recv_ns, text in receipts:  # each receipt comes from the last rc sent before it
         k = int(np.searchsorted(stamps, recv_ns, side="right")) - 1
-        if k >= 0 and recv_ns - sent[k].stamp_ns < 20e6 and sent[k].frame in published and not sent[k].stale \
-                and text == "rc " + " ".join(map(str, sent[k].rc)):
+        if (
+            k >= 0
+            and recv_ns - sent[k].stamp_ns < 20e6
+            and sent[k].frame in published
+            and not sent[k].stale
+            and text == "rc " + " ".join(map(str, sent[k].rc))
+        ):
             out.append((recv_ns - published[sent[k].frame]) / 1e6)
     per_frame = 1e3 / max(1, len(published))
     return out, (cpu1[0] - cpu0[0]) * per_frame, (cpu1[1] - cpu0[1]) * per_frame
@@ -122,8 +154,12 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
 
 def _stats(values: list[float]) -> dict[str, float | int]:
     a = np.asarray(values)
-    return {"p50": round(float(np.percentile(a, 50)), 3), "p90": round(float(np.percentile(a, 90)), 3),
-            "p99": round(float(np.percentile(a, 99)), 3), "n": int(a.size)}
+    return {
+        "p50": round(float(np.percentile(a, 50)), 3),
+        "p90": round(float(np.percentile(a, 90)), 3),
+        "p99": round(float(np.percentile(a, 99)), 3),
+        "n": int(a.size),
+    }
 
 
 def main() -> None:
@@ -141,22 +177,36 @@ def main() -> None:
         certs.create(cert_dir, [DRONE])
         for r in range(args.rounds):
             row = {}
-            for proto in (("tls", "tcp") if r % 2 == 0 else ("tcp", "tls")):
+            for proto in ("tls", "tcp") if r % 2 == 0 else ("tcp", "tls"):
                 got, planner_ms, hub_ms = one_round(proto, cert_dir, args.rate, args.frames)
                 lat[proto] += got
                 cpu[proto].append((planner_ms, hub_ms))
                 row[proto] = round(float(np.median(got)), 3) if got else float("nan")
             per_round.append(row)
     tls, tcp = _stats(lat["tls"]), _stats(lat["tcp"])
-    print(json.dumps({
-        "bench": "tls_latency", "what": "frame publish on the hub -> rc datagram at the drone [ms]",
-        "rate_hz": args.rate, "rounds": args.rounds, "load_avg_1min": round(load, 2),
-        "tls": tls, "tcp": tcp,
-        "tls_cost_ms": {k: round(tls[k] - tcp[k], 3) for k in ("p50", "p90", "p99")},
-        "p50_per_round": per_round, "target_tls_cost_p50_ms": TARGET_TLS_COST_MS,
-        "cpu_ms_per_frame": {p: {"planner": round(float(np.median([c[0] for c in v])), 3),
-                                 "hub": round(float(np.median([c[1] for c in v])), 3)} for p, v in cpu.items()},
-    }))
+    print(
+        json.dumps(
+            {
+                "bench": "tls_latency",
+                "what": "frame publish on the hub -> rc datagram at the drone [ms]",
+                "rate_hz": args.rate,
+                "rounds": args.rounds,
+                "load_avg_1min": round(load, 2),
+                "tls": tls,
+                "tcp": tcp,
+                "tls_cost_ms": {k: round(tls[k] - tcp[k], 3) for k in ("p50", "p90", "p99")},
+                "p50_per_round": per_round,
+                "target_tls_cost_p50_ms": TARGET_TLS_COST_MS,
+                "cpu_ms_per_frame": {
+                    p: {
+                        "planner": round(float(np.median([c[0] for c in v])), 3),
+                        "hub": round(float(np.median([c[1] for c in v])), 3),
+                    }
+                    for p, v in cpu.items()
+                },
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -86,9 +86,17 @@ def from_chunks(path: Path, ent: dict[str, list[Any]]) -> BatchRecording:
         arrays[k] = arrays[k].reshape(-1, n, 2)
     arrays["choice"] = arrays["choice"].astype(np.int64)
     arrays["t"] = arrays["t"].reshape(-1)
-    return BatchRecording(Path(path), settings, params, summary, np.asarray(start["p0"], float).reshape(n, 2),
-                          np.asarray(start["v0"], float).reshape(n, 2), obstacles_from_values(_row(ent["/inputs/obstacles"])),
-                          phases, arrays)
+    return BatchRecording(
+        Path(path),
+        settings,
+        params,
+        summary,
+        np.asarray(start["p0"], float).reshape(n, 2),
+        np.asarray(start["v0"], float).reshape(n, 2),
+        obstacles_from_values(_row(ent["/inputs/obstacles"])),
+        phases,
+        arrays,
+    )
 
 
 def _scene(rec: BatchRecording, s: int) -> Scene:
@@ -129,8 +137,10 @@ def verify(rec: BatchRecording) -> BatchVerdict:
         same += int(ok.sum())
         if first is None and not ok.all():
             r = int(np.flatnonzero(~ok)[0])
-            first = (f"robot r{r} step {s} (t = {st['t'][s]:.2f} s): replanned candidate {int(res.choice[r])}, "
-                     f"u {tuple(np.round(res.u[r], 4))} (recorded {int(st['choice'][s, r])}, {tuple(np.round(st['u'][s, r], 4))})")
+            first = (
+                f"robot r{r} step {s} (t = {st['t'][s]:.2f} s): replanned candidate {int(res.choice[r])}, "
+                f"u {tuple(np.round(res.u[r], 4))} (recorded {int(st['choice'][s, r])}, {tuple(np.round(st['u'][s, r], 4))})"
+            )
     return BatchVerdict(len(st["t"]), rec.settings["n"], same, first, time.perf_counter() - t0)
 
 
@@ -149,9 +159,15 @@ def what_if(rec: BatchRecording, params: GRFParams) -> Any:
         v_new[s] = res.v_cmd
     dv = np.hypot(*(v_new - st["v_cmd"]).transpose(2, 0, 1))
     t = st["t"]
-    return Divergence(rec.names, [t] * n, [dv[:, i] for i in range(n)], [np.zeros(len(t), np.int64)] * n,
-                      [st["v_cmd"][:, i] for i in range(n)], [v_new[:, i] for i in range(n)],
-                      [[_StepTick(s) for s in range(len(t))]] * n)
+    return Divergence(
+        rec.names,
+        [t] * n,
+        [dv[:, i] for i in range(n)],
+        [np.zeros(len(t), np.int64)] * n,
+        [st["v_cmd"][:, i] for i in range(n)],
+        [v_new[:, i] for i in range(n)],
+        [[_StepTick(s) for s in range(len(t))]] * n,
+    )
 
 
 @dataclass(frozen=True)
@@ -188,9 +204,23 @@ def scenario_of(rec: BatchRecording) -> Any:
     for i, (label, shape, t0, t1) in enumerate(rec.phases):
         sel = st["region"][:, 0] == i
         phases.append(ShapePhase(label, shape, RecordedPose(st["t"][sel] - t0, st["region"][sel, 1:6]), t0, t1))
-    return Scenario(f"replay-{s['scenario']}", s["seed"], rec.p0.copy(), s["duration"], s["model"], rec.obstacles, None,
-                    tuple(phases), s.get("grf_preset", "real"), dt=s["dt"], substeps=s["substeps"], r_coll=s["r_coll"], r_body=s["r_body"],
-                    v0=rec.v0.copy(), mean_shift=s["mean_shift"])
+    return Scenario(
+        f"replay-{s['scenario']}",
+        s["seed"],
+        rec.p0.copy(),
+        s["duration"],
+        s["model"],
+        rec.obstacles,
+        None,
+        tuple(phases),
+        s.get("grf_preset", "real"),
+        dt=s["dt"],
+        substeps=s["substeps"],
+        r_coll=s["r_coll"],
+        r_body=s["r_body"],
+        v0=rec.v0.copy(),
+        mean_shift=s["mean_shift"],
+    )
 
 
 def resim_method(params: GRFParams, k: int) -> Any:
@@ -198,4 +228,3 @@ def resim_method(params: GRFParams, k: int) -> Any:
     from sim_backend.methods import Method
 
     return Method("grf", params, k, lambda obs, scene: plan(obs, scene, params))
-

@@ -112,8 +112,13 @@ def check_endpoint(endpoint: str, *, allow_port_zero: bool = False) -> str:
 
 
 def zenoh_config(
-    mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = (), lease_ms: int = MAX_LEASE_MS,
-    identity: certs.Identity | None = None, acl: dict[str, Any] | None = None,
+    mode: str,
+    *,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int = MAX_LEASE_MS,
+    identity: certs.Identity | None = None,
+    acl: dict[str, Any] | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config with nothing left to defaults that matter: mode, endpoints, scouting off, lease ≤ 1 s,
     a deeper REAL_TIME tx queue.
@@ -151,8 +156,11 @@ def zenoh_config(
         if listen:
             tls.update(listen_certificate=str(identity.cert), listen_private_key=str(identity.key))
         if connect:
-            tls.update(connect_certificate=str(identity.cert), connect_private_key=str(identity.key),
-                       verify_name_on_connect=True)
+            tls.update(
+                connect_certificate=str(identity.cert),
+                connect_private_key=str(identity.key),
+                verify_name_on_connect=True,
+            )
         cfg.insert_json5("transport/link/tls", json.dumps(tls))
     if acl is not None:
         cfg.insert_json5("access_control", json.dumps(acl))
@@ -160,8 +168,17 @@ def zenoh_config(
 
 
 # --- access control (the hub's) -----------------------------------------------------------------------------
-_ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
-                 "declare_liveliness_subscriber", "liveliness_query")
+_ALL_MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
 
 
 def planner_inputs(drone: str) -> list[str]:
@@ -180,27 +197,59 @@ def access_control(drones: Sequence[str]) -> dict[str, Any]:
     anything else     nothing (a certificate of the lab CA with an unknown name connects and is ignored)
     """
     rules: list[dict[str, Any]] = [
-        {"id": "manager", "messages": list(_ALL_MESSAGES), "flows": ["ingress", "egress"], "permission": "allow",
-         "key_exprs": ["fleet/**"]},
-        {"id": "observer-in", "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-         "flows": ["ingress"], "permission": "allow", "key_exprs": ["fleet/**"]},
-        {"id": "observer-out", "messages": ["put", "delete", "liveliness_token"], "flows": ["egress"],
-         "permission": "allow", "key_exprs": ["fleet/**"]},
+        {
+            "id": "manager",
+            "messages": list(_ALL_MESSAGES),
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": ["fleet/**"],
+        },
+        {
+            "id": "observer-in",
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": ["fleet/**"],
+        },
+        {
+            "id": "observer-out",
+            "messages": ["put", "delete", "liveliness_token"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": ["fleet/**"],
+        },
     ]
-    subjects: list[dict[str, Any]] = [{"id": "manager", "cert_common_names": [certs.MANAGER]},
-                                      {"id": "observer", "cert_common_names": [certs.OBSERVER]}]
-    policies: list[dict[str, Any]] = [{"rules": ["manager"], "subjects": ["manager"]},
-                                      {"rules": ["observer-in", "observer-out"], "subjects": ["observer"]}]
+    subjects: list[dict[str, Any]] = [
+        {"id": "manager", "cert_common_names": [certs.MANAGER]},
+        {"id": "observer", "cert_common_names": [certs.OBSERVER]},
+    ]
+    policies: list[dict[str, Any]] = [
+        {"rules": ["manager"], "subjects": ["manager"]},
+        {"rules": ["observer-in", "observer-out"], "subjects": ["observer"]},
+    ]
     for drone in dict.fromkeys(drones):
         sid = certs.planner_name(key_segment(drone))
         own = [
             {"id": f"{sid}-diag", "messages": ["put"], "flows": ["ingress"], "key_exprs": [key_diag(drone)]},
             # the hub's subscriptions to its diagnostics are declared to it: without them its client drops its puts
-            {"id": f"{sid}-diag-sub", "messages": ["declare_subscriber"], "flows": ["egress"],
-             "key_exprs": [key_diag(drone), key_all("diag"), "fleet/**"]},
-            {"id": f"{sid}-alive", "messages": ["liveliness_token"], "flows": ["ingress"], "key_exprs": [key_alive(drone)]},
-            {"id": f"{sid}-sub", "messages": ["declare_subscriber"], "flows": ["ingress"],
-             "key_exprs": planner_inputs(drone)},
+            {
+                "id": f"{sid}-diag-sub",
+                "messages": ["declare_subscriber"],
+                "flows": ["egress"],
+                "key_exprs": [key_diag(drone), key_all("diag"), "fleet/**"],
+            },
+            {
+                "id": f"{sid}-alive",
+                "messages": ["liveliness_token"],
+                "flows": ["ingress"],
+                "key_exprs": [key_alive(drone)],
+            },
+            {
+                "id": f"{sid}-sub",
+                "messages": ["declare_subscriber"],
+                "flows": ["ingress"],
+                "key_exprs": planner_inputs(drone),
+            },
             {"id": f"{sid}-recv", "messages": ["put"], "flows": ["egress"], "key_exprs": planner_inputs(drone)},
         ]
         rules += [{**r, "permission": "allow"} for r in own]
@@ -214,8 +263,10 @@ def cert_dir(path: str | Path | None = None) -> Path:
     if path is None:
         path = os.environ.get(CERTS_ENV) or None
     if path is None:
-        raise InputError(f"no certificate directory for the zenoh bus: give one (lab config [zenoh] cert_dir, "
-                         f"--certs) or set ${CERTS_ENV}")
+        raise InputError(
+            f"no certificate directory for the zenoh bus: give one (lab config [zenoh] cert_dir, "
+            f"--certs) or set ${CERTS_ENV}"
+        )
     return Path(path)
 
 
@@ -242,11 +293,14 @@ def _is_tls(endpoint: str) -> bool:
 def drones_with_certs(directory: str | Path) -> list[str]:
     """The drones that have a planner certificate (planner-<drone>.pem) in `directory`."""
     prefix = certs.PLANNER_PREFIX
-    return sorted(p.stem[len(prefix):] for p in Path(directory).glob(f"{prefix}*.pem"))
+    return sorted(p.stem[len(prefix) :] for p in Path(directory).glob(f"{prefix}*.pem"))
 
 
 def open_hub(
-    endpoint: str = DEFAULT_ENDPOINT, *, lease_ms: int = MAX_LEASE_MS, certs_dir: str | Path | None = None,
+    endpoint: str = DEFAULT_ENDPOINT,
+    *,
+    lease_ms: int = MAX_LEASE_MS,
+    certs_dir: str | Path | None = None,
     drones: Sequence[str] | None = None,
 ) -> zenoh.Session:
     """Open the fleet hub: a router-mode session listening on `endpoint` that routes between clients.
@@ -264,8 +318,12 @@ def open_hub(
 
 
 def open_client(
-    endpoint: str = DEFAULT_ENDPOINT, *, lease_ms: int = MAX_LEASE_MS, timeout_s: float = 5.0,
-    certs_dir: str | Path | None = None, identity: str = certs.MANAGER,
+    endpoint: str = DEFAULT_ENDPOINT,
+    *,
+    lease_ms: int = MAX_LEASE_MS,
+    timeout_s: float = 5.0,
+    certs_dir: str | Path | None = None,
+    identity: str = certs.MANAGER,
 ) -> zenoh.Session:
     """Open a client session to the hub at `endpoint`, retrying every 50 ms for up to `timeout_s`.
 

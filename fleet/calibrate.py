@@ -148,8 +148,11 @@ def fit_axes(records: Sequence[StepRecord]) -> dict[str, AxisCalibration]:
         fits = tuple(fit_step(r.t, r.x, r.rc) for r in records if r.test in tests)
         if fits:
             out[axis] = AxisCalibration(
-                axis, float(np.mean([f.gain for f in fits])), float(np.mean([f.tau for f in fits])),
-                float(np.mean([f.delay for f in fits])), fits,
+                axis,
+                float(np.mean([f.gain for f in fits])),
+                float(np.mean([f.tau for f in fits])),
+                float(np.mean([f.delay for f in fits])),
+                fits,
             )
     return out
 

@@ -46,7 +46,9 @@ def planner_name(drone: str) -> str:
 
 def check_name(name: str) -> str:
     """`name` if it is an identity of the fleet: 'manager', 'observer' or 'planner-<drone>'."""
-    if name in (MANAGER, OBSERVER) or (name.startswith(PLANNER_PREFIX) and _DRONE_RE.match(name[len(PLANNER_PREFIX):])):
+    if name in (MANAGER, OBSERVER) or (
+        name.startswith(PLANNER_PREFIX) and _DRONE_RE.match(name[len(PLANNER_PREFIX) :])
+    ):
         return name
     raise InputError(f"bus identity {name!r} is not 'manager', 'observer' or 'planner-<drone>'")
 
@@ -77,7 +79,9 @@ def _write(path: Path, data: bytes, mode: int) -> None:
 
 
 def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
-    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    return key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
 
 
 def _san(hosts: Iterable[str]) -> x509.SubjectAlternativeName:
@@ -90,8 +94,14 @@ def _san(hosts: Iterable[str]) -> x509.SubjectAlternativeName:
     return x509.SubjectAlternativeName(names)
 
 
-def _issue(ca_cert: x509.Certificate, ca_key: ec.EllipticCurvePrivateKey, name: str, days: float,
-           hosts: Sequence[str], not_before: dt.datetime | None = None) -> tuple[bytes, bytes]:
+def _issue(
+    ca_cert: x509.Certificate,
+    ca_key: ec.EllipticCurvePrivateKey,
+    name: str,
+    days: float,
+    hosts: Sequence[str],
+    not_before: dt.datetime | None = None,
+) -> tuple[bytes, bytes]:
     """(cert PEM, key PEM) of identity `name` signed by the CA; `hosts` go in its subjectAltName (the manager's:
     the names a client checks when it connects to the hub; the others get their CN as a DNS name)."""
     key = ec.generate_private_key(ec.SECP256R1())
@@ -106,9 +116,20 @@ def _issue(ca_cert: x509.Certificate, ca_key: ec.EllipticCurvePrivateKey, name: 
         .not_valid_before(start)
         .not_valid_after(start + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, content_commitment=False,
-                                     data_encipherment=False, key_agreement=False, key_cert_sign=False,
-                                     crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_encipherment=False,
+                content_commitment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
         .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
         .add_extension(_san(hosts if name == MANAGER else [name]), critical=False)
         .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
@@ -122,13 +143,28 @@ def _new_ca(days: float) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
     subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
     start = _now() - dt.timedelta(minutes=5)
     cert = (
-        x509.CertificateBuilder().subject_name(subject).issuer_name(subject).public_key(key.public_key())
-        .serial_number(x509.random_serial_number()).not_valid_before(start)
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(start)
         .not_valid_after(start + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(x509.KeyUsage(digital_signature=False, key_encipherment=False, content_commitment=False,
-                                     data_encipherment=False, key_agreement=False, key_cert_sign=True,
-                                     crl_sign=True, encipher_only=False, decipher_only=False), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=False,
+                key_encipherment=False,
+                content_commitment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .sign(key, hashes.SHA256())
     )
@@ -146,8 +182,14 @@ def _load_ca(cert_dir: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateK
     return cert, key
 
 
-def create(cert_dir: str | Path, drones: Sequence[str], *, hosts: Sequence[str] = DEFAULT_HOSTS,
-           days: float = DEFAULT_DAYS, new_ca: bool = False) -> list[Path]:
+def create(
+    cert_dir: str | Path,
+    drones: Sequence[str],
+    *,
+    hosts: Sequence[str] = DEFAULT_HOSTS,
+    days: float = DEFAULT_DAYS,
+    new_ca: bool = False,
+) -> list[Path]:
     """Write the certificates of the manager (its subjectAltName = `hosts`), the observer and one planner per
     drone into `cert_dir`, valid `days` days, signed by the CA there (a new CA if there is none, or `new_ca`).
     Existing identities are re-issued (rotation). Returns the certificate files written."""
@@ -175,8 +217,15 @@ def create(cert_dir: str | Path, drones: Sequence[str], *, hosts: Sequence[str] 
     return written
 
 
-def issue(cert_dir: str | Path, name: str, *, days: float = DEFAULT_DAYS, hosts: Sequence[str] = DEFAULT_HOSTS,
-          not_before: dt.datetime | None = None, out_name: str | None = None) -> Path:
+def issue(
+    cert_dir: str | Path,
+    name: str,
+    *,
+    days: float = DEFAULT_DAYS,
+    hosts: Sequence[str] = DEFAULT_HOSTS,
+    not_before: dt.datetime | None = None,
+    out_name: str | None = None,
+) -> Path:
     """Issue one identity `name` from the CA in `cert_dir` (written as `out_name` or `name`).pem/.key); its
     certificate file. Tests use not_before/out_name to make expired or misnamed certificates."""
     cert_dir = Path(cert_dir)
@@ -197,8 +246,10 @@ def identity(cert_dir: str | Path, name: str) -> Identity:
     ca_path, cert_path, key_path = cert_dir / "ca.pem", cert_dir / f"{name}.pem", cert_dir / f"{name}.key"
     for path in (ca_path, cert_path, key_path):
         if not path.is_file():
-            raise InputError(f"{path}: no such certificate file for bus identity {name!r} "
-                             f"(create them with `tello-fleet certs {cert_dir}`)")
+            raise InputError(
+                f"{path}: no such certificate file for bus identity {name!r} "
+                f"(create them with `tello-fleet certs {cert_dir}`)"
+            )
     try:
         ca = x509.load_pem_x509_certificate(ca_path.read_bytes())
     except (OSError, ValueError) as exc:
@@ -214,14 +265,18 @@ def identity(cert_dir: str | Path, name: str) -> Identity:
     now = _now()
     for path, c in ((ca_path, ca), (cert_path, cert)):
         if now > c.not_valid_after_utc:
-            raise InputError(f"{path}: certificate expired on {c.not_valid_after_utc:%Y-%m-%d %H:%M} UTC "
-                             f"(rotate it: `tello-fleet certs {cert_dir}`)")
+            raise InputError(
+                f"{path}: certificate expired on {c.not_valid_after_utc:%Y-%m-%d %H:%M} UTC "
+                f"(rotate it: `tello-fleet certs {cert_dir}`)"
+            )
         if now < c.not_valid_before_utc:
             raise InputError(f"{path}: certificate not valid before {c.not_valid_before_utc:%Y-%m-%d %H:%M} UTC")
     cns = [a.value for a in cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
     if cns != [name]:
-        raise InputError(f"{cert_path}: issued to common name {', '.join(map(str, cns)) or 'none'}, "
-                         f"not {name!r} (a certificate of another role or drone)")
+        raise InputError(
+            f"{cert_path}: issued to common name {', '.join(map(str, cns)) or 'none'}, "
+            f"not {name!r} (a certificate of another role or drone)"
+        )
     mode = stat.S_IMODE(key_path.stat().st_mode)
     if mode & 0o077:
         raise InputError(f"{key_path}: private key is readable by others (mode {mode:04o}); chmod 600 it")

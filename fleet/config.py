@@ -170,7 +170,9 @@ class ZenohConfig:
         except InputError as exc:
             raise FieldError("endpoint", str(exc)) from None
         if not self.endpoint.startswith("tls/"):
-            raise FieldError("endpoint", f"must be a tls/ endpoint (every zenoh link is mutual TLS), got {self.endpoint!r}")
+            raise FieldError(
+                "endpoint", f"must be a tls/ endpoint (every zenoh link is mutual TLS), got {self.endpoint!r}"
+            )
         if not self.cert_dir.strip():
             raise FieldError("cert_dir", "must name the certificate directory (`tello-fleet certs DIR` makes one)")
         if Path(self.cert_dir).exists() and not Path(self.cert_dir).is_dir():
@@ -215,7 +217,9 @@ class ArenaConfig:
             raise FieldError("flight_height", f"{self.flight_height} m is not below the ceiling ({self.ceiling} m)")
         half = min(self.x[1] - self.x[0], self.y[1] - self.y[0]) / 2
         if not 0 <= self.geofence_margin < half:
-            raise FieldError("geofence_margin", f"must be within [0, {half:g}) m (half the room), got {self.geofence_margin}")
+            raise FieldError(
+                "geofence_margin", f"must be within [0, {half:g}) m (half the room), got {self.geofence_margin}"
+            )
 
     @property
     def geofence(self) -> Geofence:
@@ -260,8 +264,15 @@ class PlannerConfig:
 
 
 # upper bounds of the failsafe times [s]: the link one stays well inside the Tello's own 15 s auto-land
-FAILSAFE_MAX_S = {"pose_stale_s": 2.0, "mocap_stale_s": 2.0, "mocap_land_after_s": 10.0, "planner_timeout_s": 3.0,
-                  "hover_then_land_s": 10.0, "link_timeout_s": 5.0, "land_give_up_s": 120.0}
+FAILSAFE_MAX_S = {
+    "pose_stale_s": 2.0,
+    "mocap_stale_s": 2.0,
+    "mocap_land_after_s": 10.0,
+    "planner_timeout_s": 3.0,
+    "hover_then_land_s": 10.0,
+    "link_timeout_s": 5.0,
+    "land_give_up_s": 120.0,
+}
 
 
 @dataclass(frozen=True)
@@ -299,15 +310,19 @@ class FailsafeConfig:
         _positive(self, *FAILSAFE_MAX_S)
         for name, bound in FAILSAFE_MAX_S.items():
             if getattr(self, name) > bound:
-                raise FieldError(name, f"must be at most {bound:g} s (larger switches the failsafe off), "
-                                 f"got {getattr(self, name)!r}")
+                raise FieldError(
+                    name, f"must be at most {bound:g} s (larger switches the failsafe off), got {getattr(self, name)!r}"
+                )
         if not 0 <= self.out_min_free_mb <= 1e6:
             raise FieldError("out_min_free_mb", f"must be within 0..1e6 MB, got {self.out_min_free_mb!r}")
         if self.mocap_land_after_s < self.mocap_stale_s:
             raise FieldError("mocap_land_after_s", f"must be at least mocap_stale_s ({self.mocap_stale_s} s)")
         if not 0 <= self.battery_critical < self.battery_takeoff_min <= 100:
-            raise FieldError("battery_critical", f"need 0 ≤ battery_critical ({self.battery_critical}) < "
-                             f"battery_takeoff_min ({self.battery_takeoff_min}) ≤ 100")
+            raise FieldError(
+                "battery_critical",
+                f"need 0 ≤ battery_critical ({self.battery_critical}) < "
+                f"battery_takeoff_min ({self.battery_takeoff_min}) ≤ 100",
+            )
         lo, hi = self.mocap_rate_band_hz
         if not 0 <= lo < hi:
             raise FieldError("mocap_rate_band_hz", f"must be (low, high) with 0 ≤ low < high, got {[lo, hi]}")
@@ -475,8 +490,11 @@ class _LandStep(TypedDict):
 
 
 _Step = Annotated[
-    Annotated[_TakeOffStep, Tag("takeoff")] | Annotated[_FormStep, Tag("form")] | Annotated[_HoldStep, Tag("hold")]
-    | Annotated[_RouteStep, Tag("route")] | Annotated[_LandStep, Tag("land")],
+    Annotated[_TakeOffStep, Tag("takeoff")]
+    | Annotated[_FormStep, Tag("form")]
+    | Annotated[_HoldStep, Tag("hold")]
+    | Annotated[_RouteStep, Tag("route")]
+    | Annotated[_LandStep, Tag("land")],
     Discriminator(_kind(None)),
 ]
 
@@ -518,17 +536,40 @@ def _key(path: str, name: str) -> str:
 
 
 def _type_name(value: object) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-            dict: "a table", type(None): "nothing"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+        type(None): "nothing",
+    }.get(type(value), type(value).__name__)
 
 
-_WORDS = {str: "a string", int: "an integer", float: "a number", bool: "a boolean", datetime: "a date-time",
-          date: "a date"}
-_EXPECTED = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer",
-             "int_parsing": "an integer", "int_from_float": "an integer", "string_type": "a string",
-             "bool_type": "a boolean",
-             "list_type": "an array", "tuple_type": "an array", "dict_type": "a table", "dataclass_type": "a table",
-             "model_type": "a table", "literal_error": "one of the listed words"}
+_WORDS = {
+    str: "a string",
+    int: "an integer",
+    float: "a number",
+    bool: "a boolean",
+    datetime: "a date-time",
+    date: "a date",
+}
+_EXPECTED = {
+    "float_type": "a number",
+    "float_parsing": "a number",
+    "int_type": "an integer",
+    "int_parsing": "an integer",
+    "int_from_float": "an integer",
+    "string_type": "a string",
+    "bool_type": "a boolean",
+    "list_type": "an array",
+    "tuple_type": "an array",
+    "dict_type": "a table",
+    "dataclass_type": "a table",
+    "model_type": "a table",
+    "literal_error": "one of the listed words",
+}
 
 
 def _strip(typ: Any) -> Any:
@@ -639,8 +680,9 @@ def _named(path: str, names: Sequence[str], exc: Exception) -> _Bad:
     return _Bad(_key(path, name), text.removeprefix(f"{name} "))
 
 
-def _drones(tables: Sequence[Mapping[str, Any]], calibration: Mapping[str, Mapping[str, Any]],
-            rc: RcGains) -> tuple[DroneConfig, ...]:
+def _drones(
+    tables: Sequence[Mapping[str, Any]], calibration: Mapping[str, Mapping[str, Any]], rc: RcGains
+) -> tuple[DroneConfig, ...]:
     out = []
     for i, t in enumerate(tables):
         path = f"drones[{i}]"
@@ -649,8 +691,11 @@ def _drones(tables: Sequence[Mapping[str, Any]], calibration: Mapping[str, Mappi
         except FieldError as exc:
             raise _Bad(_key(path, "address"), exc.reason) from None
         cal = {k: v for k, v in calibration.get(t["name"], {}).items() if k != "calibrated_at"}
-        gains = (RcGains.from_calibration(cal["gain_xy"], k_z=rc.k_z, k_yaw=rc.k_yaw, rc_max=rc.rc_max)
-                 if "gain_xy" in cal else rc)
+        gains = (
+            RcGains.from_calibration(cal["gain_xy"], k_z=rc.k_z, k_yaw=rc.k_yaw, rc_max=rc.rc_max)
+            if "gain_xy" in cal
+            else rc
+        )
         try:
             out.append(DroneConfig(t["name"], host, port, t["body"], t["start"], gains, cal))
         except FieldError as exc:
@@ -703,10 +748,14 @@ def _step(t: Mapping[str, Any], path: str, arena: ArenaConfig, base_dir: Path) -
             _inside(fence, route.waypoints, _key(path, "waypoints"))
             return FollowRoute(route, obstacles)
         shape = _shape(t, path, base_dir)
-        trajectory = _trajectory(t.get("trajectory"), _key(path, "trajectory"), t["centre"],
-                                 math.radians(t.get("heading_deg", 0.0)))
-        _inside(fence, trajectory.waypoints if isinstance(trajectory, Route) else [t["centre"]],
-                _key(path, "trajectory" if isinstance(trajectory, Route) else "centre"))
+        trajectory = _trajectory(
+            t.get("trajectory"), _key(path, "trajectory"), t["centre"], math.radians(t.get("heading_deg", 0.0))
+        )
+        _inside(
+            fence,
+            trajectory.waypoints if isinstance(trajectory, Route) else [t["centre"]],
+            _key(path, "trajectory" if isinstance(trajectory, Route) else "centre"),
+        )
         return Form(shape, trajectory, t["hold_s"], obstacles)
     except InputError as exc:
         raise _named(path, tuple(t), exc) from None
@@ -766,8 +815,17 @@ def _lab(doc: dict, source: str, base_dir: Path) -> LabConfig:
     except InputError as exc:
         raise _Bad("mission.steps", str(exc)) from None
     try:
-        return LabConfig(source, drones, arena, mission, v.get("mocap", MocapConfig()), v.get("zenoh", ZenohConfig()),
-                         v.get("planner", PlannerConfig()), rc, v.get("failsafe", FailsafeConfig()))
+        return LabConfig(
+            source,
+            drones,
+            arena,
+            mission,
+            v.get("mocap", MocapConfig()),
+            v.get("zenoh", ZenohConfig()),
+            v.get("planner", PlannerConfig()),
+            rc,
+            v.get("failsafe", FailsafeConfig()),
+        )
     except FieldError as exc:
         raise _Bad(exc.field, exc.reason) from None
 
@@ -810,8 +868,10 @@ def example_text(n: int = 10, *, sim: bool = False, spacing: float = 0.5, base_p
     blocks = []
     for k in range(1, n + 1):
         address = f"127.0.0.{k + 1}:{base_port + k - 1}" if sim else f"192.168.1.{100 + k}"
-        blocks.append(f'[[drones]]\nname = "tello{k}"\naddress = "{address}"\nbody = "tello{k}"\n'
-                      f"start = [0.0, {round((k - 1) * spacing, 6)}]\n")
+        blocks.append(
+            f'[[drones]]\nname = "tello{k}"\naddress = "{address}"\nbody = "tello{k}"\n'
+            f"start = [0.0, {round((k - 1) * spacing, 6)}]\n"
+        )
     template = Template(resources.files("fleet").joinpath("config_example.toml").read_text(encoding="utf-8"))
     return template.substitute(
         drones="\n".join(blocks).rstrip("\n"),

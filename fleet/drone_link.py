@@ -135,8 +135,12 @@ class DroneLink:
         try:
             self.rx = TelloRx(clock)
         except OSError as exc:
-            raise DroneLinkError({d.name: f"{d}: cannot bind UDP 8889/8890 ({exc}); is another drone link running "
-                                  "on this host?" for d in drones}) from None
+            raise DroneLinkError(
+                {
+                    d.name: f"{d}: cannot bind UDP 8889/8890 ({exc}); is another drone link running on this host?"
+                    for d in drones
+                }
+            ) from None
         for d in drones:
             tello = Tello(d.host, retry_count=retries)
             tello.address = (d.host, d.port)
@@ -238,8 +242,15 @@ class DroneLink:
         out = {}
         for name, d in self._drones.items():
             bat = d.tello.get_current_state().get("bat", d.battery)
-            out[name] = LinkStatus(name, d.address.host, d.address.port, d.connected, not self.on_ground(name),
-                                   None if bat is None else int(bat), d.keepalive_failures)
+            out[name] = LinkStatus(
+                name,
+                d.address.host,
+                d.address.port,
+                d.connected,
+                not self.on_ground(name),
+                None if bat is None else int(bat),
+                d.keepalive_failures,
+            )
         return out
 
     # --- internals ---
@@ -286,16 +297,20 @@ class DroneLink:
         if reply != "ok":
             c = self.rx.counters(d.address.host)
             heard = sum(c.dropped.values()) + c.states + c.replies
-            raise RuntimeError(f"{d.address}: no 'ok' to 'command' in {tries} tries over {self.timeout_s:g} s"
-                               + (f" (last reply {reply!r})" if reply else " (no reply)")
-                               + (f"; {heard} datagrams from it dropped: {c.dropped}" if heard else ""))
+            raise RuntimeError(
+                f"{d.address}: no 'ok' to 'command' in {tries} tries over {self.timeout_s:g} s"
+                + (f" (last reply {reply!r})" if reply else " (no reply)")
+                + (f"; {heard} datagrams from it dropped: {c.dropped}" if heard else "")
+            )
         c = self.rx.counters(d.address.host)
         state_deadline = self._clock() + STATE_WAIT_S
         while c.state is None and self._clock() < state_deadline:
             time.sleep(0.05)
         if c.state is None:
-            raise RuntimeError(f"{d.address}: answered 'command' but sent no state packet within {STATE_WAIT_S} s "
-                               "(is UDP 8890 free on this host and reachable from the drone?)")
+            raise RuntimeError(
+                f"{d.address}: answered 'command' but sent no state packet within {STATE_WAIT_S} s "
+                "(is UDP 8890 free on this host and reachable from the drone?)"
+            )
         d.connected = True
 
     def _takeoff_one(self, d: _Drone) -> None:
@@ -312,8 +327,10 @@ class DroneLink:
         while self._clock() - t0 < TAKEOFF_S:
             if not started():
                 if sends >= TAKEOFF_SENDS:  # its state never moved: refused (low battery …) or not listening
-                    raise RuntimeError(f"{d.address}: no take-off after {sends} 'takeoff' over {sends * RESEND_S:g} s"
-                                       + (f" (replies {errors[-3:]})" if errors else " (no reply)"))
+                    raise RuntimeError(
+                        f"{d.address}: no take-off after {sends} 'takeoff' over {sends * RESEND_S:g} s"
+                        + (f" (replies {errors[-3:]})" if errors else " (no reply)")
+                    )
                 self._send(d, "takeoff")  # again: the last one (or its effect) was lost
                 sends += 1
             wait_until = self._clock() + RESEND_S
@@ -323,8 +340,11 @@ class DroneLink:
                     errors.append(reply)  # one `error` may be a stray: only the state decides
                 ok_seen = ok_seen or reply == "ok"
                 s, prev = c.state, c.state_prev
-                if s is not None and s.h >= AIRBORNE_CM and (
-                        ok_seen or (s.vgz == 0 and prev is not None and prev.vgz == 0 and prev.h >= AIRBORNE_CM)):
+                if (
+                    s is not None
+                    and s.h >= AIRBORNE_CM
+                    and (ok_seen or (s.vgz == 0 and prev is not None and prev.vgz == 0 and prev.h >= AIRBORNE_CM))
+                ):
                     d.tello.is_flying = True
                     self.rx.expect(d.address.host, None)
                     return

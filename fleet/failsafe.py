@@ -144,8 +144,11 @@ def decide(
         outcome = (
             _signal(mode, name in lost_airborne, signal)
             or _link(mode, h, cfg, name in lost_airborne)
-            or (_airborne(now, mode, h, stale, health.mocap_age_s, cfg, state.hovers.get(name), geofence)
-                if mode in (Mode.TAKING_OFF, Mode.PLANNER, Mode.HOVER) else None)
+            or (
+                _airborne(now, mode, h, stale, health.mocap_age_s, cfg, state.hovers.get(name), geofence)
+                if mode in (Mode.TAKING_OFF, Mode.PLANNER, Mode.HOVER)
+                else None
+            )
             or (mode, (), None, 0, None)
         )
         new, acts, text, level, hover = outcome
@@ -161,11 +164,13 @@ def decide(
         elif new != Mode.LOST:
             lost_airborne.discard(name)
     avoid = frozenset(
-        n for n, m in new_modes.items()
+        n
+        for n, m in new_modes.items()
         if (m.airborne or (m == Mode.LOST and n in lost_airborne)) and _body_lost(health.drones[n], cfg)
     )
-    next_state = replace(state, hovers=hovers, signals=max(state.signals, health.signals),
-                         lost_airborne=frozenset(lost_airborne))
+    next_state = replace(
+        state, hovers=hovers, signals=max(state.signals, health.signals), lost_airborne=frozenset(lost_airborne)
+    )
     return Decision(new_modes, actions, tuple(events), next_state, avoid)
 
 
@@ -195,36 +200,63 @@ def _link(mode: Mode, h: DroneHealth, cfg: FailsafeConfig, lost_in_air: bool) ->
 
 
 def _airborne(
-    now: float, mode: Mode, h: DroneHealth, stale: bool, mocap_age: float, cfg: FailsafeConfig,
-    hover: Hover | None, fence: Geofence | None,
+    now: float,
+    mode: Mode,
+    h: DroneHealth,
+    stale: bool,
+    mocap_age: float,
+    cfg: FailsafeConfig,
+    hover: Hover | None,
+    fence: Geofence | None,
 ) -> _Outcome | None:
     """Rule 3 for a drone taking off, under planner control or hovering."""
     land = (Mode.LANDING, (Action.LAND,))
     if fence is not None and h.tracked and not bool(fence.contains(h.position)[0]):
         where = ", ".join(f"{c:.2f}" for c in h.position)
-        return Mode.LANDING, (Action.HOVER, Action.LAND), f"outside the geofence at ({where}): stop and land", logging.ERROR, None
+        return (
+            Mode.LANDING,
+            (Action.HOVER, Action.LAND),
+            f"outside the geofence at ({where}): stop and land",
+            logging.ERROR,
+            None,
+        )
     if h.battery_pct <= cfg.battery_critical:
         return *land, f"battery {h.battery_pct:.0f} % ≤ {cfg.battery_critical:g} %: land", logging.ERROR, None
     if stale:
         if mocap_age >= cfg.mocap_land_after_s:
             return *land, f"mocap stale for {mocap_age:.2f} s (≥ {cfg.mocap_land_after_s} s): land", logging.ERROR, None
         if mode != Mode.HOVER:
-            return (Mode.HOVER, (Action.HOVER,), f"mocap stale for {mocap_age:.2f} s: hover", logging.WARNING,
-                    Hover(now, "mocap", math.inf))
+            return (
+                Mode.HOVER,
+                (Action.HOVER,),
+                f"mocap stale for {mocap_age:.2f} s: hover",
+                logging.WARNING,
+                Hover(now, "mocap", math.inf),
+            )
     problem = _problem(mode if mode != Mode.HOVER else Mode.PLANNER, h, cfg)
     later = f"land in {cfg.hover_then_land_s:g} s"
     if mode != Mode.HOVER:
         if problem is None:
             return None
         reason, text = problem
-        return Mode.HOVER, (Action.HOVER,), f"{text}: hover, {later}", logging.WARNING, \
-            Hover(now, reason, now + cfg.hover_then_land_s)
+        return (
+            Mode.HOVER,
+            (Action.HOVER,),
+            f"{text}: hover, {later}",
+            logging.WARNING,
+            Hover(now, reason, now + cfg.hover_then_land_s),
+        )
     if hover is not None and hover.reason == "mocap" and not stale:
         if problem is None:
             return Mode.PLANNER, (), "mocap back: resume", logging.INFO, None
         reason, text = problem
-        return Mode.HOVER, (), f"mocap back but {text}: {later}", logging.WARNING, \
-            Hover(now, reason, now + cfg.hover_then_land_s)
+        return (
+            Mode.HOVER,
+            (),
+            f"mocap back but {text}: {later}",
+            logging.WARNING,
+            Hover(now, reason, now + cfg.hover_then_land_s),
+        )
     if hover is None:  # a HOVER this module did not start: it ends in a landing too
         hover = Hover(now, "held", now + cfg.hover_then_land_s)
     if now >= hover.land_at:
@@ -265,17 +297,33 @@ def preflight(
     out = [CheckResult("mocap rate", bool(lo <= mocap_rate_hz <= hi), rate, f"{lo:g}..{hi:g} Hz")]
     for name, h in health.drones.items():
         out += [
-            CheckResult(f"{name} link", h.link_age_s <= cfg.link_timeout_s, _age(h.link_age_s), f"≤ {cfg.link_timeout_s:g} s"),
-            CheckResult(f"{name} tracked", h.tracked and h.pose_age_s <= cfg.pose_stale_s,
-                        "tracked" if h.tracked else f"untracked, {_age(h.pose_age_s)}", f"≤ {cfg.pose_stale_s:g} s"),
-            CheckResult(f"{name} battery", h.battery_pct >= cfg.battery_takeoff_min,
-                        "unknown" if math.isnan(h.battery_pct) else f"{h.battery_pct:.0f} %", f"≥ {cfg.battery_takeoff_min:g} %"),
+            CheckResult(
+                f"{name} link", h.link_age_s <= cfg.link_timeout_s, _age(h.link_age_s), f"≤ {cfg.link_timeout_s:g} s"
+            ),
+            CheckResult(
+                f"{name} tracked",
+                h.tracked and h.pose_age_s <= cfg.pose_stale_s,
+                "tracked" if h.tracked else f"untracked, {_age(h.pose_age_s)}",
+                f"≤ {cfg.pose_stale_s:g} s",
+            ),
+            CheckResult(
+                f"{name} battery",
+                h.battery_pct >= cfg.battery_takeoff_min,
+                "unknown" if math.isnan(h.battery_pct) else f"{h.battery_pct:.0f} %",
+                f"≥ {cfg.battery_takeoff_min:g} %",
+            ),
             CheckResult(f"{name} planner", h.planner_alive, "alive" if h.planner_alive else "not running", "alive"),
         ]
         if geofence is not None:
             inside = h.tracked and bool(geofence.contains(h.position)[0])
-            out.append(CheckResult(f"{name} in geofence", inside, "(" + ", ".join(f"{c:.2f}" for c in h.position) + ")",
-                                   f"x {geofence.lo[0]:g}..{geofence.hi[0]:g}, y {geofence.lo[1]:g}..{geofence.hi[1]:g}"))
+            out.append(
+                CheckResult(
+                    f"{name} in geofence",
+                    inside,
+                    "(" + ", ".join(f"{c:.2f}" for c in h.position) + ")",
+                    f"x {geofence.lo[0]:g}..{geofence.hi[0]:g}, y {geofence.lo[1]:g}..{geofence.hi[1]:g}",
+                )
+            )
     return out
 
 
@@ -285,10 +333,15 @@ def _age(seconds: float) -> str:
 
 def format_table(results: list[CheckResult]) -> str:
     """The pass/fail table, one check a line, then a verdict line 'pre-flight PASS …' or 'pre-flight FAIL …'."""
-    rows = [("CHECK", "VALUE", "LIMIT", "RESULT")] + [(r.check, r.value, r.limit, "pass" if r.ok else "FAIL") for r in results]
+    rows = [("CHECK", "VALUE", "LIMIT", "RESULT")] + [
+        (r.check, r.value, r.limit, "pass" if r.ok else "FAIL") for r in results
+    ]
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     failed = [r.check for r in results if not r.ok]
-    verdict = (f"pre-flight PASS: {len(results)} checks" if not failed
-               else f"pre-flight FAIL: {len(failed)} of {len(results)} checks failed ({', '.join(failed)})")
+    verdict = (
+        f"pre-flight PASS: {len(results)} checks"
+        if not failed
+        else f"pre-flight FAIL: {len(failed)} of {len(results)} checks failed ({', '.join(failed)})"
+    )
     return "\n".join(lines + [verdict])

@@ -42,15 +42,21 @@ from planner.shapes import Shape
 log = logging.getLogger(__name__)
 
 METRICS_HZ = 10.0
-LEVELS = {logging.DEBUG: "INFO", logging.INFO: "INFO", logging.WARNING: "WARN", logging.ERROR: "ERROR",
-          logging.CRITICAL: "CRITICAL"}
+LEVELS = {
+    logging.DEBUG: "INFO",
+    logging.INFO: "INFO",
+    logging.WARNING: "WARN",
+    logging.ERROR: "ERROR",
+    logging.CRITICAL: "CRITICAL",
+}
 
 
 class FlightLog:
     """Buffers of one flight and their rerun recording at `path`; `data()` is the FlightData so far."""
 
-    def __init__(self, path: Path, names: tuple[str, ...], t0_ns: int, recording_id: str, *, r_cover: float,
-                 viewer: bool = False) -> None:
+    def __init__(
+        self, path: Path, names: tuple[str, ...], t0_ns: int, recording_id: str, *, r_cover: float, viewer: bool = False
+    ) -> None:
         self.path, self.names, self.t0_ns, self.r_cover = Path(path), names, t0_ns, r_cover
         self._rec = recording.open_flight(self.path, recording_id, viewer, names)
         recording.log_static_values(self._rec, "fleet", names=list(names), r_cover=float(r_cover))
@@ -116,8 +122,13 @@ class FlightLog:
                         what = f"{msg.kind} {label}".strip() if msg.shape_id else msg.kind
                         self._events.append((now_ns - self.t0_ns, "INFO", f"mission step {msg.phase_index}: {what}"))
             return
-        entity = (f"inputs/shapes/{msg.shape_id}" if isinstance(msg, ShapeDef) else
-                  f"inputs/routes/{msg.route_id}" if isinstance(msg, RouteDef) else f"inputs/obstacles/{zlib.crc32(payload)}")
+        entity = (
+            f"inputs/shapes/{msg.shape_id}"
+            if isinstance(msg, ShapeDef)
+            else f"inputs/routes/{msg.route_id}"
+            if isinstance(msg, RouteDef)
+            else f"inputs/obstacles/{zlib.crc32(payload)}"
+        )
         with self._lock:
             if entity in self._defs:
                 return
@@ -128,8 +139,9 @@ class FlightLog:
 
     def planners(self, args: dict[str, list[str]], params: dict[str, object]) -> None:
         """Each planner's command-line arguments (after --drone/--hub) and the fleet's GRF parameters, once."""
-        recording.log_static_values(self._rec, "inputs/planners", args=json.dumps(args), params=json.dumps(params),
-                                    names=list(self.names))
+        recording.log_static_values(
+            self._rec, "inputs/planners", args=json.dumps(args), params=json.dumps(params), names=list(self.names)
+        )
 
     def mission(self, now_ns: int, phase: int, shape_id: int, centre: tuple[float, float], heading: float) -> None:
         """The mission row at now_ns: step index, region (shape_id 0: none) centre [m] and heading [rad]."""
@@ -174,21 +186,29 @@ class FlightLog:
         """Send every row not sent yet (column batches) and the live metrics of the new frames."""
         with self._lock:
             s = self._sent
-            t, p, v = self._t[s["frames"]:], self._p[s["frames"]:], self._v[s["frames"]:]
-            frames, v64, tracked = self._frame[s["frames"]:], self._v64[s["frames"]:], self._tracked[s["frames"]:]
+            t, p, v = self._t[s["frames"] :], self._p[s["frames"] :], self._v[s["frames"] :]
+            frames, v64, tracked = self._frame[s["frames"] :], self._v64[s["frames"] :], self._tracked[s["frames"] :]
             inputs = self._inputs[:]
             self._inputs.clear()
-            mt, ph, rg = self._mission_t[s["mission"]:], self._phase[s["mission"]:], self._region[s["mission"]:]
-            modes, events = self._modes[s["modes"]:], self._events[s["events"]:]
+            mt, ph, rg = self._mission_t[s["mission"] :], self._phase[s["mission"] :], self._region[s["mission"] :]
+            modes, events = self._modes[s["modes"] :], self._events[s["events"] :]
             cmds = [c[:] for c in self._cmd]
             for c in self._cmd:
                 c.clear()
-            s.update(frames=len(self._t), mission=len(self._mission_t), modes=len(self._modes), events=len(self._events))
+            s.update(
+                frames=len(self._t), mission=len(self._mission_t), modes=len(self._modes), events=len(self._events)
+            )
         rec = self._rec
         if t:
             recording.send_frames(rec, t, np.stack(p), np.stack(v), self.names)
-            recording.send_values(rec, "inputs/frames", t, frame=np.array(frames, dtype=np.int64),
-                                  velocity=np.stack(v64).reshape(len(t), -1), tracking=np.stack(tracked).astype(np.uint8))
+            recording.send_values(
+                rec,
+                "inputs/frames",
+                t,
+                frame=np.array(frames, dtype=np.int64),
+                velocity=np.stack(v64).reshape(len(t), -1),
+                tracking=np.stack(tracked).astype(np.uint8),
+            )
         if inputs:
             recording.send_payloads(rec, "inputs/mission", [r[0] for r in inputs], [r[1] for r in inputs])
         if mt:
@@ -206,9 +226,15 @@ class FlightLog:
         for i, rows in enumerate(cmds):
             if rows:
                 ts = [r[0] for r in rows]
-                recording.send_commands(rec, self.names[i], ts, np.array([r[1].rc for r in rows], dtype=float),
-                                        np.array([r[1].v_cmd for r in rows]), np.array([r[1].compute_us for r in rows]) / 1e3,
-                                        first=not self._sent.get(f"cmd{i}"))
+                recording.send_commands(
+                    rec,
+                    self.names[i],
+                    ts,
+                    np.array([r[1].rc for r in rows], dtype=float),
+                    np.array([r[1].v_cmd for r in rows]),
+                    np.array([r[1].compute_us for r in rows]) / 1e3,
+                    first=not self._sent.get(f"cmd{i}"),
+                )
                 self._sent[f"cmd{i}"] = 1
                 recording.send_payloads(rec, f"planner/{self.names[i]}", ts, [r[1].encode() for r in rows])
         if t:
@@ -225,12 +251,27 @@ class FlightLog:
             return
         with self._lock:
             mission_t = np.array(self._mission_t, dtype=np.int64)
-            phase, region, shapes = np.array(self._phase, dtype=np.int64), np.array(self._region).reshape(-1, 4), dict(self._shapes)
-        part = FlightData(self.names, t[keep], p[keep], v[keep], np.ones((len(keep), len(self.names)), bool),
-                          mission_t, phase, region, shapes)
+            phase, region, shapes = (
+                np.array(self._phase, dtype=np.int64),
+                np.array(self._region).reshape(-1, 4),
+                dict(self._shapes),
+            )
+        part = FlightData(
+            self.names,
+            t[keep],
+            p[keep],
+            v[keep],
+            np.ones((len(keep), len(self.names)), bool),
+            mission_t,
+            phase,
+            region,
+            shapes,
+        )
         table = frame_table(part, self.r_cover)
         for name in ("order", "d_min", "entering_rate", "coverage_rate"):
-            recording.send_series(self._rec, f"metrics/{name}", t[keep], table[name], (name,) if not self._sent.get(name) else ())
+            recording.send_series(
+                self._rec, f"metrics/{name}", t[keep], table[name], (name,) if not self._sent.get(name) else ()
+            )
             self._sent[name] = 1
 
     def data(self) -> FlightData:
@@ -238,12 +279,17 @@ class FlightLog:
         with self._lock:
             n = len(self.names)
             return FlightData(
-                self.names, np.array(self._t, dtype=np.int64),
+                self.names,
+                np.array(self._t, dtype=np.int64),
                 np.stack(self._p) if self._p else np.zeros((0, n, 3), np.float32),
                 np.stack(self._v) if self._v else np.zeros((0, n, 3), np.float32),
                 np.stack(self._tracked) if self._tracked else np.zeros((0, n), bool),
-                np.array(self._mission_t, dtype=np.int64), np.array(self._phase, dtype=np.int64),
-                np.array(self._region).reshape(-1, 4), dict(self._shapes), list(self._modes), list(self._events),
+                np.array(self._mission_t, dtype=np.int64),
+                np.array(self._phase, dtype=np.int64),
+                np.array(self._region).reshape(-1, 4),
+                dict(self._shapes),
+                list(self._modes),
+                list(self._events),
                 {"labels": dict(self._labels), "r_cover": self.r_cover},
             )
 

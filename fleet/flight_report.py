@@ -58,7 +58,10 @@ def frame_table(data: FlightData, r_cover: float, k: int = 3) -> dict[str, Array
     """Per-frame columns (F,): t [s], phase, order, d_min [m], collisions (pairs < R_COLL), entering and
     coverage rate (NaN without a region). The region of a frame is the latest mission row at or before it."""
     f = len(data.t_ns)
-    cols = {name: np.full(f, np.nan) for name in ("t", "phase", "order", "d_min", "collisions", "entering_rate", "coverage_rate")}
+    cols = {
+        name: np.full(f, np.nan)
+        for name in ("t", "phase", "order", "d_min", "collisions", "entering_rate", "coverage_rate")
+    }
     cols["t"] = data.t_ns / 1e9
     row = np.searchsorted(data.mission_ns, data.t_ns, side="right") - 1
     regions: dict[tuple[float, ...], RegionView] = {}
@@ -112,17 +115,19 @@ def shape_summary(data: FlightData, table: Mapping[str, Array]) -> list[dict[str
         tail = t >= t[-1] - FINAL_S
         entered = metrics.convergence_time(t, enter, metrics.ENTER_THRESHOLD, 0.0)
         shape_id = int(data.region[np.flatnonzero(data.phase == idx)[0], 0])
-        out.append({
-            "phase": int(idx),
-            "shape_id": shape_id,
-            "label": str(data.extra.get("labels", {}).get(str(shape_id), shape_id)),
-            "duration_s": float(t[-1] - t[0]),
-            "entering_rate_max": float(np.max(enter)),
-            "entering_rate_final": float(np.mean(enter[tail])),
-            "coverage_rate_max": float(np.max(cover)),
-            "coverage_rate_final": float(np.mean(cover[tail])),
-            "time_to_enter_s": None if entered is None else entered - float(t[0]),
-        })
+        out.append(
+            {
+                "phase": int(idx),
+                "shape_id": shape_id,
+                "label": str(data.extra.get("labels", {}).get(str(shape_id), shape_id)),
+                "duration_s": float(t[-1] - t[0]),
+                "entering_rate_max": float(np.max(enter)),
+                "entering_rate_final": float(np.mean(enter[tail])),
+                "coverage_rate_max": float(np.max(cover)),
+                "coverage_rate_final": float(np.mean(cover[tail])),
+                "time_to_enter_s": None if entered is None else entered - float(t[0]),
+            }
+        )
     return out
 
 
@@ -170,9 +175,16 @@ def write_plots(out: Path, data: FlightData, table: Mapping[str, Array]) -> list
     p = data.p[:, :, :2].astype(np.float64)
     plots.plot_trajectories(paths[0], p, Obstacles.empty(), regions, None, f"flight · N={len(data.names)}")
     t = table["t"]
-    plots.plot_series(paths[1], t, {"order": table["order"], "d_min": table["d_min"]}, "order / d_min [m]", hline=R_COLL)
-    plots.plot_series(paths[2], t, {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
-                      "rate", hline=metrics.ENTER_THRESHOLD)
+    plots.plot_series(
+        paths[1], t, {"order": table["order"], "d_min": table["d_min"]}, "order / d_min [m]", hline=R_COLL
+    )
+    plots.plot_series(
+        paths[2],
+        t,
+        {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
+        "rate",
+        hline=metrics.ENTER_THRESHOLD,
+    )
     return paths
 
 

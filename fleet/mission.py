@@ -188,7 +188,9 @@ class MissionPlan:
 
     def timeline(self) -> list[tuple[int, str, float, float]]:
         """(index, kind, start, end) of every phase, in order."""
-        return [(i, step_kind(s), float(a), float(b)) for i, (s, a, b) in enumerate(zip(self.steps, self.starts, self.ends))]
+        return [
+            (i, step_kind(s), float(a), float(b)) for i, (s, a, b) in enumerate(zip(self.steps, self.starts, self.ends))
+        ]
 
     def index_at(self, t: float) -> int:
         """Index of the step whose phase contains mission time t [s] (phases are [start, end))."""
@@ -210,8 +212,18 @@ class MissionPlan:
         else:
             region, target, velocity, obstacles = _what(step, t - start)
         on_route = isinstance(self.steps[j], FollowRoute)
-        return Phase(i, step_kind(step), start, end, region, target, velocity, obstacles,
-                     j if on_route else None, t - float(self.starts[j]) if on_route else 0.0)
+        return Phase(
+            i,
+            step_kind(step),
+            start,
+            end,
+            region,
+            target,
+            velocity,
+            obstacles,
+            j if on_route else None,
+            t - float(self.starts[j]) if on_route else 0.0,
+        )
 
 
 def _step_seconds(step: Step) -> float:
@@ -231,4 +243,3 @@ def _what(step: Step, s: float) -> tuple[RegionView | None, Array | None, Array,
         centre, _, velocity = step.route.pose(s)
         return None, centre, velocity, step.obstacles
     return None, None, np.zeros(2), Obstacles.empty()
-

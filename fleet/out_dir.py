@@ -21,8 +21,10 @@ def check_out_dir(path: Path, min_free_mb: float) -> Path:
         raise InputError(f"output directory {str(path)!r} is not writable: {exc.strerror or exc}") from None
     free_mb = shutil.disk_usage(path).free / 2**20
     if free_mb < min_free_mb:
-        raise InputError(f"output directory {str(path)!r} has {free_mb:.0f} MB free, below failsafe.out_min_free_mb "
-                         f"= {min_free_mb:g} MB")
+        raise InputError(
+            f"output directory {str(path)!r} has {free_mb:.0f} MB free, below failsafe.out_min_free_mb "
+            f"= {min_free_mb:g} MB"
+        )
     if not os.access(path, os.W_OK | os.X_OK):
         raise InputError(f"output directory {str(path)!r} is not writable")
     return path

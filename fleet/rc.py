@@ -76,8 +76,11 @@ def rc_command(
     out[:, 2] = gains.k_z * (z_ref - z)
     out[:, 3] = -gains.k_yaw * yaw_err
     if not np.isfinite(out).all():  # any non-finite input makes a stick NaN or ±inf before the clamp below
-        bad = [name for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
-               if not np.isfinite(arr).all()]
+        bad = [
+            name
+            for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
+            if not np.isfinite(arr).all()
+        ]
         raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
     cd = out[:, 2:]
     np.minimum(np.maximum(cd, -gains.rc_max, out=cd), gains.rc_max, out=cd)

@@ -182,7 +182,7 @@ class RcSender:
             rtt = self._clock() - self._probe_at
             if data.strip().isdigit() and rtt <= PROBE_TIMEOUT_S:  # the probe's answer, not the drone's to rc
                 self._probe_at = -float("inf")
-                self._rtts = [*self._rtts[-(RTT_SAMPLES - 1):], rtt]
+                self._rtts = [*self._rtts[-(RTT_SAMPLES - 1) :], rtt]
                 self.stats.rtt_samples += 1
                 continue
             self.stats.replies += 1

@@ -21,26 +21,44 @@ FLIGHT_TIME = "flight_time"  # timeline of flights: seconds since the manager st
 STICKS = ("roll a", "pitch b", "throttle c", "yaw d")  # rc a b c d (the Tello SDK's order)
 VELOCITY = ("vx", "vy")
 # one unit per series entity under /commands/<drone>/ and /metrics/ (the views never mix them)
-UNITS = {"sticks": "rc units (±100)", "velocity": "m/s", "plan_ms": "ms", "order": "1", "entering_rate": "1",
-         "coverage_rate": "1", "d_min": "m"}
+UNITS = {
+    "sticks": "rc units (±100)",
+    "velocity": "m/s",
+    "plan_ms": "ms",
+    "order": "1",
+    "entering_rate": "1",
+    "coverage_rate": "1",
+    "d_min": "m",
+}
 RATES = ("order", "entering_rate", "coverage_rate")
 
 
-def flight_blueprint(names: Sequence[str] = (), lo: Sequence[float] = (-1, -1, 0), hi: Sequence[float] = (5, 5, 2.5)
-                     ) -> rrb.Blueprint:
+def flight_blueprint(
+    names: Sequence[str] = (), lo: Sequence[float] = (-1, -1, 0), hi: Sequence[float] = (5, 5, 2.5)
+) -> rrb.Blueprint:
     """3-D arena over a top-down one | rates, distances, one drone's commands (a tab per drone), events."""
     lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo], dtype=float)
     hi3 = np.asarray(hi, dtype=float)
     centre, span = (lo3 + hi3) / 2, float(max(hi3[0] - lo3[0], hi3[1] - lo3[1], 1.0))
-    low_angle = rrb.EyeControls3D(position=(float(lo3[0]) - 0.6 * span, float(centre[1]) - 0.9 * span, 0.8 * span),
-                                  look_target=tuple(map(float, centre)), eye_up=(0.0, 0.0, 1.0))
-    from_above = rrb.EyeControls3D(position=(float(centre[0]), float(centre[1]), 1.6 * span),
-                                   look_target=(float(centre[0]), float(centre[1]), 0.0), eye_up=(1.0, 0.0, 0.0))
-    drones = [rrb.Vertical(
-        rrb.TimeSeriesView(origin=f"/commands/{n}/sticks", name=f"{n} sticks [rc]"),
-        rrb.TimeSeriesView(origin=f"/commands/{n}/velocity", name=f"{n} velocity command [m/s]"),
-        rrb.TimeSeriesView(origin=f"/commands/{n}/plan_ms", name=f"{n} plan time [ms]"),
-        name=n) for n in names]
+    low_angle = rrb.EyeControls3D(
+        position=(float(lo3[0]) - 0.6 * span, float(centre[1]) - 0.9 * span, 0.8 * span),
+        look_target=tuple(map(float, centre)),
+        eye_up=(0.0, 0.0, 1.0),
+    )
+    from_above = rrb.EyeControls3D(
+        position=(float(centre[0]), float(centre[1]), 1.6 * span),
+        look_target=(float(centre[0]), float(centre[1]), 0.0),
+        eye_up=(1.0, 0.0, 0.0),
+    )
+    drones = [
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"/commands/{n}/sticks", name=f"{n} sticks [rc]"),
+            rrb.TimeSeriesView(origin=f"/commands/{n}/velocity", name=f"{n} velocity command [m/s]"),
+            rrb.TimeSeriesView(origin=f"/commands/{n}/plan_ms", name=f"{n} plan time [ms]"),
+            name=n,
+        )
+        for n in names
+    ]
     right = [
         rrb.TimeSeriesView(origin="/metrics", contents=[f"/metrics/{m}" for m in RATES], name="rates [0..1]"),
         rrb.TimeSeriesView(origin="/metrics", contents=["/metrics/d_min"], name="nearest distance [m]"),
@@ -49,9 +67,11 @@ def flight_blueprint(names: Sequence[str] = (), lo: Sequence[float] = (-1, -1, 0
     ]
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Spatial3DView(origin="/world", name="arena", eye_controls=low_angle),
-                         rrb.Spatial3DView(origin="/world", name="arena from above", eye_controls=from_above),
-                         row_shares=[1, 1]),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="/world", name="arena", eye_controls=low_angle),
+                rrb.Spatial3DView(origin="/world", name="arena from above", eye_controls=from_above),
+                row_shares=[1, 1],
+            ),
             rrb.Vertical(*right, row_shares=[1, 1, 3, 2][: len(right)] if drones else [1, 1, 2]),
             column_shares=[3, 2],
         ),
@@ -86,9 +106,14 @@ def send_frames(rec: rr.RecordingStream, t_ns: npt.ArrayLike, p: Array, v: Array
         return
     rec.log("world/drones", rr.Points3D.from_fields(radii=0.08), static=True)
     flat_p = p.reshape(-1, 3)
-    rec.send_columns("world/drones", indexes=_times(t_ns), columns=rr.Points3D.columns(positions=flat_p).partition([n] * f))
-    rec.send_columns("world/drones/velocity", indexes=_times(t_ns),
-                     columns=rr.Arrows3D.columns(origins=flat_p, vectors=v.reshape(-1, 3)).partition([n] * f))
+    rec.send_columns(
+        "world/drones", indexes=_times(t_ns), columns=rr.Points3D.columns(positions=flat_p).partition([n] * f)
+    )
+    rec.send_columns(
+        "world/drones/velocity",
+        indexes=_times(t_ns),
+        columns=rr.Arrows3D.columns(origins=flat_p, vectors=v.reshape(-1, 3)).partition([n] * f),
+    )
 
 
 def log_labels(rec: rr.RecordingStream, t_ns: int, labels: Sequence[str]) -> None:
@@ -97,7 +122,9 @@ def log_labels(rec: rr.RecordingStream, t_ns: int, labels: Sequence[str]) -> Non
     rec.log("world/drones", rr.Points3D.from_fields(labels=list(labels)))
 
 
-def send_series(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, values: npt.ArrayLike, names: Sequence[str] = ()) -> None:
+def send_series(
+    rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, values: npt.ArrayLike, names: Sequence[str] = ()
+) -> None:
     """Scalar rows (T,) or (T, K) at flight times t_ns (T,) [ns] as one column batch; `names` label the K series once."""
     data = np.asarray(values, dtype=float)
     if len(data) == 0:
@@ -118,8 +145,9 @@ def send_payloads(rec: rr.RecordingStream, entity: str, t_ns: Sequence[int], pay
     if not payloads:
         return
     flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-    rec.send_columns(entity, indexes=_times(t_ns),
-                     columns=rr.AnyValues.columns(payload=flat).partition([len(p) for p in payloads]))
+    rec.send_columns(
+        entity, indexes=_times(t_ns), columns=rr.AnyValues.columns(payload=flat).partition([len(p) for p in payloads])
+    )
 
 
 def log_payload(rec: rr.RecordingStream, entity: str, payload: bytes) -> None:
@@ -137,14 +165,21 @@ def log_region_cells(rec: rr.RecordingStream, t_ns: int, cells: Array, z: float)
     """The region's world cells (n, 2) at flight time t_ns [ns] (at most 4000 points shown)."""
     pts = cells[:: max(1, len(cells) // 4000)]
     _at(rec, t_ns)
-    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.015, colors=[160, 80, 200]))
+    rec.log(
+        "world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.015, colors=[160, 80, 200])
+    )
 
 
-def log_shape(rec: rr.RecordingStream, shape_id: int, mask: npt.NDArray[np.bool_], cell_size: float, label: str) -> None:
+def log_shape(
+    rec: rr.RecordingStream, shape_id: int, mask: npt.NDArray[np.bool_], cell_size: float, label: str
+) -> None:
     """A region shape, static, under mission/shapes/<id>: packed mask bits, H, W, cell size [m], label."""
     h, w = mask.shape
-    rec.log(f"mission/shapes/{shape_id}", rr.AnyValues(mask=np.packbits(mask, axis=None), height=h, width=w,
-                                                        cell_size=float(cell_size), label=label), static=True)
+    rec.log(
+        f"mission/shapes/{shape_id}",
+        rr.AnyValues(mask=np.packbits(mask, axis=None), height=h, width=w, cell_size=float(cell_size), label=label),
+        static=True,
+    )
 
 
 def log_static_values(rec: rr.RecordingStream, entity: str, **values: object) -> None:
@@ -179,8 +214,9 @@ def log_obstacle_lines(rec: rr.RecordingStream, strips: Sequence[Array], t_ns: i
     rec.log("world/obstacles", rr.LineStrips3D(list(strips), colors=[90, 90, 90]))
 
 
-def send_commands(rec: rr.RecordingStream, drone: str, t_ns: npt.ArrayLike, rc: Array, v_cmd: Array, plan_ms: Array,
-                  first: bool) -> None:
+def send_commands(
+    rec: rr.RecordingStream, drone: str, t_ns: npt.ArrayLike, rc: Array, v_cmd: Array, plan_ms: Array, first: bool
+) -> None:
     """One drone's commands in three unit panels: sticks by name, velocity command [m/s], plan time [ms]."""
     base = f"commands/{drone}"
     send_series(rec, f"{base}/sticks", t_ns, rc, STICKS if first else ())

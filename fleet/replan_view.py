@@ -21,9 +21,14 @@ RECORDED, REPLANNED = [150, 150, 150], [255, 140, 0]
 def write_comparison(out: Path, rec: Recording, div: Divergence, summary: dict[str, Any], what: str) -> None:
     """The comparison recording, plot and JSON of one what-if (module docstring)."""
     out.mkdir(parents=True, exist_ok=True)
-    bp = rrb.Blueprint(rrb.Horizontal(
-        rrb.Spatial3DView(origin="/world", name=f"recorded (grey) and replanned (orange) v_cmd: {what}"),
-        rrb.TimeSeriesView(origin="/divergence", name="‖Δv_cmd‖ [m/s]"), column_shares=[3, 2]), collapse_panels=True)
+    bp = rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name=f"recorded (grey) and replanned (orange) v_cmd: {what}"),
+            rrb.TimeSeriesView(origin="/divergence", name="‖Δv_cmd‖ [m/s]"),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
     stream = rr.RecordingStream(APP_ID, recording_id=f"what-if-{rec.path.stem}")
     stream.save(str(out / "comparison.rrd"), default_blueprint=bp)
     stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -40,7 +45,10 @@ def write_comparison(out: Path, rec: Recording, div: Divergence, summary: dict[s
         base = f"world/drones/{name}"
         stream.log(base, rr.Points3D.from_fields(radii=0.06, labels=[name]), static=True)
         stream.send_columns(base, indexes=times, columns=rr.Points3D.columns(positions=pos))
-        for kind, v, colour in (("recorded", div.v_rec[i][keep], RECORDED), ("replanned", div.v_new[i][keep], REPLANNED)):
+        for kind, v, colour in (
+            ("recorded", div.v_rec[i][keep], RECORDED),
+            ("replanned", div.v_new[i][keep], REPLANNED),
+        ):
             vec = np.column_stack([v, np.zeros(len(v))])
             stream.log(f"{base}/{kind}", rr.Arrows3D.from_fields(colors=[colour]), static=True)
             stream.send_columns(f"{base}/{kind}", indexes=times, columns=rr.Arrows3D.columns(origins=pos, vectors=vec))
@@ -73,4 +81,3 @@ def _plot(path: Path, div: Divergence, series: dict[str, np.ndarray], t0: float,
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-

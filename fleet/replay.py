@@ -45,7 +45,9 @@ def load_flight(path: Path) -> FlightData:
         raise InputError(f"{path}: cannot read it as a rerun recording ({exc})") from None
     fleet = ent.get("/fleet")
     if not fleet or "names" not in fleet[0]:
-        raise InputError(f"{path}: not a flight recording (no /fleet names; was it written by tello-fleet fly or dryrun?)")
+        raise InputError(
+            f"{path}: not a flight recording (no /fleet names; was it written by tello-fleet fly or dryrun?)"
+        )
     names = tuple(fleet[0]["names"][0])
     r_cover = float(fleet[0]["r_cover"][0][0]) if "r_cover" in fleet[0] else math.nan
     n = len(names)
@@ -79,8 +81,18 @@ def load_flight(path: Path) -> FlightData:
             events.append((int(t), str(chunk["TextLog:level"][k][0]), str(text[0])))
     events.sort(key=lambda e: e[0])
     return FlightData(
-        names, t_ns, p, v, np.ones(p.shape[:2], bool), m_ns, np.array([int(x[0]) for x in phase], dtype=np.int64),
-        np.array(region, dtype=float).reshape(-1, 4), shapes, modes, events, {"labels": labels, "r_cover": r_cover},
+        names,
+        t_ns,
+        p,
+        v,
+        np.ones(p.shape[:2], bool),
+        m_ns,
+        np.array([int(x[0]) for x in phase], dtype=np.int64),
+        np.array(region, dtype=float).reshape(-1, 4),
+        shapes,
+        modes,
+        events,
+        {"labels": labels, "r_cover": r_cover},
     )
 
 
@@ -122,8 +134,12 @@ def open_viewer(path: Path) -> int:
     from fleet.recording import rerun_cli
 
     print(f"replay: opening {path} in the rerun viewer", flush=True)
-    res = subprocess.run([rerun_cli(), "--port", str(VIEWER_PORT), str(path)], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, text=True)
+    res = subprocess.run(
+        [rerun_cli(), "--port", str(VIEWER_PORT), str(path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     if res.returncode != 0:
         last = next((ln for ln in reversed(res.stderr.splitlines()) if ln.strip()), "no message")
         raise InputError(f"the rerun viewer exited with {res.returncode} ({last.strip()[:160]}): {hint}")
@@ -141,10 +157,21 @@ def serve_web(path: Path, port: int) -> int:
     from fleet.recording import rerun_cli
 
     host = socket.gethostname()
-    print(f"replay: serving {path} at http://{host}:{port} (this machine: http://127.0.0.1:{port}); Ctrl-C stops",
-          flush=True)
-    cmd = [rerun_cli(), "--web-viewer", "--bind", "0.0.0.0", "--web-viewer-port", str(port), "--port",
-           str(VIEWER_PORT + 1), str(path)]
+    print(
+        f"replay: serving {path} at http://{host}:{port} (this machine: http://127.0.0.1:{port}); Ctrl-C stops",
+        flush=True,
+    )
+    cmd = [
+        rerun_cli(),
+        "--web-viewer",
+        "--bind",
+        "0.0.0.0",
+        "--web-viewer-port",
+        str(port),
+        "--port",
+        str(VIEWER_PORT + 1),
+        str(path),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         return 0 if proc.wait() in (0, -2, 130) else 2

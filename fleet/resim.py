@@ -48,7 +48,11 @@ def flight_scenario(rec: Recording) -> Any:
     runs: list[list[Any]] = []
     for m in flying:
         if m.shape_id and m.shape_id in rec.shapes:
-            if runs and runs[-1][0].shape_id == m.shape_id and runs[-1][-1].phase_index in (m.phase_index, m.phase_index - 1):
+            if (
+                runs
+                and runs[-1][0].shape_id == m.shape_id
+                and runs[-1][-1].phase_index in (m.phase_index, m.phase_index - 1)
+            ):
                 runs[-1].append(m)
             else:
                 runs.append([m])
@@ -57,10 +61,23 @@ def flight_scenario(rec: Recording) -> Any:
         rows = np.array([(*m.centre, m.heading, *m.region_velocity) for m in run])
         t_end = runs[k + 1][0].t_mission - t0 if k + 1 < len(runs) else end - t0
         label = rec.extra["labels"].get(run[0].shape_id, str(run[0].shape_id))
-        phases.append(ShapePhase(label, rec.shapes[run[0].shape_id], RecordedPose(t - t[0], rows), float(t[0]), float(t_end)))
+        phases.append(
+            ShapePhase(label, rec.shapes[run[0].shape_id], RecordedPose(t - t[0], rows), float(t[0]), float(t_end))
+        )
     setup = next(iter(rec.setups.values()))
-    return Scenario(f"replay-{rec.path.stem}", 0, p0, float(end - t0), "velocity_tracking", _obstacles(rec), None,
-                    tuple(phases), setup.preset, dt=1.0 / setup.rate_hz, mean_shift=bool(flying[0].mean_shift))
+    return Scenario(
+        f"replay-{rec.path.stem}",
+        0,
+        p0,
+        float(end - t0),
+        "velocity_tracking",
+        _obstacles(rec),
+        None,
+        tuple(phases),
+        setup.preset,
+        dt=1.0 / setup.rate_hz,
+        mean_shift=bool(flying[0].mean_shift),
+    )
 
 
 def _obstacles(rec: Recording) -> Any:
@@ -78,15 +95,33 @@ def recorded_metrics(path: Path) -> dict[str, Any]:
 
     data = load_flight(path)
     s = summarise(data, frame_table(data, data.extra["r_cover"]))
-    return {"collisions": s["collisions"], "d_min": s["d_min"],
-            "shapes": [{"label": x["label"], "entering_rate_max": x["entering_rate_max"],
-                        "coverage_rate_max": x.get("coverage_rate_max")} for x in s["shapes"]]}
+    return {
+        "collisions": s["collisions"],
+        "d_min": s["d_min"],
+        "shapes": [
+            {
+                "label": x["label"],
+                "entering_rate_max": x["entering_rate_max"],
+                "coverage_rate_max": x.get("coverage_rate_max"),
+            }
+            for x in s["shapes"]
+        ],
+    }
 
 
 def batch_metrics(summary: dict[str, Any]) -> dict[str, Any]:
-    return {"collisions": summary["collisions"], "d_min": summary["d_min"],
-            "shapes": [{"label": x["label"], "entering_rate_max": x["entering_rate_max"],
-                        "coverage_rate_max": x["coverage_rate_max"]} for x in summary["phases"]]}
+    return {
+        "collisions": summary["collisions"],
+        "d_min": summary["d_min"],
+        "shapes": [
+            {
+                "label": x["label"],
+                "entering_rate_max": x["entering_rate_max"],
+                "coverage_rate_max": x["coverage_rate_max"],
+            }
+            for x in summary["phases"]
+        ],
+    }
 
 
 def resim(path: Path, args: argparse.Namespace) -> int:
@@ -114,8 +149,9 @@ def resim(path: Path, args: argparse.Namespace) -> int:
 
         out = Path(args.out)
         write_run(out, scenario, trace, table, summary, method)
-        (out / "resim.json").write_text(json.dumps({"source": str(path), "recorded": recorded, "resim": flown},
-                                                   indent=2) + "\n")
+        (out / "resim.json").write_text(
+            json.dumps({"source": str(path), "recorded": recorded, "resim": flown}, indent=2) + "\n"
+        )
         print(f"replay --resim: the re-flight's run.rrd, plots and resim.json → {out}")
     return 0
 
@@ -124,8 +160,10 @@ def _print(path: Path, scenario: Any, recorded: dict[str, Any], flown: dict[str,
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{path.name} re-flown in the batch simulator ({scenario.n} robots, {scenario.duration:.0f} s"
-                        f"{', ' + what if what else ', recorded parameters'})")
+    table = Table(
+        title=f"{path.name} re-flown in the batch simulator ({scenario.n} robots, {scenario.duration:.0f} s"
+        f"{', ' + what if what else ', recorded parameters'})"
+    )
     for col in ("metric", "recorded", "re-flown"):
         table.add_column(col, justify="left" if col == "metric" else "right")
     table.add_row("collisions", str(recorded["collisions"]), str(flown["collisions"]))
@@ -135,6 +173,8 @@ def _print(path: Path, scenario: Any, recorded: dict[str, Any], flown: dict[str,
         f = shapes.get((i, s["label"]), {})
         for key, name in (("entering_rate_max", "entering"), ("coverage_rate_max", "coverage")):
             a, b = s.get(key), f.get(key)
-            table.add_row(f"{s['label']} {name} (max)", "—" if a is None else f"{a:.2f}", "—" if b is None else f"{b:.2f}")
+            table.add_row(
+                f"{s['label']} {name} (max)", "—" if a is None else f"{a:.2f}", "—" if b is None else f"{b:.2f}"
+            )
     table.min_width = 72
     Console(width=110).print(table)

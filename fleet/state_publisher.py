@@ -82,7 +82,9 @@ class DroneMap:
             if body_id is None:
                 continue
             if body_id in out:
-                raise InputError(f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} both resolve to rigid body id {body_id}")
+                raise InputError(
+                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} both resolve to rigid body id {body_id}"
+                )
             out[body_id] = i
         return out
 
@@ -137,10 +139,15 @@ class StatePublisher:
         self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
         self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
         self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)
-        self._pub_turn = [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones] \
-            if turn_hz is not None else []
+        self._pub_turn = (
+            [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones]
+            if turn_hz is not None
+            else []
+        )
         self._pub_health = session.declare_publisher(bus.KEY_HEALTH_MOCAP)
-        self._pub_event = session.declare_publisher(bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pub_event = session.declare_publisher(
+            bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK
+        )
 
     # --- client callback -------------------------------------------------------------------------------------
     def on_frame(self, frame: Any, recv_ns: int) -> None:
@@ -187,7 +194,9 @@ class StatePublisher:
             self._published += 1
             if self._seen.all():
                 self._all_seen.set()
-        self._emit([WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown])
+        self._emit(
+            [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
+        )
 
     # --- caller side ---------------------------------------------------------------------------------------
     def preflight(self, timeout: float) -> list[str]:
@@ -202,8 +211,15 @@ class StatePublisher:
         with self._lock:
             readings, events = self._watchdog.evaluate(now_ns)
             health = MocapHealth(
-                readings.rate_hz, readings.latency_s, float(np.max(readings.age_s)), self._received,
-                self._published, self._lost, int(self._malformed()), len(self._unknown), now_ns,
+                readings.rate_hz,
+                readings.latency_s,
+                float(np.max(readings.age_s)),
+                self._received,
+                self._published,
+                self._lost,
+                int(self._malformed()),
+                len(self._unknown),
+                now_ns,
             )
         self._emit(events)
         self._pub_health.put(health.encode())
@@ -223,8 +239,15 @@ class StatePublisher:
                 log.warning("mocap: rigid body %d (%s) is not in the drone map: ignored", ev.subject, name)
             else:
                 subject = f" {self.drone_map.drones[ev.subject]}" if ev.kind is WatchdogKind.BODY_AGE else ""
-                log.log(logging.WARNING if ev.active else logging.INFO, "mocap watchdog %s%s %s: %.4g (limit %.4g)",
-                        ev.kind.name, subject, "raised" if ev.active else "cleared", ev.value, ev.limit)
+                log.log(
+                    logging.WARNING if ev.active else logging.INFO,
+                    "mocap watchdog %s%s %s: %.4g (limit %.4g)",
+                    ev.kind.name,
+                    subject,
+                    "raised" if ev.active else "cleared",
+                    ev.value,
+                    ev.limit,
+                )
             self._pub_event.put(ev.encode())
 
     def close(self) -> None:

@@ -36,10 +36,22 @@ CONTROL_PORT, STATE_PORT = 8889, 8890
 DROP_KINDS = ("foreign", "oversize", "corrupt", "range", "stray")
 # SDK 2.0 state ranges (units as on the wire); generous, but a forged value beyond them is refused
 _RANGES: dict[str, tuple[float, float]] = {
-    "pitch": (-180, 180), "roll": (-180, 180), "yaw": (-180, 180), "vgx": (-1000, 1000), "vgy": (-1000, 1000),
-    "vgz": (-1000, 1000), "templ": (-40, 150), "temph": (-40, 150), "tof": (-100, 10000), "h": (-1000, 3000),
-    "bat": (0, 100), "baro": (-1000.0, 10000.0), "time": (0, 100000), "agx": (-20000.0, 20000.0),
-    "agy": (-20000.0, 20000.0), "agz": (-20000.0, 20000.0),
+    "pitch": (-180, 180),
+    "roll": (-180, 180),
+    "yaw": (-180, 180),
+    "vgx": (-1000, 1000),
+    "vgy": (-1000, 1000),
+    "vgz": (-1000, 1000),
+    "templ": (-40, 150),
+    "temph": (-40, 150),
+    "tof": (-100, 10000),
+    "h": (-1000, 3000),
+    "bat": (0, 100),
+    "baro": (-1000.0, 10000.0),
+    "time": (0, 100000),
+    "agx": (-20000.0, 20000.0),
+    "agy": (-20000.0, 20000.0),
+    "agz": (-20000.0, 20000.0),
 }
 _PRINTABLE = re.compile(rb"^[\x20-\x7e]*\r?\n?$")
 _NUMBER = re.compile(r"^-?\d+(\.\d+)?[a-z]*$")
@@ -118,8 +130,10 @@ class TelloRx:
         self._ctl, self._state = ctl, state
         dj.client_socket = ctl
         dj.threads_initialized = True  # djitellopy's Tello() now binds nothing and starts no thread
-        self._threads = [threading.Thread(target=self._loop, args=(s, h), name=f"tello-rx-{n}", daemon=True)
-                         for s, h, n in ((ctl, self._on_reply, "8889"), (state, self._on_state, "8890"))]
+        self._threads = [
+            threading.Thread(target=self._loop, args=(s, h), name=f"tello-rx-{n}", daemon=True)
+            for s, h, n in ((ctl, self._on_reply, "8889"), (state, self._on_state, "8890"))
+        ]
         for t in self._threads:
             t.start()
 

@@ -58,6 +58,7 @@ class TurnDealer:
         slots = self._slots.get(s)
         if slots is None:
             slots = self._slots[s] = tuple(
-                tuple(i for i in range(self.drones) if i * s // self.drones == slot) for slot in range(s))
+                tuple(i for i in range(self.drones) if i * s // self.drones == slot) for slot in range(s)
+            )
         self._count += 1
         return slots[self._count % s]

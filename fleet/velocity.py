@@ -69,9 +69,7 @@ class CVState:
         return ~np.isnan(self.t_last)
 
 
-def cv_step(
-    state: CVState, t: float, z: Array, valid: npt.NDArray[np.bool_], params: VelocityFilterParams
-) -> CVState:
+def cv_step(state: CVState, t: float, z: Array, valid: npt.NDArray[np.bool_], params: VelocityFilterParams) -> CVState:
     """One mocap frame: predict each measured drone to `t` and fuse its position; hold the others.
 
     t     : frame timestamp [s, mocap clock], shared by all drones of the frame

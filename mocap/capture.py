@@ -47,10 +47,12 @@ class CaptureWriter:
     def write(self, data: bytes, src: Address, dst: Address, wall_ns: int) -> None:
         """One UDP datagram from `src` to `dst` at `wall_ns` [ns since the epoch]."""
         udp = dpkt.udp.UDP(sport=src[1], dport=dst[1], data=bytes(data), ulen=8 + len(data))
-        ip = dpkt.ip.IP(src=socket.inet_aton(src[0]), dst=socket.inet_aton(dst[0]), p=dpkt.ip.IP_PROTO_UDP, ttl=64,
-                        data=udp)
-        frame = dpkt.ethernet.Ethernet(src=b"\x02\0\0\0\0\x01", dst=b"\x02\0\0\0\0\x02",
-                                       type=dpkt.ethernet.ETH_TYPE_IP, data=ip)
+        ip = dpkt.ip.IP(
+            src=socket.inet_aton(src[0]), dst=socket.inet_aton(dst[0]), p=dpkt.ip.IP_PROTO_UDP, ttl=64, data=udp
+        )
+        frame = dpkt.ethernet.Ethernet(
+            src=b"\x02\0\0\0\0\x01", dst=b"\x02\0\0\0\0\x02", type=dpkt.ethernet.ETH_TYPE_IP, data=ip
+        )
         with self._lock:
             if not self._file.closed:
                 self._writer.writepkt(bytes(frame), ts=wall_ns / 1e9)
@@ -170,15 +172,19 @@ def _udp_datagrams(path: Path) -> Iterator[Datagram]:
                 try:
                     ip = _ipv4(reader.datalink(), buf)
                 except dpkt.NeedData:
-                    raise MocapInputError(f"{path}: packet {n} is cut short ({len(buf)} bytes captured): a truncated "
-                                          "capture or a small snap length") from None
+                    raise MocapInputError(
+                        f"{path}: packet {n} is cut short ({len(buf)} bytes captured): a truncated "
+                        "capture or a small snap length"
+                    ) from None
                 except (dpkt.UnpackError, struct.error, IndexError):
                     ip = None
                 if ip is None:
                     continue
                 if len(buf) < ip.len or len(ip) < ip.len:  # the record ends before the IP packet does
-                    raise MocapInputError(f"{path}: packet {n} is cut short ({len(buf)} bytes captured of an IP "
-                                          f"packet of {ip.len}): a truncated capture or a small snap length")
+                    raise MocapInputError(
+                        f"{path}: packet {n} is cut short ({len(buf)} bytes captured of an IP "
+                        f"packet of {ip.len}): a truncated capture or a small snap length"
+                    )
                 if ip.p != dpkt.ip.IP_PROTO_UDP:
                     continue
                 body = bytes(ip.data) if not (ip.mf or ip.offset) else fragments.add(ip, bytes(ip.data))
@@ -212,11 +218,12 @@ def read_capture(path: str | Path) -> Capture:
     infos = [i for i in (_server_info(d) for d in udp if d.src in servers) if i is not None]
     data_ports = {i.data_port for i in infos} | set(NATNET_PORTS)
     natnet_traffic = tuple(
-        d for d in udp
-        if d.src in servers or d.dst in servers or d.src[1] in NATNET_PORTS or d.dst[1] in data_ports
+        d for d in udp if d.src in servers or d.dst in servers or d.src[1] in NATNET_PORTS or d.dst[1] in data_ports
     )
     frames = tuple(d for d in natnet_traffic if d.message_id == natnet.NAT_FRAMEOFDATA and d.dst not in servers)
     if not frames:
-        raise MocapInputError(f"{path}: no NatNet frames of data in the capture ({len(udp)} UDP datagrams, "
-                              f"{len(natnet_traffic)} of them NatNet)")
+        raise MocapInputError(
+            f"{path}: no NatNet frames of data in the capture ({len(udp)} UDP datagrams, "
+            f"{len(natnet_traffic)} of them NatNet)"
+        )
     return Capture(path, natnet_traffic, server, frames)

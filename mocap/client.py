@@ -132,12 +132,17 @@ class NatNetClient:
         info = cast(natnet.ServerInfo, reply)
         layout = self._layout(info)  # MocapInputError for an unknown major
         if layout != info.version:
-            log.warning("%s streams NatNet %d.%d, which this client does not know; reading it as NatNet %d.%d",
-                        info.name, *info.version, *layout)
+            log.warning(
+                "%s streams NatNet %d.%d, which this client does not know; reading it as NatNet %d.%d",
+                info.name,
+                *info.version,
+                *layout,
+            )
         if info.is_multicast != self._multicast:
             modes = ("unicast", "multicast")
-            log.warning("%s streams %s; this client listens %s", info.name, modes[info.is_multicast],
-                        modes[self._multicast])
+            log.warning(
+                "%s streams %s; this client listens %s", info.name, modes[info.is_multicast], modes[self._multicast]
+            )
         with self._lock:
             self._info, self._version = info, layout
         return info
@@ -153,8 +158,9 @@ class NatNetClient:
         """NAT_REQUEST `command` -> the NAT_RESPONSE payload (4 bytes: an int32 or float32, else a string), None
         when the server answers NAT_UNRECOGNIZED_REQUEST; TimeoutError when it answers neither."""
         self._require_connected()
-        reply, _ = self._request(natnet.encode_request(command), (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST),
-                                 timeout)
+        reply, _ = self._request(
+            natnet.encode_request(command), (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST), timeout
+        )
         return cast("bytes | None", reply)
 
     def model_definitions(self, timeout: float = 2.0) -> dict[int, str]:

@@ -37,8 +37,13 @@ from mocap.server import NatNetServer
 log = logging.getLogger(__name__)
 
 CLOCK_FREQUENCY = 1_000_000_000  # stamps are time.monotonic_ns()
-MOTIVE_VERSIONS = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0),
-                   (4, 2): (3, 2, 0, 0)}
+MOTIVE_VERSIONS = {
+    (3, 0): (2, 0, 0, 0),
+    (3, 1): (2, 1, 0, 0),
+    (4, 0): (3, 0, 0, 0),
+    (4, 1): (3, 1, 0, 0),
+    (4, 2): (3, 2, 0, 0),
+}
 # Marker positions in the body frame [m]: an asymmetric pattern of four, as a rigid body needs.
 MARKER_OFFSETS = np.array([[0.06, 0.0, 0.02], [-0.04, 0.05, 0.02], [-0.04, -0.05, 0.02], [0.0, 0.03, 0.04]])
 MARKER_SIZE = 0.014  # [m]
@@ -124,8 +129,14 @@ class FakeNatNetServer(NatNetServer):
         self._k: int | None = None  # the number of the next frame, set when the thread starts
         self._on_frame = on_frame
         self._rng = np.random.default_rng(faults.seed)
-        super().__init__(host=host, command_port=command_port, data_port=data_port, multicast_group=multicast_group,
-                         clock=clock, client_timeout_s=client_timeout_s)
+        super().__init__(
+            host=host,
+            command_port=command_port,
+            data_port=data_port,
+            multicast_group=multicast_group,
+            clock=clock,
+            client_timeout_s=client_timeout_s,
+        )
         try:
             descriptions = [
                 natnet.RigidBodyDescription(i, name, markers=tuple(map(tuple, MARKER_OFFSETS.tolist())))
@@ -241,9 +252,9 @@ def _rotations(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return Rotation.from_quat(q).as_matrix() if len(q) else np.zeros((0, 3, 3))
 
 
-def _check_sample(sample: tuple[object, object, object, object]) -> tuple[
-    npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.bool_]
-]:
+def _check_sample(
+    sample: tuple[object, object, object, object],
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     """The source's arrays, shapes and finiteness checked."""
     ids, p, q, tracked = (np.asarray(a) for a in sample)
     n = len(ids)

@@ -265,7 +265,9 @@ def layout_version(version: Sequence[int]) -> Version:
     minors = [b for a, b in SUPPORTED_VERSIONS if a == major]
     if not minors:
         known = ", ".join(sorted({f"{a}.x" for a, _ in SUPPORTED_VERSIONS}))
-        raise NatNetDecodeError("bad_version", f"NatNet {major}.{minor}: unknown major version {major} (known: {known})")
+        raise NatNetDecodeError(
+            "bad_version", f"NatNet {major}.{minor}: unknown major version {major} (known: {known})"
+        )
     return major, min(minors, key=lambda b: (abs(b - minor), -b))
 
 
@@ -308,7 +310,9 @@ def _section(count: int, body: bytes, sized: bool) -> bytes:
 def encode_packet(message_id: int, payload: bytes = b"") -> bytes:
     """Header + payload; a message without content (keep-alive, model-def request, disconnect) is the bare header."""
     if len(payload) > MAX_PAYLOAD:
-        raise MocapInputError(f"{MESSAGE_NAMES[message_id]}: {len(payload)} bytes exceed the {MAX_PAYLOAD}-byte payload")
+        raise MocapInputError(
+            f"{MESSAGE_NAMES[message_id]}: {len(payload)} bytes exceed the {MAX_PAYLOAD}-byte payload"
+        )
     return _HEADER.pack(message_id, len(payload)) + payload
 
 

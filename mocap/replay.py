@@ -44,8 +44,14 @@ class ReplayNatNetServer(NatNetServer):
         clock: Callable[[], float] = time.monotonic,
         client_timeout_s: float = 5.0,
     ) -> None:
-        super().__init__(host=host, command_port=command_port, data_port=data_port, multicast_group=multicast_group,
-                         clock=clock, client_timeout_s=client_timeout_s)
+        super().__init__(
+            host=host,
+            command_port=command_port,
+            data_port=data_port,
+            multicast_group=multicast_group,
+            clock=clock,
+            client_timeout_s=client_timeout_s,
+        )
         try:
             self.capture = capture
             self.loop = loop
@@ -59,7 +65,9 @@ class ReplayNatNetServer(NatNetServer):
             self.interval_s = statistics.median(gaps) if gaps else 1.0 / 120.0
             self._modeldef = self._captured(natnet.NAT_MODELDEF) or self._made_up_modeldef()
             self._responses = capture.responses()
-            self._unrecognized = self._captured(natnet.NAT_UNRECOGNIZED_REQUEST) or natnet.encode_unrecognized(self.info)
+            self._unrecognized = self._captured(natnet.NAT_UNRECOGNIZED_REQUEST) or natnet.encode_unrecognized(
+                self.info
+            )
             self._made_up = {
                 natnet.REQUEST_FRAME_RATE: natnet.encode_response(1.0 / self.interval_s),
                 natnet.REQUEST_ANALOG_SAMPLES: natnet.encode_response(0),
@@ -80,10 +88,16 @@ class ReplayNatNetServer(NatNetServer):
         elif version is not None:
             info = natnet.ServerInfo("tello-fleet replay", (0, 0, 0, 0), (*version, 0, 0), 0)  # type: ignore[arg-type]
         else:
-            raise MocapInputError(f"{capture.path}: no NAT_SERVERINFO in the capture to tell its NatNet version; "
-                                  "give the version (fake-mocap --natnet-version)")
-        return dataclasses.replace(info, data_port=self._data_port, is_multicast=self._group is not None,
-                                   multicast_group=self._group or "0.0.0.0")
+            raise MocapInputError(
+                f"{capture.path}: no NAT_SERVERINFO in the capture to tell its NatNet version; "
+                "give the version (fake-mocap --natnet-version)"
+            )
+        return dataclasses.replace(
+            info,
+            data_port=self._data_port,
+            is_multicast=self._group is not None,
+            multicast_group=self._group or "0.0.0.0",
+        )
 
     def _captured(self, message_id: int, capture: Capture | None = None) -> bytes | None:
         """The first packet with this id the capture's server sent."""

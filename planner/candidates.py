@@ -32,7 +32,9 @@ def candidate_inputs(n_a: int, delta_u: float, u_max: float) -> Array:
 
 def clip_speed(v: Array, v_max: float, axis: int = -1) -> tuple[Array, Array]:
     """Scale the 2-vectors of v (components along `axis`) down to norm ≤ v_max; returns (clipped v, norm)."""
-    x, y = (v[0], v[1]) if axis == 0 else (v[..., 0], v[..., 1]) if axis in (-1, v.ndim - 1) else np.moveaxis(v, axis, 0)
+    x, y = (
+        (v[0], v[1]) if axis == 0 else (v[..., 0], v[..., 1]) if axis in (-1, v.ndim - 1) else np.moveaxis(v, axis, 0)
+    )
     speed = np.sqrt(x * x + y * y)
     if speed.max(initial=0.0) > v_max:
         over = speed > v_max

@@ -54,8 +54,15 @@ def psi_align(v_i: ArrayLike, v_j: ArrayLike, k_align: float, k_l: float, t_p: f
 
 
 def psi_inter(
-    p_i: ArrayLike, v_i: ArrayLike, p_j: ArrayLike, v_j: ArrayLike,
-    k_a: float, r_a: float, k_align: float, k_l: float, t_p: float,
+    p_i: ArrayLike,
+    v_i: ArrayLike,
+    p_j: ArrayLike,
+    v_j: ArrayLike,
+    k_a: float,
+    r_a: float,
+    k_align: float,
+    k_l: float,
+    t_p: float,
 ) -> Array:
     """Interaction ψ_inter(x_i, x_j) = ψ_a + ψ_align at states (p, v) of robots i and j (eq. InteractEnergy)."""
     d = norm(np.asarray(p_i, dtype=float) - np.asarray(p_j, dtype=float))

@@ -39,8 +39,20 @@ def explain(obs: Observation, scene: Scene, params: GRFParams) -> Explanation:
     cl = _clique(obs, const, params)
     un = _unary(cl, obs, scene, const, params)
     unary = un.total()
-    tables = pair_tables(cl.pp, cl.speed, cl.theta, cl.reach, cl.pos, cl.valid, params.k_a, params.r_a,
-                         params.k_align, params.k_l, params.horizon, Scratch())
+    tables = pair_tables(
+        cl.pp,
+        cl.speed,
+        cl.theta,
+        cl.reach,
+        cl.pos,
+        cl.valid,
+        params.k_a,
+        params.r_a,
+        params.k_align,
+        params.k_l,
+        params.horizon,
+        Scratch(),
+    )
     field = mean_field(unary[0], unary[1:], tables, un.w[0], un.w[1:], cl.valid, params.tol, params.max_sweeps)
     q_j = field.q_j.astype(float)
     pair = np.einsum("jabm,jbm->am", tables.psi_i.astype(float), q_j)
@@ -60,5 +72,11 @@ def explain(obs: Observation, scene: Scene, params: GRFParams) -> Explanation:
     }
     terms["total"] = un.w[0] * pair + sum(terms[name] for name in TERMS[2:-1])
     q = field.q_i.astype(float)
-    return Explanation(const.u, {n: np.asarray(terms[n], float) for n in TERMS}, q,
-                       np.argmax(q, axis=0).astype(np.int64), field.sweeps, un.w[0].copy())
+    return Explanation(
+        const.u,
+        {n: np.asarray(terms[n], float) for n in TERMS},
+        q,
+        np.argmax(q, axis=0).astype(np.int64),
+        field.sweeps,
+        un.w[0].copy(),
+    )

@@ -90,8 +90,18 @@ class MeanField:
 
 
 def pair_tables(
-    pp: Array, speed: Array, theta: Array, reach: Array, pos: Array, valid: BoolArray,
-    k_a: float, r_a: float, k_align: float, k_l: float, t: float, scratch: Scratch | None = None,
+    pp: Array,
+    speed: Array,
+    theta: Array,
+    reach: Array,
+    pos: Array,
+    valid: BoolArray,
+    k_a: float,
+    r_a: float,
+    k_align: float,
+    k_l: float,
+    t: float,
+    scratch: Scratch | None = None,
 ) -> PairTables:
     """ψ_inter tables of every star from its nodes' predicted states (node 0 = the robot, 1..k neighbours).
 
@@ -163,8 +173,14 @@ def softmin(energy: Array, out: Array | None = None) -> Array:
 
 
 def mean_field(
-    unary_i: Array, unary_j: Array, tables: PairTables, w_i: Array, w_j: Array, valid: BoolArray,
-    tol: float, max_sweeps: int,
+    unary_i: Array,
+    unary_j: Array,
+    tables: PairTables,
+    w_i: Array,
+    w_j: Array,
+    valid: BoolArray,
+    tol: float,
+    max_sweeps: int,
 ) -> MeanField:
     """Run the sweeps of the module docstring.
 
@@ -206,7 +222,8 @@ def mean_field(
                 q[..., rows], sweeps[rows] = work, done
                 rows = rows[keep]
             psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active = (
-                a[..., keep] for a in (psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active))
+                a[..., keep] for a in (psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active)
+            )
             new = np.empty_like(work)
         e_i = np.einsum("jabm,jbm->am", psi_i, work[1:])
         if weighted:

@@ -84,7 +84,9 @@ class Obstacles:
         if n_p:
             a, b = self.segments[:, 0], self.segments[:, 1]
             ab = b - a
-            t = np.einsum("psk,sk->ps", pts[:, None, :] - a[None], ab) / np.maximum(np.einsum("sk,sk->s", ab, ab), 1e-18)
+            t = np.einsum("psk,sk->ps", pts[:, None, :] - a[None], ab) / np.maximum(
+                np.einsum("sk,sk->s", ab, ab), 1e-18
+            )
             foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
             seg_d = np.linalg.norm(pts[:, None, :] - foot, axis=-1)
             for j in range(n_p):

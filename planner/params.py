@@ -21,8 +21,27 @@ from planner.errors import InputError
 
 _INT_FIELDS = frozenset({"n_a", "k_neighbours", "max_sweeps"})
 _POSITIVE = (
-    "k_a", "k_o", "k_l", "k_c", "k_d", "k_v", "k_align", "k_acc", "k_vel", "k_ro", "k_ri",
-    "d_beta", "delta_u", "t_p", "alpha", "r_a", "r_sen", "u_max", "v_max", "tol", "ro_lin",
+    "k_a",
+    "k_o",
+    "k_l",
+    "k_c",
+    "k_d",
+    "k_v",
+    "k_align",
+    "k_acc",
+    "k_vel",
+    "k_ro",
+    "k_ri",
+    "d_beta",
+    "delta_u",
+    "t_p",
+    "alpha",
+    "r_a",
+    "r_sen",
+    "u_max",
+    "v_max",
+    "tol",
+    "ro_lin",
 )
 
 
@@ -142,8 +161,25 @@ def parse_overrides(items: Iterable[str]) -> dict[str, float | int | None]:
 
 
 _SIM1 = GRFParams(
-    k_a=0.8, k_o=1.0, k_l=4.0, k_c=7.0, k_d=15.0, k_v=2.0, k_align=0.2, k_acc=10.0, k_vel=0.07,
-    k_ro=5.0, k_ri=10.0, h=1 / 3, d_beta=0.2, n_a=6, delta_u=1 / 6, t_p=0.15, alpha=0.9, r_a=0.3, r_sen=0.5,
+    k_a=0.8,
+    k_o=1.0,
+    k_l=4.0,
+    k_c=7.0,
+    k_d=15.0,
+    k_v=2.0,
+    k_align=0.2,
+    k_acc=10.0,
+    k_vel=0.07,
+    k_ro=5.0,
+    k_ri=10.0,
+    h=1 / 3,
+    d_beta=0.2,
+    n_a=6,
+    delta_u=1 / 6,
+    t_p=0.15,
+    alpha=0.9,
+    r_a=0.3,
+    r_sen=0.5,
 )
 _SIM2 = dataclasses.replace(_SIM1, k_a=0.7, k_ro=25.0)
 

@@ -33,8 +33,9 @@ class LinkSpec:
 
     def __post_init__(self) -> None:
         if not (0 <= self.delay <= MAX_DELAY_MS and 0 <= self.jitter <= MAX_DELAY_MS):
-            raise InputError(f"link delay and jitter must be within 0..{MAX_DELAY_MS:g} ms, got "
-                             f"{self.delay:g}, {self.jitter:g}")
+            raise InputError(
+                f"link delay and jitter must be within 0..{MAX_DELAY_MS:g} ms, got {self.delay:g}, {self.jitter:g}"
+            )
         if not 0 <= self.loss < 1:
             raise InputError(f"link loss must be within [0, 1), got {self.loss:g}")
         if not 1 <= self.burst <= 1000:
@@ -57,8 +58,9 @@ def parse_spec(text: str) -> LinkSpec:
     for item in filter(None, (part.strip() for part in text.split(","))):
         key, eq, raw = item.partition("=")
         if not eq or key not in known:
-            raise InputError(f"link {text!r}: {item!r} is not key=value with key in {sorted(known)} "
-                             f"(or one of {', '.join(PRESETS)})")
+            raise InputError(
+                f"link {text!r}: {item!r} is not key=value with key in {sorted(known)} (or one of {', '.join(PRESETS)})"
+            )
         try:
             values[key] = float(raw)
         except ValueError:

@@ -131,7 +131,10 @@ def passage(robots: int | None, seed: int, duration: float | None, shape: str | 
     route = Route(waypoints, speed=0.3)
     obstacles = Obstacles.build(
         circles=[(2.3, 0.45, 0.2), (2.6, -0.5, 0.2)],
-        polygons=[[(4.5, 0.45), (6.0, 0.45), (6.0, 2.0), (4.5, 2.0)], [(4.5, -0.45), (6.0, -0.45), (6.0, -2.0), (4.5, -2.0)]],
+        polygons=[
+            [(4.5, 0.45), (6.0, 0.45), (6.0, 2.0), (4.5, 2.0)],
+            [(4.5, -0.45), (6.0, -0.45), (6.0, -2.0), (4.5, -2.0)],
+        ],
     )
     rng = np.random.default_rng(seed)
     p0 = _grid_start(n, 0.45, rows=3, origin=(0.0, 0.0)) + rng.normal(0.0, 0.03, (n, 2))
@@ -187,7 +190,9 @@ BUILDERS: dict[str, Callable[[int | None, int, float | None, str | None], Scenar
 }
 
 
-def build(name: str, *, robots: int | None = None, seed: int = 0, duration: float | None = None, shape: str | None = None) -> Scenario:
+def build(
+    name: str, *, robots: int | None = None, seed: int = 0, duration: float | None = None, shape: str | None = None
+) -> Scenario:
     """Build a scenario by name; unknown names, non-positive counts or durations are InputErrors."""
     if name not in BUILDERS:
         raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIO_NAMES)}")

@@ -145,10 +145,20 @@ class TelloState:
             raise InputError(f"battery must be within 0..100 %, got {bat}")
         z3 = np.zeros((n, 3))
         return cls(
-            p=p0.copy(), v=z3, a=z3.copy(), yaw=yaw0, yaw_rate=np.zeros(n), ground=p0[:, 2].copy(), yaw0=yaw0.copy(),
-            mode=np.full(n, Mode.LANDED, dtype=np.int64), rc=np.zeros((n, 4), dtype=np.int64),
-            target=np.full((n, 4), np.nan), speed=np.full(n, params.default_speed), battery=bat,
-            motor_time=np.zeros(n), last_cmd=np.full(n, t),
+            p=p0.copy(),
+            v=z3,
+            a=z3.copy(),
+            yaw=yaw0,
+            yaw_rate=np.zeros(n),
+            ground=p0[:, 2].copy(),
+            yaw0=yaw0.copy(),
+            mode=np.full(n, Mode.LANDED, dtype=np.int64),
+            rc=np.zeros((n, 4), dtype=np.int64),
+            target=np.full((n, 4), np.nan),
+            speed=np.full(n, params.default_speed),
+            battery=bat,
+            motor_time=np.zeros(n),
+            last_cmd=np.full(n, t),
         )
 
     @property
@@ -232,7 +242,15 @@ def step(state: TelloState, params: TelloParams, dt: float, t: float, drift: Arr
     motors = (mode == _TAKEOFF) | (mode == _FLYING) | (mode == _LANDING)
     battery = np.maximum(state.battery - dt * np.where(motors, params.drain_flying, params.drain_idle), 0.0)
     return replace(
-        state, p=p, v=v, a=(v - state.v) / dt, yaw=yaw, yaw_rate=r, mode=mode, target=target, battery=battery,
+        state,
+        p=p,
+        v=v,
+        a=(v - state.v) / dt,
+        yaw=yaw,
+        yaw_rate=r,
+        mode=mode,
+        target=target,
+        battery=battery,
         motor_time=state.motor_time + dt * motors,
     )
 
@@ -248,7 +266,11 @@ def _with_row(state: TelloState, i: int, **rows: object) -> TelloState:
 
 
 _MOVE_AXES = {  # word -> unit displacement in the body frame (forward, left, up)
-    "forward": (1, 0, 0), "back": (-1, 0, 0), "left": (0, 1, 0), "right": (0, -1, 0), "up": (0, 0, 1),
+    "forward": (1, 0, 0),
+    "back": (-1, 0, 0),
+    "left": (0, 1, 0),
+    "right": (0, -1, 0),
+    "up": (0, 0, 1),
     "down": (0, 0, -1),
 }
 
@@ -361,8 +383,15 @@ def report(state: TelloState, i: int) -> StateReport:
         pitch=int(round(tilt_pitch)) if airborne else 0,
         roll=int(round(tilt_roll)) if airborne else 0,
         yaw=int(round(np.degrees(-wrap_angle(state.yaw[i] - psi0)))),
-        vgx=int(round(fwd0 * 10)), vgy=int(round(-left0 * 10)), vgz=int(round(-vz * 10)),
-        tof=int(round(max(10.0, height * 100 + 10))), h=int(round(height * 100)), bat=int(round(state.battery[i])),
-        baro=100.0 + float(state.p[i, 2]), time=int(state.motor_time[i]),
-        agx=round(1000 * a_fwd / G, 2), agy=round(-1000 * a_left / G, 2), agz=round(-1000 * (1 + az / G), 2),
+        vgx=int(round(fwd0 * 10)),
+        vgy=int(round(-left0 * 10)),
+        vgz=int(round(-vz * 10)),
+        tof=int(round(max(10.0, height * 100 + 10))),
+        h=int(round(height * 100)),
+        bat=int(round(state.battery[i])),
+        baro=100.0 + float(state.p[i, 2]),
+        time=int(state.motor_time[i]),
+        agx=round(1000 * a_fwd / G, 2),
+        agy=round(-1000 * a_left / G, 2),
+        agz=round(-1000 * (1 + az / G), 2),
     )

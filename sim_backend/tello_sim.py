@@ -76,8 +76,9 @@ class Faults:
         if not 0.0 <= self.loss <= 1.0:
             raise InputError(f"fault loss must be within 0..1, got {self.loss}")
         if self.silent_after is not None and not (self.silent_after >= 0 and self.silent_for > 0):
-            raise InputError(f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, "
-                             f"{self.silent_for}")
+            raise InputError(
+                f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, {self.silent_for}"
+            )
         if not 0.0 <= self.hostile <= 10000.0:
             raise InputError(f"fault hostile must be within 0..10000 datagrams/s, got {self.hostile}")
         if not 0.0 <= self.garbage <= 1.0:
@@ -85,8 +86,10 @@ class Faults:
         if not 0.0 <= self.battery <= 100.0:
             raise InputError(f"fault battery must be within 0..100 %, got {self.battery}")
         if not (math.isfinite(self.drift_vx) and math.isfinite(self.drift_vy) and self.drift_after >= 0):
-            raise InputError(f"fault drift_vx, drift_vy must be finite and drift_after ≥ 0 s, got "
-                             f"{self.drift_vx}, {self.drift_vy}, {self.drift_after}")
+            raise InputError(
+                f"fault drift_vx, drift_vy must be finite and drift_after ≥ 0 s, got "
+                f"{self.drift_vx}, {self.drift_vy}, {self.drift_after}"
+            )
         _window(self.untracked_after, self.untracked_for, "untracked")
 
     @property

@@ -59,8 +59,10 @@ class World:
         self._drift = np.zeros((n, 3)) if drift is None else np.asarray(drift, float)
         self._drift_after = np.zeros(n) if drift_after is None else np.asarray(drift_after, float)
         if self._drift.shape != (n, 3) or self._drift_after.shape != (n,) or not np.isfinite(self._drift).all():
-            raise InputError(f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
-                             f"{self._drift.shape}, {self._drift_after.shape}")
+            raise InputError(
+                f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
+                f"{self._drift.shape}, {self._drift_after.shape}"
+            )
         self._drifts = bool(self._drift.any())  # no drift: the physics steps skip it
 
     @property

@@ -16,8 +16,12 @@ multiprocessing.set_start_method("spawn", force=True)
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 # the drone names tests use (planner certificates are made for these; add a test's new name here)
-TEST_DRONES = [f"tello{k}" for k in range(1, 21)] + [f"d{k}" for k in range(10)] + [f"t{k}" for k in range(1, 5)] \
+TEST_DRONES = (
+    [f"tello{k}" for k in range(1, 21)]
+    + [f"d{k}" for k in range(10)]
+    + [f"t{k}" for k in range(1, 5)]
     + ["lat1", "a", "b", "c", "g"]
+)
 
 
 @pytest.fixture(scope="session", autouse=True)

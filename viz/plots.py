@@ -125,7 +125,7 @@ def plot_phase_snapshots(path: Path, snapshots: Sequence[tuple[str, Array, Array
         ax.set_title(label)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=7)
-    for ax in list(axes.flat)[len(snapshots):]:
+    for ax in list(axes.flat)[len(snapshots) :]:
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

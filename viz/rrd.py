@@ -29,7 +29,9 @@ def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/world", name="world"),
-            rrb.Vertical(rrb.TimeSeriesView(origin="/metrics", name="metrics"), rrb.TextLogView(origin="/events", name="events")),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/metrics", name="metrics"), rrb.TextLogView(origin="/events", name="events")
+            ),
             column_shares=[3, 2],
         ),
         collapse_panels=True,
@@ -68,7 +70,9 @@ def send_swarm(rec: rr.RecordingStream, t: Array, p: Array, v: Array, z: float =
     times = [rr.TimeColumn("sim_time", duration=t)]
     labels = [f"r{i}" for i in range(n)]
     rec.log("world/robots", rr.Points3D.from_fields(radii=radius, labels=labels), static=True)
-    rec.send_columns("world/robots", indexes=times, columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * steps))
+    rec.send_columns(
+        "world/robots", indexes=times, columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * steps)
+    )
     rec.send_columns(
         "world/robots/velocity",
         indexes=times,
@@ -81,7 +85,9 @@ def log_region(rec: rr.RecordingStream, t: float, cells: Array, label: str, z: f
     step = max(1, len(cells) // 4000)
     pts = cells[::step]
     rec.set_time("sim_time", duration=t)
-    rec.log("world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200]))
+    rec.log(
+        "world/region", rr.Points3D(np.column_stack([pts, np.full(len(pts), z)]), radii=0.01, colors=[160, 80, 200])
+    )
     rec.log("events", rr.TextLog(f"shape {label}", level=rr.TextLogLevel.INFO))
 
 
@@ -158,13 +164,27 @@ def send_values(rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColum
 
 def log_obstacle_arrays(rec: rr.RecordingStream, entity: str, obstacles: Obstacles) -> None:
     """An Obstacles' arrays, static, exactly (read back with obstacles_from_values)."""
-    rec.log(entity, rr.AnyValues(centres=obstacles.centres.reshape(-1), radii=obstacles.radii,
-                                 segments=obstacles.segments.reshape(-1), owner=obstacles.owner,
-                                 closed=obstacles.closed.astype(np.uint8), count=len(obstacles.segments)), static=True)
+    rec.log(
+        entity,
+        rr.AnyValues(
+            centres=obstacles.centres.reshape(-1),
+            radii=obstacles.radii,
+            segments=obstacles.segments.reshape(-1),
+            owner=obstacles.owner,
+            closed=obstacles.closed.astype(np.uint8),
+            count=len(obstacles.segments),
+        ),
+        static=True,
+    )
 
 
 def obstacles_from_values(values: Mapping[str, Sequence]) -> Obstacles:
     """The Obstacles logged by log_obstacle_arrays (values: column -> its row's list; empty ones are not stored)."""
     get = lambda name, dtype: np.asarray(values.get(name) or [], dtype)
-    return Obstacles(get("centres", float).reshape(-1, 2), get("radii", float), get("segments", float).reshape(-1, 2, 2),
-                     get("owner", np.int64), get("closed", bool))
+    return Obstacles(
+        get("centres", float).reshape(-1, 2),
+        get("radii", float),
+        get("segments", float).reshape(-1, 2, 2),
+        get("owner", np.int64),
+        get("closed", bool),
+    )

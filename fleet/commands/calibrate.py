@@ -104,8 +104,10 @@ def run(args: argparse.Namespace) -> int:
     from mocap.client import NatNetClient
 
     plan = CalibrationPlan(
-        axes=tuple(a.strip() for a in args.axes.split(",") if a.strip()), amplitude=args.amplitude,
-        duration=args.duration, settle=args.settle,
+        axes=tuple(a.strip() for a in args.axes.split(",") if a.strip()),
+        amplitude=args.amplitude,
+        duration=args.duration,
+        settle=args.settle,
     )
     check_writable(args.config, args.drone)
     with ExitStack() as stack:
@@ -114,9 +116,14 @@ def run(args: argparse.Namespace) -> int:
             client = stack.enter_context(NatNetClient("127.0.0.1", command_port=mocap))  # both Y-up, Motive's default
         else:
             address = DroneAddress(args.drone, *parse_address(args.address))
-            client = stack.enter_context(NatNetClient(
-                args.mocap_server, local_ip=args.local_ip, multicast_group=args.multicast, up_axis=args.up_axis,
-            ))
+            client = stack.enter_context(
+                NatNetClient(
+                    args.mocap_server,
+                    local_ip=args.local_ip,
+                    multicast_group=args.multicast,
+                    up_axis=args.up_axis,
+                )
+            )
         try:
             client.connect()
         except TimeoutError:
@@ -132,8 +139,10 @@ def run(args: argparse.Namespace) -> int:
     for cal in axes.values():
         unit = "rad/s" if cal.axis == "yaw" else "m/s"
         rmse = max(f.rmse for f in cal.fits)
-        print(f"{args.drone} {cal.axis}: gain {cal.gain:.3f} {unit} at full stick, tau {cal.tau:.3f} s, "
-              f"delay {cal.delay:.3f} s ({len(cal.fits)} steps, worst rms residual {rmse:.4f})")
+        print(
+            f"{args.drone} {cal.axis}: gain {cal.gain:.3f} {unit} at full stick, tau {cal.tau:.3f} s, "
+            f"delay {cal.delay:.3f} s ({len(cal.fits)} steps, worst rms residual {rmse:.4f})"
+        )
     write_calibration(args.config, args.drone, calibration_values(axes))
     print(f"wrote [calibration.{args.drone}] to {args.config}")
     return 0

@@ -18,8 +18,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", help="the certificate directory (the lab config's [zenoh] cert_dir)")
     p.add_argument("--config", metavar="FILE", help="a lab config: its drones and hub host")
     p.add_argument("--drone", action="append", default=[], metavar="NAME", help="a drone (repeatable)")
-    p.add_argument("--host", action="append", default=[], metavar="HOST",
-                   help="another name or address of the hub host (repeatable)")
+    p.add_argument(
+        "--host",
+        action="append",
+        default=[],
+        metavar="HOST",
+        help="another name or address of the hub host (repeatable)",
+    )
     p.add_argument("--days", type=positive_float, default=365.0, help="validity [days] (default 365)")
     p.add_argument("--new-ca", action="store_true", help="replace the CA too")
     p.set_defaults(run=run)
@@ -43,8 +48,10 @@ def run(args: argparse.Namespace) -> int:
         hosts.append(hub_host(cfg.zenoh.endpoint))
     if not drones:
         raise InputError("name the drones: --config FILE or --drone NAME")
-    written = certs.create(args.dir, list(dict.fromkeys(drones)), hosts=list(dict.fromkeys(hosts)),
-                           days=args.days, new_ca=args.new_ca)
-    print(f"wrote {len(written)} certificates to {args.dir} (CA {args.dir}/ca.pem; keys 0600; "
-          f"valid {args.days:g} days)")
+    written = certs.create(
+        args.dir, list(dict.fromkeys(drones)), hosts=list(dict.fromkeys(hosts)), days=args.days, new_ca=args.new_ca
+    )
+    print(
+        f"wrote {len(written)} certificates to {args.dir} (CA {args.dir}/ca.pem; keys 0600; valid {args.days:g} days)"
+    )
     return 0

@@ -77,11 +77,23 @@ def run(args: argparse.Namespace) -> int:
             (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             write_csv(run_dir / "metrics.csv", table)
             summaries[m].append(summary)
-            for key in ("order", "d_min", "d_avg", "d_max", "obstacle_d", "entering_rate", "coverage_rate", "region_energy", "mean_abs_du"):
+            for key in (
+                "order",
+                "d_min",
+                "d_avg",
+                "d_max",
+                "obstacle_d",
+                "entering_rate",
+                "coverage_rate",
+                "region_energy",
+                "mean_abs_du",
+            ):
                 curves[m].setdefault(key, []).append(table[key])
             t_axis = table["t"]
-            print(f"{m:<13} seed {seed:>3}: collisions {summary['collisions']}, d_min {summary['d_min']:.3f}, "
-                  f"order_final {summary['order_final']:.3f}, wall {summary['wall_s']:.1f} s")
+            print(
+                f"{m:<13} seed {seed:>3}: collisions {summary['collisions']}, d_min {summary['d_min']:.3f}, "
+                f"order_final {summary['order_final']:.3f}, wall {summary['wall_s']:.1f} s"
+            )
 
     header = ["metric"] + names
     md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -93,11 +105,25 @@ def run(args: argparse.Namespace) -> int:
             if all(c[1] is None for c in cells):
                 continue
             md.append("| " + " | ".join([label] + [c[0] for c in cells]) + " |")
-            w.writerow([key] + [x for c in cells for x in ("" if c[1] is None else f"{c[1]:.6g}", "" if c[2] is None else f"{c[2]:.6g}", c[3])])
+            w.writerow(
+                [key]
+                + [
+                    x
+                    for c in cells
+                    for x in ("" if c[1] is None else f"{c[1]:.6g}", "" if c[2] is None else f"{c[2]:.6g}", c[3])
+                ]
+            )
     title = f"{args.scenario}: {len(seeds)} seeds, mean ± std"
     (args.out / "table.md").write_text(f"# {title}\n\n" + "\n".join(md) + "\n")
-    for key, ylabel in (("order", "order"), ("d_min", "d_min [m]"), ("d_avg", "d_avg [m]"), ("obstacle_d", "obstacle clearance [m]"),
-                        ("entering_rate", "entering rate"), ("coverage_rate", "coverage rate"), ("mean_abs_du", "mean ‖Δu‖ [m/s²]")):
+    for key, ylabel in (
+        ("order", "order"),
+        ("d_min", "d_min [m]"),
+        ("d_avg", "d_avg [m]"),
+        ("obstacle_d", "obstacle clearance [m]"),
+        ("entering_rate", "entering rate"),
+        ("coverage_rate", "coverage rate"),
+        ("mean_abs_du", "mean ‖Δu‖ [m/s²]"),
+    ):
         stacks = {m: np.vstack(curves[m][key]) for m in names}
         if all(np.all(np.isnan(s)) for s in stacks.values()):
             continue

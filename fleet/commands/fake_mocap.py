@@ -45,22 +45,45 @@ def register(subparsers: Any) -> None:
     p.add_argument("--speed", type=float, default=0.5, help="speed along the circle [m/s]")
     p.add_argument("--height", type=float, default=1.0, help="height [m]")
     p.add_argument("--host", default="127.0.0.1", help="local IPv4 address to serve from")
-    p.add_argument("--command-port", type=nonnegative_int, default=natnet.DEFAULT_COMMAND_PORT,
-                   help="NatNet command port (0 = any free port)")
-    p.add_argument("--data-port", type=nonnegative_int, default=natnet.DEFAULT_DATA_PORT,
-                   help="NatNet data port (multicast destination)")
+    p.add_argument(
+        "--command-port",
+        type=nonnegative_int,
+        default=natnet.DEFAULT_COMMAND_PORT,
+        help="NatNet command port (0 = any free port)",
+    )
+    p.add_argument(
+        "--data-port",
+        type=nonnegative_int,
+        default=natnet.DEFAULT_DATA_PORT,
+        help="NatNet data port (multicast destination)",
+    )
     p.add_argument("--rate", type=positive_float, default=120.0, help="frame rate [Hz]")
-    p.add_argument("--natnet-version", choices=VERSIONS, default=None,
-                   help="NatNet stream version (default 4.1; with --replay only for a capture without NAT_SERVERINFO)")
+    p.add_argument(
+        "--natnet-version",
+        choices=VERSIONS,
+        default=None,
+        help="NatNet stream version (default 4.1; with --replay only for a capture without NAT_SERVERINFO)",
+    )
     p.add_argument("--replay", metavar="FILE", help="stream this pcap/pcapng capture instead of scripted bodies")
     p.add_argument("--loop", action="store_true", help="with --replay: start over after the last frame")
-    p.add_argument("--multicast", nargs="?", const=natnet.DEFAULT_MULTICAST_GROUP, metavar="GROUP",
-                   help=f"multicast to GROUP (bare: {natnet.DEFAULT_MULTICAST_GROUP}) instead of unicast")
+    p.add_argument(
+        "--multicast",
+        nargs="?",
+        const=natnet.DEFAULT_MULTICAST_GROUP,
+        metavar="GROUP",
+        help=f"multicast to GROUP (bare: {natnet.DEFAULT_MULTICAST_GROUP}) instead of unicast",
+    )
     p.add_argument("--up-axis", choices=("y", "z"), default="y", help="streamed up axis (Motive's default is y)")
     p.add_argument("--noise", type=float, default=0.0, help="Gaussian position noise, std [m]")
     p.add_argument("--drop-rate", type=float, default=0.0, help="probability a frame is dropped")
-    p.add_argument("--lose", type=_loss, action="append", default=[], metavar="ID:T0:T1",
-                   help="body ID loses tracking from T0 to T1 [s] (repeatable)")
+    p.add_argument(
+        "--lose",
+        type=_loss,
+        action="append",
+        default=[],
+        metavar="ID:T0:T1",
+        help="body ID loses tracking from T0 to T1 [s] (repeatable)",
+    )
     p.add_argument("--pause", type=_window, metavar="T0:T1", help="no frames from T0 to T1 [s]")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise and drops")
     p.set_defaults(run=run)
@@ -85,14 +108,24 @@ def replay(args: argparse.Namespace) -> int:
     from mocap.replay import ReplayNatNetServer
 
     capture = read_capture(args.replay)
-    server = ReplayNatNetServer(capture, host=args.host, command_port=args.command_port, data_port=args.data_port,
-                                multicast_group=args.multicast, loop=args.loop, version=_version(args.natnet_version))
+    server = ReplayNatNetServer(
+        capture,
+        host=args.host,
+        command_port=args.command_port,
+        data_port=args.data_port,
+        multicast_group=args.multicast,
+        loop=args.loop,
+        version=_version(args.natnet_version),
+    )
     with server:
         info = server.info
         mode = f"multicast {args.multicast}:{server.data_port}" if args.multicast else "unicast"
-        print(f"fake-mocap: replaying {args.replay} ({server.frames} frames at {1 / server.interval_s:.4g} Hz, "
-              f"{info.name} NatNet {info.version[0]}.{info.version[1]}) {mode} on {server.host} "
-              f"command_port={server.command_port} data_port={server.data_port}", flush=True)
+        print(
+            f"fake-mocap: replaying {args.replay} ({server.frames} frames at {1 / server.interval_s:.4g} Hz, "
+            f"{info.name} NatNet {info.version[0]}.{info.version[1]}) {mode} on {server.host} "
+            f"command_port={server.command_port} data_port={server.data_port}",
+            flush=True,
+        )
         _serve(server, threading.Event(), lambda: server.finished)
     if server.finished:
         print(f"fake-mocap: replay done, {server.frames_sent} frames sent", flush=True)

@@ -42,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     certs.create(cfg.zenoh.cert_dir, cfg.names, hosts=[*certs.DEFAULT_HOSTS, hub_host(cfg.zenoh.endpoint)])
-    print(f"wrote {path}: {len(cfg.drones)} drones, mission of {len(cfg.mission.steps)} steps "
-          f"({cfg.mission.duration:g} s in the air); certificates in {cfg.zenoh.cert_dir}")
+    print(
+        f"wrote {path}: {len(cfg.drones)} drones, mission of {len(cfg.mission.steps)} steps "
+        f"({cfg.mission.duration:g} s in the air); certificates in {cfg.zenoh.cert_dir}"
+    )
     return 0

@@ -23,15 +23,21 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="view a flight recording, replan or re-fly it, explain a tick",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "replay",
+        help="view a flight recording, replan or re-fly it, explain a tick",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("file", metavar="FILE.rrd", help="a flight-<time>.rrd written by fly or dryrun (or a batch run.rrd)")
     p.add_argument("--report", metavar="DIR", default=None, help="write summary.json and plots to DIR (no viewer)")
     p.add_argument("--replan", action="store_true", help="re-decide every planner tick offline")
     p.add_argument("--resim", action="store_true", help="re-fly the mission in the batch simulator")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="a GRF parameter for a what-if")
     p.add_argument("--preset", default=None, help="a GRF preset for a what-if (default: each planner's own)")
-    p.add_argument("--out", metavar="DIR", default=None, help="comparison recording, plots and JSON of --replan/--resim")
+    p.add_argument(
+        "--out", metavar="DIR", default=None, help="comparison recording, plots and JSON of --replan/--resim"
+    )
     p.add_argument("--drone", default=None, help="with --at: the drone whose tick to explain")
     p.add_argument("--at", type=float, default=None, metavar="T", help="with --drone: flight time [s] of the tick")
     p.add_argument("--web", action="store_true", help="serve the web viewer instead of opening a window")
@@ -70,8 +76,10 @@ def _report(path, out) -> int:
 
     data = load_flight(path)
     summary = write_report(out, data, data.extra["r_cover"], {"source": str(path)})
-    print(f"replay: {summary['drones']} drones, {summary['duration_s']:.0f} s, {summary['frames_logged']} frames, "
-          f"collisions {summary['collisions']} → {out}/summary.json")
+    print(
+        f"replay: {summary['drones']} drones, {summary['duration_s']:.0f} s, {summary['frames_logged']} frames, "
+        f"collisions {summary['collisions']} → {out}/summary.json"
+    )
     return 0
 
 
@@ -87,11 +95,16 @@ def _replan(path, args: argparse.Namespace) -> int:
     if not (args.param or args.preset):
         v = replan.verify(rec)
         if v.first_difference is not None:
-            print(f"replay --replan: {path.name}: {v.ticks - v.identical} of {v.ticks} ticks differ; first: "
-                  f"{v.first_difference}", file=sys.stderr)
+            print(
+                f"replay --replan: {path.name}: {v.ticks - v.identical} of {v.ticks} ticks differ; first: "
+                f"{v.first_difference}",
+                file=sys.stderr,
+            )
             return 1
-        print(f"replay --replan: {v.ticks} ticks of {len(rec.names)} drones replanned, identical rc in "
-              f"{v.identical} ({100 * v.identical / max(v.ticks, 1):.1f} %), {v.stale} of them stale; {v.seconds:.1f} s")
+        print(
+            f"replay --replan: {v.ticks} ticks of {len(rec.names)} drones replanned, identical rc in "
+            f"{v.identical} ({100 * v.identical / max(v.ticks, 1):.1f} %), {v.stale} of them stale; {v.seconds:.1f} s"
+        )
         return 0
     params = replan.changed_params(rec, args.preset, args.param)
     div = replan.what_if(rec, params)
@@ -116,11 +129,16 @@ def _replan_batch(rec, args: argparse.Namespace) -> int:
         v = batch_replay.verify(rec)
         total = v.steps * v.robots
         if v.first_difference is not None:
-            print(f"replay --replan: {rec.path.name}: {total - v.identical} of {total} robot-steps differ; first: "
-                  f"{v.first_difference}", file=sys.stderr)
+            print(
+                f"replay --replan: {rec.path.name}: {total - v.identical} of {total} robot-steps differ; first: "
+                f"{v.first_difference}",
+                file=sys.stderr,
+            )
             return 1
-        print(f"replay --replan: {v.steps} steps of {v.robots} robots replanned, identical decisions in {v.identical} "
-              f"robot-steps ({100 * v.identical / max(total, 1):.1f} %); {v.seconds:.1f} s")
+        print(
+            f"replay --replan: {v.steps} steps of {v.robots} robots replanned, identical decisions in {v.identical} "
+            f"robot-steps ({100 * v.identical / max(total, 1):.1f} %); {v.seconds:.1f} s"
+        )
         return 0
     div = batch_replay.what_if(rec, batch_replay.params_for(rec, args.preset, args.param))
     summary = div.summary()
@@ -144,12 +162,23 @@ def _print_what_if(args: argparse.Namespace, summary: dict) -> None:
     for col in ("drone", "ticks", "mean ‖Δv‖ [m/s]", "max ‖Δv‖ [m/s]", "at [s]", "rc changed [%]", "max |Δrc|"):
         table.add_column(col, justify="right" if col != "drone" else "left")
     for name, d in summary["drones"].items():
-        table.add_row(name, str(d["ticks"]), f"{d['mean_dv']:.3f}", f"{d['max_dv']:.3f}", f"{d['at_s']:.2f}",
-                      f"{d['changed_rc_pct']:.1f}", str(d["max_drc"]))
+        table.add_row(
+            name,
+            str(d["ticks"]),
+            f"{d['mean_dv']:.3f}",
+            f"{d['max_dv']:.3f}",
+            f"{d['at_s']:.2f}",
+            f"{d['changed_rc_pct']:.1f}",
+            str(d["max_drc"]),
+        )
     console = Console(width=120)
     console.print(table)
-    console.print("largest divergence: " + "; ".join(
-        f"{r['drone']} tick {r['tick']} at {r['t_s']:.2f} s ({r['dv']:.3f} m/s)" for r in summary["largest"]))
+    console.print(
+        "largest divergence: "
+        + "; ".join(
+            f"{r['drone']} tick {r['tick']} at {r['t_s']:.2f} s ({r['dv']:.3f} m/s)" for r in summary["largest"]
+        )
+    )
 
 
 def _explain(path, args: argparse.Namespace) -> int:
@@ -170,29 +199,41 @@ def _explain(path, args: argparse.Namespace) -> int:
     ex = replan.explain_tick(rec, d, params)
     console = Console(width=140)
     r = ex["recorded"]
-    console.print(f"{ex['drone']} tick {ex['tick']} on mocap frame {ex['frame']} (state {ex['state_age_ms']:.1f} ms old, "
-                  f"mission {ex['mission_age_s'] * 1e3:.0f} ms old){' STALE' if ex['stale'] else ''}"
-                  f"{'' if ex['enabled'] else ' (gate closed: not in PLANNER)'}")
+    console.print(
+        f"{ex['drone']} tick {ex['tick']} on mocap frame {ex['frame']} (state {ex['state_age_ms']:.1f} ms old, "
+        f"mission {ex['mission_age_s'] * 1e3:.0f} ms old){' STALE' if ex['stale'] else ''}"
+        f"{'' if ex['enabled'] else ' (gate closed: not in PLANNER)'}"
+    )
     if "mission" in ex:
         m = ex["mission"]
-        console.print(f"mission step {m['step']} ({m['kind']}), t_mission {m['t_mission']:.2f} s, shape {m['shape_id']} "
-                      f"at ({m['centre'][0]:.2f}, {m['centre'][1]:.2f}) heading {m['heading']:.2f} rad, "
-                      f"v_d ({m['v_d'][0]:.2f}, {m['v_d'][1]:.2f}) m/s")
+        console.print(
+            f"mission step {m['step']} ({m['kind']}), t_mission {m['t_mission']:.2f} s, shape {m['shape_id']} "
+            f"at ({m['centre'][0]:.2f}, {m['centre'][1]:.2f}) heading {m['heading']:.2f} rad, "
+            f"v_d ({m['v_d'][0]:.2f}, {m['v_d'][1]:.2f}) m/s"
+        )
     if "own" in ex:
         o = ex["own"]
-        console.print(f"own p ({o['p'][0]:.3f}, {o['p'][1]:.3f}) z {o['z']:.2f} m, v ({o['v'][0]:.3f}, {o['v'][1]:.3f}) m/s, "
-                      f"v_d ({o['v_d'][0]:.2f}, {o['v_d'][1]:.2f}) m/s, u_last ({ex['u_last'][0]:.3f}, {ex['u_last'][1]:.3f}) "
-                      f"m/s², yaw {ex['yaw']:.3f} rad, w_o {ex['w_o']:.2f}")
+        console.print(
+            f"own p ({o['p'][0]:.3f}, {o['p'][1]:.3f}) z {o['z']:.2f} m, v ({o['v'][0]:.3f}, {o['v'][1]:.3f}) m/s, "
+            f"v_d ({o['v_d'][0]:.2f}, {o['v_d'][1]:.2f}) m/s, u_last ({ex['u_last'][0]:.3f}, {ex['u_last'][1]:.3f}) "
+            f"m/s², yaw {ex['yaw']:.3f} rad, w_o {ex['w_o']:.2f}"
+        )
         for nb in ex["neighbours"]:
-            console.print(f"  neighbour {nb['drone']}: {nb['distance']:.3f} m at ({nb['p'][0]:.3f}, {nb['p'][1]:.3f}), "
-                          f"v ({nb['v'][0]:.3f}, {nb['v'][1]:.3f}) m/s{'' if nb['tracked'] else ' (untracked)'}")
-    console.print(f"recorded: candidate {r['choice']}, u* ({r['u_star'][0]:.3f}, {r['u_star'][1]:.3f}) m/s², "
-                  f"v_cmd ({r['v_cmd'][0]:.3f}, {r['v_cmd'][1]:.3f}) m/s, rc {tuple(r['rc'])}, {r['sweeps']} sweeps, "
-                  f"Q peak {r['q_peak']:.3f}")
+            console.print(
+                f"  neighbour {nb['drone']}: {nb['distance']:.3f} m at ({nb['p'][0]:.3f}, {nb['p'][1]:.3f}), "
+                f"v ({nb['v'][0]:.3f}, {nb['v'][1]:.3f}) m/s{'' if nb['tracked'] else ' (untracked)'}"
+            )
+    console.print(
+        f"recorded: candidate {r['choice']}, u* ({r['u_star'][0]:.3f}, {r['u_star'][1]:.3f}) m/s², "
+        f"v_cmd ({r['v_cmd'][0]:.3f}, {r['v_cmd'][1]:.3f}) m/s, rc {tuple(r['rc'])}, {r['sweeps']} sweeps, "
+        f"Q peak {r['q_peak']:.3f}"
+    )
     p = ex["replanned"]
     if "choice" in p:
-        console.print(f"replanned{' (what if)' if params else ''}: candidate {p['choice']}, v_cmd ({p['v_cmd'][0]:.3f}, "
-                      f"{p['v_cmd'][1]:.3f}) m/s, rc {tuple(p['rc'])}, {p['sweeps']} sweeps, Q peak {p['q_peak']:.3f}")
+        console.print(
+            f"replanned{' (what if)' if params else ''}: candidate {p['choice']}, v_cmd ({p['v_cmd'][0]:.3f}, "
+            f"{p['v_cmd'][1]:.3f}) m/s, rc {tuple(p['rc'])}, {p['sweeps']} sweeps, Q peak {p['q_peak']:.3f}"
+        )
     if "candidates" in ex:
         names = ("repulsion", "alignment", "obstacle", "acc", "vel", "region_out", "region_in", "total")
         table = Table(title="every candidate: energy terms (pairwise ones over the neighbours' final Q) and Q_i")
@@ -201,8 +242,14 @@ def _explain(path, args: argparse.Namespace) -> int:
         chosen = p.get("choice", r["choice"])
         for c in ex["candidates"]:
             mark = "bold green" if c["index"] == chosen else None
-            table.add_row(str(c["index"]), f"{c['u'][0]:+.3f}", f"{c['u'][1]:+.3f}",
-                          *(f"{c[n]:.4g}" for n in names), f"{c['q']:.4f}", style=mark)
+            table.add_row(
+                str(c["index"]),
+                f"{c['u'][0]:+.3f}",
+                f"{c['u'][1]:+.3f}",
+                *(f"{c[n]:.4g}" for n in names),
+                f"{c['q']:.4f}",
+                style=mark,
+            )
         console.print(table)
     return 0
 

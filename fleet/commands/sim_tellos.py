@@ -51,9 +51,12 @@ class JsonLines:
 
 def add_tello_param_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--param", action="append", default=[], metavar="NAME=VALUE",
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
         help="override a simulated-Tello value (sim_backend.tello_model.TelloParams: gain_xy, tau_xy, "
-             "command_timeout, …)",
+        "command_timeout, …)",
     )
 
 
@@ -74,21 +77,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--physics-hz", type=positive_float, default=200.0, help="physics rate [Hz]")
     add_tello_param_option(p)
     p.add_argument(
-        "--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]",
+        "--fault",
+        action="append",
+        default=[],
+        metavar="NAME:KEY=VALUE[,…]",
         help="inject a fault: loss=P (datagram loss), silent_after=S[,silent_for=D] (stops answering), "
-             "garbage=P (a reply replaced by non-ASCII bytes), hostile=RATE (hostile datagrams/s from the drone), "
-             "battery=PCT, "
-             "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
-             "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
+        "garbage=P (a reply replaced by non-ASCII bytes), hostile=RATE (hostile datagrams/s from the drone), "
+        "battery=PCT, "
+        "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
+        "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
     )
-    p.add_argument("--link", action="append", default=[], metavar="[NAME:][up:|down:]SPEC",
-                   help="radio impairment: SPEC = typical | bad | delay=MS,jitter=MS,loss=P[,burst=N]")
+    p.add_argument(
+        "--link",
+        action="append",
+        default=[],
+        metavar="[NAME:][up:|down:]SPEC",
+        help="radio impairment: SPEC = typical | bad | delay=MS,jitter=MS,loss=P[,burst=N]",
+    )
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the loss fault and the radio")
-    p.add_argument("--mocap-port", type=nonnegative_int, default=None,
-                   help="also serve the true poses over NatNet on this command port (0: any free port)")
+    p.add_argument(
+        "--mocap-port",
+        type=nonnegative_int,
+        default=None,
+        help="also serve the true poses over NatNet on this command port (0: any free port)",
+    )
     p.add_argument("--rc-log", type=Path, metavar="FILE", help="JSON lines: every rc datagram received, stamped")
-    p.add_argument("--frame-log", type=Path, metavar="FILE",
-                   help="JSON lines: every mocap frame sent and its transmit stamp (needs --mocap-port)")
+    p.add_argument(
+        "--frame-log",
+        type=Path,
+        metavar="FILE",
+        help="JSON lines: every mocap frame sent and its transmit stamp (needs --mocap-port)",
+    )
     p.set_defaults(run=run)
 
 
@@ -116,8 +135,16 @@ def run(args: argparse.Namespace) -> int:
     faults = dict(parse_fault(f) for f in args.fault)
     stream = faults.pop(MOCAP, StreamFaults())
     each = [faults.get(n, Faults()) for n in names]
-    world = World(names, line_start(args.count, args.spacing), 0.0, tello_params(args), [f.battery for f in each],
-                  args.physics_hz, [(f.drift_vx, f.drift_vy, 0.0) for f in each], [f.drift_after for f in each])
+    world = World(
+        names,
+        line_start(args.count, args.spacing),
+        0.0,
+        tello_params(args),
+        [f.battery for f in each],
+        args.physics_hz,
+        [(f.drift_vx, f.drift_vy, 0.0) for f in each],
+        [f.drift_after for f in each],
+    )
     lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each) if f.untracked}
     if args.mocap_port is None and (lost or stream.pause):
         raise InputError("mocap faults (untracked_after, mocap:pause_after) need --mocap-port")
@@ -132,18 +159,38 @@ def run(args: argparse.Namespace) -> int:
         if args.frame_log is not None:
             frame_log = _open_log(stack, args.frame_log, "--frame-log")
             on_frame = lambda k, ns: frame_log.write({"frame": k, "transmit_ns": ns})  # noqa: E731
-        sim = stack.enter_context(SimTellos(world, args.base_port, (args.host_ip, args.state_port), faults,
-                                            seed=args.seed, on_rc=on_rc, links=links_of(args.link, names)))
+        sim = stack.enter_context(
+            SimTellos(
+                world,
+                args.base_port,
+                (args.host_ip, args.state_port),
+                faults,
+                seed=args.seed,
+                on_rc=on_rc,
+                links=links_of(args.link, names),
+            )
+        )
         if args.mocap_port is not None:  # on the simulator's clock: frame timestamps are simulator time
             from mocap.fake_server import FakeNatNetServer
             from mocap.fake_server import Faults as MocapFaults
 
-            mocap = stack.enter_context(FakeNatNetServer(world, command_port=args.mocap_port, data_port=0,
-                                                         faults=MocapFaults(lose_tracking=lost, pause=stream.pause),
-                                                         clock=sim.now, t0=0.0, on_frame=on_frame))
+            mocap = stack.enter_context(
+                FakeNatNetServer(
+                    world,
+                    command_port=args.mocap_port,
+                    data_port=0,
+                    faults=MocapFaults(lose_tracking=lost, pause=stream.pause),
+                    clock=sim.now,
+                    t0=0.0,
+                    on_frame=on_frame,
+                )
+            )
             print(f"sim-tellos: fake NatNet on {mocap.host}:{mocap.command_port}", file=sys.stderr, flush=True)
-        print(f"sim-tellos: simulator time 0 at monotonic {time.monotonic() - sim.now():.6f} s",
-              file=sys.stderr, flush=True)
+        print(
+            f"sim-tellos: simulator time 0 at monotonic {time.monotonic() - sim.now():.6f} s",
+            file=sys.stderr,
+            flush=True,
+        )
         for ep in sim.endpoints:
             print(f"{ep.name} {ep.host}:{ep.port}")
         sys.stdout.flush()
@@ -168,8 +215,11 @@ def _open_log(stack, path: Path, option: str) -> JsonLines:
     def close() -> None:
         log.close()
         if log.skipped:
-            print(f"sim-tellos: {option} {path} stopped at {log.lines} lines ({log.skipped} not written)",
-                  file=sys.stderr, flush=True)
+            print(
+                f"sim-tellos: {option} {path} stopped at {log.lines} lines ({log.skipped} not written)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     stack.callback(close)
     return log

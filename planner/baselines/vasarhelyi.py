@@ -76,18 +76,37 @@ class VasarhelyiParams(Overridable):
         slope, acc = speed / length, speed * speed / length
         return replace(
             self,
-            r0_rep=self.r0_rep * length, p_rep=self.p_rep * slope,
-            r0_frict=self.r0_frict * length, v_frict=self.v_frict * speed,
-            p_frict=self.p_frict * slope, a_frict=self.a_frict * acc,
-            r0_shill=self.r0_shill * length, v_shill=self.v_shill * speed,
-            p_shill=self.p_shill * slope, a_shill=self.a_shill * acc,
-            v_max=self.v_max * speed, u_max=self.u_max * acc, tau_acc=self.tau_acc * length / speed,
+            r0_rep=self.r0_rep * length,
+            p_rep=self.p_rep * slope,
+            r0_frict=self.r0_frict * length,
+            v_frict=self.v_frict * speed,
+            p_frict=self.p_frict * slope,
+            a_frict=self.a_frict * acc,
+            r0_shill=self.r0_shill * length,
+            v_shill=self.v_shill * speed,
+            p_shill=self.p_shill * slope,
+            a_shill=self.a_shill * acc,
+            v_max=self.v_max * speed,
+            u_max=self.u_max * acc,
+            tau_acc=self.tau_acc * length / speed,
         )
 
 
 _PAPER = VasarhelyiParams(
-    r0_rep=25.0, p_rep=0.03, r0_frict=85.3, c_frict=0.05, v_frict=0.63, p_frict=3.2, a_frict=4.16,
-    r0_shill=0.3, v_shill=13.6, p_shill=3.55, a_shill=3.02, v_max=7.0, u_max=10.0, tau_acc=0.1,
+    r0_rep=25.0,
+    p_rep=0.03,
+    r0_frict=85.3,
+    c_frict=0.05,
+    v_frict=0.63,
+    p_frict=3.2,
+    a_frict=4.16,
+    r0_shill=0.3,
+    v_shill=13.6,
+    p_shill=3.55,
+    a_shill=3.02,
+    v_max=7.0,
+    u_max=10.0,
+    tau_acc=0.1,
 )
 _LAB = replace(replace(_PAPER, p_rep=0.4).scaled(length=0.4 / 25.0, speed=0.4 / 7.0), u_max=0.7, tau_acc=0.1)
 

@@ -45,8 +45,10 @@ class Hub:
         self.tokens: list[str] = []
         self._sub = self.session.declare_subscriber("fleet/**", self._on_put, allowed_origin=zenoh.Locality.REMOTE)
         self._alive = self.session.liveliness().declare_subscriber(
-            "fleet/alive/*", lambda s: self.tokens.append(str(s.key_expr)) if s.kind == zenoh.SampleKind.PUT else None,
-            history=True)
+            "fleet/alive/*",
+            lambda s: self.tokens.append(str(s.key_expr)) if s.kind == zenoh.SampleKind.PUT else None,
+            history=True,
+        )
 
     def _on_put(self, sample: zenoh.Sample) -> None:
         self.puts.append(str(sample.key_expr))
@@ -89,9 +91,14 @@ def test_an_expired_certificate_is_refused_by_name_and_by_the_hub(hub, lab_certs
     certs.issue(d, "planner-tello1", days=1, not_before=old)
     with pytest.raises(InputError) as err:
         bus.open_client(hub.endpoint, certs_dir=d, identity="planner-tello1")
-    assert str(err.value).startswith(f"{d / 'planner-tello1.pem'}: certificate expired on ") and "\n" not in str(err.value)
-    ident = {"root_ca_certificate": str(d / "ca.pem"), "connect_certificate": str(d / "planner-tello1.pem"),
-             "connect_private_key": str(d / "planner-tello1.key")}
+    assert str(err.value).startswith(f"{d / 'planner-tello1.pem'}: certificate expired on ") and "\n" not in str(
+        err.value
+    )
+    ident = {
+        "root_ca_certificate": str(d / "ca.pem"),
+        "connect_certificate": str(d / "planner-tello1.pem"),
+        "connect_private_key": str(d / "planner-tello1.key"),
+    }
     with pytest.raises(zenoh.ZError):  # bypassing the check: the hub's TLS refuses it too
         zenoh.open(_raw_client(hub.endpoint, ident))
 
@@ -118,9 +125,28 @@ def test_wrong_role_unknown_and_unprotected_certificates_are_one_line_errors(lab
     with pytest.raises(InputError, match="bus identity 'root'"):
         certs.identity(d, "root")
     # the planner process says it in one line and exits 2
-    proc = subprocess.run([sys.executable, "-m", "fleet.cli", "planner", "--drone", "tello2", "--certs", str(d),
-                           "--hub", "tls/127.0.0.1:9", "--hub-id", "00" * 8, "--address", "127.0.0.1:9"],
-                          capture_output=True, text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "planner",
+            "--drone",
+            "tello2",
+            "--certs",
+            str(d),
+            "--hub",
+            "tls/127.0.0.1:9",
+            "--hub-id",
+            "00" * 8,
+            "--address",
+            "127.0.0.1:9",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1
     assert "planner-tello2.pem: issued to common name planner-tello1" in proc.stderr
 
@@ -129,7 +155,8 @@ def test_new_certificates_are_private_and_rotation_keeps_the_ca(tmp_path):
     d = tmp_path / "lab"
     certs.create(d, ["tello1"])
     assert {p.name: oct(p.stat().st_mode & 0o777) for p in d.glob("*.key")} == {
-        n: "0o600" for n in ("ca.key", "manager.key", "observer.key", "planner-tello1.key")}
+        n: "0o600" for n in ("ca.key", "manager.key", "observer.key", "planner-tello1.key")
+    }
     assert oct(d.stat().st_mode & 0o777) == "0o700"
     ca, first = (d / "ca.pem").read_bytes(), (d / "manager.pem").read_bytes()
     certs.create(d, ["tello1", "tello2"])
@@ -149,9 +176,20 @@ def _send_everything(session: zenoh.Session, keys: list[str]) -> list:
     return tokens
 
 
-FORGED = [bus.KEY_SWARM, bus.key_turn("tello1"), bus.key_turn("tello2"), bus.key_mode("tello1"),
-          bus.key_mode("tello2"), bus.KEY_MISSION, bus.KEY_SHAPE, bus.KEY_ROUTE, bus.KEY_OBSTACLES,
-          bus.KEY_HEALTH_MOCAP, bus.key_state("tello1"), bus.key_diag("tello2")]
+FORGED = [
+    bus.KEY_SWARM,
+    bus.key_turn("tello1"),
+    bus.key_turn("tello2"),
+    bus.key_mode("tello1"),
+    bus.key_mode("tello2"),
+    bus.KEY_MISSION,
+    bus.KEY_SHAPE,
+    bus.KEY_ROUTE,
+    bus.KEY_OBSTACLES,
+    bus.KEY_HEALTH_MOCAP,
+    bus.key_state("tello1"),
+    bus.key_diag("tello2"),
+]
 
 
 def test_the_observer_receives_but_cannot_publish_anything(hub):
@@ -175,8 +213,16 @@ def test_a_planner_certificate_publishes_only_its_own_drone(hub):
     p1 = bus.open_client(hub.endpoint, identity="planner-tello1")
     try:
         got, wide = [], []
-        wanted = (bus.key_turn("tello1"), bus.key_mode("tello1"), bus.KEY_MISSION, bus.key_turn("tello2"),
-                  bus.key_mode("tello2"), bus.KEY_SWARM, bus.key_state("tello2"), bus.key_diag("tello2"))
+        wanted = (
+            bus.key_turn("tello1"),
+            bus.key_mode("tello1"),
+            bus.KEY_MISSION,
+            bus.key_turn("tello2"),
+            bus.key_mode("tello2"),
+            bus.KEY_SWARM,
+            bus.key_state("tello2"),
+            bus.key_diag("tello2"),
+        )
         for key in wanted:  # its own inputs, and others' keys one by one
             p1.declare_subscriber(key, lambda s: got.append(str(s.key_expr)), allowed_origin=zenoh.Locality.REMOTE)
         p1.declare_subscriber("fleet/**", lambda s: wide.append(1), allowed_origin=zenoh.Locality.REMOTE)
@@ -221,22 +267,48 @@ def test_init_and_certs_commands_make_the_lab_certificates(tmp_path):
     from fleet.config import load
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    run = subprocess.run([sys.executable, "-m", "fleet.cli", "init", "--drones", "2", str(tmp_path / "lab.toml")],
-                         capture_output=True, text=True, timeout=60, env=env, check=False)
+    run = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "init", "--drones", "2", str(tmp_path / "lab.toml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        check=False,
+    )
     assert run.returncode == 0, run.stderr
     cfg = load(tmp_path / "lab.toml")
     assert cfg.zenoh.endpoint.startswith("tls/") and cfg.zenoh.cert_dir == str(tmp_path / "certs")
     for name in ("manager", "observer", "planner-tello1", "planner-tello2"):
         assert certs.identity(cfg.zenoh.cert_dir, name).name == name
     assert bus.drones_with_certs(cfg.zenoh.cert_dir) == ["tello1", "tello2"]
-    run = subprocess.run([sys.executable, "-m", "fleet.cli", "certs", str(tmp_path / "certs"), "--config",
-                          str(tmp_path / "lab.toml"), "--drone", "tello9", "--host", "10.1.2.3"],
-                         capture_output=True, text=True, timeout=60, env=env, check=False)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "certs",
+            str(tmp_path / "certs"),
+            "--config",
+            str(tmp_path / "lab.toml"),
+            "--drone",
+            "tello9",
+            "--host",
+            "10.1.2.3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        check=False,
+    )
     assert run.returncode == 0 and "wrote 5 certificates" in run.stdout, run.stderr
     from cryptography import x509
 
-    san = x509.load_pem_x509_certificate((tmp_path / "certs" / "manager.pem").read_bytes()).extensions \
-        .get_extension_for_class(x509.SubjectAlternativeName).value
+    san = (
+        x509.load_pem_x509_certificate((tmp_path / "certs" / "manager.pem").read_bytes())
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName)
+        .value
+    )
     assert {str(ip) for ip in san.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "10.1.2.3"}
 
 
@@ -244,12 +316,19 @@ def test_access_control_names_every_role():
     acl = bus.access_control(["tello1", "tello2"])
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
-    assert subjects == {"manager": ["manager"], "observer": ["observer"], "planner-tello1": ["planner-tello1"],
-                        "planner-tello2": ["planner-tello2"]}
+    assert subjects == {
+        "manager": ["manager"],
+        "observer": ["observer"],
+        "planner-tello1": ["planner-tello1"],
+        "planner-tello2": ["planner-tello2"],
+    }
     rules = {r["id"]: r for r in acl["rules"]}
     ingress_puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if "put" in r["messages"] and "ingress" in r["flows"]}
-    assert ingress_puts == {"manager": ["fleet/**"], "planner-tello1-diag": ["fleet/diag/tello1"],
-                            "planner-tello2-diag": ["fleet/diag/tello2"]}
+    assert ingress_puts == {
+        "manager": ["fleet/**"],
+        "planner-tello1-diag": ["fleet/diag/tello1"],
+        "planner-tello2-diag": ["fleet/diag/tello2"],
+    }
     assert rules["planner-tello1-alive"]["key_exprs"] == ["fleet/alive/tello1"]
     assert all(r["permission"] == "allow" for r in acl["rules"])
     zenoh.Config.from_json5(json.dumps({"access_control": acl}))  # zenoh accepts it

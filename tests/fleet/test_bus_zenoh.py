@@ -15,22 +15,41 @@ from planner.errors import InputError
 
 def test_config_is_explicit():
     cfg = bus.zenoh_config("client", connect=["tcp/127.0.0.1:7447"], lease_ms=800)
-    got = {k: json.loads(cfg.get_json(k)) for k in (
-        "mode", "listen/endpoints", "connect/endpoints", "scouting/multicast/enabled", "scouting/gossip/enabled",
-        "transport/link/tx/lease", "transport/link/tx/queue/size/real_time")}
-    assert got == {"mode": "client", "listen/endpoints": [], "connect/endpoints": ["tcp/127.0.0.1:7447"],
-                   "scouting/multicast/enabled": False, "scouting/gossip/enabled": False, "transport/link/tx/lease": 800, "transport/link/tx/queue/size/real_time": 16}
+    got = {
+        k: json.loads(cfg.get_json(k))
+        for k in (
+            "mode",
+            "listen/endpoints",
+            "connect/endpoints",
+            "scouting/multicast/enabled",
+            "scouting/gossip/enabled",
+            "transport/link/tx/lease",
+            "transport/link/tx/queue/size/real_time",
+        )
+    }
+    assert got == {
+        "mode": "client",
+        "listen/endpoints": [],
+        "connect/endpoints": ["tcp/127.0.0.1:7447"],
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tx/lease": 800,
+        "transport/link/tx/queue/size/real_time": 16,
+    }
 
 
-@pytest.mark.parametrize(("kwargs", "culprit"), [
-    (dict(mode="zenohd"), "mode 'zenohd'"),
-    (dict(mode="peer", lease_ms=10_000), "lease_ms"),
-    (dict(mode="peer", lease_ms=0), "lease_ms"),
-    (dict(mode="client"), "connect endpoint"),
-    (dict(mode="peer", listen=["127.0.0.1:7447"]), "'127.0.0.1:7447'"),
-    (dict(mode="peer", connect=["tcp/127.0.0.1:0"]), "port 0"),
-    (dict(mode="peer", connect=["tcp/127.0.0.1:70000"]), "port 70000"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "culprit"),
+    [
+        (dict(mode="zenohd"), "mode 'zenohd'"),
+        (dict(mode="peer", lease_ms=10_000), "lease_ms"),
+        (dict(mode="peer", lease_ms=0), "lease_ms"),
+        (dict(mode="client"), "connect endpoint"),
+        (dict(mode="peer", listen=["127.0.0.1:7447"]), "'127.0.0.1:7447'"),
+        (dict(mode="peer", connect=["tcp/127.0.0.1:0"]), "port 0"),
+        (dict(mode="peer", connect=["tcp/127.0.0.1:70000"]), "port 70000"),
+    ],
+)
 def test_config_rejects_bad_input(kwargs, culprit):
     mode = kwargs.pop("mode")
     with pytest.raises(InputError, match=culprit):
@@ -39,7 +58,11 @@ def test_config_rejects_bad_input(kwargs, culprit):
 
 def test_keys():
     assert bus.key_state("tello_3") == "fleet/state/tello_3"
-    assert [bus.key_mode("a"), bus.key_diag("a"), bus.key_alive("a")] == ["fleet/mode/a", "fleet/diag/a", "fleet/alive/a"]
+    assert [bus.key_mode("a"), bus.key_diag("a"), bus.key_alive("a")] == [
+        "fleet/mode/a",
+        "fleet/diag/a",
+        "fleet/alive/a",
+    ]
     assert bus.key_all("state") == "fleet/state/*"
     assert len({bus.KEY_SWARM, bus.KEY_HEALTH_MOCAP, bus.KEY_WATCHDOG_MOCAP, bus.KEY_MISSION}) == 4
     for bad in ("a/b", "*", "d 1", "", "$x"):

@@ -51,8 +51,14 @@ def test_example_loads_with_the_dataclass_defaults():
 
 def test_example_documents_every_key():
     doc = tomllib.loads(SIM)
-    for section, cls in [("mocap", MocapConfig), ("zenoh", ZenohConfig), ("arena", ArenaConfig),
-                         ("planner", PlannerConfig), ("rc", RcGains), ("failsafe", FailsafeConfig)]:
+    for section, cls in [
+        ("mocap", MocapConfig),
+        ("zenoh", ZenohConfig),
+        ("arena", ArenaConfig),
+        ("planner", PlannerConfig),
+        ("rc", RcGains),
+        ("failsafe", FailsafeConfig),
+    ]:
         assert set(doc[section]) == {f.name for f in dataclasses.fields(cls)}, section
 
 
@@ -77,25 +83,49 @@ BAD = [
     ('address = "127.0.0.4:12003"', 'address = "300.1.1.1"', "drones[2].address: '300.1.1.1' is not an IPv4 address"),
     ('address = "127.0.0.4:12003"', 'address = "127.0.0.4:70000"', "drones[2].address: port 70000 is not within"),
     ('address = "127.0.0.4:12003"', 'address = "127.0.0.4:x"', "drones[2].address: port 'x' is not a number"),
-    ('address = "127.0.0.4:12003"', 'address = "127.0.0.3:12009"', "drones[2].address: host '127.0.0.3' is also drones[1]'s"),
+    (
+        'address = "127.0.0.4:12003"',
+        'address = "127.0.0.3:12009"',
+        "drones[2].address: host '127.0.0.3' is also drones[1]'s",
+    ),
     ('name = "tello2"', 'name = "tello1"', "drones[1].name: name 'tello1' is also drones[0]'s"),
     ('name = "tello2"', 'name = "tello/2"', "drones[1].name: 'tello/2' must be letters"),
     ('body = "tello3"', 'body = "tello1"', "drones[2].body: body 'tello1' is also drones[0]'s"),
     ('body = "tello3"', "body = 1.5", "drones[2].body: must be a string or an integer, got a number (1.5)"),
-    ("start = [0.0, 1.5]", "start = [0.0, 5.3]", "drones[3].start: [0.0, 5.3] is outside the geofence x -0.7..3.7, y -0.7..5.2"),
+    (
+        "start = [0.0, 1.5]",
+        "start = [0.0, 5.3]",
+        "drones[3].start: [0.0, 5.3] is outside the geofence x -0.7..3.7, y -0.7..5.2",
+    ),
     ("start = [0.0, 1.5]", "start = [0.0]", "drones[3].start: must be an array of 2, got 1"),
-    ('name = "tello2"\n', 'name = "tello2"\ncolour = "red"\n', "drones[1].colour: unknown key; known: name, address, body, start"),
+    (
+        'name = "tello2"\n',
+        'name = "tello2"\ncolour = "red"\n',
+        "drones[1].colour: unknown key; known: name, address, body, start",
+    ),
     ("version = 1", "version = 2", "version: this tello-fleet reads version 1, got 2"),
     ("[mocap]", "[mocapp]\n[mocap]", "mocapp: unknown key; known: version, drones, mocap"),
     ('up_axis = "y"', 'up_axis = "x"', "mocap.up_axis: must be 'y' or 'z', got 'x'"),
     ('up_axis = "y"', 'up_axis = "y"\nserverr = "1.2.3.4"', "mocap.serverr: unknown key; known: server, interface"),
-    ('multicast_group = "239.255.42.99"', 'multicast_group = "10.0.0.1"', "mocap.multicast_group: '10.0.0.1' is not a multicast"),
+    (
+        'multicast_group = "239.255.42.99"',
+        'multicast_group = "10.0.0.1"',
+        "mocap.multicast_group: '10.0.0.1' is not a multicast",
+    ),
     ('transport = "unicast"', 'transport = "broadcast"', "mocap.transport: must be 'unicast' or 'multicast'"),
     ("data_port = 1511", "data_port = 0", "mocap.data_port: port 0 is not within 1..65535"),
-    ('endpoint = "tls/127.0.0.1:7447"', 'endpoint = "127.0.0.1:7447"', "zenoh.endpoint: zenoh endpoint '127.0.0.1:7447' must look like"),
-    ('endpoint = "tls/127.0.0.1:7447"', 'endpoint = "tcp/127.0.0.1:7447"', "zenoh.endpoint: must be a tls/ endpoint (every zenoh link is mutual TLS)"),
+    (
+        'endpoint = "tls/127.0.0.1:7447"',
+        'endpoint = "127.0.0.1:7447"',
+        "zenoh.endpoint: zenoh endpoint '127.0.0.1:7447' must look like",
+    ),
+    (
+        'endpoint = "tls/127.0.0.1:7447"',
+        'endpoint = "tcp/127.0.0.1:7447"',
+        "zenoh.endpoint: must be a tls/ endpoint (every zenoh link is mutual TLS)",
+    ),
     ('cert_dir = "certs"', 'cert_dir = ""', "zenoh.cert_dir: must name the certificate directory"),
-    ('cert_dir = "certs"', 'cert_dir = 7', "zenoh.cert_dir: must be a string, got an integer (7)"),
+    ('cert_dir = "certs"', "cert_dir = 7", "zenoh.cert_dir: must be a string, got an integer (7)"),
     ("lease_ms = 1000", "lease_ms = 5000", "zenoh.lease_ms: must be within 1..1000, got 5000"),
     ("flight_height = 1.0", "flight_height = 3.0", "arena.flight_height: 3.0 m is not below the ceiling (2.5 m)"),
     ("x = [-1.0, 4.0]", "x = [4.0, -1.0]", "arena.x: must be (min, max) with min < max"),
@@ -110,53 +140,131 @@ BAD = [
     ("k_neighbours = 3", "k_neighbours = -1", "planner.k_neighbours: must be zero or more, got -1"),
     ("k_v = 100.0", "k_v = -1.0", "rc.k_v: RcGains.k_v must be finite and ≥ 0, got -1.0"),
     ("rc_max = 100", "rc_max = true", "rc.rc_max: must be an integer, got a boolean (True)"),
-    ("battery_critical = 15.0", "battery_critical = 50.0", "failsafe.battery_critical: need 0 ≤ battery_critical (50.0) <"),
-    ("mocap_land_after_s = 3.0", "mocap_land_after_s = 0.1", "failsafe.mocap_land_after_s: must be at least mocap_stale_s"),
+    (
+        "battery_critical = 15.0",
+        "battery_critical = 50.0",
+        "failsafe.battery_critical: need 0 ≤ battery_critical (50.0) <",
+    ),
+    (
+        "mocap_land_after_s = 3.0",
+        "mocap_land_after_s = 0.1",
+        "failsafe.mocap_land_after_s: must be at least mocap_stale_s",
+    ),
     ("link_timeout_s = 1.5", "link_timeout_s = 0", "failsafe.link_timeout_s: must be positive, got 0.0"),
-    ("mocap_rate_band_hz = [80.0, 140.0]", "mocap_rate_band_hz = [140.0, 80.0]", "failsafe.mocap_rate_band_hz: must be (low, high)"),
+    (
+        "mocap_rate_band_hz = [80.0, 140.0]",
+        "mocap_rate_band_hz = [140.0, 80.0]",
+        "failsafe.mocap_rate_band_hz: must be (low, high)",
+    ),
     ('kind = "takeoff"', 'kind = "takeoff"\nheight = 2.5', "mission.steps[0].height: 2.5 m is not below the ceiling"),
-    ('kind = "takeoff"', 'kind = "jump"', "mission.steps[0].kind: must be one of takeoff, form, hold, route, land, got 'jump'"),
+    (
+        'kind = "takeoff"',
+        'kind = "jump"',
+        "mission.steps[0].kind: must be one of takeoff, form, hold, route, land, got 'jump'",
+    ),
     ('kind = "takeoff"', 'kind = "takeoff"\nhold_s = 3.0', "mission.steps[0].hold_s: unknown key; known: kind, height"),
     ('text = "Y"', 'image = "shapes/none.png"', "mission.steps[2].image: image file '"),
     ('text = "Y"', 'text = "Y"\nimage = "a.png"', "mission.steps[2]: a form step needs exactly one of text or image"),
-    ('text = "Y"\nsize = 2.4', 'text = "Y"\nsize = -2.4', "mission.steps[2].size: shape text 'Y': size must be a positive"),
-    (FORM_S, FORM_S.replace("hold_s = 25.0", "hold_s = -1.0"), "mission.steps[1].hold_s: must be zero or more seconds, got -1.0"),
-    (FORM_S, FORM_S.replace("[1.8, 2.25]", "[9.0, 2.25]"), "mission.steps[1].centre: [9.0, 2.25] is outside the geofence"),
-    (FORM_S, FORM_S + 'trajectory = { kind = "scurve", end = [3.0, 2.25], speed = 0.1 }',
-     "mission.steps[1].trajectory.amplitude: is required"),
-    (FORM_S, FORM_S + 'trajectory = { kind = "scurve", end = [3.0, 2.25], speed = 0.1, amplitude = 3.5 }',
-     "mission.steps[1].trajectory: ["),
-    (FORM_S, FORM_S + 'trajectory = { kind = "route", waypoints = [[3.0, 2.0]], speed = 0.0 }',
-     "mission.steps[1].trajectory.speed: route speed must be a positive number of m/s, got 0.0"),
-    (FORM_S, FORM_S + 'trajectory = { kind = "spin" }', "mission.steps[1].trajectory.kind: must be one of static, route, scurve"),
-    (FORM_S, FORM_S + 'obstacles = { circles = [[1.0, 1.0, -0.2]] }', "mission.steps[1].obstacles.circles: obstacle circle radius must be positive"),
-    (FORM_S, FORM_S + 'obstacles = { cones = [] }', "mission.steps[1].obstacles.cones: unknown key; known: circles, polygons, walls"),
-    ('# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
-     '[[mission.steps]]\nkind = "route"\nwaypoints = [[0.5, 2.25], [4.0, 2.25]]\nspeed = 0.2',
-     "mission.steps[5].waypoints: [4.0, 2.25] is outside the geofence"),
-    ('# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
-     '[[mission.steps]]\nkind = "hold"\nseconds = 0.0', "mission.steps[5].seconds: must be a positive number of seconds"),
+    (
+        'text = "Y"\nsize = 2.4',
+        'text = "Y"\nsize = -2.4',
+        "mission.steps[2].size: shape text 'Y': size must be a positive",
+    ),
+    (
+        FORM_S,
+        FORM_S.replace("hold_s = 25.0", "hold_s = -1.0"),
+        "mission.steps[1].hold_s: must be zero or more seconds, got -1.0",
+    ),
+    (
+        FORM_S,
+        FORM_S.replace("[1.8, 2.25]", "[9.0, 2.25]"),
+        "mission.steps[1].centre: [9.0, 2.25] is outside the geofence",
+    ),
+    (
+        FORM_S,
+        FORM_S + 'trajectory = { kind = "scurve", end = [3.0, 2.25], speed = 0.1 }',
+        "mission.steps[1].trajectory.amplitude: is required",
+    ),
+    (
+        FORM_S,
+        FORM_S + 'trajectory = { kind = "scurve", end = [3.0, 2.25], speed = 0.1, amplitude = 3.5 }',
+        "mission.steps[1].trajectory: [",
+    ),
+    (
+        FORM_S,
+        FORM_S + 'trajectory = { kind = "route", waypoints = [[3.0, 2.0]], speed = 0.0 }',
+        "mission.steps[1].trajectory.speed: route speed must be a positive number of m/s, got 0.0",
+    ),
+    (
+        FORM_S,
+        FORM_S + 'trajectory = { kind = "spin" }',
+        "mission.steps[1].trajectory.kind: must be one of static, route, scurve",
+    ),
+    (
+        FORM_S,
+        FORM_S + "obstacles = { circles = [[1.0, 1.0, -0.2]] }",
+        "mission.steps[1].obstacles.circles: obstacle circle radius must be positive",
+    ),
+    (
+        FORM_S,
+        FORM_S + "obstacles = { cones = [] }",
+        "mission.steps[1].obstacles.cones: unknown key; known: circles, polygons, walls",
+    ),
+    (
+        '# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
+        '[[mission.steps]]\nkind = "route"\nwaypoints = [[0.5, 2.25], [4.0, 2.25]]\nspeed = 0.2',
+        "mission.steps[5].waypoints: [4.0, 2.25] is outside the geofence",
+    ),
+    (
+        '# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
+        '[[mission.steps]]\nkind = "hold"\nseconds = 0.0',
+        "mission.steps[5].seconds: must be a positive number of seconds",
+    ),
     ('[[mission.steps]]\nkind = "land"', "", "mission.steps: a mission starts with takeoff and ends with land"),
-    ('# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
-     '[[mission.steps]]\nkind = "land"', "mission.steps: mission step 5 (land): takeoff and land only come first and last"),
-    ("version = 1", "version = 1\n[calibration.tello9]\ngain_xy = 1.0",
-     "calibration.tello9: no drone named 'tello9'; drones: tello1, tello2, tello3, tello4"),
+    (
+        '# kind = "route"\n# waypoints = [[0.5, 2.25], [3.0, 2.25]]\n# speed = 0.2',
+        '[[mission.steps]]\nkind = "land"',
+        "mission.steps: mission step 5 (land): takeoff and land only come first and last",
+    ),
+    (
+        "version = 1",
+        "version = 1\n[calibration.tello9]\ngain_xy = 1.0",
+        "calibration.tello9: no drone named 'tello9'; drones: tello1, tello2, tello3, tello4",
+    ),
     ("version = 1", "version = [1", "lab.toml: not valid TOML: "),
     # the schema's own messages (pydantic errors, explained)
     ('address = "127.0.0.4:12003"', 'address = "[::1]:12003"', "drones[2].address: '::1' is not an IPv4 address"),
-    ('address = "127.0.0.4:12003"', 'address = 12003', "drones[2].address: must be a string, got an integer (12003)"),
+    ('address = "127.0.0.4:12003"', "address = 12003", "drones[2].address: must be a string, got an integer (12003)"),
     ("start = [0.0, 1.5]", 'start = "front"', "drones[3].start: must be an array, got a string ('front')"),
     ("start = [0.0, 1.5]", "start = [0.0, 1.5, 2.0]", "drones[3].start: must be an array of 2, got 3"),
     ("rate_hz = 20.0", "rate_hz = nan", "planner.rate_hz: must be finite, got nan"),
     ("lease_ms = 1000", "lease_ms = 1000.0", "zenoh.lease_ms: must be an integer, got a number (1000.0)"),
     (FORM_S, FORM_S + "obstacles = 3", "mission.steps[1].obstacles: must be a table, got an integer (3)"),
-    ('kind = "takeoff"', 'height = 1.0', "mission.steps[0].kind: is required (one of takeoff, form, hold, route, land)"),
-    (FORM_S, FORM_S + 'trajectory = { kind = "route", waypoints = [[3.0, 2.0]] }',
-     "mission.steps[1].trajectory.speed: is required"),
-    (FORM_S, FORM_S + 'obstacles = { circles = [[1.0, 1.0]] }', "mission.steps[1].obstacles.circles[0]: must be an array of 3, got 2"),
-    ("version = 1", "version = 1\n[calibration.tello2]\ndelay_z = -0.1", "calibration.tello2.delay_z: must be ≥ 0, got -0.1"),
-    ("version = 1", "version = 1\n[calibration.tello2]\ncalibrated_at = 5",
-     "calibration.tello2.calibrated_at: must be a date-time, a date or a string, got an integer (5)"),
+    (
+        'kind = "takeoff"',
+        "height = 1.0",
+        "mission.steps[0].kind: is required (one of takeoff, form, hold, route, land)",
+    ),
+    (
+        FORM_S,
+        FORM_S + 'trajectory = { kind = "route", waypoints = [[3.0, 2.0]] }',
+        "mission.steps[1].trajectory.speed: is required",
+    ),
+    (
+        FORM_S,
+        FORM_S + "obstacles = { circles = [[1.0, 1.0]] }",
+        "mission.steps[1].obstacles.circles[0]: must be an array of 3, got 2",
+    ),
+    (
+        "version = 1",
+        "version = 1\n[calibration.tello2]\ndelay_z = -0.1",
+        "calibration.tello2.delay_z: must be ≥ 0, got -0.1",
+    ),
+    (
+        "version = 1",
+        "version = 1\n[calibration.tello2]\ncalibrated_at = 5",
+        "calibration.tello2.calibrated_at: must be a date-time, a date or a string, got an integer (5)",
+    ),
 ]
 
 
@@ -169,12 +277,14 @@ def test_bad_config_names_file_key_and_reason(old, new, message):
 
 def test_required_sections_and_keys():
     assert error_of("version = 1\n") == "lab.toml: drones: is required"
-    no_arena = SIM[: SIM.index("[arena]")] + SIM[SIM.index("# ---- planner"):]
+    no_arena = SIM[: SIM.index("[arena]")] + SIM[SIM.index("# ---- planner") :]
     assert error_of(no_arena) == "lab.toml: arena: is required"
     assert error_of(SIM.replace('address = "127.0.0.2:12001"\n', "")) == "lab.toml: drones[0].address: is required"
     assert error_of(SIM.replace("x = [-1.0, 4.0]", "")) == "lab.toml: arena.x: is required"
-    assert error_of("drones = []\n" + SIM[SIM.index("# ---- motion"):]) == \
-        "lab.toml: drones: name at least one drone ([[drones]] tables)"
+    assert (
+        error_of("drones = []\n" + SIM[SIM.index("# ---- motion") :])
+        == "lab.toml: drones: name at least one drone ([[drones]] tables)"
+    )
     assert error_of("drones = 3\n") == "lab.toml: drones: must be an array, got an integer (3)"
 
 
@@ -206,7 +316,9 @@ def test_shape_image_is_resolved_relative_to_the_config_file(tmp_path, monkeypat
     assert shape.size == pytest.approx(2.4) and shape.mask.shape == (100, 67)  # 30:20 block, 100 cells tall
     missing = tmp_path / "lab" / "other.toml"
     missing.write_text(SIM.replace('text = "Y"', 'image = "shapes/none.png"'))
-    expected = f"{missing}: mission.steps[2].image: image file '{tmp_path / 'lab' / 'shapes' / 'none.png'}' does not exist"
+    expected = (
+        f"{missing}: mission.steps[2].image: image file '{tmp_path / 'lab' / 'shapes' / 'none.png'}' does not exist"
+    )
     with pytest.raises(ConfigError, match="does not exist") as info:
         load(missing)
     assert str(info.value) == expected and info.value.key == "mission.steps[2].image"
@@ -216,7 +328,9 @@ def test_shape_image_is_resolved_relative_to_the_config_file(tmp_path, monkeypat
 
 def test_calibration_tables_set_the_rc_gain():
     when = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
-    text = update_calibration_text(SIM, "tello2", {"gain_xy": 0.8, "tau_xy": 0.3, "delay_xy": 0.05, "calibrated_at": when})
+    text = update_calibration_text(
+        SIM, "tello2", {"gain_xy": 0.8, "tau_xy": 0.3, "delay_xy": 0.05, "calibrated_at": when}
+    )
     cfg = load_text(text)
     assert cfg.drone("tello2").rc.k_v == pytest.approx(125.0)
     assert cfg.drone("tello2").rc.k_z == 150.0 and cfg.drone("tello1").rc.k_v == 100.0

@@ -27,13 +27,16 @@ def _final_heights_and_max_x(out, rrd):
     from fleet.replay import load_flight
 
     data = load_flight(out / rrd)
-    return (dict(zip(data.names, data.p[-1, :, 2].astype(float))),
-            dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float))))
+    return (
+        dict(zip(data.names, data.p[-1, :, 2].astype(float))),
+        dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float))),
+    )
 
 
 def test_body_lost_planner_dead_planner_hung(tmp_path):
-    faults = DryRunFaults(sim=(f"tello1:untracked_after={FAULT_AT}",), planner_kill={"tello2": 5.0},
-                          planner_stop={"tello3": 5.0})
+    faults = DryRunFaults(
+        sim=(f"tello1:untracked_after={FAULT_AT}",), planner_kill={"tello2": 5.0}, planner_stop={"tello3": 5.0}
+    )
     s = _run(tmp_path, faults)
     assert s["modes"]["tello1"] == FAILSAFE
     assert s["modes"]["tello2"] == FAILSAFE

@@ -42,7 +42,13 @@ def test_nothing_is_lost_end_to_end(flight):
     assert s["mocap_frames_missed"] == 0
     # the fake server's own log: every frame it sent while the manager listened arrived (at most a frame or two
     # were in flight when the manager disconnected)
-    assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert (
+        s["mocap_frames_sent"]
+        == s["mocap_frames_received"]
+        == s["states_published"]
+        == s["states_received"]
+        == s["states_logged"]
+    )
     assert s["mocap_frames_sent_outside"] <= 3
     assert s["frames_logged"] == s["states_logged"]
 

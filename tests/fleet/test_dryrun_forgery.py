@@ -33,8 +33,17 @@ def _swarm(nan_row: int | None = None) -> bytes:
     pos = np.array([[3.0, 0.0, 1.0], [0.0, 0.5, 1.0], [0.0, 1.0, 1.0]])
     if nan_row is not None:
         pos[nan_row] = (math.nan, 0.0, 1.0)
-    return SwarmState(FORGED_FRAME, 0, time.monotonic_ns(), np.arange(3), pos, np.tile([0.0, 0, 0, 1], (3, 1)),
-                      np.zeros(3), np.zeros((3, 3)), np.ones(3, bool)).encode()
+    return SwarmState(
+        FORGED_FRAME,
+        0,
+        time.monotonic_ns(),
+        np.arange(3),
+        pos,
+        np.tile([0.0, 0, 0, 1], (3, 1)),
+        np.zeros(3),
+        np.zeros((3, 3)),
+        np.ones(3, bool),
+    ).encode()
 
 
 def forge(session: zenoh.Session, seconds: float) -> dict[str, int]:
@@ -99,7 +108,8 @@ class Watch:
         self._lock = threading.Lock()
         self._sub = self.session.declare_subscriber(bus.key_all("diag"), self._on_diag)
         self._alive = self.session.liveliness().declare_subscriber(
-            bus.key_all("alive"), lambda s: self.tokens.append(f"{s.key_expr} {s.kind}"), history=True)
+            bus.key_all("alive"), lambda s: self.tokens.append(f"{s.key_expr} {s.kind}"), history=True
+        )
 
     def _on_diag(self, sample: zenoh.Sample) -> None:
         d = PlannerDiag.decode(sample.payload)
@@ -124,9 +134,15 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
         # lab's 1.5 s and the mocap stream stale for its 0.25 s now and then, and hovers the fleet: those limits
         # are relaxed here, as they are not what this test is about; the planner's (forgeries could kill or
         # hang one) stays the dry run's.
-        run = pool.submit(dry_run, 3, tmp_path / "run", mission=mission_of("S", 3, hold_s=18.0), hub=hub,
-                          certs_dir=directory,
-                          failsafe={"link_timeout_s": 5.0, "mocap_stale_s": 1.0, "pose_stale_s": 1.0})
+        run = pool.submit(
+            dry_run,
+            3,
+            tmp_path / "run",
+            mission=mission_of("S", 3, hold_s=18.0),
+            hub=hub,
+            certs_dir=directory,
+            failsafe={"link_timeout_s": 5.0, "mocap_stale_s": 1.0, "pose_stale_s": 1.0},
+        )
         watch = Watch(hub, directory)
         try:
             deadline = time.monotonic() + 90
@@ -146,8 +162,15 @@ def test_forgeries_during_a_dry_run_have_no_effect(tmp_path):
         finally:
             s = run.result()
             watch.session.close()
-    print(json.dumps({"outsider": outsider, "tello2_cert": inside,
-                      "diags_during": {i: len(watch.between(i, t_a, t_c)) for i in range(3)}}))
+    print(
+        json.dumps(
+            {
+                "outsider": outsider,
+                "tello2_cert": inside,
+                "diags_during": {i: len(watch.between(i, t_a, t_c)) for i in range(3)},
+            }
+        )
+    )
     assert outsider["attempts"] >= 2 and outsider["connected"] == 0
     assert inside["mode"] >= 100 and inside["turn"] >= 1000 and inside["nan"] >= 200
     assert s["failsafe_events"] == [], s["failsafe_events"]  # first: it says why a gate closed, if one did

@@ -24,7 +24,13 @@ def test_full_lab_mission(tmp_path):
     # nothing lost: every frame the fake server sent while the manager listened was received, published,
     # delivered on the bus and logged
     assert s["mocap_frames_missed"] == 0
-    assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert (
+        s["mocap_frames_sent"]
+        == s["mocap_frames_received"]
+        == s["states_published"]
+        == s["states_received"]
+        == s["states_logged"]
+    )
     assert s["mocap_frames_sent_outside"] <= 3  # in flight when the manager disconnected
     assert s["mocap_frames_received"] > 100 * s["duration_s"]
     ok, text = verify_rrd(tmp_path / s["rrd"])

@@ -48,8 +48,12 @@ def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) ->
     blaster = threading.Thread(target=_blast, args=(stop, counts), daemon=True)
     blaster.start()
     try:
-        s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=8.0),
-                    faults=DryRunFaults(sim=tuple(f"tello{k}:hostile={HOSTILE_PER_S}" for k in range(1, N + 1))))
+        s = dry_run(
+            N,
+            tmp_path,
+            mission=mission_of("S", N, hold_s=8.0),
+            faults=DryRunFaults(sim=tuple(f"tello{k}:hostile={HOSTILE_PER_S}" for k in range(1, N + 1))),
+        )
     finally:
         stop.set()
         blaster.join(5.0)
@@ -66,8 +70,14 @@ def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) ->
 def test_all_links_lost_names_every_drone_and_lands_those_that_answer_again(tmp_path: Path) -> None:
     # every drone's radio goes silent at 18 s (simulator time, after the take-off even on a loaded host);
     # tello1 and tello2 come back after 4 s, tello3 and tello4 never do
-    faults = DryRunFaults(sim=("tello1:silent_after=18,silent_for=4", "tello2:silent_after=18,silent_for=4",
-                               "tello3:silent_after=18", "tello4:silent_after=18"))
+    faults = DryRunFaults(
+        sim=(
+            "tello1:silent_after=18,silent_for=4",
+            "tello2:silent_after=18,silent_for=4",
+            "tello3:silent_after=18",
+            "tello4:silent_after=18",
+        )
+    )
     t0 = time.monotonic()
     s = dry_run(N, tmp_path, mission=mission_of("S", N, hold_s=24.0), faults=faults)
     assert s["sim_mission_start_s"] < 17.0, "the radio went silent before the mission started"
@@ -81,9 +91,25 @@ def test_all_links_lost_names_every_drone_and_lands_those_that_answer_again(tmp_
 # --- the manager dies or hangs: its planners land the fleet ---------------------------------------------------
 def _start_dryrun(out: Path, hold_s: float) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    return subprocess.Popen([sys.executable, "-m", "fleet.cli", "dryrun", "--drones", str(N), "--mission", "S",
-                             "--hold", str(hold_s), "--out", str(out)], stdout=subprocess.DEVNULL,
-                            stderr=open(out.parent / "dryrun.err", "wb"), env=env)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "dryrun",
+            "--drones",
+            str(N),
+            "--mission",
+            "S",
+            "--hold",
+            str(hold_s),
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=open(out.parent / "dryrun.err", "wb"),
+        env=env,
+    )
 
 
 def _wait_mission(out: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
@@ -145,8 +171,9 @@ def test_manager_sigkill_mid_mission_planners_land_every_drone_and_exit(tmp_path
             while time.monotonic() - t_kill < 12 and (landed_at is None or exited_at is None):
                 if landed_at is None and max(latest["z"]) < 0.05:
                     landed_at = time.monotonic() - t_kill
-                if exited_at is None and not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE
-                                                 for p in planners):
+                if exited_at is None and not any(
+                    p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in planners
+                ):
                     exited_at = time.monotonic() - t_kill
                 time.sleep(0.1)
         finally:

@@ -21,9 +21,23 @@ RECORD_S = 4.0
 def record_simulator(path, n: int) -> None:
     log = path.with_suffix(".sim-tellos.log")
     with open(log, "wb") as err:
-        sim = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port",
-                                "0", "--mocap-port", "0"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                               stderr=err)
+        sim = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "sim-tellos",
+                "--count",
+                str(n),
+                "--base-port",
+                "0",
+                "--mocap-port",
+                "0",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
     try:
         port, deadline = None, time.monotonic() + 30
         while port is None and time.monotonic() < deadline and sim.poll() is None:
@@ -31,9 +45,23 @@ def record_simulator(path, n: int) -> None:
             port = m and int(m.group(1))
             time.sleep(0.05)
         assert port, "sim-tellos did not start its fake mocap"
-        rec = subprocess.run([sys.executable, "-m", "fleet.cli", "mocap-record", "--out", str(path),
-                              "--command-port", str(port), "--duration", str(RECORD_S)],
-                             capture_output=True, text=True, timeout=60)
+        rec = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "mocap-record",
+                "--out",
+                str(path),
+                "--command-port",
+                str(port),
+                "--duration",
+                str(RECORD_S),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert rec.returncode == 0, rec.stderr
         assert "2 rigid bodies" in rec.stdout and "none malformed" in rec.stdout, rec.stdout
     finally:

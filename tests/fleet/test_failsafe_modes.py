@@ -56,11 +56,14 @@ def test_preflight_all_pass():
 
 
 def test_preflight_reports_each_failure():
-    health = FleetHealth({
-        "a": DroneHealth(position=(0.0, 0.0, 0.0), battery_pct=39.0),  # battery below 40 %
-        "b": DroneHealth(position=(3.0, 0.0, 0.0), tracked=False, pose_age_s=math.inf, planner_alive=False,
-                         link_age_s=2.0),  # untracked (never), no planner, silent, battery unknown, outside
-    })
+    health = FleetHealth(
+        {
+            "a": DroneHealth(position=(0.0, 0.0, 0.0), battery_pct=39.0),  # battery below 40 %
+            "b": DroneHealth(
+                position=(3.0, 0.0, 0.0), tracked=False, pose_age_s=math.inf, planner_alive=False, link_age_s=2.0
+            ),  # untracked (never), no planner, silent, battery unknown, outside
+        }
+    )
     results = {r.check: r for r in preflight(health, 60.0, CFG, FENCE)}
     failed = sorted(c for c, r in results.items() if not r.ok)
     assert failed == ["a battery", "b battery", "b in geofence", "b link", "b planner", "b tracked", "mocap rate"]

@@ -94,8 +94,11 @@ def test_planner_dead_or_hung_that_drone_hovers_and_lands_the_rest_go_on(failure
     def health(t):
         if t <= 1.0:
             return fleet(t)
-        bad = (DroneHealth(position=(0.0, 0.0, 1.0), planner_alive=False, battery_pct=80.0) if failure == "dead"
-               else DroneHealth(position=(0.0, 0.0, 1.0), planner_age_s=t - 1.0, battery_pct=80.0))
+        bad = (
+            DroneHealth(position=(0.0, 0.0, 1.0), planner_alive=False, battery_pct=80.0)
+            if failure == "dead"
+            else DroneHealth(position=(0.0, 0.0, 1.0), planner_age_s=t - 1.0, battery_pct=80.0)
+        )
         return fleet(t, a=bad)
 
     changes, decisions = fly(health, 6.0)
@@ -110,8 +113,13 @@ def test_drone_silent_is_lost_others_avoid_it_and_it_lands_when_it_answers():
     def health(t):  # c stops answering at t = 1 s, answers again from t = 4 s; untracked from 3 s to 3.6 s
         link = t - 1.0 if 1.0 < t < 4.0 else 0.0
         tracked = not 3.0 < t < 3.6
-        c = DroneHealth(position=(1.0, 0.0, 1.0), tracked=tracked, pose_age_s=0.0 if tracked else t - 3.0,
-                        link_age_s=link, battery_pct=80.0)
+        c = DroneHealth(
+            position=(1.0, 0.0, 1.0),
+            tracked=tracked,
+            pose_age_s=0.0 if tracked else t - 3.0,
+            link_age_s=link,
+            battery_pct=80.0,
+        )
         return fleet(t, c=c)
 
     changes, decisions = fly(health, 5.0)
@@ -148,7 +156,10 @@ def test_geofence_breach_stops_and_lands_that_drone():
     changes, decisions = fly(health, 2.0, fence=FENCE)
     assert changes["b"] == [(1.1, Mode.LANDING, (Action.HOVER, Action.LAND))]
     assert changes["a"] == changes["c"] == []
-    assert dict(decisions)[1.1].events[0].text == "PLANNER → LANDING: outside the geofence at (2.10, 0.00, 1.00): stop and land"
+    assert (
+        dict(decisions)[1.1].events[0].text
+        == "PLANNER → LANDING: outside the geofence at (2.10, 0.00, 1.00): stop and land"
+    )
     # the ceiling too, and an untracked drone's held position is not judged
     over = FleetHealth({"a": DroneHealth(position=(0.0, 0.0, 2.6))})
     assert decide(0.0, {"a": Mode.PLANNER}, over, CFG, geofence=FENCE).modes["a"] == Mode.LANDING

@@ -20,8 +20,24 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 def _interrupted_run(tmp_path, signals: int):
     err = tmp_path / "stderr.txt"
     with open(err, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "dryrun", "--drones", "3", "--mission", "S",
-                                 "--hold", "30", "--out", str(tmp_path / "out")], stdout=subprocess.PIPE, stderr=fh)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "dryrun",
+                "--drones",
+                "3",
+                "--mission",
+                "S",
+                "--hold",
+                "30",
+                "--out",
+                str(tmp_path / "out"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=fh,
+        )
     try:
         deadline = time.monotonic() + 60
         while "pre-flight PASS" not in err.read_text() and time.monotonic() < deadline and proc.poll() is None:

@@ -24,18 +24,38 @@ def _swarm(n: int) -> SwarmState:
     rng = np.random.default_rng(n)
     q = rng.normal(size=(n, 4))
     return SwarmState(
-        frame=4_000_000_000, capture_ns=-5, publish_ns=2**62, drone_id=np.arange(n) * 7,
-        position=rng.normal(size=(n, 3)), quaternion=q / np.linalg.norm(q, axis=1, keepdims=True),
-        yaw=rng.uniform(-np.pi, np.pi, n), velocity=np.where(np.arange(n)[:, None] == 0, np.nan, rng.normal(size=(n, 3))),
+        frame=4_000_000_000,
+        capture_ns=-5,
+        publish_ns=2**62,
+        drone_id=np.arange(n) * 7,
+        position=rng.normal(size=(n, 3)),
+        quaternion=q / np.linalg.norm(q, axis=1, keepdims=True),
+        yaw=rng.uniform(-np.pi, np.pi, n),
+        velocity=np.where(np.arange(n)[:, None] == 0, np.nan, rng.normal(size=(n, 3))),
         tracking=np.arange(n) % 2 == 0,
     )
 
 
 CASES = [
-    pytest.param(DroneState(255, 2**32 - 1, 123_456_789_012, (1.5, -2.25, 0.75), (0.0, 0.0, 0.6, 0.8), 1.287,
-                            (0.1, -0.2, 0.3), True, 2**63 - 1), 113, id="DroneState"),
+    pytest.param(
+        DroneState(
+            255,
+            2**32 - 1,
+            123_456_789_012,
+            (1.5, -2.25, 0.75),
+            (0.0, 0.0, 0.6, 0.8),
+            1.287,
+            (0.1, -0.2, 0.3),
+            True,
+            2**63 - 1,
+        ),
+        113,
+        id="DroneState",
+    ),
     pytest.param(WatchdogEvent(WatchdogKind.RATE, True, -1, 61.5, 80.0, 42), 32, id="WatchdogEvent"),
-    pytest.param(WatchdogEvent(WatchdogKind.UNKNOWN_BODY, False, 2**31 - 1, 0.0, 0.0, -1), 32, id="WatchdogEvent-unknown"),
+    pytest.param(
+        WatchdogEvent(WatchdogKind.UNKNOWN_BODY, False, 2**31 - 1, 0.0, 0.0, -1), 32, id="WatchdogEvent-unknown"
+    ),
     pytest.param(MocapHealth(119.8, 0.0031, float("inf"), 7200, 7199, 1, 3, 2, 10**15), 70, id="MocapHealth"),
     pytest.param(_swarm(0), 24, id="SwarmState-0"),
     pytest.param(_swarm(1), 24 + 91, id="SwarmState-1"),
@@ -128,8 +148,17 @@ def test_drone_payloads_are_each_records_drone_state_bytes():
     sw = _swarm(4)
     velocity = sw.velocity.copy()
     velocity[1] = np.nan  # a drone whose velocity filter has not started
-    sw = SwarmState(sw.frame, sw.capture_ns, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw,
-                    velocity, np.array([True, False, True, True]))
+    sw = SwarmState(
+        sw.frame,
+        sw.capture_ns,
+        sw.publish_ns,
+        sw.drone_id,
+        sw.position,
+        sw.quaternion,
+        sw.yaw,
+        velocity,
+        np.array([True, False, True, True]),
+    )
     payloads = sw.drone_payloads()
     assert payloads[0] == sw.drone(0).encode() and payloads[2:] == [sw.drone(2).encode(), sw.drone(3).encode()]
     lost = DroneState.decode(payloads[1])
@@ -146,7 +175,9 @@ def test_bad_fields_are_named():
     with pytest.raises(InputError, match="does not fit"):
         DroneState(70000, 0, 0, (1, 2, 3), (0, 0, 0, 1), 0.0, (0, 0, 0), True, 0).encode()
     with pytest.raises(InputError, match=r"SwarmState\.velocity must have shape \(2, 3\)"):
-        SwarmState(0, 0, 0, np.arange(2), np.zeros((2, 3)), np.zeros((2, 4)), np.zeros(2), np.zeros((3, 3)), np.ones(2, bool))
+        SwarmState(
+            0, 0, 0, np.arange(2), np.zeros((2, 3)), np.zeros((2, 4)), np.zeros(2), np.zeros((3, 3)), np.ones(2, bool)
+        )
     wire = bytearray(WatchdogEvent(WatchdogKind.RATE, True, -1, 0.0, 0.0, 0).encode())
     wire[2] = 77
     with pytest.raises(InputError, match="'kind' is 77"):

@@ -27,25 +27,57 @@ from planner.trajectory import Route
 
 
 def _mission(**kw) -> MissionState:
-    base = dict(seq=2**32 - 1, t_mission=-1.25, phase_index=-1, phase_kind=0, shape_id=0, centre=(1.5, -2.0),
-                heading=math.pi / 3, region_velocity=(0.1, -0.05), goal=(math.nan, math.nan), v_d=(0.2, 0.0),
-                height=1.2, mean_shift=True)
+    base = dict(
+        seq=2**32 - 1,
+        t_mission=-1.25,
+        phase_index=-1,
+        phase_kind=0,
+        shape_id=0,
+        centre=(1.5, -2.0),
+        heading=math.pi / 3,
+        region_velocity=(0.1, -0.05),
+        goal=(math.nan, math.nan),
+        v_d=(0.2, 0.0),
+        height=1.2,
+        mean_shift=True,
+    )
     base.update(kw)
     return MissionState(**base)
 
 
 def _diag() -> PlannerDiag:
-    return PlannerDiag(9, 123, 2**64 - 1, 77, 3.5, 812.25, 17, 4, (0.5, -0.25), (0.375, 0.125), (-100, 100, 7, -3),
-                       tuple(float(i) / 4 for i in range(len(TERMS))), False, True)
+    return PlannerDiag(
+        9,
+        123,
+        2**64 - 1,
+        77,
+        3.5,
+        812.25,
+        17,
+        4,
+        (0.5, -0.25),
+        (0.375, 0.125),
+        (-100, 100, 7, -3),
+        tuple(float(i) / 4 for i in range(len(TERMS))),
+        False,
+        True,
+    )
 
 
-@pytest.mark.parametrize(("msg", "size"), [
-    (DroneMode(255, Mode.PLANNER, 2**32 - 1, 2**64 - 1), 2 + 2 + 1 + 4 + 8),
-    (_mission(), 2 + 4 + 8 + 2 + 1 + 4 + 16 + 8 + 16 + 16 + 16 + 8 + 1 + 4 + 8),
-    (_mission(phase_index=3, phase_kind=1, shape_id=5, goal=(3.0, 4.0), mean_shift=False), 114),
-    (_mission(phase_index=2, phase_kind=3, goal=(3.0, 4.0), route_id=3, t_route=12.5), 114),
-    (_diag(), 2 + 2 + 4 + 8 + 4 + 4 + 4 + 2 + 2 + 8 + 8 + 8 + 32 + 1 + 1 + 4 + 4 + 4 + 16 + 16 + 8 + 8 + 4 + 1 + 4 + 8),
-], ids=["DroneMode", "MissionState", "MissionState-form", "MissionState-route", "PlannerDiag"])
+@pytest.mark.parametrize(
+    ("msg", "size"),
+    [
+        (DroneMode(255, Mode.PLANNER, 2**32 - 1, 2**64 - 1), 2 + 2 + 1 + 4 + 8),
+        (_mission(), 2 + 4 + 8 + 2 + 1 + 4 + 16 + 8 + 16 + 16 + 16 + 8 + 1 + 4 + 8),
+        (_mission(phase_index=3, phase_kind=1, shape_id=5, goal=(3.0, 4.0), mean_shift=False), 114),
+        (_mission(phase_index=2, phase_kind=3, goal=(3.0, 4.0), route_id=3, t_route=12.5), 114),
+        (
+            _diag(),
+            2 + 2 + 4 + 8 + 4 + 4 + 4 + 2 + 2 + 8 + 8 + 8 + 32 + 1 + 1 + 4 + 4 + 4 + 16 + 16 + 8 + 8 + 4 + 1 + 4 + 8,
+        ),
+    ],
+    ids=["DroneMode", "MissionState", "MissionState-form", "MissionState-route", "PlannerDiag"],
+)
 def test_fixed_round_trip(msg, size):
     wire = msg.encode()
     assert len(wire) == size == msg.size

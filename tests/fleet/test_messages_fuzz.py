@@ -34,21 +34,39 @@ def _seeds() -> list[bytes]:
     vel = np.full((n, 3), 0.1)
     vel[5] = np.nan  # its filter not started
     swarm = m.SwarmState(42, 1_000, 2_000, np.arange(n), pos, q, yaw, vel, track)
-    obstacles = Obstacles.build([(1.0, 1.0, 0.2)], [np.array([[2.0, 0.0], [3.0, 0.0], [2.5, 1.0]])],
-                                [np.array([[0.0, 4.0], [1.0, 4.0]])])
+    obstacles = Obstacles.build(
+        [(1.0, 1.0, 0.2)], [np.array([[2.0, 0.0], [3.0, 0.0], [2.5, 1.0]])], [np.array([[0.0, 4.0], [1.0, 4.0]])]
+    )
     seeds = [
         swarm.encode(),
         swarm.drone(0).encode(),
         m.WatchdogEvent(m.WatchdogKind.BODY_AGE, True, 2, 0.7, 0.5, 99).encode(),
         m.MocapHealth(119.8, 0.003, 0.02, 100, 99, 1, 0, 0, 5).encode(),
         m.DroneMode(2, Mode.PLANNER, 7, 1234).encode(),
-        m.MissionState(3, 12.5, 2, 1, 1, (1.8, 2.2), 0.3, (0.1, 0.0), (math.nan, math.nan), (0.1, 0.0), 1.0,
-                       True, 0, 0.0).encode(),
+        m.MissionState(
+            3, 12.5, 2, 1, 1, (1.8, 2.2), 0.3, (0.1, 0.0), (math.nan, math.nan), (0.1, 0.0), 1.0, True, 0, 0.0
+        ).encode(),
         m.ShapeDef.of(1, Shape(np.eye(12, dtype=bool) | np.eye(12, dtype=bool)[::-1], 0.1)).encode(),
         m.ObstacleSet.of(obstacles).encode(),
         m.RouteDef.of(2, Route(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]), 0.3)).encode(),
-        m.PlannerDiag(1, 5, 6, 7, 1.5, 800.0, 3, 2, (0.1, 0.2), (0.3, 0.1), (10, -10, 0, 5),
-                      tuple(0.5 for _ in m.PlannerDiag.TERMS), False, True, 0, 0).encode(),
+        m.PlannerDiag(
+            1,
+            5,
+            6,
+            7,
+            1.5,
+            800.0,
+            3,
+            2,
+            (0.1, 0.2),
+            (0.3, 0.1),
+            (10, -10, 0, 5),
+            tuple(0.5 for _ in m.PlannerDiag.TERMS),
+            False,
+            True,
+            0,
+            0,
+        ).encode(),
     ]
     assert {s[0] for s in seeds} == set(m.message_types()), "a registered message type has no seed"
     return seeds
@@ -64,15 +82,15 @@ def _mutate(rng: np.random.Generator, seed: bytes, seeds: list[bytes]) -> bytes:
         elif op == 1 and buf:  # a random byte
             buf[at] = int(rng.integers(0, 256))
         elif op == 2:  # a special double anywhere (NaN, inf, huge, tiny, just outside the world box)
-            buf[at:at + 8] = SPECIAL_F64[int(rng.integers(0, len(SPECIAL_F64)))]
+            buf[at : at + 8] = SPECIAL_F64[int(rng.integers(0, len(SPECIAL_F64)))]
         elif op == 3:  # a special count anywhere (the u16 counts and sizes of the variable layouts)
-            buf[at:at + 2] = SPECIAL_U16[int(rng.integers(0, len(SPECIAL_U16)))]
+            buf[at : at + 2] = SPECIAL_U16[int(rng.integers(0, len(SPECIAL_U16)))]
         elif op == 4:  # truncate
             del buf[at:]
         elif op == 5:  # extend with random bytes
             buf += rng.integers(0, 256, int(rng.integers(1, 64)), dtype=np.uint8).tobytes()
         elif op == 6 and buf:  # drop a span
-            del buf[at:at + int(rng.integers(1, 16))]
+            del buf[at : at + int(rng.integers(1, 16))]
         elif op == 7:  # another type's header on this body, or this header on another's body
             other = seeds[int(rng.integers(0, len(seeds)))]
             buf[:2] = other[:2]
@@ -137,13 +155,16 @@ def test_every_decoder_survives_mutated_payloads():
     assert worst < 0.25 and spent < 30.0, (worst, spent)
 
 
-@pytest.mark.parametrize(("payload", "culprit"), [
-    # the forgery that crashed a planner: a tracked drone at NaN
-    (lambda s: _with_position(s, 1, (math.nan, 0.0, 1.0)), r"position\[1\]"),
-    (lambda s: _with_position(s, 1, (0.0, math.inf, 1.0)), r"position\[1\]"),
-    (lambda s: _with_position(s, 1, (0.0, 1e6, 1.0)), r"position\[1\]"),
-    (lambda s: _with_position(s, 3, (0.0, math.nan, 1.0)), r"position\[3\]"),  # untracked: NaN throughout or finite
-])
+@pytest.mark.parametrize(
+    ("payload", "culprit"),
+    [
+        # the forgery that crashed a planner: a tracked drone at NaN
+        (lambda s: _with_position(s, 1, (math.nan, 0.0, 1.0)), r"position\[1\]"),
+        (lambda s: _with_position(s, 1, (0.0, math.inf, 1.0)), r"position\[1\]"),
+        (lambda s: _with_position(s, 1, (0.0, 1e6, 1.0)), r"position\[1\]"),
+        (lambda s: _with_position(s, 3, (0.0, math.nan, 1.0)), r"position\[3\]"),  # untracked: NaN throughout or finite
+    ],
+)
 def test_swarm_positions_must_be_finite_in_the_world_box(payload, culprit):
     with pytest.raises(InputError, match=culprit):
         m.SwarmState.decode(payload(_seeds()[0]))
@@ -153,8 +174,9 @@ def _with_position(wire: bytes, row: int, xyz: tuple[float, float, float]) -> by
     s = m.SwarmState.decode(wire)
     pos = s.position.copy()
     pos[row] = xyz
-    return m.SwarmState(s.frame, s.capture_ns, s.publish_ns, s.drone_id, pos, s.quaternion, s.yaw, s.velocity,
-                        s.tracking).encode()
+    return m.SwarmState(
+        s.frame, s.capture_ns, s.publish_ns, s.drone_id, pos, s.quaternion, s.yaw, s.velocity, s.tracking
+    ).encode()
 
 
 def test_swarm_ids_are_known_and_unique():

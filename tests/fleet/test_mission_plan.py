@@ -20,8 +20,12 @@ S = ShapeSource(2.0, text="S")
 def test_default_mission_forms_s_y_s_u_then_lands():
     plan = dryrun_config(10).mission
     assert plan.timeline() == [
-        (0, "takeoff", -math.inf, 0.0), (1, "form", 0.0, 25.0), (2, "form", 25.0, 50.0),
-        (3, "form", 50.0, 75.0), (4, "form", 75.0, 100.0), (5, "land", 100.0, math.inf),
+        (0, "takeoff", -math.inf, 0.0),
+        (1, "form", 0.0, 25.0),
+        (2, "form", 25.0, 50.0),
+        (3, "form", 50.0, 75.0),
+        (4, "form", 75.0, 100.0),
+        (5, "land", 100.0, math.inf),
     ]
     assert plan.duration == 100.0
     assert plan.phase_at(-3.0).kind == "takeoff" and plan.phase_at(-3.0).region is None
@@ -39,9 +43,17 @@ def build() -> MissionPlan:
     curve = SCurve(np.array([0.0, 0.0]), np.array([2.0, 0.0]), speed=0.1, amplitude=0.3)
     route = Route(np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]), speed=0.5)
     posts = Obstacles.build(circles=[(1.5, 0.4, 0.2), (2.0, -0.4, 0.2)])
-    return MissionPlan.compile([
-        TakeOff(1.0), Hold(2.0), Form(S, curve, hold_s=5.0), Hold(3.0), FollowRoute(route, posts), Hold(1.0), Land(),
-    ])
+    return MissionPlan.compile(
+        [
+            TakeOff(1.0),
+            Hold(2.0),
+            Form(S, curve, hold_s=5.0),
+            Hold(3.0),
+            FollowRoute(route, posts),
+            Hold(1.0),
+            Land(),
+        ]
+    )
 
 
 def test_timeline_adds_trajectory_and_hold_times():
@@ -94,8 +106,10 @@ def test_step_order_and_values_are_checked():
         ([TakeOff(1.0), form], "starts with takeoff and ends with land"),
         ([TakeOff(1.0), Land(), form, Land()], "step 1 \\(land\\): takeoff and land only come first and last"),
         ([TakeOff(1.0), Form(S, Static(np.array([0.0, 0.0])), hold_s=0.0), Land()], "step 1 \\(form\\) lasts no time"),
-        ([TakeOff(1.0), Form(ShapeSource(-1.0, text="S"), Static(np.array([0.0, 0.0])), 3.0), Land()],
-         "step 1 \\(form\\): shape text 'S': size must be a positive number"),
+        (
+            [TakeOff(1.0), Form(ShapeSource(-1.0, text="S"), Static(np.array([0.0, 0.0])), 3.0), Land()],
+            "step 1 \\(form\\): shape text 'S': size must be a positive number",
+        ),
     ]:
         with pytest.raises(InputError, match=match):
             MissionPlan.compile(steps)

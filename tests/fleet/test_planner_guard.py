@@ -43,14 +43,24 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog):
             mask = np.zeros((20, 20), bool)
             mask[5:15, 5:15] = True
             node.core.add_shape(ShapeDef(1, 0.1, mask))
-            node.mission = MissionState(1, 5.0, 1, 1, 1, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan),
-                                        (0.1, 0.0), 1.0, True)
+            node.mission = MissionState(
+                1, 5.0, 1, 1, 1, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.1, 0.0), 1.0, True
+            )
             pos = np.array([[math.nan, 0.0, 1.0], [0.5, 0.0, 1.0], [1.0, 0.0, 1.0]])
 
             def poison() -> None:
                 now = time.monotonic_ns()
-                node.swarm = SwarmState(1, 0, now, np.arange(3), pos, np.tile([0.0, 0, 0, 1], (3, 1)), np.zeros(3),
-                                        np.zeros((3, 3)), np.ones(3, bool))
+                node.swarm = SwarmState(
+                    1,
+                    0,
+                    now,
+                    np.arange(3),
+                    pos,
+                    np.tile([0.0, 0, 0, 1], (3, 1)),
+                    np.zeros(3),
+                    np.zeros((3, 3)),
+                    np.ones(3, bool),
+                )
                 node.clock.update(now, now)
                 node.mission_at = now / 1e9
 

@@ -45,8 +45,17 @@ def _swarm(me_pos, me_yaw, others=(), tracking=True, frame=1, publish_ns=None) -
     yaw[0] = me_yaw
     track = np.ones(n, bool)
     track[0] = tracking
-    return SwarmState(frame, 0, time.monotonic_ns() if publish_ns is None else publish_ns,
-                      np.arange(ME, ME + n), pos, np.tile([0.0, 0, 0, 1], (n, 1)), yaw, np.zeros((n, 3)), track)
+    return SwarmState(
+        frame,
+        0,
+        time.monotonic_ns() if publish_ns is None else publish_ns,
+        np.arange(ME, ME + n),
+        pos,
+        np.tile([0.0, 0, 0, 1], (n, 1)),
+        yaw,
+        np.zeros((n, 3)),
+        track,
+    )
 
 
 def _mission(v_d=(0.3, 0.0), height=1.0, shape_id=0, kind=2) -> MissionState:
@@ -73,8 +82,10 @@ class FakeFleet:
         while not self._stop.wait(0.025):
             i += 1
             if self.publish_swarm and dealer.deal(i * 0.025):
-                self.session.put(bus.key_turn(DRONE), _swarm((0.0, 0.0, 1.0), self.yaw, [(3.0, 3.0, 1.0)],
-                                                             self.tracking, frame=i).encode())
+                self.session.put(
+                    bus.key_turn(DRONE),
+                    _swarm((0.0, 0.0, 1.0), self.yaw, [(3.0, 3.0, 1.0)], self.tracking, frame=i).encode(),
+                )
             if i % 4 == 0:
                 self.session.put(bus.KEY_MISSION, _mission().encode())
                 self.session.put(KEY_OBSTACLES, obstacles)
@@ -140,9 +151,26 @@ def _start_rig(yaw: float):
     hub_id = new_instance_id()
     fleet.beacon = Beacon(hub, hub_id)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", endpoint, "--hub-id", hub_id,
-         "--address", f"127.0.0.1:{drone.getsockname()[1]}", "--rate", "20", "--stale-ms", "200"],
-        stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "planner",
+            "--drone",
+            DRONE,
+            "--hub",
+            endpoint,
+            "--hub-id",
+            hub_id,
+            "--address",
+            f"127.0.0.1:{drone.getsockname()[1]}",
+            "--rate",
+            "20",
+            "--stale-ms",
+            "200",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
     )
     return Rig(hub, fleet, drone, proc, diags)
 
@@ -325,8 +353,23 @@ def test_a_planner_never_serves_another_hub_instance():
 
 def test_hub_missing_is_a_one_line_error():
     proc = subprocess.run(
-        [sys.executable, "-m", "fleet.cli", "planner", "--drone", DRONE, "--hub", bus.free_endpoint(),
-         "--hub-id", new_instance_id(), "--address", "127.0.0.1:9"], capture_output=True, text=True, timeout=30,
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "planner",
+            "--drone",
+            DRONE,
+            "--hub",
+            bus.free_endpoint(),
+            "--hub-id",
+            new_instance_id(),
+            "--address",
+            "127.0.0.1:9",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert proc.returncode == 2 and "no zenoh hub answered" in proc.stderr and proc.stderr.count("\n") == 1
 
@@ -335,8 +378,17 @@ def test_hub_missing_is_a_one_line_error():
 def test_observation_keeps_k_nearest_including_untracked_last_poses():
     others = [(5.0, 0.0, 1.0), (0.5, 0.0, 0.0), (-1.0, 0.0, 1.0), (0.0, 2.0, 1.0)]
     sw = _swarm((0.0, 0.0, 1.0), 0.0, others)
-    sw = SwarmState(sw.frame, 0, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw,
-                    np.full((5, 3), 0.2), np.array([True, True, False, True, True]))
+    sw = SwarmState(
+        sw.frame,
+        0,
+        sw.publish_ns,
+        sw.drone_id,
+        sw.position,
+        sw.quaternion,
+        sw.yaw,
+        np.full((5, 3), 0.2),
+        np.array([True, True, False, True, True]),
+    )
     obs = observation(sw, 0, _mission(), 3, np.zeros(2), PARAMS.v_max)
     assert obs.nbr_valid.tolist() == [[True, True, True]]
     assert obs.nbr_p[0].tolist() == [[0.5, 0.0], [-1.0, 0.0], [0.0, 2.0]]  # a landed drone still counts
@@ -355,8 +407,9 @@ def test_observation_keeps_k_nearest_including_untracked_last_poses():
 
 
 def _route_mission(route_id: int, t_route: float, leader) -> MissionState:
-    return MissionState(1, 30.0 + t_route, 2, 3, 0, (0, 0), 0.0, (0, 0), tuple(leader), (0.3, 0.0), 1.0, True,
-                        route_id, t_route)
+    return MissionState(
+        1, 30.0 + t_route, 2, 3, 0, (0, 0), 0.0, (0, 0), tuple(leader), (0.3, 0.0), 1.0, True, route_id, t_route
+    )
 
 
 @pytest.mark.parametrize("t", [0.0, 6.0, 21.0, 60.0])
@@ -367,8 +420,12 @@ def test_route_phase_v_d_is_the_batch_simulators_navigation(t):
     goal, want = sc.navigation(t, p, None, PARAMS.v_max)
     route = RouteDef.decode(RouteDef.of(5, sc.route).encode()).route  # as the planner receives it
     sw = _swarm((*p[0], 1.0), 0.0, [(x, y, 1.0) for x, y in p[1:]])
-    got = np.array([observation(sw, i, _route_mission(5, t, goal[i]), 3, np.zeros(2), PARAMS.v_max, route).v_d[0]
-                    for i in range(sc.n)])
+    got = np.array(
+        [
+            observation(sw, i, _route_mission(5, t, goal[i]), 3, np.zeros(2), PARAMS.v_max, route).v_d[0]
+            for i in range(sc.n)
+        ]
+    )
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     speed = np.linalg.norm(got, axis=1)
     assert np.all(speed <= 0.9 * PARAMS.v_max + 1e-12) and speed.max() > 0.3

@@ -22,8 +22,17 @@ def test_a_viewer_that_never_connects_costs_the_stream_not_the_file(tmp_path, mo
     log = FlightLog(path, ("tello1", "tello2"), 0, "viewer-test", r_cover=0.3, viewer=True)
     for k in range(3):
         pos = np.array([[0.1 * k, 0.0, 1.0], [0.5, 0.1 * k, 1.0]])
-        state = SwarmState(k + 1, 0, 0, np.arange(2), pos, np.tile([0.0, 0, 0, 1], (2, 1)), np.zeros(2),
-                           np.zeros((2, 3)), np.ones(2, bool))
+        state = SwarmState(
+            k + 1,
+            0,
+            0,
+            np.arange(2),
+            pos,
+            np.tile([0.0, 0, 0, 1], (2, 1)),
+            np.zeros(2),
+            np.zeros((2, 3)),
+            np.ones(2, bool),
+        )
         log.on_swarm(state, (k + 1) * 8_333_333)
     log.event(10**9, logging.WARNING, "test event")
     with caplog.at_level(logging.WARNING, logger="fleet.recording"):

@@ -71,12 +71,16 @@ def _tamper(src, dst, row, drone, delta):
     patch = dst.with_name("patch.rrd")
     stream = rr.RecordingStream(entry.application_id, recording_id=entry.recording_id)
     stream.save(str(patch))
-    stream.send_columns("world/drones", indexes=[rr.TimeColumn("flight_time", duration=t.astype("timedelta64[ns]"))],
-                        columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * len(t)))
+    stream.send_columns(
+        "world/drones",
+        indexes=[rr.TimeColumn("flight_time", duration=t.astype("timedelta64[ns]"))],
+        columns=rr.Points3D.columns(positions=pos.reshape(-1, 3)).partition([n] * len(t)),
+    )
     recording.close(stream)
     kept = RrdReader(str(src)).store().stream().drop(content="/world/drones")
     LazyChunkStream.merge(kept, RrdReader(str(patch)).store().stream()).write_rrd(
-        str(dst), application_id=entry.application_id, recording_id=entry.recording_id)
+        str(dst), application_id=entry.application_id, recording_id=entry.recording_id
+    )
 
 
 def test_a_tampered_frame_is_caught_and_named(flight, rec, tmp_path, capsys):
@@ -84,9 +88,14 @@ def test_a_tampered_frame_is_caught_and_named(flight, rec, tmp_path, capsys):
     for i, ticks in enumerate(rec.ticks):
         for k, (_, d) in enumerate(ticks):
             used.setdefault(d.frame, []).append((i, k))
-    i, k = next(v[0] for f, v in sorted(used.items()) if len(v) == 1
-                and not rec.ticks[v[0][0]][v[0][1]][1].stale and rec.ticks[v[0][0]][v[0][1]][1].choice >= 0
-                and rec.ticks[v[0][0]][v[0][1]][0] > rec.ticks[v[0][0]][len(rec.ticks[v[0][0]]) // 2][0])
+    i, k = next(
+        v[0]
+        for f, v in sorted(used.items())
+        if len(v) == 1
+        and not rec.ticks[v[0][0]][v[0][1]][1].stale
+        and rec.ticks[v[0][0]][v[0][1]][1].choice >= 0
+        and rec.ticks[v[0][0]][v[0][1]][0] > rec.ticks[v[0][0]][len(rec.ticks[v[0][0]]) // 2][0]
+    )
     d = rec.ticks[i][k][1]
     bad = tmp_path / "tampered.rrd"
     _tamper(flight[0], bad, rec.frame_row[d.frame], i, np.array([0.6, -0.6, 0.0], np.float32))
@@ -120,7 +129,7 @@ def test_what_if_repulsion_gain_moves_the_commands(flight, rec, tmp_path, capsys
 
 def test_drone_at_explains_the_tick_with_the_planners_own_terms(flight, rec, capsys):
     i = 1
-    t_ns, d = next((t, d) for t, d in rec.ticks[i][len(rec.ticks[i]) // 2:] if not d.stale and d.choice >= 0)
+    t_ns, d = next((t, d) for t, d in rec.ticks[i][len(rec.ticks[i]) // 2 :] if not d.stale and d.choice >= 0)
     at = t_ns / 1e9 + 1e-4
     assert replan.tick_at(rec, rec.names[i], at)[1].seq == d.seq
     ex = replan.explain_tick(rec, d)
@@ -166,15 +175,20 @@ def test_the_view_separates_units_names_modes_and_covers_every_event(flight, rec
             continue
         patterns = [view.contents] if isinstance(view.contents, str) else list(view.contents)
         patterns = [str(x).replace("$origin", str(view.origin)) for x in patterns]
-        shown = [k for k in series if any(k == pat or (pat.endswith("/**") and (k == pat[:-3] or k.startswith(pat[:-2])))
-                                          for pat in patterns)]
+        shown = [
+            k
+            for k in series
+            if any(k == pat or (pat.endswith("/**") and (k == pat[:-3] or k.startswith(pat[:-2]))) for pat in patterns)
+        ]
         units = {recording.UNITS[k.rsplit("/", 1)[-1]] for k in shown}
         assert shown and len(units) == 1, (view.name, shown)
         checked += 1
     assert checked == 2 + 3 * len(names)  # rates, distance, and three unit panels per drone
     sticks = next(c for c in ent[f"/commands/{names[0]}/sticks"] if "SeriesLines:names" in c)
     assert sticks["SeriesLines:names"][0] == list(recording.STICKS)
-    assert "LineStrips3D:strips" in ent["/world/geofence"][0] and not any("Boxes3D" in k for c in ent["/world/geofence"] for k in c)
+    assert "LineStrips3D:strips" in ent["/world/geofence"][0] and not any(
+        "Boxes3D" in k for c in ent["/world/geofence"] for k in c
+    )
     # modes: named per drone, on the labels, and every change an event at its time
     changes = []
     for i, n in enumerate(names):

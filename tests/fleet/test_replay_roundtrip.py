@@ -17,8 +17,9 @@ from planner.shapes import Shape
 
 def _swarm(frame, p, v):
     n = len(p)
-    return SwarmState(frame, 0, frame * 1000, np.arange(n), p, np.tile([0, 0, 0, 1.0], (n, 1)), np.zeros(n), v,
-                      np.ones(n, bool))
+    return SwarmState(
+        frame, 0, frame * 1000, np.arange(n), p, np.tile([0, 0, 0, 1.0], (n, 1)), np.zeros(n), v, np.ones(n, bool)
+    )
 
 
 def test_recorded_flight_reads_back_to_the_same_summary(tmp_path):

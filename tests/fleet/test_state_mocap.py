@@ -21,7 +21,9 @@ LOSS = (0.7, 1.0)  # tello2 untracked over this server-time window [s]
 def test_live_mocap_to_zenoh():
     ep = bus.free_endpoint()
     faults = Faults(noise_std=0.0005, lose_tracking={2: LOSS}, seed=3)
-    with FakeNatNetServer(CircleSource(3, RADIUS, SPEED, HEIGHT), host="127.0.0.1", command_port=0, faults=faults) as srv:
+    with FakeNatNetServer(
+        CircleSource(3, RADIUS, SPEED, HEIGHT), host="127.0.0.1", command_port=0, faults=faults
+    ) as srv:
         t_start = time.monotonic()
         hub = bus.open_hub(ep)
         pub_s, sub_s = bus.open_client(ep), bus.open_client(ep)
@@ -34,8 +36,13 @@ def test_live_mocap_to_zenoh():
             names = client.model_definitions(timeout=2.0)
             assert names == {1: "tello1", 2: "tello2", 3: "tello3"}
             dm = DroneMap.from_pairs([("a", "tello1"), ("b", "tello2"), ("g", "ghost")])
-            sp = StatePublisher(pub_s, dm, model_defs=names, latency_s=client.latency_s,
-                                malformed=lambda: sum(client.stats.malformed.values()))
+            sp = StatePublisher(
+                pub_s,
+                dm,
+                model_defs=names,
+                latency_s=client.latency_s,
+                malformed=lambda: sum(client.stats.malformed.values()),
+            )
             client.start(sp.on_frame)
             assert sp.preflight(0.3) == ["ghost"]  # named in the config, never streamed
             events = []
@@ -89,5 +96,8 @@ def test_live_mocap_to_zenoh():
 
     assert isinstance(h, MocapHealth) and h.frames_lost == 0 and h.malformed == 0 and h.unknown_bodies == 1
     assert 90 < h.rate_hz < 150 and 0 < h.latency_s < 0.01
-    assert h.frames_published == h.frames_received and stats.frames_published - 10 < h.frames_published <= stats.frames_published
+    assert (
+        h.frames_published == h.frames_received
+        and stats.frames_published - 10 < h.frames_published <= stats.frames_published
+    )
     assert h.max_age_s > 1.0  # the ghost, unseen since the stream started

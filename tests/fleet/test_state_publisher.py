@@ -47,8 +47,11 @@ def sessions():
 
 
 def frame(k: int, bodies) -> NS:
-    return NS(frame_number=k, timestamp=k / HZ, rigid_bodies=tuple(NS(id=i, position=p, quaternion=q, tracking_valid=v)
-                                                                   for i, p, q, v in bodies))
+    return NS(
+        frame_number=k,
+        timestamp=k / HZ,
+        rigid_bodies=tuple(NS(id=i, position=p, quaternion=q, tracking_valid=v) for i, p, q, v in bodies),
+    )
 
 
 def drain(ch, want: int, timeout: float = 3.0) -> list:
@@ -78,11 +81,17 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
         t = fn / HZ
         b_tracked = not 150 <= k < 160
         sent_ns.append(time.monotonic_ns())
-        sp.on_frame(frame(fn, [
-            (3, (0.5 * t, 0.0, 1.0), (0, 0, 0, 1), True),
-            (7, (1.0, -0.25 * t, 1.5) if b_tracked else (0.0, 0.0, 0.0), q_b, b_tracked),
-            (99, (9.0, 9.0, 9.0), (0, 0, 0, 1), True),
-        ]), sent_ns[-1])
+        sp.on_frame(
+            frame(
+                fn,
+                [
+                    (3, (0.5 * t, 0.0, 1.0), (0, 0, 0, 1), True),
+                    (7, (1.0, -0.25 * t, 1.5) if b_tracked else (0.0, 0.0, 0.0), q_b, b_tracked),
+                    (99, (9.0, 9.0, 9.0), (0, 0, 0, 1), True),
+                ],
+            ),
+            sent_ns[-1],
+        )
         time.sleep(0.001)  # 1 kHz, 8x the mocap rate; an unpaced burst can overrun zenoh's DROP queue (by design)
     got = drain(swarm, 240)
     assert len(got) == 240 and all(isinstance(m, SwarmState) for m in got)
@@ -112,7 +121,9 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
     assert [(e.kind, e.subject) for e in evs] == [(WatchdogKind.BODY_AGE, 2)]  # 'never': age since stream start
     published_events = drain(events, 2)
     assert [(e.kind, e.subject, e.active) for e in published_events] == [
-        (WatchdogKind.UNKNOWN_BODY, 99, True), (WatchdogKind.BODY_AGE, 2, True)]
+        (WatchdogKind.UNKNOWN_BODY, 99, True),
+        (WatchdogKind.BODY_AGE, 2, True),
+    ]
     h = drain(health, 1)[0]
     assert isinstance(h, MocapHealth)
     assert (h.frames_received, h.frames_published, h.frames_lost, h.unknown_bodies) == (240, 240, 5, 1)
@@ -143,8 +154,9 @@ def test_frames_are_dealt_to_each_planner_at_its_rate(sessions):
     turns = sub_s.declare_subscriber(bus.key_all("turn"), zenoh.handlers.FifoChannel(1024))
     time.sleep(0.1)
     names = ("a", "b", "c", "d")
-    sp = StatePublisher(pub_s, DroneMap.from_pairs((n, i) for i, n in enumerate(names)), latency_s=lambda f: 0.0,
-                        turn_hz=20.0)
+    sp = StatePublisher(
+        pub_s, DroneMap.from_pairs((n, i) for i, n in enumerate(names)), latency_s=lambda f: 0.0, turn_hz=20.0
+    )
     for k in range(240):  # 2 s at 120 Hz
         sp.on_frame(frame(k, [(i, (float(i), 0.0, 1.0), (0, 0, 0, 1), True) for i in range(4)]), time.monotonic_ns())
         time.sleep(0.001)

@@ -157,8 +157,9 @@ def sender(name: str, app: tuple, natnet_version: tuple) -> bytes:
     return raw + b"\x00" * (256 - len(raw)) + bytes(app) + bytes(natnet_version)
 
 
-def server_info(name: str, app: tuple, natnet_version: tuple, clock: int, data_port: int, multicast: bool,
-                group: tuple) -> bytes:
+def server_info(
+    name: str, app: tuple, natnet_version: tuple, clock: int, data_port: int, multicast: bool, group: tuple
+) -> bytes:
     """sSender_Server: the sender, then HighResClockFrequency (uint64), DataPort (uint16), IsMulticast (bool),
     MulticastGroupAddress[4] — 279 bytes of payload."""
     body = sender(name, app, natnet_version) + u64(clock) + u16(data_port) + bytes([1 if multicast else 0])

@@ -79,7 +79,9 @@ def test_bad_up_axis_and_shapes_are_named():
 
 def test_yaw_is_scipys_first_zyx_angle():
     rng = np.random.default_rng(5)
-    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 500), rng.uniform(-1.4, 1.4, 500), rng.uniform(-np.pi, np.pi, 500)])
+    angles = np.column_stack(
+        [rng.uniform(-np.pi, np.pi, 500), rng.uniform(-1.4, 1.4, 500), rng.uniform(-np.pi, np.pi, 500)]
+    )
     q = Rotation.from_euler("ZYX", angles).as_quat() * rng.choice([-1.0, 1.0], (500, 1))  # q and −q: one rotation
     np.testing.assert_allclose(axes.yaw(q), angles[:, 0], atol=1e-12)
     assert axes.yaw((0.0, 0.0, np.sin(0.35), np.cos(0.35))) == pytest.approx(0.7)

@@ -28,29 +28,63 @@ N_FRAMES = 60
 
 
 def _frame(k: int) -> bytes:
-    c = {"frame": 1000 + k, "marker_sets": [("tello1", [(0.5, 1.0, 0.25)])], "other_markers": [],
-         "rigid_bodies": [(1, (0.5, 1.0, 0.25 + k / 1024), (0.0, 0.0, 0.0, 1.0), 0.0005, 1)], "skeletons": [],
-         "assets": [], "labeled_markers": [(65537, (0.5, 1.0, 0.25), 0.014, 4, 0.0)], "force_plates": [],
-         "devices": [], "timecode": 0, "timecode_sub": 0, "timestamp": 10 + k / 120, "mid_exposure": 33_000 + k,
-         "data_received": 34_000 + k, "transmit": 35_000 + k, "ptp": (0, 0), "params": 0}
+    c = {
+        "frame": 1000 + k,
+        "marker_sets": [("tello1", [(0.5, 1.0, 0.25)])],
+        "other_markers": [],
+        "rigid_bodies": [(1, (0.5, 1.0, 0.25 + k / 1024), (0.0, 0.0, 0.0, 1.0), 0.0005, 1)],
+        "skeletons": [],
+        "assets": [],
+        "labeled_markers": [(65537, (0.5, 1.0, 0.25), 0.014, 4, 0.0)],
+        "force_plates": [],
+        "devices": [],
+        "timecode": 0,
+        "timecode_sub": 0,
+        "timestamp": 10 + k / 120,
+        "mid_exposure": 33_000 + k,
+        "data_received": 34_000 + k,
+        "transmit": 35_000 + k,
+        "ptp": (0, 0),
+        "params": 0,
+    }
     return pc.frame(c, 3, 0)
 
 
 def motive_session() -> list[tuple[float, tuple, tuple, bytes]]:
     """A Motive 2.1 / NatNet 3.0 session as the reference notes describe one: (time, src, dst, datagram)."""
     info = pc.server_info("Motive", (2, 1, 0, 0), (3, 0, 0, 0), 3312787, 1511, True, (239, 255, 42, 99))
-    rb = {"name": "tello1", "id": 1, "parent": -1, "offset": (0.0, 0.0, 0.0), "rotation": (0.0, 0.0, 0.0, 1.0),
-          "markers": [(0.0625, 0.0, 0.0)], "labels": [0], "marker_names": ["tello1_1"]}
-    modeldef = pc.modeldef([(1, rb), (0, {"name": "tello1", "marker_names": ["tello1_1"]}),
-                            (0, {"name": "all", "marker_names": ["tello1_1"]})], 3, 0)
-    out = [(T0, CLIENT, MOTIVE, pc.packet(0, b"\0" * 264)), (T0 + 0.001, MOTIVE, CLIENT, info),
-           (T0 + 0.002, CLIENT, MOTIVE, pc.packet(2, b"service20,-1,\x00\x8f\xfe\x01\x00\xc3\x28\x07\x00")),
-           (T0 + 0.003, MOTIVE, CLIENT, pc.packet(3, b"\x01\x02\x03\x04\x05\x06\x07\x08\x09")),
-           (T0 + 0.004, CLIENT, MOTIVE, pc.request("FrameRate")), (T0 + 0.005, MOTIVE, CLIENT, pc.packet(3, pc.f32(120.0))),
-           (T0 + 0.006, CLIENT, MOTIVE, pc.request("TestRequest")),
-           (T0 + 0.007, MOTIVE, CLIENT, pc.packet(100, pc.sender("Motive", (2, 1, 0, 0), (3, 0, 0, 0)))),
-           (T0 + 0.008, CLIENT, MOTIVE, pc.packet(4, b"")), (T0 + 0.009, MOTIVE, CLIENT, modeldef),
-           (T0 + 0.010, ("10.0.0.9", 5353), ("224.0.0.251", 5353), b"\x07\x00\x10\x00not natnet, mDNS")]
+    rb = {
+        "name": "tello1",
+        "id": 1,
+        "parent": -1,
+        "offset": (0.0, 0.0, 0.0),
+        "rotation": (0.0, 0.0, 0.0, 1.0),
+        "markers": [(0.0625, 0.0, 0.0)],
+        "labels": [0],
+        "marker_names": ["tello1_1"],
+    }
+    modeldef = pc.modeldef(
+        [
+            (1, rb),
+            (0, {"name": "tello1", "marker_names": ["tello1_1"]}),
+            (0, {"name": "all", "marker_names": ["tello1_1"]}),
+        ],
+        3,
+        0,
+    )
+    out = [
+        (T0, CLIENT, MOTIVE, pc.packet(0, b"\0" * 264)),
+        (T0 + 0.001, MOTIVE, CLIENT, info),
+        (T0 + 0.002, CLIENT, MOTIVE, pc.packet(2, b"service20,-1,\x00\x8f\xfe\x01\x00\xc3\x28\x07\x00")),
+        (T0 + 0.003, MOTIVE, CLIENT, pc.packet(3, b"\x01\x02\x03\x04\x05\x06\x07\x08\x09")),
+        (T0 + 0.004, CLIENT, MOTIVE, pc.request("FrameRate")),
+        (T0 + 0.005, MOTIVE, CLIENT, pc.packet(3, pc.f32(120.0))),
+        (T0 + 0.006, CLIENT, MOTIVE, pc.request("TestRequest")),
+        (T0 + 0.007, MOTIVE, CLIENT, pc.packet(100, pc.sender("Motive", (2, 1, 0, 0), (3, 0, 0, 0)))),
+        (T0 + 0.008, CLIENT, MOTIVE, pc.packet(4, b"")),
+        (T0 + 0.009, MOTIVE, CLIENT, modeldef),
+        (T0 + 0.010, ("10.0.0.9", 5353), ("224.0.0.251", 5353), b"\x07\x00\x10\x00not natnet, mDNS"),
+    ]
     out += [(T0 + 0.1 + k / 120, ("10.0.0.5", 55000), ("239.255.42.99", 1511), _frame(k)) for k in range(N_FRAMES)]
     return out
 
@@ -73,7 +107,7 @@ def write_pcap(path, session, link: str = "ether", nano: bool = False, mtu: int 
                 step = (mtu - 20) // 8 * 8
                 pieces = []
                 for at in range(0, len(body), step):
-                    chunk = body[at:at + step]
+                    chunk = body[at : at + step]
                     more = at + step < len(body)
                     h = bytearray(header)
                     struct.pack_into("!H", h, 2, 20 + len(chunk))
@@ -82,8 +116,14 @@ def write_pcap(path, session, link: str = "ether", nano: bool = False, mtu: int 
                     pieces.append(bytes(h) + chunk)
             for piece in pieces:
                 if link == "ether":
-                    frame = bytes(dpkt.ethernet.Ethernet(src=b"\x00\x11\x22\x33\x44\x55", dst=b"\x01\x00\x5e\x7f\x2a\x63",
-                                                         type=dpkt.ethernet.ETH_TYPE_IP, data=dpkt.ip.IP(piece)))
+                    frame = bytes(
+                        dpkt.ethernet.Ethernet(
+                            src=b"\x00\x11\x22\x33\x44\x55",
+                            dst=b"\x01\x00\x5e\x7f\x2a\x63",
+                            type=dpkt.ethernet.ETH_TYPE_IP,
+                            data=dpkt.ip.IP(piece),
+                        )
+                    )
                 elif link == "sll":
                     frame = struct.pack("!HHH8sH", 0, 1, 6, b"\x00\x11\x22\x33\x44\x55\0\0", 0x0800) + piece
                 else:
@@ -174,8 +214,12 @@ def test_replay_answers_from_the_capture_at_recorded_timing(tmp_path):
                     raw.append((time.monotonic(), reply))
 
             info = natnet.decode_server_info(natnet.decode_header(ask(pc.packet(0, b"")))[1])
-            assert (info.name, info.app_version, info.natnet_version, info.clock_frequency) == \
-                ("Motive", (2, 1, 0, 0), (3, 0, 0, 0), 3312787)
+            assert (info.name, info.app_version, info.natnet_version, info.clock_frequency) == (
+                "Motive",
+                (2, 1, 0, 0),
+                (3, 0, 0, 0),
+                3312787,
+            )
             assert not info.is_multicast, "the connection fields say where the replay streams"
             assert ask(pc.packet(4, b"")) == session[9][3]  # the captured NAT_MODELDEF, byte for byte
             assert ask(pc.request("FrameRate")) == pc.packet(3, pc.f32(120.0))
@@ -222,8 +266,12 @@ def _bad_files(tmp_path):
         ip = _ipv4(MOTIVE, CLIENT, _frame(0))
         writer.writepkt(bytes(dpkt.ethernet.Ethernet(type=dpkt.ethernet.ETH_TYPE_IP, data=ip))[:96], ts=T0)
     return [
-        ("text.pcapng", "not a pcap or pcapng capture"), ("cut.pcap", "truncated"), ("cut-header.pcap", "cut short"),
-        ("dns.pcap", "no NatNet frames"), ("snap.pcap", "cut short"), ("missing.pcap", "cannot read"),
+        ("text.pcapng", "not a pcap or pcapng capture"),
+        ("cut.pcap", "truncated"),
+        ("cut-header.pcap", "cut short"),
+        ("dns.pcap", "no NatNet frames"),
+        ("snap.pcap", "cut short"),
+        ("missing.pcap", "cannot read"),
     ]
 
 
@@ -236,8 +284,12 @@ def test_bad_captures_are_refused_naming_file_and_reason(tmp_path):
 
 def test_fake_mocap_replay_of_a_bad_capture_is_one_line_and_exit_2(tmp_path):
     for name, reason in _bad_files(tmp_path):
-        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(tmp_path / name),
-                               "--command-port", "0"], capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(tmp_path / name), "--command-port", "0"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert proc.returncode == 2, (name, proc.stderr)
         lines = proc.stderr.splitlines()
         assert len(lines) == 1 and str(tmp_path / name) in lines[0] and reason in lines[0], (name, proc.stderr)
@@ -246,8 +298,12 @@ def test_fake_mocap_replay_of_a_bad_capture_is_one_line_and_exit_2(tmp_path):
 def test_fake_mocap_replay_streams_the_capture_and_ends_with_it(tmp_path):
     path = tmp_path / "motive.pcap"
     write_pcap(path, motive_session())
-    proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(path),
-                             "--command-port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(path), "--command-port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()  # type: ignore[union-attr]
         assert f"replaying {path} ({N_FRAMES} frames at 120 Hz, Motive NatNet 3.0) unicast" in line, line
@@ -268,8 +324,22 @@ def test_fake_mocap_replay_streams_the_capture_and_ends_with_it(tmp_path):
 def test_mocap_record_from_a_silent_server_is_one_line(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
-        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "mocap-record", "--out", str(tmp_path / "x.pcapng"),
-                               "--command-port", str(silent.getsockname()[1]), "--timeout", "0.6"],
-                              capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "mocap-record",
+                "--out",
+                str(tmp_path / "x.pcapng"),
+                "--command-port",
+                str(silent.getsockname()[1]),
+                "--timeout",
+                "0.6",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode == 1
     assert proc.stderr.count("\n") == 1 and "no NAT_SERVERINFO" in proc.stderr, proc.stderr

@@ -50,8 +50,22 @@ def test_command_is_registered_and_its_choices_match_the_library():
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_serves_scripted_bodies_until_signalled(sig):
-    proc = launch("--command-port", "0", "--natnet-version", "3.1", "--source", "static", "--bodies", "2",
-                  "--radius", "2", "--height", "1.5", "--rate", "100")
+    proc = launch(
+        "--command-port",
+        "0",
+        "--natnet-version",
+        "3.1",
+        "--source",
+        "static",
+        "--bodies",
+        "2",
+        "--radius",
+        "2",
+        "--height",
+        "1.5",
+        "--rate",
+        "100",
+    )
     try:
         line = ready_line(proc)
         assert "NatNet 3.1 unicast on 127.0.0.1" in line and "bodies: 1 tello1, 2 tello2" in line
@@ -90,7 +104,8 @@ def test_serves_scripted_bodies_until_signalled(sig):
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(args, message):
-    done = subprocess.run([sys.executable, "-c", LAUNCH, "fake-mocap", *args], capture_output=True, text=True,
-                          timeout=30)
+    done = subprocess.run(
+        [sys.executable, "-c", LAUNCH, "fake-mocap", *args], capture_output=True, text=True, timeout=30
+    )
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1

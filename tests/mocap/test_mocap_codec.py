@@ -94,8 +94,12 @@ def test_stamp_transmit_rewrites_only_the_transmit_timestamp(version, extras):
     packet = bytearray(natnet.encode_frame(frame, version, extras))
     natnet.stamp_transmit(packet, version, 123_456_789_012)
     _, payload = natnet.decode_header(bytes(packet))
-    want = FrameOfData(**{**{f: getattr(expected_frame(version, frame), f) for f in FRAME.__slots__},
-                          "transmit_timestamp": 123_456_789_012})
+    want = FrameOfData(
+        **{
+            **{f: getattr(expected_frame(version, frame), f) for f in FRAME.__slots__},
+            "transmit_timestamp": 123_456_789_012,
+        }
+    )
     assert natnet.decode_frame(payload, version) == want
 
 
@@ -153,7 +157,9 @@ def test_echo_keepalive_and_text():
 # ---------------------------------------------------------------- byte layouts, checked by hand
 
 
-@pytest.mark.parametrize(("version", "size"), [((3, 0), 458), ((3, 1), 458), ((4, 0), 458), ((4, 1), 502), ((4, 2), 502)])
+@pytest.mark.parametrize(
+    ("version", "size"), [((3, 0), 458), ((3, 1), 458), ((4, 0), 458), ((4, 1), 502), ((4, 2), 502)]
+)
 def test_ten_body_frame_size(version, size):
     """4 frame number + 7 counts + 10 x 38 + 40 suffix + 2 params + 4 end-of-data tag; 4.1 adds 7 byte counts,
     assets (8), PTP (8)."""
@@ -179,8 +185,13 @@ finite32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 @given(
     version=st.sampled_from(VERSIONS),
     bodies=st.lists(
-        st.tuples(st.integers(-(2**31), 2**31 - 1), st.tuples(*[finite32] * 3), st.tuples(*[finite32] * 4), finite32,
-                  st.booleans()),
+        st.tuples(
+            st.integers(-(2**31), 2**31 - 1),
+            st.tuples(*[finite32] * 3),
+            st.tuples(*[finite32] * 4),
+            finite32,
+            st.booleans(),
+        ),
         max_size=12,
     ),
     number=st.integers(-(2**31), 2**31 - 1),
@@ -218,52 +229,128 @@ def modeldef_41() -> bytes:
 DEFECTS = [
     ("header too short", lambda: natnet.decode_header(b"\x07\x00"), "truncated", "header"),
     ("unknown id", lambda: natnet.decode_header(struct.pack("<HH", 77, 0)), "bad_message_id", "messageId"),
-    ("count beyond datagram", lambda: natnet.decode_header(struct.pack("<HH", 7, 9) + b"1234"), "truncated",
-     "NAT_FRAMEOFDATA.nBytes"),
+    (
+        "count beyond datagram",
+        lambda: natnet.decode_header(struct.pack("<HH", 7, 9) + b"1234"),
+        "truncated",
+        "NAT_FRAMEOFDATA.nBytes",
+    ),
     ("cut end tag", lambda: natnet.decode_frame(frame_payload((3, 0))[:-1], (3, 0)), "truncated", "eod"),
     ("cut frame", lambda: natnet.decode_frame(frame_payload((3, 0))[:-5], (3, 0)), "truncated", "params"),
     ("cut in suffix", lambda: natnet.decode_frame(frame_payload((4, 0))[:-20], (4, 0)), "truncated", "timestamp"),
-    ("negative bodies", lambda: natnet.decode_frame(with_int(frame_payload((3, 0)), RB_COUNT_30, -1), (3, 0)),
-     "bad_count", "nRigidBodies"),
-    ("huge bodies", lambda: natnet.decode_frame(with_int(frame_payload((3, 1)), RB_COUNT_30, 2**31 - 1), (3, 1)),
-     "oversized", "nRigidBodies"),
-    ("huge marker sets", lambda: natnet.decode_frame(with_int(frame_payload((4, 0), EXTRAS), 4, 10**6), (4, 0)),
-     "oversized", "nMarkerSets"),
-    ("marker count", lambda: natnet.decode_frame(
-        frame_payload((3, 0), EXTRAS).replace(b"tello1\0" + struct.pack("<i", 2), b"tello1\0" + struct.pack("<i", -2)),
-        (3, 0)), "bad_count", "nMarkerSets[0].nMarkers"),
-    ("negative byte count", lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), 8, -5), (4, 1)),
-     "bad_size", "nMarkerSets.nBytes"),
-    ("byte count beyond end", lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), 8, 10**6), (4, 1)),
-     "oversized", "nMarkerSets.nBytes"),
-    ("body byte count", lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), RB_COUNT_41 + 4, 37), (4, 1)),
-     "bad_size", "nRigidBodies.nBytes"),
-    ("unterminated name", lambda: natnet.decode_frame(
-        frame_payload((3, 0), FrameExtras(marker_sets=(("x" * 40, ()),)))[:12] + b"x" * 60, (3, 0)),
-     "bad_string", "nMarkerSets[0].name"),
-    ("half an end tag", lambda: natnet.decode_frame(frame_payload((4, 1))[:-4] + b"\0\0", (4, 1)), "truncated",
-     "eod"),
-    ("nan position", lambda: natnet.decode_frame(
-        frame_payload((3, 0))[:20] + struct.pack("<f", float("nan")) + frame_payload((3, 0))[24:], (3, 0)),
-     "bad_value", "rigidBody[id=1]"),
+    (
+        "negative bodies",
+        lambda: natnet.decode_frame(with_int(frame_payload((3, 0)), RB_COUNT_30, -1), (3, 0)),
+        "bad_count",
+        "nRigidBodies",
+    ),
+    (
+        "huge bodies",
+        lambda: natnet.decode_frame(with_int(frame_payload((3, 1)), RB_COUNT_30, 2**31 - 1), (3, 1)),
+        "oversized",
+        "nRigidBodies",
+    ),
+    (
+        "huge marker sets",
+        lambda: natnet.decode_frame(with_int(frame_payload((4, 0), EXTRAS), 4, 10**6), (4, 0)),
+        "oversized",
+        "nMarkerSets",
+    ),
+    (
+        "marker count",
+        lambda: natnet.decode_frame(
+            frame_payload((3, 0), EXTRAS).replace(
+                b"tello1\0" + struct.pack("<i", 2), b"tello1\0" + struct.pack("<i", -2)
+            ),
+            (3, 0),
+        ),
+        "bad_count",
+        "nMarkerSets[0].nMarkers",
+    ),
+    (
+        "negative byte count",
+        lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), 8, -5), (4, 1)),
+        "bad_size",
+        "nMarkerSets.nBytes",
+    ),
+    (
+        "byte count beyond end",
+        lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), 8, 10**6), (4, 1)),
+        "oversized",
+        "nMarkerSets.nBytes",
+    ),
+    (
+        "body byte count",
+        lambda: natnet.decode_frame(with_int(frame_payload((4, 1)), RB_COUNT_41 + 4, 37), (4, 1)),
+        "bad_size",
+        "nRigidBodies.nBytes",
+    ),
+    (
+        "unterminated name",
+        lambda: natnet.decode_frame(
+            frame_payload((3, 0), FrameExtras(marker_sets=(("x" * 40, ()),)))[:12] + b"x" * 60, (3, 0)
+        ),
+        "bad_string",
+        "nMarkerSets[0].name",
+    ),
+    ("half an end tag", lambda: natnet.decode_frame(frame_payload((4, 1))[:-4] + b"\0\0", (4, 1)), "truncated", "eod"),
+    (
+        "nan position",
+        lambda: natnet.decode_frame(
+            frame_payload((3, 0))[:20] + struct.pack("<f", float("nan")) + frame_payload((3, 0))[24:], (3, 0)
+        ),
+        "bad_value",
+        "rigidBody[id=1]",
+    ),
     ("old version", lambda: natnet.decode_frame(frame_payload((3, 0)), (2, 9)), "bad_version", "2.9"),
     ("no version yet", lambda: natnet.decode_modeldef(modeldef_41(), None), "bad_version", "NAT_MODELDEF"),
-    ("garbage name", lambda: natnet.decode_modeldef(modeldef_41().replace(b"tello2\0", b"te\xffllo\0"), (4, 1)),
-     "bad_string", "name"),
-    ("control chars", lambda: natnet.decode_modeldef(modeldef_41().replace(b"tello2\0", b"te\x1bllo\0"), (4, 1)),
-     "bad_string", "name"),
-    ("duplicate id", lambda: natnet.decode_modeldef(payload(natnet.encode_modeldef(
-        [DESCRIPTIONS[0], DESCRIPTIONS[0]], (4, 0)), natnet.NAT_MODELDEF), (4, 0)), "bad_value", "appears twice"),
-    ("dataset size", lambda: natnet.decode_modeldef(with_int(modeldef_41(), 8, -1), (4, 1)), "bad_size",
-     "dataset[0].nBytes"),
-    ("dataset count", lambda: natnet.decode_modeldef(with_int(modeldef_41(), 0, 99999), (4, 1)), "oversized",
-     "nDatasets"),
-    ("unknown dataset before 4.1", lambda: natnet.decode_modeldef(struct.pack("<ii", 1, 7) + b"\0" * 64, (3, 1)),
-     "bad_value", "type: 7"),
+    (
+        "garbage name",
+        lambda: natnet.decode_modeldef(modeldef_41().replace(b"tello2\0", b"te\xffllo\0"), (4, 1)),
+        "bad_string",
+        "name",
+    ),
+    (
+        "control chars",
+        lambda: natnet.decode_modeldef(modeldef_41().replace(b"tello2\0", b"te\x1bllo\0"), (4, 1)),
+        "bad_string",
+        "name",
+    ),
+    (
+        "duplicate id",
+        lambda: natnet.decode_modeldef(
+            payload(natnet.encode_modeldef([DESCRIPTIONS[0], DESCRIPTIONS[0]], (4, 0)), natnet.NAT_MODELDEF), (4, 0)
+        ),
+        "bad_value",
+        "appears twice",
+    ),
+    (
+        "dataset size",
+        lambda: natnet.decode_modeldef(with_int(modeldef_41(), 8, -1), (4, 1)),
+        "bad_size",
+        "dataset[0].nBytes",
+    ),
+    (
+        "dataset count",
+        lambda: natnet.decode_modeldef(with_int(modeldef_41(), 0, 99999), (4, 1)),
+        "oversized",
+        "nDatasets",
+    ),
+    (
+        "unknown dataset before 4.1",
+        lambda: natnet.decode_modeldef(struct.pack("<ii", 1, 7) + b"\0" * 64, (3, 1)),
+        "bad_value",
+        "type: 7",
+    ),
     ("server name", lambda: natnet.decode_server_info(b"x" * 279), "bad_string", "szName"),
-    ("short server info", lambda: natnet.decode_server_info(
-        payload(natnet.encode_server_info(natnet.ServerInfo("m", (1, 0, 0, 0), (3, 0, 0, 0), 1)), 1)[:270]),
-     "truncated", "HighResClockFrequency"),
+    (
+        "short server info",
+        lambda: natnet.decode_server_info(
+            payload(natnet.encode_server_info(natnet.ServerInfo("m", (1, 0, 0, 0), (3, 0, 0, 0), 1)), 1)[:270]
+        ),
+        "truncated",
+        "HighResClockFrequency",
+    ),
     ("short echo", lambda: natnet.decode_echo_response(b"1234567"), "truncated", "NAT_ECHORESPONSE"),
 ]
 

@@ -55,9 +55,18 @@ def _rb(t) -> RigidBody:
 
 
 def _expected(c: dict, version) -> tuple[FrameOfData, FrameExtras]:
-    frame = FrameOfData(c["frame"], tuple(map(_rb, c["rigid_bodies"])), c["timestamp"], c["mid_exposure"],
-                        c["data_received"], c["transmit"], c["params"], c["timecode"], c["timecode_sub"],
-                        c["ptp"] if version >= (4, 1) else (0, 0))
+    frame = FrameOfData(
+        c["frame"],
+        tuple(map(_rb, c["rigid_bodies"])),
+        c["timestamp"],
+        c["mid_exposure"],
+        c["data_received"],
+        c["transmit"],
+        c["params"],
+        c["timecode"],
+        c["timecode_sub"],
+        c["ptp"] if version >= (4, 1) else (0, 0),
+    )
     extras = FrameExtras(
         marker_sets=tuple((n, tuple(p)) for n, p in c["marker_sets"]),
         other_markers=tuple(c["other_markers"]),
@@ -108,8 +117,10 @@ def test_frame_without_end_tag_and_with_an_extension_beyond_it(version):
 @pytest.mark.parametrize("version", VERSIONS, ids=IDS)
 def test_fake_servers_packet_on_the_wire_is_packetclients_for_its_content(version):
     """A frame the fake server sent, read back field by field and built again by packetclient: the same bytes."""
-    with (FakeNatNetServer(CircleSource(3), command_port=0, version=version, rate_hz=200) as server,
-          socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock):
+    with (
+        FakeNatNetServer(CircleSource(3), command_port=0, version=version, rate_hz=200) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock,
+    ):
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(2.0)
         sock.sendto(pc.packet(0, b""), ("127.0.0.1", server.command_port))
@@ -119,12 +130,23 @@ def test_fake_servers_packet_on_the_wire_is_packetclients_for_its_content(versio
     assert len(frame.rigid_bodies) == 3 and len(extras.marker_sets) == 4 and len(extras.labeled_markers) == 12
     rb = [(b.id, b.position, b.quaternion, b.mean_error, int(b.tracking_valid)) for b in frame.rigid_bodies]
     c = {
-        "frame": frame.frame_number, "marker_sets": extras.marker_sets, "other_markers": extras.other_markers,
-        "rigid_bodies": rb, "skeletons": [], "assets": [], "labeled_markers": extras.labeled_markers,
-        "force_plates": [], "devices": [], "timecode": frame.timecode, "timecode_sub": frame.timecode_sub,
-        "timestamp": frame.timestamp, "mid_exposure": frame.camera_mid_exposure,
-        "data_received": frame.camera_data_received, "transmit": frame.transmit_timestamp,
-        "ptp": frame.precision_timestamp, "params": frame.params,
+        "frame": frame.frame_number,
+        "marker_sets": extras.marker_sets,
+        "other_markers": extras.other_markers,
+        "rigid_bodies": rb,
+        "skeletons": [],
+        "assets": [],
+        "labeled_markers": extras.labeled_markers,
+        "force_plates": [],
+        "devices": [],
+        "timecode": frame.timecode,
+        "timecode_sub": frame.timecode_sub,
+        "timestamp": frame.timestamp,
+        "mid_exposure": frame.camera_mid_exposure,
+        "data_received": frame.camera_data_received,
+        "transmit": frame.transmit_timestamp,
+        "ptp": frame.precision_timestamp,
+        "params": frame.params,
     }
     assert wire == pc.frame(c, *version)
     assert wire.endswith(b"\0\0\0\0") and frame.end_tag == 0
@@ -145,13 +167,20 @@ def test_server_info_is_the_279_byte_sender_server_layout():
 
 @pytest.mark.parametrize("version", VERSIONS, ids=IDS)
 def test_fake_server_answers_connect_with_packetclients_server_info(version):
-    with (FakeNatNetServer(CircleSource(1), command_port=0, version=version) as server,
-          socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock):
+    with (
+        FakeNatNetServer(CircleSource(1), command_port=0, version=version) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock,
+    ):
         sock.settimeout(2.0)
         sock.sendto(pc.packet(0, b"Ping\0"), ("127.0.0.1", server.command_port))
         wire = sock.recv(65536)
-    app = {(3, 0): (2, 0, 0, 0), (3, 1): (2, 1, 0, 0), (4, 0): (3, 0, 0, 0), (4, 1): (3, 1, 0, 0),
-           (4, 2): (3, 2, 0, 0)}[version]
+    app = {
+        (3, 0): (2, 0, 0, 0),
+        (3, 1): (2, 1, 0, 0),
+        (4, 0): (3, 0, 0, 0),
+        (4, 1): (3, 1, 0, 0),
+        (4, 2): (3, 2, 0, 0),
+    }[version]
     assert wire == pc.server_info("tello-fleet fake-mocap", app, (*version, 0, 0), 10**9, 1511, False, (0, 0, 0, 0))
 
 
@@ -159,9 +188,16 @@ def test_fake_server_answers_connect_with_packetclients_server_info(version):
 
 
 def _rb_desc(rb_id: int, name: str, parent: int = -1) -> dict:
-    return {"name": name, "id": rb_id, "parent": parent, "offset": (0.5, -0.25, 1.0),
-            "rotation": (0.5, 0.5, -0.5, 0.5), "markers": [(0.0625, 0.0, 0.015625), (-0.03125, 0.046875, 0.0)],
-            "labels": [0, 17], "marker_names": [f"{name}_1", f"{name}_2"]}
+    return {
+        "name": name,
+        "id": rb_id,
+        "parent": parent,
+        "offset": (0.5, -0.25, 1.0),
+        "rotation": (0.5, 0.5, -0.5, 0.5),
+        "markers": [(0.0625, 0.0, 0.015625), (-0.03125, 0.046875, 0.0)],
+        "labels": [0, 17],
+        "marker_names": [f"{name}_1", f"{name}_2"],
+    }
 
 
 def every_dataset() -> list:
@@ -169,14 +205,43 @@ def every_dataset() -> list:
         (0, {"name": "tello1", "marker_names": ["tello1_1", "tello1_2"]}),
         (1, _rb_desc(1, "tello1")),
         (2, {"name": "pilot", "id": 20, "bones": [_rb_desc(65537, "Hip"), _rb_desc(65538, "Ab", 65537)]}),
-        (3, {"id": 30, "serial": "FP-0042", "width": 0.5, "length": 0.75, "origin": (0.0, 0.0, -0.0625),
-             "cal_matrix": [float(k % 13) for k in range(144)], "corners": [float(k) for k in range(12)],
-             "plate_type": 1, "channel_data_type": 0, "channels": ["Fx", "Fy", "Fz"]}),
-        (4, {"id": 40, "name": "NI-DAQ", "serial": "DAQ-7", "device_type": 2, "channel_data_type": 1,
-             "channels": ["ai0", "ai1"]}),
+        (
+            3,
+            {
+                "id": 30,
+                "serial": "FP-0042",
+                "width": 0.5,
+                "length": 0.75,
+                "origin": (0.0, 0.0, -0.0625),
+                "cal_matrix": [float(k % 13) for k in range(144)],
+                "corners": [float(k) for k in range(12)],
+                "plate_type": 1,
+                "channel_data_type": 0,
+                "channels": ["Fx", "Fy", "Fz"],
+            },
+        ),
+        (
+            4,
+            {
+                "id": 40,
+                "name": "NI-DAQ",
+                "serial": "DAQ-7",
+                "device_type": 2,
+                "channel_data_type": 1,
+                "channels": ["ai0", "ai1"],
+            },
+        ),
         (5, {"name": "Prime 13 #1", "position": (1.0, 2.5, -3.0), "orientation": (0.0, 0.0, 0.0, 1.0)}),
-        (6, {"name": "trolley", "asset_type": 1, "id": 60, "bodies": [_rb_desc(61, "trolley_base")],
-             "markers": [{"name": "m1", "id": 1, "position": (0.25, 0.5, 0.75), "size": 0.015625, "params": 4}]}),
+        (
+            6,
+            {
+                "name": "trolley",
+                "asset_type": 1,
+                "id": 60,
+                "bodies": [_rb_desc(61, "trolley_base")],
+                "markers": [{"name": "m1", "id": 1, "position": (0.25, 0.5, 0.75), "size": 0.015625, "params": 4}],
+            },
+        ),
         (1, _rb_desc(2, "tello2")),
     ]
 
@@ -191,12 +256,19 @@ def test_modeldef_of_every_dataset_type_reads_to_the_exact_values(version):
     datasets = every_dataset()
     message_id, payload = natnet.decode_header(pc.modeldef(datasets, *version))
     assert message_id == natnet.NAT_MODELDEF
-    assert natnet.decode_modeldef(payload, version) == (_description(datasets[1][1], version),
-                                                        _description(datasets[7][1], version))
+    assert natnet.decode_modeldef(payload, version) == (
+        _description(datasets[1][1], version),
+        _description(datasets[7][1], version),
+    )
     assert natnet.decode_modeldef_datasets(payload, version) == (
-        natnet.Dataset(0, -1, "tello1"), natnet.Dataset(1, 1, "tello1"), natnet.Dataset(2, 20, "pilot"),
-        natnet.Dataset(3, 30, "FP-0042"), natnet.Dataset(4, 40, "NI-DAQ"), natnet.Dataset(5, -1, "Prime 13 #1"),
-        natnet.Dataset(6, 60, "trolley"), natnet.Dataset(1, 2, "tello2"),
+        natnet.Dataset(0, -1, "tello1"),
+        natnet.Dataset(1, 1, "tello1"),
+        natnet.Dataset(2, 20, "pilot"),
+        natnet.Dataset(3, 30, "FP-0042"),
+        natnet.Dataset(4, 40, "NI-DAQ"),
+        natnet.Dataset(5, -1, "Prime 13 #1"),
+        natnet.Dataset(6, 60, "trolley"),
+        natnet.Dataset(1, 2, "tello2"),
     )
 
 
@@ -213,8 +285,10 @@ def test_42_rotation_offset_is_read_after_the_position_offset():
 @pytest.mark.parametrize("version", VERSIONS, ids=IDS)
 def test_fake_servers_modeldef_is_packetclients(version):
     markers = [tuple(map(float, m)) for m in MARKER_OFFSETS.tolist()]
-    with (FakeNatNetServer(CircleSource(2), command_port=0, version=version) as server,
-          socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock):
+    with (
+        FakeNatNetServer(CircleSource(2), command_port=0, version=version) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock,
+    ):
         sock.settimeout(2.0)
         sock.sendto(pc.packet(4, b""), ("127.0.0.1", server.command_port))
         wire = sock.recv(65536)
@@ -223,7 +297,19 @@ def test_fake_servers_modeldef_is_packetclients(version):
         name = f"tello{i}"
         names = [f"{name}_{k}" for k in range(1, 5)]
         datasets.append((0, {"name": name, "marker_names": names}))
-        datasets.append((1, {"name": name, "id": i, "parent": -1, "offset": (0.0, 0.0, 0.0),
-                             "rotation": (0.0, 0.0, 0.0, 1.0), "markers": markers, "labels": [0] * 4,
-                             "marker_names": names}))
+        datasets.append(
+            (
+                1,
+                {
+                    "name": name,
+                    "id": i,
+                    "parent": -1,
+                    "offset": (0.0, 0.0, 0.0),
+                    "rotation": (0.0, 0.0, 0.0, 1.0),
+                    "markers": markers,
+                    "labels": [0] * 4,
+                    "marker_names": names,
+                },
+            )
+        )
     assert wire == pc.modeldef(datasets, *version)

@@ -40,8 +40,10 @@ def _corpus() -> list[tuple[bytes, natnet.Version]]:
                 force_plates=((1, ((1.0, 2.0),)),),
                 devices=((2, ((3.0,), ())),),
             )
-            packets += [(natnet.encode_frame(frame, version), version),
-                        (natnet.encode_frame(frame, version, extras), version)]
+            packets += [
+                (natnet.encode_frame(frame, version), version),
+                (natnet.encode_frame(frame, version, extras), version),
+            ]
         descriptions = [RigidBodyDescription(i, f"tello{i}", markers=((0.1, 0.0, 0.0),) * 3) for i in range(1, 5)]
         packets.append((natnet.encode_modeldef(descriptions, version), version))
     info = natnet.ServerInfo("Motive", (3, 1, 0, 0), (4, 1, 0, 0), 10**9, 1511, False, "239.255.42.99")
@@ -55,13 +57,17 @@ def _corpus() -> list[tuple[bytes, natnet.Version]]:
     ]
     for version in VERSIONS:  # the conformance fixtures
         c = content(*version)
-        packets += [(pc.frame(c, *version), version), (pc.frame(c, *version, end_tag=False), version),
-                    (pc.packet(7, pc.frame(c, *version)[4:] + b"extension"), version),
-                    (pc.modeldef(every_dataset(), *version), version)]
+        packets += [
+            (pc.frame(c, *version), version),
+            (pc.frame(c, *version, end_tag=False), version),
+            (pc.packet(7, pc.frame(c, *version)[4:] + b"extension"), version),
+            (pc.modeldef(every_dataset(), *version), version),
+        ]
     packets += [
         (pc.server_info("Motive", (2, 1, 0, 0), (3, 0, 0, 0), 3312787, 1511, True, (239, 255, 42, 99)), (3, 0)),
         (pc.packet(2, b"service20,-1,\x00\x8f\xfe\x01\x00\xc3\x28\x07\x00"), (3, 0)),
-        (pc.request("FrameRate"), (3, 0)), (pc.packet(3, pc.f32(120.0)), (3, 0)),
+        (pc.request("FrameRate"), (3, 0)),
+        (pc.packet(3, pc.f32(120.0)), (3, 0)),
         (pc.packet(100, pc.sender("Motive", (2, 1, 0, 0), (3, 0, 0, 0))), (3, 0)),
     ]
     return packets

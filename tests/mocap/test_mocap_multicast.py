@@ -130,7 +130,9 @@ print(json.dumps({"recorded": recorded, "captured": captured, "replayed": replay
 def test_multicast_session_recorded_and_replayed_inside_a_namespace(namespace, tmp_path):
     done = subprocess.run(
         ["ip", "netns", "exec", namespace, sys.executable, "-c", RECORD_REPLAY, str(tmp_path / "mc.pcapng")],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
         cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
     )
     assert done.returncode == 0, done.stderr

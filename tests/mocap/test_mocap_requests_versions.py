@@ -35,8 +35,10 @@ def _ask(port: int, datagram: bytes, sock: socket.socket) -> bytes:
 
 @pytest.fixture
 def served():
-    with (FakeNatNetServer(CircleSource(2), command_port=0, rate_hz=50) as server,
-          socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock):
+    with (
+        FakeNatNetServer(CircleSource(2), command_port=0, rate_hz=50) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock,
+    ):
         sock.settimeout(2.0)
         sock.sendto(pc.packet(0, b""), ("127.0.0.1", server.command_port))
         sock.recv(65536)
@@ -65,8 +67,14 @@ def test_connect_requests_of_the_sample_clients_are_answered_as_motive_does(serv
 def test_no_request_however_malformed_raises_out_of_the_server(served):
     server, sock = served
     rng = random.Random(7)
-    hostile = [pc.packet(2, b""), pc.packet(2, b"FrameRate"), pc.packet(2, b"\xff" * 300), pc.packet(2, b"\0" * 5),
-               pc.packet(2, b"Frame\x1bRate\0"), pc.packet(2, b"Bitstream,4.1" + b"\xc3")]
+    hostile = [
+        pc.packet(2, b""),
+        pc.packet(2, b"FrameRate"),
+        pc.packet(2, b"\xff" * 300),
+        pc.packet(2, b"\0" * 5),
+        pc.packet(2, b"Frame\x1bRate\0"),
+        pc.packet(2, b"Bitstream,4.1" + b"\xc3"),
+    ]
     hostile += [pc.packet(2, rng.randbytes(rng.randint(0, 200))) for _ in range(300)]
     answers = [_ask(server.command_port, h, sock) for h in hostile]
     assert all(a == pc.packet(100, SENDER) for a in answers[:1] + answers[2:]), "unknown commands: unrecognized"
@@ -97,8 +105,10 @@ def test_request_decoding_never_fails():
 # ------------------------------------------------------------------ versions
 
 
-@pytest.mark.parametrize(("announced", "layout"), [((4, 2), (4, 2)), ((4, 3), (4, 2)), ((4, 9), (4, 2)),
-                                                   ((3, 2), (3, 1)), ((3, 9), (3, 1)), ((4, 0), (4, 0))])
+@pytest.mark.parametrize(
+    ("announced", "layout"),
+    [((4, 2), (4, 2)), ((4, 3), (4, 2)), ((4, 9), (4, 2)), ((3, 2), (3, 1)), ((3, 9), (3, 1)), ((4, 0), (4, 0))],
+)
 def test_layout_version_is_the_nearest_known_minor(announced, layout):
     assert natnet.layout_version((*announced, 0, 0)) == layout
 
@@ -128,15 +138,34 @@ class PacketClientServer:
                 data, addr = self.sock.recvfrom(65536)
                 if data[:2] == b"\0\0":
                     client = addr
-                    self.sock.sendto(pc.server_info("Motive", (9, 0, 0, 0), (*self.announced, 0, 0), 10**7, 1511,
-                                                    False, (0, 0, 0, 0)), addr)
+                    self.sock.sendto(
+                        pc.server_info(
+                            "Motive", (9, 0, 0, 0), (*self.announced, 0, 0), 10**7, 1511, False, (0, 0, 0, 0)
+                        ),
+                        addr,
+                    )
             except TimeoutError:
                 pass
             if client is not None:
-                c = {"frame": k, "marker_sets": [], "other_markers": [], "skeletons": [], "assets": [],
-                     "rigid_bodies": [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), 0.0, 1)], "labeled_markers": [],
-                     "force_plates": [], "devices": [], "timecode": 0, "timecode_sub": 0, "timestamp": k / 100,
-                     "mid_exposure": 1, "data_received": 2, "transmit": 3, "ptp": (0, 0), "params": 0}
+                c = {
+                    "frame": k,
+                    "marker_sets": [],
+                    "other_markers": [],
+                    "skeletons": [],
+                    "assets": [],
+                    "rigid_bodies": [(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0), 0.0, 1)],
+                    "labeled_markers": [],
+                    "force_plates": [],
+                    "devices": [],
+                    "timecode": 0,
+                    "timecode_sub": 0,
+                    "timestamp": k / 100,
+                    "mid_exposure": 1,
+                    "data_received": 2,
+                    "transmit": 3,
+                    "ptp": (0, 0),
+                    "params": 0,
+                }
                 newer = pc.packet(7, pc.frame(c, *self.layout)[4:] + b"NEWER")  # bytes beyond the end tag
                 self.sock.sendto(newer, client)
                 k += 1
@@ -171,9 +200,23 @@ def test_newer_minor_is_read_with_the_nearest_layout_and_one_warning(caplog):
 
 def test_unknown_major_is_refused_in_one_line_by_the_cli():
     with PacketClientServer((5, 0), (4, 2)) as server:
-        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "mocap-record", "--out", "/dev/null",
-                               "--command-port", str(server.port), "--timeout", "2"],
-                              capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "fleet.cli",
+                "mocap-record",
+                "--out",
+                "/dev/null",
+                "--command-port",
+                str(server.port),
+                "--timeout",
+                "2",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.count("\n") == 1 and "NatNet 5.0: unknown major version 5" in proc.stderr, proc.stderr
 
@@ -182,7 +225,12 @@ def test_mocap_imports_nothing_from_the_rest_of_the_project():
     root = pathlib.Path(__file__).resolve().parents[2] / "mocap"
     for path in root.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             for name in names:
                 assert name.split(".")[0] not in ("planner", "fleet", "sim_backend"), f"{path.name} imports {name}"

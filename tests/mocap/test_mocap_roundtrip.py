@@ -264,16 +264,28 @@ def test_connect_to_a_silent_server_times_out_naming_it():
 
 def test_bad_arguments_are_named():
     source = CircleSource(1)
-    for kwargs, name in (({"up_axis": "x"}, "up_axis"), ({"server_ip": "motive"}, "server_ip"),
-                         ({"multicast_group": "10.0.0.1"}, "multicast"), ({"keepalive_s": 0}, "keepalive_s")):
+    for kwargs, name in (
+        ({"up_axis": "x"}, "up_axis"),
+        ({"server_ip": "motive"}, "server_ip"),
+        ({"multicast_group": "10.0.0.1"}, "multicast"),
+        ({"keepalive_s": 0}, "keepalive_s"),
+    ):
         with pytest.raises(MocapInputError, match=name):
             NatNetClient(**kwargs)
-    for kwargs, name in (({"version": (2, 0)}, "version"), ({"rate_hz": 0.0}, "rate_hz"),
-                         ({"up_axis": "-y"}, "up_axis"), ({"host": "10.255.255.1"}, "host")):
+    for kwargs, name in (
+        ({"version": (2, 0)}, "version"),
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"up_axis": "-y"}, "up_axis"),
+        ({"host": "10.255.255.1"}, "host"),
+    ):
         with pytest.raises(MocapInputError, match=name):
             FakeNatNetServer(source, command_port=0, **kwargs)
-    for kwargs, name in (({"noise_std": -1.0}, "noise_std"), ({"drop_rate": 1.0}, "drop_rate"),
-                         ({"lose_tracking": {1: (2.0, 1.0)}}, r"lose_tracking\[1\]"), ({"pause": (1.0, 1.0)}, "pause")):
+    for kwargs, name in (
+        ({"noise_std": -1.0}, "noise_std"),
+        ({"drop_rate": 1.0}, "drop_rate"),
+        ({"lose_tracking": {1: (2.0, 1.0)}}, r"lose_tracking\[1\]"),
+        ({"pause": (1.0, 1.0)}, "pause"),
+    ):
         with pytest.raises(MocapInputError, match=name):
             Faults(**kwargs)
 

@@ -16,8 +16,20 @@ from planner.types import Scene
 LAB = vsk.PRESETS["default"]
 # Round numbers for hand checks: no repulsion unless asked, friction slack 0.05 m/s, braking a = 1, p = 2.
 ROUND = LAB.with_overrides(
-    {"p_rep": 0.0, "c_frict": 0.5, "v_frict": 0.05, "r0_frict": 0.2, "a_frict": 1.0, "p_frict": 2.0,
-     "v_shill": 1.0, "r0_shill": 0.05, "a_shill": 1.0, "p_shill": 2.0, "v_max": 2.0, "u_max": 100.0}
+    {
+        "p_rep": 0.0,
+        "c_frict": 0.5,
+        "v_frict": 0.05,
+        "r0_frict": 0.2,
+        "a_frict": 1.0,
+        "p_frict": 2.0,
+        "v_shill": 1.0,
+        "r0_shill": 0.05,
+        "a_shill": 1.0,
+        "p_shill": 2.0,
+        "v_max": 2.0,
+        "u_max": 100.0,
+    }
 )
 
 

@@ -58,8 +58,9 @@ def test_phi_beta_at_zero_half_and_d_beta():
 
 def test_obstacle_energy_and_weight():
     # ψ_o = k_o·exp(−φ_β): at 0: e^1.196116 = 3.307247; at 0.1: e^0.938485 = 2.556106; at d_β: e^0 = 1.
-    np.testing.assert_allclose(E.psi_o(np.array([0.0, 0.1, 0.2]), 1.0, 0.2, 1 / 3), [3.3072470, 2.5561063, 1.0],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        E.psi_o(np.array([0.0, 0.1, 0.2]), 1.0, 0.2, 1 / 3), [3.3072470, 2.5561063, 1.0], atol=1e-6
+    )
     # w_o = 1 − |φ|/range: 1 − 1.196116/1.196116 = 0 at contact; 1 − 0.938485/1.196116 = 0.215390; 1 beyond d_β.
     phi = E.phi_beta(np.array([0.0, 0.1, 0.2, 0.05, 0.15]), 0.2, 1 / 3)
     w = E.w_o(phi, 0.2, 1 / 3)

@@ -84,8 +84,17 @@ def test_padded_slots_of_a_batch_are_ignored():
     v = np.array([[0.1, 0.0], [-0.1, 0.02]])
     full = observe(p, v, np.zeros((2, 2)), np.array([0.1, 0.0]), np.zeros(2), 1)
     pad = lambda a: np.concatenate([a, np.full((2, 2, 2), 7.0)], axis=1)  # noqa: E731
-    padded = Observation(full.p, full.v, full.u_last, full.v_d, full.goal, pad(full.nbr_p), pad(full.nbr_v),
-                         pad(full.nbr_u), np.concatenate([full.nbr_valid, np.zeros((2, 2), dtype=bool)], axis=1))
+    padded = Observation(
+        full.p,
+        full.v,
+        full.u_last,
+        full.v_d,
+        full.goal,
+        pad(full.nbr_p),
+        pad(full.nbr_v),
+        pad(full.nbr_u),
+        np.concatenate([full.nbr_valid, np.zeros((2, 2), dtype=bool)], axis=1),
+    )
     region = RegionView(Shape(np.ones((10, 10), dtype=bool), 0.05), np.array([0.2, 0.0]))
     a, b = plan(full, Scene(region=region), MOVES), plan(padded, Scene(region=region), MOVES)
     np.testing.assert_array_equal(a.choice, b.choice)

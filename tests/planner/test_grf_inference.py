@@ -13,8 +13,12 @@ T = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]])
 
 def _star(table_i, table_j, m=1):
     none = np.zeros(0, dtype=np.int64)
-    return PairTables(np.repeat(table_i[None, :, :, None], m, 3), np.repeat(table_j[None, :, :, None], m, 3),
-                      none, np.zeros((1, 3, 3, 0)))
+    return PairTables(
+        np.repeat(table_i[None, :, :, None], m, 3),
+        np.repeat(table_j[None, :, :, None], m, 3),
+        none,
+        np.zeros((1, 3, 3, 0)),
+    )
 
 
 def test_one_sweep_by_hand():
@@ -22,8 +26,16 @@ def test_one_sweep_by_hand():
     # exp(−E_i) = [0.716531, 0.367879, 0.069483], Z = 1.153894 -> Q_i = [0.620968, 0.318816, 0.060216].
     # Then Q_j from the new Q_i: E_j(b) = Σ_a Q_i(a) T[a, b] = [2·0.060216, 0.620968, 0] = [0.120433, 0.620968, 0];
     # exp(−E_j) = [0.886537, 0.537424, 1], Z = 2.423961 -> Q_j = [0.365739, 0.221713, 0.412548].
-    field = mean_field(np.array([[0.0], [1.0], [2.0]]), np.zeros((1, 3, 1)), _star(T, T), np.ones(1), np.ones((1, 1)),
-                       np.ones((1, 1), dtype=bool), tol=1e-12, max_sweeps=1)
+    field = mean_field(
+        np.array([[0.0], [1.0], [2.0]]),
+        np.zeros((1, 3, 1)),
+        _star(T, T),
+        np.ones(1),
+        np.ones((1, 1)),
+        np.ones((1, 1), dtype=bool),
+        tol=1e-12,
+        max_sweeps=1,
+    )
     np.testing.assert_allclose(field.q_i[:, 0], [0.62096794, 0.31881557, 0.06021648], atol=1e-7)
     np.testing.assert_allclose(field.q_j[0, :, 0], [0.36573884, 0.22171318, 0.41254798], atol=1e-7)
     assert field.sweeps.tolist() == [1]
@@ -32,8 +44,16 @@ def test_one_sweep_by_hand():
 def test_weight_scales_the_pairwise_term():
     # w_o,i = 0: the neighbour is ignored and Q_i is the unary softmax
     # exp(−[0, 1, 2])/Z = [1, 0.367879, 0.135335]/1.503215 = [0.665241, 0.244728, 0.090031].
-    field = mean_field(np.array([[0.0], [1.0], [2.0]]), np.zeros((1, 3, 1)), _star(T, T), np.zeros(1), np.ones((1, 1)),
-                       np.ones((1, 1), dtype=bool), tol=1e-12, max_sweeps=3)
+    field = mean_field(
+        np.array([[0.0], [1.0], [2.0]]),
+        np.zeros((1, 3, 1)),
+        _star(T, T),
+        np.zeros(1),
+        np.ones((1, 1)),
+        np.ones((1, 1), dtype=bool),
+        tol=1e-12,
+        max_sweeps=3,
+    )
     np.testing.assert_allclose(field.q_i[:, 0], [0.66524096, 0.24472847, 0.09003057], atol=1e-7)
 
 
@@ -41,8 +61,9 @@ def test_converged_marginals_are_a_fixed_point():
     rng = np.random.default_rng(0)
     ti, tj = rng.uniform(0, 3, (3, 3)), rng.uniform(0, 3, (3, 3))
     ui, uj = rng.uniform(0, 2, (3, 1)), rng.uniform(0, 2, (1, 3, 1))
-    field = mean_field(ui, uj, _star(ti, tj), np.ones(1), np.ones((1, 1)), np.ones((1, 1), dtype=bool),
-                       tol=1e-9, max_sweeps=200)
+    field = mean_field(
+        ui, uj, _star(ti, tj), np.ones(1), np.ones((1, 1)), np.ones((1, 1), dtype=bool), tol=1e-9, max_sweeps=200
+    )
     qi, qj = field.q_i[:, 0], field.q_j[0, :, 0]
     again_i = softmin((ui[:, 0] + ti @ qj)[:, None])[:, 0]
     again_j = softmin((uj[0, :, 0] + qi @ tj)[:, None])[:, 0]
@@ -55,8 +76,16 @@ def test_lonely_and_padded_cliques_skip_the_sweeps():
     # Clique 0 has a valid neighbour, clique 1 only a padded one: its Q_i is the unary softmax, 0 sweeps,
     # and its padded Q_j stays 0.
     ui = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]])
-    field = mean_field(ui, np.zeros((1, 3, 2)), _star(T, T, m=2), np.ones(2), np.ones((1, 2)),
-                       np.array([[True, False]]), tol=1e-6, max_sweeps=10)
+    field = mean_field(
+        ui,
+        np.zeros((1, 3, 2)),
+        _star(T, T, m=2),
+        np.ones(2),
+        np.ones((1, 2)),
+        np.array([[True, False]]),
+        tol=1e-6,
+        max_sweeps=10,
+    )
     np.testing.assert_allclose(field.q_i[:, 1], [0.66524096, 0.24472847, 0.09003057], atol=1e-7)
     assert field.sweeps[1] == 0 and field.sweeps[0] >= 1
     assert np.all(field.q_j[0, :, 1] == 0.0)
@@ -128,8 +157,19 @@ def test_alignment_ignores_a_node_at_rest(at_rest):
     pos, vel, pp, vp, speed, theta = _scene(m=1, k=1)
     speed[at_rest, 0, 0] = 0.0
     theta[at_rest, 0, 0] = 2.0  # arbitrary: must not matter
-    tab = pair_tables(pp, speed, theta, np.zeros((2, 1)), pos + 50.0 * np.array([0, 1])[None, :, None],
-                      np.ones((1, 1), dtype=bool), 7.0, 0.3, 0.2, 4.0, 0.5)
+    tab = pair_tables(
+        pp,
+        speed,
+        theta,
+        np.zeros((2, 1)),
+        pos + 50.0 * np.array([0, 1])[None, :, None],
+        np.ones((1, 1), dtype=bool),
+        7.0,
+        0.3,
+        0.2,
+        4.0,
+        0.5,
+    )
     for table in (tab.psi_i, tab.psi_j):
         line = table[0, 0, :, 0] if at_rest == 0 else table[0, :, 0, 0]
         np.testing.assert_allclose(line, 0.2, rtol=1e-6)

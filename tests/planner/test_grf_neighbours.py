@@ -62,14 +62,23 @@ def test_observe_zeroes_padded_neighbours():
     assert np.all(obs.nbr_p[:, 1:] == 0) and np.all(obs.nbr_v[:, 1:] == 0) and np.all(obs.nbr_u[:, 1:] == 0)
 
 
-@pytest.mark.parametrize("kwargs, culprit", [
-    ({"v": np.zeros((3, 2))}, "v must have shape"),
-    ({"rows": [7]}, "rows"),
-    ({"v_d": np.zeros(3)}, "v_d"),
-])
+@pytest.mark.parametrize(
+    "kwargs, culprit",
+    [
+        ({"v": np.zeros((3, 2))}, "v must have shape"),
+        ({"rows": [7]}, "rows"),
+        ({"v_d": np.zeros(3)}, "v_d"),
+    ],
+)
 def test_observe_names_the_culprit(kwargs, culprit):
-    args = {"p": np.zeros((4, 2)), "v": np.zeros((4, 2)), "u_last": np.zeros((4, 2)), "v_d": np.zeros(2),
-            "goal": np.zeros(2), "k": 2}
+    args = {
+        "p": np.zeros((4, 2)),
+        "v": np.zeros((4, 2)),
+        "u_last": np.zeros((4, 2)),
+        "v_d": np.zeros(2),
+        "goal": np.zeros(2),
+        "k": 2,
+    }
     args.update(kwargs)
     with pytest.raises(InputError, match=culprit):
         observe(**args)

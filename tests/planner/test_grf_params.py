@@ -8,11 +8,25 @@ from planner.errors import InputError
 from planner.params import PRESETS, GRFParams, parse_overrides, preset
 
 TABLE_I = {  # Simulation 1, Simulation 2, Real experiment (r_f read as r_a)
-    "k_a": (0.8, 0.7, 0.7), "k_o": (1, 1, 1), "k_l": (4, 4, 4), "k_c": (7, 7, 7), "k_d": (15, 15, 15),
-    "k_v": (2, 2, 2), "k_align": (0.2, 0.2, 0.2), "k_acc": (10, 10, 10), "k_vel": (0.07, 0.07, 0.07),
-    "k_ro": (5, 25, 25), "k_ri": (10, 10, 10), "h": (1 / 3, 1 / 3, 1 / 3), "d_beta": (0.2, 0.2, 0.2),
-    "n_a": (6, 6, 6), "delta_u": (1 / 6, 1 / 6, 1 / 6), "t_p": (0.15, 0.15, 0.2), "alpha": (0.9, 0.9, 0.9),
-    "r_a": (0.3, 0.3, 0.4), "r_sen": (0.5, 0.5, 0.5),
+    "k_a": (0.8, 0.7, 0.7),
+    "k_o": (1, 1, 1),
+    "k_l": (4, 4, 4),
+    "k_c": (7, 7, 7),
+    "k_d": (15, 15, 15),
+    "k_v": (2, 2, 2),
+    "k_align": (0.2, 0.2, 0.2),
+    "k_acc": (10, 10, 10),
+    "k_vel": (0.07, 0.07, 0.07),
+    "k_ro": (5, 25, 25),
+    "k_ri": (10, 10, 10),
+    "h": (1 / 3, 1 / 3, 1 / 3),
+    "d_beta": (0.2, 0.2, 0.2),
+    "n_a": (6, 6, 6),
+    "delta_u": (1 / 6, 1 / 6, 1 / 6),
+    "t_p": (0.15, 0.15, 0.2),
+    "alpha": (0.9, 0.9, 0.9),
+    "r_a": (0.3, 0.3, 0.4),
+    "r_sen": (0.5, 0.5, 0.5),
 }
 
 
@@ -40,11 +54,26 @@ def test_unknown_preset_names_the_known_ones():
         preset("nope")
 
 
-@pytest.mark.parametrize("field, value", [
-    ("k_a", -1.0), ("k_acc", 0.0), ("d_beta", 0.0), ("n_a", 0), ("n_a", 2.5), ("h", 1.0), ("alpha", 0.0),
-    ("alpha", 1.5), ("t_p", float("nan")), ("delta_u", 1.0), ("max_sweeps", 0), ("t_eval", -0.1), ("k_l", True),
-    ("r_sen", "0.5"), ("v_max", float("inf")),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("k_a", -1.0),
+        ("k_acc", 0.0),
+        ("d_beta", 0.0),
+        ("n_a", 0),
+        ("n_a", 2.5),
+        ("h", 1.0),
+        ("alpha", 0.0),
+        ("alpha", 1.5),
+        ("t_p", float("nan")),
+        ("delta_u", 1.0),
+        ("max_sweeps", 0),
+        ("t_eval", -0.1),
+        ("k_l", True),
+        ("r_sen", "0.5"),
+        ("v_max", float("inf")),
+    ],
+)
 def test_bad_values_name_the_field(field, value):
     with pytest.raises(InputError, match=f"'{field}'"):
         dataclasses.replace(preset("sim2"), **{field: value})

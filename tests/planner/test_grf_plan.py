@@ -122,8 +122,9 @@ def test_obstacle_weight_damps_the_neighbour_term():
 
 def square_region(centre=(0.0, 0.0), velocity=(0.0, 0.0), cells=20, cell=0.05):
     """A 1 m × 1 m square region (20 × 20 cells of 5 cm) at `centre`."""
-    return RegionView(Shape(np.ones((cells, cells), dtype=bool), cell), np.asarray(centre, float), 0.0,
-                      np.asarray(velocity, float))
+    return RegionView(
+        Shape(np.ones((cells, cells), dtype=bool), cell), np.asarray(centre, float), 0.0, np.asarray(velocity, float)
+    )
 
 
 def test_robot_outside_the_region_heads_for_its_nearest_cell():
@@ -155,15 +156,21 @@ def test_robot_inside_the_region_uses_the_mean_shift_target():
 
 def swarm(n=12, seed=4):
     rng = np.random.default_rng(seed)
-    return (rng.uniform(-0.8, 0.8, (n, 2)), rng.normal(0, 0.15, (n, 2)), rng.normal(0, 0.2, (n, 2)),
-            rng.normal(0, 0.1, (n, 2)))
+    return (
+        rng.uniform(-0.8, 0.8, (n, 2)),
+        rng.normal(0, 0.15, (n, 2)),
+        rng.normal(0, 0.2, (n, 2)),
+        rng.normal(0, 0.1, (n, 2)),
+    )
 
 
 @pytest.mark.parametrize("params", [SIM2, MOVES], ids=["sim2", "moves"])
 def test_one_robot_at_a_time_equals_the_batch(params):
     p, v, u_last, v_d = swarm()
-    scene = Scene(obstacles=Obstacles.build(circles=[(0.9, 0.0, 0.2)], walls=[[(-1.0, -0.9), (1.0, -0.9)]]),
-                  region=square_region(centre=(0.3, 0.2), velocity=(0.05, 0.0)))
+    scene = Scene(
+        obstacles=Obstacles.build(circles=[(0.9, 0.0, 0.2)], walls=[[(-1.0, -0.9), (1.0, -0.9)]]),
+        region=square_region(centre=(0.3, 0.2), velocity=(0.05, 0.0)),
+    )
     batch = plan(observe(p, v, u_last, v_d, np.zeros(2), 3), scene, params)
     for i in range(len(p)):
         one = plan(observe(p, v, u_last, v_d, np.zeros(2), 3, rows=[i]), scene, params)
@@ -197,15 +204,25 @@ def test_result_layout_and_limits():
 
 def test_padded_neighbours_change_nothing():
     obs = lone([0.1, 0.2], [0.1, 0.0], [0.1, 0.1], [0.2, 0.1])
-    bare = Observation(obs.p, obs.v, obs.u_last, obs.v_d, obs.goal, np.zeros((1, 0, 2)), np.zeros((1, 0, 2)),
-                       np.zeros((1, 0, 2)), np.zeros((1, 0), dtype=bool))
+    bare = Observation(
+        obs.p,
+        obs.v,
+        obs.u_last,
+        obs.v_d,
+        obs.goal,
+        np.zeros((1, 0, 2)),
+        np.zeros((1, 0, 2)),
+        np.zeros((1, 0, 2)),
+        np.zeros((1, 0), dtype=bool),
+    )
     a, b = plan(obs, Scene(), MOVES), plan(bare, Scene(), MOVES)
     assert a.choice == b.choice and a.terms["total"] == pytest.approx(b.terms["total"])
 
 
 def test_empty_batch():
     z = np.zeros((0, 2))
-    obs = Observation(z, z, z, z, z, np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros((0, 3, 2)),
-                      np.zeros((0, 3), dtype=bool))
+    obs = Observation(
+        z, z, z, z, z, np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros((0, 3, 2)), np.zeros((0, 3), dtype=bool)
+    )
     r = plan(obs, Scene(), MOVES)
     assert r.u.shape == (0, 2) and r.choice.shape == (0,) and r.terms["total"].shape == (0,)

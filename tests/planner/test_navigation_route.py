@@ -31,8 +31,9 @@ def test_follow_route_along_the_tangent_with_a_capped_lateral_pull():
     np.testing.assert_allclose(free, [[0.25, 0.0], [0.0, 0.25], [0.0, 0.25], [0.25, 0.0]], atol=1e-12)
 
 
-@pytest.mark.parametrize(("kw", "name"), [({"k_nav": -0.1}, "k_nav"), ({"lat_max": float("nan")}, "lat_max"),
-                                          ({"k_nav": "fast"}, "k_nav")])
+@pytest.mark.parametrize(
+    ("kw", "name"), [({"k_nav": -0.1}, "k_nav"), ({"lat_max": float("nan")}, "lat_max"), ({"k_nav": "fast"}, "k_nav")]
+)
 def test_path_following_gains_must_be_finite_and_not_negative(kw, name):
     with pytest.raises(InputError, match=f"path following {name} must be a finite number ≥ 0"):
         PathFollowing(**kw)

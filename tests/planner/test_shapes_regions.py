@@ -207,7 +207,9 @@ def test_clique_targets_are_the_nearest_free_cell_outside_and_the_mean_shift_ins
     np.testing.assert_array_equal(inside, view.inside(p) & valid)
     assert 10 < inside.sum() < valid.sum() - 10  # both kinds are exercised
     out = np.flatnonzero(valid & ~inside)
-    np.testing.assert_array_equal(target[out], view.nearest_free_cell(p[out], p[fellows[out]], valid[fellows[out]], 0.3))
+    np.testing.assert_array_equal(
+        target[out], view.nearest_free_cell(p[out], p[fellows[out]], valid[fellows[out]], 0.3)
+    )
     at = np.flatnonzero(inside)
     want = view.mean_shift_target(p[at], p[fellows[at]], valid[fellows[at]], 0.5, 0.3) if mean_shift else p[at]
     assert np.abs(target[at] - want).max() < 1e-12

@@ -24,7 +24,9 @@ def run_rrd(tmp_path_factory):
 def test_run_rrd_replans_every_step_identically(run_rrd, capsys):
     capsys.readouterr()
     assert main(["replay", str(run_rrd / "run.rrd"), "--replan"]) == 0
-    assert "200 steps of 4 robots replanned, identical decisions in 800 robot-steps (100.0 %)" in capsys.readouterr().out
+    assert (
+        "200 steps of 4 robots replanned, identical decisions in 800 robot-steps (100.0 %)" in capsys.readouterr().out
+    )
 
 
 def test_resim_with_the_recorded_parameters_reproduces_the_run(run_rrd, tmp_path, capsys):
@@ -44,10 +46,12 @@ def test_what_if_on_a_run_moves_the_commands(run_rrd, tmp_path, capsys):
 
 
 def test_sim_backend_imports_nothing_from_fleet():
-    code = ("import importlib, pkgutil, sys, sim_backend\n"
-            "for m in pkgutil.iter_modules(sim_backend.__path__): importlib.import_module('sim_backend.' + m.name)\n"
-            "import sim_backend.outputs as o, viz.rrd, viz.plots\n"
-            "bad = sorted(n for n in sys.modules if n == 'fleet' or n.startswith('fleet.'))\n"
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import importlib, pkgutil, sys, sim_backend\n"
+        "for m in pkgutil.iter_modules(sim_backend.__path__): importlib.import_module('sim_backend.' + m.name)\n"
+        "import sim_backend.outputs as o, viz.rrd, viz.plots\n"
+        "bad = sorted(n for n in sys.modules if n == 'fleet' or n.startswith('fleet.'))\n"
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr

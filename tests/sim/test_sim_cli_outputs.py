@@ -13,8 +13,20 @@ import rerun_cli
 from fleet.cli import main
 
 SUMMARY_KEYS = {
-    "scenario", "method", "seed", "robots", "duration_s", "collisions", "d_min", "obstacle_d_min", "order_final",
-    "entering_rate_final", "coverage_rate_final", "mean_abs_du", "wall_s", "realtime_factor",
+    "scenario",
+    "method",
+    "seed",
+    "robots",
+    "duration_s",
+    "collisions",
+    "d_min",
+    "obstacle_d_min",
+    "order_final",
+    "entering_rate_final",
+    "coverage_rate_final",
+    "mean_abs_du",
+    "wall_s",
+    "realtime_factor",
 }
 RERUN = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
 

@@ -8,8 +8,12 @@ from sim_backend.dynamics import DoubleIntegrator, VelocityTracking
 
 def _states(n=400, seed=3):
     rng = np.random.default_rng(seed)
-    return (rng.normal(size=(n, 2)), rng.uniform(-0.38, 0.38, (n, 2)), rng.uniform(-0.9, 0.9, (n, 2)),
-            rng.uniform(-0.7, 0.7, (n, 2)))
+    return (
+        rng.normal(size=(n, 2)),
+        rng.uniform(-0.38, 0.38, (n, 2)),
+        rng.uniform(-0.9, 0.9, (n, 2)),
+        rng.uniform(-0.7, 0.7, (n, 2)),
+    )
 
 
 def _substeps(model, p, v, u, v_cmd, dt, substeps):

@@ -38,7 +38,7 @@ def passage_runs() -> list[dict]:
 @pytest.fixture(scope="module")
 def butterfly_runs() -> tuple[list[dict], list[dict]]:
     runs = _run_all([("butterfly", s, 30.0, ms) for ms in (True, False) for s in SEEDS])
-    return runs[: len(SEEDS)], runs[len(SEEDS):]
+    return runs[: len(SEEDS)], runs[len(SEEDS) :]
 
 
 def test_passage_twenty_seeds_no_collision_no_obstacle_contact(passage_runs):

@@ -19,8 +19,24 @@ def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
     command port, each drone's (host, port)), after checking the startup lines (the NatNet address on stderr, the
     drones tello1…N in order on stdout); leaving the block stops it with SIGINT and asserts exit code 0, an
     error in it kills the process."""
-    proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(count), "--base-port", "0",
-                             "--mocap-port", "0", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "fleet.cli",
+            "sim-tellos",
+            "--count",
+            str(count),
+            "--base-port",
+            "0",
+            "--mocap-port",
+            "0",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stderr is not None and proc.stdout is not None
         line = proc.stderr.readline()

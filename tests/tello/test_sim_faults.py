@@ -65,8 +65,12 @@ def test_sim_faults_specs_and_their_refusals() -> None:
 
 
 def _sim(*extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "sim-tellos", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_sim_faults_sim_tellos_needs_the_mocap_for_mocap_faults() -> None:
@@ -86,12 +90,24 @@ def test_sim_faults_sim_tellos_streams_body_loss_pause_and_drift_in_simulator_ti
     lock = threading.Lock()
     drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        with sim_tellos(2, "--param", "takeoff_height=0.3", "--param", "climb_speed=0.6", "--param",
-                        "land_speed=0.6", "--fault", "tello1:untracked_after=1.0,untracked_for=0.5",
-                        "--fault", "mocap:pause_after=2,pause_for=0.5",
-                        "--fault", "tello2:drift_vy=0.5,drift_after=1.0") as (proc, port, endpoints):
-            t0 = float(re.fullmatch(r"sim-tellos: simulator time 0 at monotonic ([\d.]+) s\n",
-                                    proc.stderr.readline())[1])
+        with sim_tellos(
+            2,
+            "--param",
+            "takeoff_height=0.3",
+            "--param",
+            "climb_speed=0.6",
+            "--param",
+            "land_speed=0.6",
+            "--fault",
+            "tello1:untracked_after=1.0,untracked_for=0.5",
+            "--fault",
+            "mocap:pause_after=2,pause_for=0.5",
+            "--fault",
+            "tello2:drift_vy=0.5,drift_after=1.0",
+        ) as (proc, port, endpoints):
+            t0 = float(
+                re.fullmatch(r"sim-tellos: simulator time 0 at monotonic ([\d.]+) s\n", proc.stderr.readline())[1]
+            )
             assert t_launch < t0 < time.monotonic()  # the simulator's clock origin, on this host's monotonic clock
             tello2 = endpoints[1]
             drone.settimeout(3.0)

@@ -45,8 +45,11 @@ def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -
         return p + rng.normal(0, 0.001, 3), yaw + rng.normal(0, math.radians(0.3))
 
     records = run_step_tests(
-        CalibrationPlan(duration=2.0, settle=1.0), lambda rc: world.command(0, Command("rc", rc)), noisy,
-        clock=lambda: world.t, sleep=lambda dt: world.step_to(world.t + dt),
+        CalibrationPlan(duration=2.0, settle=1.0),
+        lambda rc: world.command(0, Command("rc", rc)),
+        noisy,
+        clock=lambda: world.t,
+        sleep=lambda dt: world.step_to(world.t + dt),
     )
     assert [r.test.name for r in records] == ["forward", "back", "right", "left", "up", "down", "cw", "ccw"]
     axes = fit_axes(records)
@@ -99,7 +102,7 @@ def test_tello_calibrate_toml_replaces_only_its_table() -> None:
     assert doc["calibration"]["tello1"] == {**values, "notes": {"text": "sub-tables stay"}}
     assert doc["calibration"]["tello2"] == {"gain_xy": 0.9} and doc["fleet"]["drones"] == ["tello1", "tello2"]
     head = CONFIG[: CONFIG.index("[calibration.tello1]")]
-    tail = CONFIG[CONFIG.index("[calibration.tello1.notes]"):]
+    tail = CONFIG[CONFIG.index("[calibration.tello1.notes]") :]
     assert new.startswith(head) and new.endswith(tail)  # the rest byte for byte, comments included
 
 
@@ -114,12 +117,15 @@ def test_tello_calibrate_toml_appends_a_new_table_and_writes_files(tmp_path: Pat
     assert not list(tmp_path.glob("*.tmp"))
 
 
-@pytest.mark.parametrize(("text", "drone", "culprit"), [
-    ("[fleet\n", "tello1", "lab.toml: not valid TOML"),
-    ("calibration = 3\n", "tello1", "cannot add"),
-    ("calibration.tello1.gain_xy = 1\n", "tello1", "cannot"),
-    ("", "tello 1", "bare TOML key"),
-])
+@pytest.mark.parametrize(
+    ("text", "drone", "culprit"),
+    [
+        ("[fleet\n", "tello1", "lab.toml: not valid TOML"),
+        ("calibration = 3\n", "tello1", "cannot add"),
+        ("calibration.tello1.gain_xy = 1\n", "tello1", "cannot"),
+        ("", "tello 1", "bare TOML key"),
+    ],
+)
 def test_tello_calibrate_toml_refuses_what_it_cannot_rewrite(text: str, drone: str, culprit: str) -> None:
     with pytest.raises(InputError, match=culprit):
         update_calibration_text(text, drone, {"gain_xy": 1.0}, source="lab.toml")
@@ -143,8 +149,26 @@ def test_tello_calibrate_cli_against_a_simulated_drone(tmp_path: Path) -> None:
     """`tello-fleet calibrate --sim`: djitellopy link, rc socket, UDP simulator, fit, TOML (xy axis only)."""
     config = tmp_path / "lab.toml"
     config.write_text(CONFIG)
-    cmd = [sys.executable, "-m", "fleet.cli", "calibrate", "tello2", "--sim", "--config", str(config),
-           "--param", "gain_xy=0.7", "--param", "tau_xy=0.35", "--axes", "xy", "--duration", "1.6", "--settle", "0.8"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "fleet.cli",
+        "calibrate",
+        "tello2",
+        "--sim",
+        "--config",
+        str(config),
+        "--param",
+        "gain_xy=0.7",
+        "--param",
+        "tau_xy=0.35",
+        "--axes",
+        "xy",
+        "--duration",
+        "1.6",
+        "--settle",
+        "0.8",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
     if proc.returncode == 1 and "8889" in proc.stderr:
         pytest.skip("djitellopy's UDP 8889 is taken by another process")

@@ -12,8 +12,12 @@ import pytest
 
 
 def start_sim(*extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "fleet.cli", "sim-tellos", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "sim-tellos", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -26,8 +30,16 @@ def test_tello_cli_sim_tellos_prints_endpoints_answers_and_exits_0_on_signal(sig
         client.bind(("127.0.0.1", 0))
         state.settimeout(3.0)
         client.settimeout(3.0)
-        proc = start_sim("--count", "3", "--base-port", "0", "--state-port", str(state.getsockname()[1]),
-                         "--fault", "tello3:battery=7")
+        proc = start_sim(
+            "--count",
+            "3",
+            "--base-port",
+            "0",
+            "--state-port",
+            str(state.getsockname()[1]),
+            "--fault",
+            "tello3:battery=7",
+        )
         assert proc.stdout is not None
         lines = [proc.stdout.readline().split() for _ in range(3)]
         assert [name for name, _ in lines] == ["tello1", "tello2", "tello3"]
@@ -68,20 +80,24 @@ def test_tello_cli_sim_tellos_streams_true_poses_over_natnet(sim_tellos) -> None
     assert positions[2] == pytest.approx((0.0, 0.7, 0.0), abs=1e-6)  # Z-up world after the Y-up stream
 
 
-@pytest.mark.parametrize(("args", "culprit"), [
-    (["sim-tellos", "--fault", "tello1"], "fault 'tello1' is not of the form"),
-    (["sim-tellos", "--fault", "tello4:loss=0.1"], "unknown drones ['tello4']"),
-    (["sim-tellos", "--param", "gian_xy=1"], "unknown Tello parameter 'gian_xy'"),
-    (["sim-tellos", "--host-ip", "10.1.2.3"], "--host-ip must be a loopback address"),
-    (["sim-tellos", "--count", "0"], "--count"),
-    (["calibrate", "tello1", "--config", "lab.toml"], "one of the arguments --address --sim is required"),
-    (["calibrate", "tello 1", "--config", "lab.toml", "--sim"], "bare TOML key"),
-    (["calibrate", "tello1", "--config", "lab.toml", "--address", "tello.local"], "--address must be IP[:PORT]"),
-    (["calibrate", "tello1", "--config", "lab.toml", "--sim", "--axes", "xyz"], "calibration axes"),
-])
+@pytest.mark.parametrize(
+    ("args", "culprit"),
+    [
+        (["sim-tellos", "--fault", "tello1"], "fault 'tello1' is not of the form"),
+        (["sim-tellos", "--fault", "tello4:loss=0.1"], "unknown drones ['tello4']"),
+        (["sim-tellos", "--param", "gian_xy=1"], "unknown Tello parameter 'gian_xy'"),
+        (["sim-tellos", "--host-ip", "10.1.2.3"], "--host-ip must be a loopback address"),
+        (["sim-tellos", "--count", "0"], "--count"),
+        (["calibrate", "tello1", "--config", "lab.toml"], "one of the arguments --address --sim is required"),
+        (["calibrate", "tello 1", "--config", "lab.toml", "--sim"], "bare TOML key"),
+        (["calibrate", "tello1", "--config", "lab.toml", "--address", "tello.local"], "--address must be IP[:PORT]"),
+        (["calibrate", "tello1", "--config", "lab.toml", "--sim", "--axes", "xyz"], "calibration axes"),
+    ],
+)
 def test_tello_cli_bad_options_give_one_line_errors(args: list[str], culprit: str, tmp_path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=30,
-                          cwd=tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=30, cwd=tmp_path
+    )
     assert proc.returncode == 2
     assert culprit in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "lab.toml").exists()

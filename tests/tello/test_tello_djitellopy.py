@@ -19,8 +19,9 @@ SCRIPT = Path(__file__).with_name("djitellopy_flight.py")
 
 @pytest.fixture(scope="module")
 def flight() -> dict:
-    proc = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=120,
-                          cwd=Path(__file__).parents[2])
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[2]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     if "skip" in result:
@@ -30,7 +31,9 @@ def flight() -> dict:
 
 def test_tello_djitellopy_single_drone_session(flight: dict) -> None:
     s = flight["single"]
-    assert s["state_bat"] >= 95 and s["state_h0"] == 0  # after the drone link's flight (run first) and s["state_yaw"] == 0  # state fields via get_*()
+    assert (
+        s["state_bat"] >= 95 and s["state_h0"] == 0
+    )  # after the drone link's flight (run first) and s["state_yaw"] == 0  # state fields via get_*()
     assert 75 <= s["h_after_takeoff"] <= 100  # cm, read from the state stream after takeoff()
     dx, dy, _ = s["moved"]
     assert dx > 0.6 and abs(dy) < 0.01  # facing +x, rc forward 50 for 2 s moved it along +x

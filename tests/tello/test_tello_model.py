@@ -58,14 +58,17 @@ def test_tello_model_emergency_cuts_motors_and_gives_no_reply() -> None:
     assert world.command(0, Command("rc", (0, 50, 0, 0))) == "error Not joystick"
 
 
-@pytest.mark.parametrize(("yaw_deg", "sticks", "direction"), [
-    (0, (0, 50, 0, 0), (1, 0)),  # facing +x, forward -> +x
-    (0, (50, 0, 0, 0), (0, -1)),  # facing +x, right -> −y
-    (90, (0, 50, 0, 0), (0, 1)),  # facing +y, forward -> +y
-    (90, (50, 0, 0, 0), (1, 0)),  # facing +y, right -> +x
-    (180, (0, 50, 0, 0), (-1, 0)),  # facing −x, forward -> −x
-    (180, (-50, 0, 0, 0), (0, -1)),  # facing −x, left -> −y
-])
+@pytest.mark.parametrize(
+    ("yaw_deg", "sticks", "direction"),
+    [
+        (0, (0, 50, 0, 0), (1, 0)),  # facing +x, forward -> +x
+        (0, (50, 0, 0, 0), (0, -1)),  # facing +x, right -> −y
+        (90, (0, 50, 0, 0), (0, 1)),  # facing +y, forward -> +y
+        (90, (50, 0, 0, 0), (1, 0)),  # facing +y, right -> +x
+        (180, (0, 50, 0, 0), (-1, 0)),  # facing −x, forward -> −x
+        (180, (-50, 0, 0, 0), (0, -1)),  # facing −x, left -> −y
+    ],
+)
 def test_tello_model_rc_moves_in_the_body_frame(yaw_deg: float, sticks: tuple, direction: tuple) -> None:
     world = airborne_world(yaw0=math.radians(yaw_deg))
     p0 = world.pose(0)[0]
@@ -163,8 +166,10 @@ def test_tello_model_auto_lands_on_critical_battery() -> None:
     assert Mode(world.state.mode[0]) is Mode.LANDING
 
 
-@pytest.mark.parametrize("cmd", [Command("rc", (0, 10, 0, 0)), Command("forward", (50,)), Command("cw", (90,)),
-                                 Command("land"), Command("stop")])
+@pytest.mark.parametrize(
+    "cmd",
+    [Command("rc", (0, 10, 0, 0)), Command("forward", (50,)), Command("cw", (90,)), Command("land"), Command("stop")],
+)
 def test_tello_model_refuses_flight_commands_on_the_ground(cmd: Command) -> None:
     world = World(["t"], line_start(1))
     before = world.state

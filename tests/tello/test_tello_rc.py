@@ -21,15 +21,18 @@ def sticks(v_xy, yaw, z=0.9, z_ref=0.9, yaw_ref=None, gains=GAINS):
     return rc_command(np.array([v_xy], float), np.array([z]), np.array([yaw]), z_ref, yaw_ref, gains)[0].tolist()
 
 
-@pytest.mark.parametrize(("yaw_deg", "v_xy", "expected"), [
-    (0, (0.3, 0.0), [0, 30, 0, 0]),  # facing +x, fly +x: forward
-    (0, (0.0, 0.3), [-30, 0, 0, 0]),  # facing +x, fly +y (left): a < 0
-    (90, (0.0, 0.3), [0, 30, 0, 0]),  # facing +y, fly +y: forward
-    (90, (0.3, 0.0), [30, 0, 0, 0]),  # facing +y, fly +x: right
-    (180, (0.3, 0.0), [0, -30, 0, 0]),  # facing −x, fly +x: backward
-    (180, (0.0, 0.3), [30, 0, 0, 0]),  # facing −x, fly +y: right
-    (-90, (0.3, 0.0), [-30, 0, 0, 0]),  # facing −y, fly +x: left
-])
+@pytest.mark.parametrize(
+    ("yaw_deg", "v_xy", "expected"),
+    [
+        (0, (0.3, 0.0), [0, 30, 0, 0]),  # facing +x, fly +x: forward
+        (0, (0.0, 0.3), [-30, 0, 0, 0]),  # facing +x, fly +y (left): a < 0
+        (90, (0.0, 0.3), [0, 30, 0, 0]),  # facing +y, fly +y: forward
+        (90, (0.3, 0.0), [30, 0, 0, 0]),  # facing +y, fly +x: right
+        (180, (0.3, 0.0), [0, -30, 0, 0]),  # facing −x, fly +x: backward
+        (180, (0.0, 0.3), [30, 0, 0, 0]),  # facing −x, fly +y: right
+        (-90, (0.3, 0.0), [-30, 0, 0, 0]),  # facing −y, fly +x: left
+    ],
+)
 def test_tello_rc_planar_signs(yaw_deg: float, v_xy: tuple, expected: list) -> None:
     assert sticks(v_xy, math.radians(yaw_deg)) == expected
 
@@ -61,14 +64,17 @@ def test_tello_rc_gains_from_calibration() -> None:
     assert sticks((0.4, 0.0), 0.0, gains=gains) == [0, 50, 0, 0]  # 0.4 m/s on a 0.8 m/s-per-100 drone
 
 
-@pytest.mark.parametrize(("call", "culprit"), [
-    (lambda: rc_command(np.zeros(2), np.zeros(1), np.zeros(1), 0, 0, GAINS), "v_xy"),
-    (lambda: rc_command(np.zeros((2, 2)), np.zeros(1), np.zeros(2), 0, 0, GAINS), "z and yaw"),
-    (lambda: rc_command(np.array([[np.nan, 0]]), np.zeros(1), np.zeros(1), 0, 0, GAINS), "v_xy is not finite"),
-    (lambda: RcGains(k_v=-1.0), "k_v"),
-    (lambda: RcGains(rc_max=150), "rc_max"),
-    (lambda: RcGains.from_calibration(0.0), "gain_xy"),
-])
+@pytest.mark.parametrize(
+    ("call", "culprit"),
+    [
+        (lambda: rc_command(np.zeros(2), np.zeros(1), np.zeros(1), 0, 0, GAINS), "v_xy"),
+        (lambda: rc_command(np.zeros((2, 2)), np.zeros(1), np.zeros(2), 0, 0, GAINS), "z and yaw"),
+        (lambda: rc_command(np.array([[np.nan, 0]]), np.zeros(1), np.zeros(1), 0, 0, GAINS), "v_xy is not finite"),
+        (lambda: RcGains(k_v=-1.0), "k_v"),
+        (lambda: RcGains(rc_max=150), "rc_max"),
+        (lambda: RcGains.from_calibration(0.0), "gain_xy"),
+    ],
+)
 def test_tello_rc_bad_input_names_the_culprit(call, culprit: str) -> None:
     with pytest.raises(InputError, match=culprit):
         call()

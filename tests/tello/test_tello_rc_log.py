@@ -25,8 +25,13 @@ def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_pat
         with sim_tellos(2, "--rc-log", str(rc_log), "--frame-log", str(frame_log)) as (_, port, eps):
             client.bind(("127.0.0.1", 0))
             sent = []
-            for ep, data in [(eps[0], b"rc 10 -20 30 0"), (eps[1], b"rc 1 2 3 4"), (eps[0], b"rc 200 0 0 0"),
-                             (eps[0], b"battery?"), (eps[0], b"rc -5 0 0 7")]:
+            for ep, data in [
+                (eps[0], b"rc 10 -20 30 0"),
+                (eps[1], b"rc 1 2 3 4"),
+                (eps[0], b"rc 200 0 0 0"),
+                (eps[0], b"battery?"),
+                (eps[0], b"rc -5 0 0 7"),
+            ]:
                 before = time.monotonic_ns()
                 client.sendto(data, ep)
                 sent.append(before)
@@ -42,8 +47,11 @@ def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_pat
         client.close()
     rows = [json.loads(line) for line in rc_log.read_text().splitlines()]
     # the refused rc (200 is out of range) and the read command are not rc receipts
-    assert [(r["drone"], r["rc"]) for r in rows] == [("tello1", [10, -20, 30, 0]), ("tello2", [1, 2, 3, 4]),
-                                                     ("tello1", [-5, 0, 0, 7])]
+    assert [(r["drone"], r["rc"]) for r in rows] == [
+        ("tello1", [10, -20, 30, 0]),
+        ("tello2", [1, 2, 3, 4]),
+        ("tello1", [-5, 0, 0, 7]),
+    ]
     for row, t0, t1 in zip(rows, [sent[0], sent[1], sent[4]], [sent[1], sent[2], after]):
         assert t0 < row["recv_ns"] < t1
     logged = {f["frame"]: f["transmit_ns"] for f in map(json.loads, frame_log.read_text().splitlines())}
@@ -52,8 +60,12 @@ def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_pat
 
 
 def test_frame_log_needs_the_mocap_and_logs_stop_at_their_bound(tmp_path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "fleet.cli", "sim-tellos", "--frame-log", str(tmp_path / "f")],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "sim-tellos", "--frame-log", str(tmp_path / "f")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert proc.returncode == 2 and "--frame-log needs --mocap-port" in proc.stderr
     log = JsonLines(tmp_path / "bounded.jsonl", max_lines=2)
     for k in range(5):

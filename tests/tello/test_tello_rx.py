@@ -86,10 +86,17 @@ def test_advance_predicts_own_and_neighbour_states_by_the_delay() -> None:
     from planner.plan import advance
     from planner.types import Observation
 
-    obs = Observation(p=np.zeros((1, 2)), v=np.array([[0.2, 0.0]]), u_last=np.array([[0.5, 0.0]]),
-                      v_d=np.zeros((1, 2)), goal=np.zeros((1, 2)), nbr_p=np.ones((1, 2, 2)),
-                      nbr_v=np.array([[[0.0, 0.1], [0.0, 0.1]]]), nbr_u=np.zeros((1, 2, 2)),
-                      nbr_valid=np.array([[True, False]]))
+    obs = Observation(
+        p=np.zeros((1, 2)),
+        v=np.array([[0.2, 0.0]]),
+        u_last=np.array([[0.5, 0.0]]),
+        v_d=np.zeros((1, 2)),
+        goal=np.zeros((1, 2)),
+        nbr_p=np.ones((1, 2, 2)),
+        nbr_v=np.array([[[0.0, 0.1], [0.0, 0.1]]]),
+        nbr_u=np.zeros((1, 2, 2)),
+        nbr_valid=np.array([[True, False]]),
+    )
     a = advance(obs, 0.2, v_max=0.5)
     assert a.p[0].tolist() == pytest.approx([0.2 * 0.2 + 0.5 * 0.5 * 0.04, 0.0])  # p + v t + ½ u t²
     assert a.v[0].tolist() == pytest.approx([0.3, 0.0])

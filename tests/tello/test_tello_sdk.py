@@ -68,8 +68,22 @@ def test_tello_sdk_refusals_name_the_culprit(wire: bytes, culprit: str) -> None:
 
 
 def test_tello_sdk_state_round_trip_and_real_format() -> None:
-    report = StateReport(pitch=-3, roll=2, yaw=-179, vgx=5, vgy=-1, vgz=0, tof=95, h=90, bat=87, baro=101.25,
-                         time=42, agx=-12.5, agy=3.0, agz=-998.0)
+    report = StateReport(
+        pitch=-3,
+        roll=2,
+        yaw=-179,
+        vgx=5,
+        vgy=-1,
+        vgz=0,
+        tof=95,
+        h=90,
+        bat=87,
+        baro=101.25,
+        time=42,
+        agx=-12.5,
+        agy=3.0,
+        agz=-998.0,
+    )
     wire = report.encode()
     assert wire.startswith(b"mid:-2;x:-200;y:-200;z:-200;mpry:0,0,0;pitch:-3;roll:2;yaw:-179;")
     assert wire.endswith(b"baro:101.25;time:42;agx:-12.50;agy:3.00;agz:-998.00;\r\n")
@@ -85,10 +99,13 @@ def test_tello_sdk_state_parsed_by_djitellopy() -> None:
     assert set(Tello.INT_STATE_FIELDS) | set(Tello.FLOAT_STATE_FIELDS) <= set(parsed)
 
 
-@pytest.mark.parametrize(("wire", "culprit"), [
-    (b"mid:-2;pitch:0", "field 'roll' missing"),
-    (StateReport().encode().replace(b"bat:100", b"bat:full"), "'bat' malformed"),
-])
+@pytest.mark.parametrize(
+    ("wire", "culprit"),
+    [
+        (b"mid:-2;pitch:0", "field 'roll' missing"),
+        (StateReport().encode().replace(b"bat:100", b"bat:full"), "'bat' malformed"),
+    ],
+)
 def test_tello_sdk_state_errors(wire: bytes, culprit: str) -> None:
     with pytest.raises(InputError, match=culprit):
         parse_state(wire)

@@ -101,7 +101,10 @@ def test_tello_udp_state_at_10_hz_from_the_drone_address_after_command() -> None
 
 def test_tello_udp_auto_land_after_configured_silence() -> None:
     with running(params=TelloParams(takeoff_height=0.3, climb_speed=0.6, land_speed=0.6, command_timeout=1.0)) as (
-        world, sim, client, _,
+        world,
+        sim,
+        client,
+        _,
     ):
         ask(client, sim, b"command")
         ask(client, sim, b"takeoff")
