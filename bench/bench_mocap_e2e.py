@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fleet import bus  # noqa: E402
-from fleet.commands._options import positive_float, positive_int  # noqa: E402
+from fleet import bus
+from fleet.commands._options import positive_float, positive_int
 
 READY_TIMEOUT_S = 15.0
 

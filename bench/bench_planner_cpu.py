@@ -23,11 +23,11 @@ import psutil
 import zenoh
 
 from fleet import bus
+from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.turns import TurnDealer
-from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from planner.obstacles import Obstacles
 from planner.shapes import Shape
 

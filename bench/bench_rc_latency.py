@@ -26,7 +26,7 @@ def serve(conn, n: int, physics_hz: float) -> None:
     receipts: list[float] = []
 
     class Stamping(SimTellos):
-        def _handle(self, sock, i, data, addr):  # noqa: ANN001 - the bench's probe on the receive path
+        def _handle(self, sock, i, data, addr):  # the bench's probe on the receive path
             super()._handle(sock, i, data, addr)
             if i == 0 and data.startswith(b"rc "):
                 receipts.append(time.monotonic())

@@ -27,7 +27,7 @@ import time
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -265,7 +265,7 @@ def calibration_values(axes: Mapping[str, AxisCalibration], when: datetime | Non
         values[f"gain_{axis}"] = round(cal.gain, 4)
         values[f"tau_{axis}"] = round(cal.tau, 4)
         values[f"delay_{axis}"] = round(cal.delay, 4)
-    values["calibrated_at"] = (when or datetime.now(timezone.utc)).replace(microsecond=0)
+    values["calibrated_at"] = (when or datetime.now(UTC)).replace(microsecond=0)
     return values
 
 

@@ -164,8 +164,8 @@ def mode_sequence(data: FlightData, drone: int) -> list[str]:
 
 def write_plots(out: Path, data: FlightData, table: Mapping[str, Array]) -> list[Path]:
     """trajectories.png (planar paths and the regions flown), metrics.png (order, d_min) and shapes.png."""
-    from viz import plots
     from planner.obstacles import Obstacles
+    from viz import plots
 
     regions = []
     for key in {tuple(r) for r in data.region if r[0] > 0 and int(r[0]) in data.shapes}:

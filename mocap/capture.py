@@ -37,7 +37,7 @@ class CaptureWriter:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         try:
-            self._file: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed by close()
+            self._file: BinaryIO = open(self.path, "wb")  # closed by close()
         except OSError as exc:
             raise MocapInputError(f"{self.path}: cannot write the capture: {exc.strerror}") from None
         self._writer = dpkt.pcapng.Writer(self._file, snaplen=_SNAPLEN, linktype=dpkt.pcap.DLT_EN10MB)
@@ -157,7 +157,7 @@ class _Fragments:
 
 def _udp_datagrams(path: Path) -> Iterator[Datagram]:
     try:
-        f = open(path, "rb")  # noqa: SIM115 - closed below
+        f = open(path, "rb")  # closed below
     except OSError as exc:
         raise MocapInputError(f"{path}: cannot read the capture: {exc.strerror}") from None
     with f:

@@ -26,7 +26,7 @@ class Obstacles:
     closed: npt.NDArray[np.bool_]
 
     @classmethod
-    def empty(cls) -> "Obstacles":
+    def empty(cls) -> Obstacles:
         return cls.build()
 
     @classmethod
@@ -35,7 +35,7 @@ class Obstacles:
         circles: Sequence[tuple[float, float, float]] = (),
         polygons: Sequence[Sequence[tuple[float, float]]] = (),
         walls: Sequence[Sequence[tuple[float, float]]] = (),
-    ) -> "Obstacles":
+    ) -> Obstacles:
         """circles as (x, y, r); polygons as closed vertex lists (≥ 3); walls as open polylines (≥ 2 vertices)."""
         c = np.asarray(circles, dtype=float).reshape(-1, 3)
         if np.any(c[:, 2] <= 0):

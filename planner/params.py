@@ -117,7 +117,7 @@ class GRFParams:
         """Horizon [s] at which the energies judge predicted states: t_eval, or t_p when t_eval is None."""
         return self.t_p if self.t_eval is None else float(self.t_eval)
 
-    def with_overrides(self, overrides: Mapping[str, object]) -> "GRFParams":
+    def with_overrides(self, overrides: Mapping[str, object]) -> GRFParams:
         """A copy with fields replaced; values may be numbers or strings ('0.9', 'inf', 'none' for t_eval)."""
         known = {f.name for f in dataclasses.fields(self)}
         changes = {}

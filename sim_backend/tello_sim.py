@@ -35,8 +35,8 @@ import numpy as np
 from planner.errors import InputError
 from sim_backend.radio import Link, LinkSpec, Radio
 from sim_backend.tello_model import Await
-from tello.sdk import MAX_DATAGRAM, parse_command
 from sim_backend.world import World
+from tello.sdk import MAX_DATAGRAM, parse_command
 
 log = logging.getLogger(__name__)
 

@@ -10,8 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 # the commands that start simulations: the batch simulator, simulated Tellos, the comparison, calibrate --sim,
 # and replay's re-flight in the batch simulator (--resim) and replanning of a batch run's recording

@@ -8,12 +8,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import numpy.typing as npt  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+from matplotlib.patches import Circle, Polygon
 
-from planner.obstacles import Obstacles  # noqa: E402
+from planner.obstacles import Obstacles
 
 Array = npt.NDArray[np.float64]
 METHOD_COLOURS = {"grf": "tab:blue", "olfati-saber": "tab:orange", "vasarhelyi": "tab:green"}

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,9 +54,8 @@ def cell(values: list[Any]) -> tuple[str, float | None, float | None, int]:
 
 def run(args: argparse.Namespace) -> int:
     from planner.errors import InputError
-
-    from viz import plots
     from sim_backend.report import write_csv
+    from viz import plots
 
     names = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in names:

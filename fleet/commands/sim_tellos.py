@@ -32,7 +32,7 @@ class JsonLines:
 
     def __init__(self, path: Path, max_lines: int = LOG_MAX_LINES) -> None:
         self.max_lines, self.lines, self.skipped = max_lines, 0, 0
-        self._file = open(path, "w", encoding="ascii")  # noqa: SIM115 - closed by close()
+        self._file = open(path, "w", encoding="ascii")  # closed by close()
 
     def write(self, row: dict) -> None:
         if self.lines >= self.max_lines:
@@ -119,11 +119,10 @@ def run(args: argparse.Namespace) -> int:
     import time
     from contextlib import ExitStack
 
+    from common.addresses import AddressError, parse_ip
     from planner.errors import InputError
     from sim_backend.tello_sim import MOCAP, Faults, SimTellos, StreamFaults, parse_fault
     from sim_backend.world import World, line_start
-
-    from common.addresses import AddressError, parse_ip
 
     try:
         parse_ip(args.host_ip, loopback=True)

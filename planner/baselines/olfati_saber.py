@@ -38,8 +38,8 @@ import numpy as np
 
 from planner.baselines import Array, Overridable, check_fields, neighbour_offsets, norms, obstacle_frame, result
 from planner.errors import InputError
-from planner.types import Observation, PlanResult, Scene
 from planner.limits import clip_norm
+from planner.types import Observation, PlanResult, Scene
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from planner.baselines import Array, Overridable, check_fields, neighbour_offsets, norms, obstacle_frame, result
-from planner.types import Observation, PlanResult, Scene
 from planner.limits import clip_norm
+from planner.types import Observation, PlanResult, Scene
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class VasarhelyiParams(Overridable):
             limits=("v_max", "u_max"),
         )
 
-    def scaled(self, length: float, speed: float) -> "VasarhelyiParams":
+    def scaled(self, length: float, speed: float) -> VasarhelyiParams:
         """The same model in other units: lengths × length, speeds × speed, times × length/speed,
         slopes × speed/length, accelerations × speed²/length; C_frict is dimensionless."""
         slope, acc = speed / length, speed * speed / length

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -327,7 +327,7 @@ def test_shape_image_is_resolved_relative_to_the_config_file(tmp_path, monkeypat
 
 
 def test_calibration_tables_set_the_rc_gain():
-    when = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    when = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
     text = update_calibration_text(
         SIM, "tello2", {"gain_xy": 0.8, "tau_xy": 0.3, "delay_xy": 0.05, "calibrated_at": when}
     )

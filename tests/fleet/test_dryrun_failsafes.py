@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.dryrun import DryRunFaults, mission_of, spawned_dry_run as dry_run
+from fleet.dryrun import DryRunFaults, mission_of
+from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 FAULT_AT = 12.0  # [s] simulator time

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from fleet.dryrun import mission_of, spawned_dry_run as dry_run
+from fleet.dryrun import mission_of
+from fleet.dryrun import spawned_dry_run as dry_run
 from fleet.flight_report import write_report
 from fleet.recording import verify_rrd
 from fleet.replay import load_flight

@@ -17,13 +17,13 @@ import pytest
 import zenoh
 
 from fleet import bus
+from fleet.bus import KEY_OBSTACLES
 from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
-from fleet.turns import TurnDealer
-from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
 from fleet.planner_node import ClockOffset, PlannerCore, observation, parse_address, parse_gains
 from fleet.rc import RcGains
+from fleet.turns import TurnDealer
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import preset

@@ -13,9 +13,9 @@ import pytest
 
 from mocap import natnet
 from mocap.client import NatNetClient
+from mocap.errors import MocapInputError
 from mocap.fake_server import FakeNatNetServer, Faults
 from mocap.sources import CircleSource, StaticSource
-from mocap.errors import MocapInputError
 
 RATE = 200.0
 

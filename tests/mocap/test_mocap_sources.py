@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocap.sources import SCRIPTED_SOURCES, CircleSource, StaticSource
 from mocap.errors import MocapInputError
+from mocap.sources import SCRIPTED_SOURCES, CircleSource, StaticSource
 
 
 @pytest.mark.parametrize("speed", [0.8, -0.5])

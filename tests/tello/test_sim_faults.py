@@ -16,9 +16,9 @@ import pytest
 
 from planner.errors import InputError
 from sim_backend.tello_model import Await, Mode
-from tello.sdk import Command
 from sim_backend.tello_sim import MOCAP, Faults, StreamFaults, parse_fault
 from sim_backend.world import World, line_start
+from tello.sdk import Command
 
 
 def test_sim_faults_drift_moves_a_drone_off_the_floor_from_its_time_until_it_lands() -> None:

@@ -6,7 +6,7 @@ import math
 import subprocess
 import sys
 import tomllib
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -25,8 +25,8 @@ from fleet.calibrate import (
 )
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
-from tello.sdk import Command
 from sim_backend.world import World, line_start
+from tello.sdk import Command
 
 TRUE = TelloParams(gain_xy=0.7, tau_xy=0.35, gain_z=0.45, tau_z=0.25, gain_yaw=1.3, tau_yaw=0.18)
 
@@ -92,7 +92,7 @@ text = "sub-tables stay"
 [calibration.tello2]
 gain_xy = 0.9
 """
-WHEN = datetime(2026, 5, 1, 12, 0, 0, tzinfo=timezone.utc)
+WHEN = datetime(2026, 5, 1, 12, 0, 0, tzinfo=UTC)
 
 
 def test_tello_calibrate_toml_replaces_only_its_table() -> None:

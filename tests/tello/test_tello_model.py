@@ -9,8 +9,8 @@ import pytest
 
 from planner.errors import InputError
 from sim_backend.tello_model import Await, Mode, TelloParams
-from tello.sdk import Command
 from sim_backend.world import World, line_start
+from tello.sdk import Command
 
 
 def airborne_world(n: int = 1, params: TelloParams = TelloParams(), yaw0: float = 0.0) -> World:

@@ -10,8 +10,8 @@ import pytest
 from fleet.rc import RcGains, rc_command
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
-from tello.sdk import Command
 from sim_backend.world import World, line_start
+from tello.sdk import Command
 
 GAINS = RcGains(k_v=100.0, k_z=150.0, k_yaw=60.0)
 
