@@ -175,8 +175,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     sent_a = np.array(sent, dtype=np.int64).reshape(-1, 3)
     got_frames = set(rows[:, 0].tolist())
     pub_frames = set(sent_a[:, 0].tolist())
-    transmit = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 1].tolist()))
-    client_recv = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 2].tolist()))
+    transmit = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 1].tolist(), strict=True))
+    client_recv = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 2].tolist(), strict=True))
     matched = np.array([f in transmit for f in rows[:, 0]], dtype=bool)
     r = rows[matched]
     tx = np.array([transmit[f] for f in r[:, 0].tolist()], dtype=np.int64)

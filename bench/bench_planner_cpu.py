@@ -143,7 +143,7 @@ def main() -> int:
             time.sleep(0.5)
             rc += drain()
         wall = time.monotonic() - w0
-        cpu = np.array([(cpu_seconds(p) - c) / wall for p, c in zip(ps, c0)])
+        cpu = np.array([(cpu_seconds(p) - c) / wall for p, c in zip(ps, c0, strict=True)])
         rss = np.array([p.memory_info().rss for p in ps]) / 2**20
         msgs = [PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)]
         compute = np.array([m.compute_us for m in msgs if not m.stale])

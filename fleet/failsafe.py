@@ -337,7 +337,7 @@ def format_table(results: list[CheckResult]) -> str:
         (r.check, r.value, r.limit, "pass" if r.ok else "FAIL") for r in results
     ]
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
-    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in rows]
     failed = [r.check for r in results if not r.ok]
     verdict = (
         f"pre-flight PASS: {len(results)} checks"

@@ -220,7 +220,9 @@ class FlightLog:
             recording.log_text(rec, t_ns, "INFO", new, f"modes/{name}")
             recording.log_text(rec, t_ns, "INFO", f"{name}: {old} → {new}", "events/modes")
         if modes:
-            recording.log_labels(rec, modes[-1][0], [f"{n} {m}" for n, m in zip(self.names, self._mode_now)])
+            recording.log_labels(
+                rec, modes[-1][0], [f"{n} {m}" for n, m in zip(self.names, self._mode_now, strict=True)]
+            )
         for t_ns, level, text in events:
             recording.log_text(rec, t_ns, level, text)
         for i, rows in enumerate(cmds):
@@ -307,7 +309,7 @@ def _outlines(obstacles: ObstacleSet, height: float = 2.0) -> list[npt.NDArray[n
     strips = []
     theta = np.linspace(0.0, 2 * np.pi, 33)
     rings = [np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)]) for x, y, r in obstacles.circles]
-    lines = [np.vstack([v, v[:1]]) if c else v for v, c in zip(obstacles.polylines, obstacles.closed)]
+    lines = [np.vstack([v, v[:1]]) if c else v for v, c in zip(obstacles.polylines, obstacles.closed, strict=True)]
     for verts in rings + lines:
         strips += [np.column_stack([verts, np.full(len(verts), z)]) for z in (0.0, height)]
     return strips

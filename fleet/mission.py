@@ -189,7 +189,8 @@ class MissionPlan:
     def timeline(self) -> list[tuple[int, str, float, float]]:
         """(index, kind, start, end) of every phase, in order."""
         return [
-            (i, step_kind(s), float(a), float(b)) for i, (s, a, b) in enumerate(zip(self.steps, self.starts, self.ends))
+            (i, step_kind(s), float(a), float(b))
+            for i, (s, a, b) in enumerate(zip(self.steps, self.starts, self.ends, strict=True))
         ]
 
     def index_at(self, t: float) -> int:

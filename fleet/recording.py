@@ -194,7 +194,7 @@ def box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[Array]:
     corner = lambda i, j, k: np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])
     bottom = [corner(0, 0, 0), corner(1, 0, 0), corner(1, 1, 0), corner(0, 1, 0), corner(0, 0, 0)]
     top = [c + np.array([0.0, 0.0, hi3[2] - lo3[2]]) for c in bottom]
-    posts = [np.array([b, t]) for b, t in zip(bottom[:4], top[:4])]
+    posts = [np.array([b, t]) for b, t in zip(bottom[:4], top[:4], strict=True)]
     return [np.array(bottom), np.array(top), *posts]
 
 

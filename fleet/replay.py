@@ -69,10 +69,10 @@ def load_flight(path: Path) -> FlightData:
     modes = []
     for i, name in enumerate(names):
         mt, texts = _rows(ent, f"/modes/{name}", "TextLog:text")
-        modes += [(int(a), i, int(Mode[c[0]])) for a, c in zip(mt, texts) if c[0] in Mode.__members__]
+        modes += [(int(a), i, int(Mode[c[0]])) for a, c in zip(mt, texts, strict=True) if c[0] in Mode.__members__]
         if not len(mt):  # recordings before modes were named: the mode's code as a scalar
             mt, codes = _rows(ent, f"/modes/{name}", "Scalars:scalars")
-            modes += [(int(a), i, int(c[0])) for a, c in zip(mt, codes)]
+            modes += [(int(a), i, int(c[0])) for a, c in zip(mt, codes, strict=True)]
     modes.sort()
     events = []
     for chunk in ent.get("/events", []):

@@ -189,7 +189,7 @@ class StatePublisher:
             if self._dealer is not None:
                 for i in self._dealer.deal(float(frame.timestamp)):
                     self._pub_turn[i].put(payload)
-            for pub, payload in zip(self._pub_drone, state.drone_payloads()):
+            for pub, payload in zip(self._pub_drone, state.drone_payloads(), strict=True):
                 pub.put(payload)
             self._published += 1
             if self._seen.all():
@@ -203,7 +203,7 @@ class StatePublisher:
         """Wait up to `timeout` [s] for every configured body to be tracked once; return those never seen."""
         self._all_seen.wait(timeout)
         with self._lock:
-            return [str(body) for body, seen in zip(self.drone_map.bodies, self._seen) if not seen]
+            return [str(body) for body, seen in zip(self.drone_map.bodies, self._seen, strict=True) if not seen]
 
     def check(self, now_ns: int | None = None) -> list[WatchdogEvent]:
         """Evaluate the watchdogs, publish and log their events and a MocapHealth; return the events."""

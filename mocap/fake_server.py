@@ -236,7 +236,9 @@ class FakeNatNetServer(NatNetServer):
         p[~tracked], q[~tracked] = 0.0, (0.0, 0.0, 0.0, 1.0)
         error = self.faults.noise_std
         bodies, marker_sets, labeled = [], [], []
-        for i, pi, qi, mi, ok in zip(ids.tolist(), p.tolist(), q.tolist(), markers.tolist(), tracked.tolist()):
+        for i, pi, qi, mi, ok in zip(
+            ids.tolist(), p.tolist(), q.tolist(), markers.tolist(), tracked.tolist(), strict=True
+        ):
             bodies.append(natnet.RigidBody(i, tuple(pi), tuple(qi), error, ok))  # type: ignore[arg-type]
             points = tuple(map(tuple, mi)) if ok else ()
             marker_sets.append((self._names.get(i, str(i)), points))

@@ -61,7 +61,7 @@ class ReplayNatNetServer(NatNetServer):
             self._server_info = natnet.encode_server_info(self.info)
             times = [f.t for f in capture.frames]
             self._offsets = [t - times[0] for t in times]
-            gaps = [b - a for a, b in zip(times, times[1:]) if b > a]
+            gaps = [b - a for a, b in zip(times, times[1:], strict=False) if b > a]
             self.interval_s = statistics.median(gaps) if gaps else 1.0 / 120.0
             self._modeldef = self._captured(natnet.NAT_MODELDEF) or self._made_up_modeldef()
             self._responses = capture.responses()

@@ -108,7 +108,7 @@ class World:
     # --- PoseSource (read by the fake NatNet server) ---
     def bodies(self) -> list[tuple[int, str]]:
         """Mocap rigid bodies: (streaming id, name), one per drone."""
-        return [(int(i), name) for i, name in zip(self._ids, self.names)]
+        return [(int(i), name) for i, name in zip(self._ids, self.names, strict=True)]
 
     def sample(self, t: float) -> tuple[npt.NDArray[np.int64], Array, Array, npt.NDArray[np.bool_]]:
         """The poses of the latest physics step (at most one physics period old in a real-time server); t [s] on

@@ -52,7 +52,7 @@ def _ints(word: str, names: tuple[str, ...], tokens: list[str]) -> tuple[int, ..
     if len(tokens) != len(names):
         raise InputError(f"tello command {word!r}: expected {len(names)} argument(s) {names}, got {len(tokens)}")
     out = []
-    for name, tok in zip(names, tokens):
+    for name, tok in zip(names, tokens, strict=True):
         try:
             out.append(int(tok, 10))
         except ValueError:
@@ -61,7 +61,7 @@ def _ints(word: str, names: tuple[str, ...], tokens: list[str]) -> tuple[int, ..
 
 
 def _check_range(word: str, names: tuple[str, ...], values: tuple[int, ...], lo: int, hi: int) -> None:
-    for name, value in zip(names, values):
+    for name, value in zip(names, values, strict=True):
         if not lo <= value <= hi:
             raise InputError(f"tello command {word!r}: argument {name!r}={value} out of range {lo}..{hi}")
 

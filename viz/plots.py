@@ -20,7 +20,7 @@ METHOD_COLOURS = {"grf": "tab:blue", "olfati-saber": "tab:orange", "vasarhelyi":
 
 
 def draw_obstacles(ax: plt.Axes, obstacles: Obstacles) -> None:
-    for (x, y), r in zip(obstacles.centres, obstacles.radii):
+    for (x, y), r in zip(obstacles.centres, obstacles.radii, strict=True):
         ax.add_patch(Circle((x, y), r, color="0.35", alpha=0.8, lw=0))
     n_c = len(obstacles.radii)
     for j, closed in enumerate(obstacles.closed):
@@ -115,7 +115,7 @@ def plot_phase_snapshots(path: Path, snapshots: Sequence[tuple[str, Array, Array
     rows = int(np.ceil(len(snapshots) / cols))
     panel = 3.2 if cols >= 3 else 5.0
     fig, axes = plt.subplots(rows, cols, figsize=(panel * cols, (panel + 0.2) * rows), dpi=110, squeeze=False)
-    for ax, (label, cells, trail, heading) in zip(axes.flat, snapshots):
+    for ax, (label, cells, trail, heading) in zip(axes.flat, snapshots, strict=False):
         ax.scatter(cells[:, 0], cells[:, 1], s=1.5, color="tab:purple", alpha=0.3, lw=0, rasterized=True)
         for i in range(trail.shape[1]):
             ax.plot(trail[:, i, 0], trail[:, i, 1], color="0.6", lw=0.6)

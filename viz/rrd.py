@@ -50,7 +50,7 @@ def log_obstacles(rec: rr.RecordingStream, obstacles: Obstacles, height: float =
     """Circles as vertical cylinders' outlines and polygons/walls as line strips at z = 0 and z = height."""
     strips = []
     theta = np.linspace(0.0, 2 * np.pi, 33)
-    for (x, y), r in zip(obstacles.centres, obstacles.radii):
+    for (x, y), r in zip(obstacles.centres, obstacles.radii, strict=True):
         ring = np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)])
         strips += [np.column_stack([ring, np.full(len(ring), z)]) for z in (0.0, height)]
     n_c = len(obstacles.radii)

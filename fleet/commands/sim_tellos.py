@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         [(f.drift_vx, f.drift_vy, 0.0) for f in each],
         [f.drift_after for f in each],
     )
-    lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each) if f.untracked}
+    lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each, strict=True) if f.untracked}
     if args.mocap_port is None and (lost or stream.pause):
         raise InputError("mocap faults (untracked_after, mocap:pause_after) need --mocap-port")
     stop = threading.Event()

@@ -29,8 +29,8 @@ def _final_heights_and_max_x(out, rrd):
 
     data = load_flight(out / rrd)
     return (
-        dict(zip(data.names, data.p[-1, :, 2].astype(float))),
-        dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float))),
+        dict(zip(data.names, data.p[-1, :, 2].astype(float), strict=True)),
+        dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float), strict=True)),
     )
 
 

@@ -160,7 +160,7 @@ def test_route_def_round_trip_rebuilds_the_route():
     assert np.array_equal(back.route.waypoints, route.waypoints) and back.route.length == route.length
     assert back.route.duration == pytest.approx((2.5 + math.hypot(1.0, 1.25)) / 0.2)
     pts = np.random.default_rng(1).uniform(0, 4, (20, 2))
-    for a, b in zip(back.route.project(pts), route.project(pts)):
+    for a, b in zip(back.route.project(pts), route.project(pts), strict=True):
         assert np.array_equal(a, b)
 
 

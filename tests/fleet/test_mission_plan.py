@@ -30,7 +30,7 @@ def test_default_mission_forms_s_y_s_u_then_lands():
     assert plan.duration == 100.0
     assert plan.phase_at(-3.0).kind == "takeoff" and plan.phase_at(-3.0).region is None
     letters = [plan.phase_at(t).region for t in (0.0, 30.0, 60.0, 99.9)]
-    for region, letter in zip(letters, "SYSU"):
+    for region, letter in zip(letters, "SYSU", strict=True):
         assert region.centre.tolist() == [1.8, 2.25] and region.heading == 0.0
         assert region.shape.n == Shape.from_text(letter, 2.4).n
     assert letters[0].shape.n == letters[2].shape.n != letters[1].shape.n

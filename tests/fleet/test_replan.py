@@ -193,9 +193,11 @@ def test_the_view_separates_units_names_modes_and_covers_every_event(flight, rec
     changes = []
     for i, n in enumerate(names):
         for c in ent[f"/modes/{n}"]:
-            changes += [(t, n, txt[0]) for t, txt in zip(c["flight_time"], c["TextLog:text"])]
+            changes += [(t, n, txt[0]) for t, txt in zip(c["flight_time"], c["TextLog:text"], strict=True)]
     assert {m for _, _, m in changes} <= {m.name for m in Mode} and len(changes) >= 5 * len(names)
-    mode_events = {(t, txt[0]) for c in ent["/events/modes"] for t, txt in zip(c["flight_time"], c["TextLog:text"])}
+    mode_events = {
+        (t, txt[0]) for c in ent["/events/modes"] for t, txt in zip(c["flight_time"], c["TextLog:text"], strict=True)
+    }
     for t, n, m in changes:
         assert any(et == t and e.startswith(f"{n}: ") and e.endswith(f"→ {m}") for et, e in mode_events), (t, n, m)
     labels = [lab for c in ent["/world/drones"] if "Points3D:labels" in c for lab in c["Points3D:labels"]]

@@ -62,7 +62,9 @@ def test_z_up_is_identity_and_frames_convert_bodies():
 def test_frame_to_world_is_stream_to_world_body_by_body():
     rng = np.random.default_rng(4)
     p_stream, q_stream = rng.normal(size=(20, 3)), Rotation.random(20, random_state=2).as_quat()
-    frame = FrameOfData(7, tuple(RigidBody(i, tuple(p), tuple(q)) for i, (p, q) in enumerate(zip(p_stream, q_stream))))
+    frame = FrameOfData(
+        7, tuple(RigidBody(i, tuple(p), tuple(q)) for i, (p, q) in enumerate(zip(p_stream, q_stream, strict=True)))
+    )
     world = frame_to_world(frame, "y")
     p, q = stream_to_world(p_stream, q_stream, "y")
     np.testing.assert_array_equal([b.position for b in world.rigid_bodies], p)

@@ -166,7 +166,7 @@ def test_mocap_record_writes_pcapng_that_replays(tmp_path):
     assert len(got) >= 30
     start = numbers.index(got[0])  # frames that came before start() are in the capture too
     assert numbers[start : start + len(got)] == got
-    assert all(b.t >= a.t for a, b in zip(capture.datagrams, capture.datagrams[1:]))
+    assert all(b.t >= a.t for a, b in zip(capture.datagrams, capture.datagrams[1:], strict=False))
 
     replayed: list = []
     with ReplayNatNetServer(capture, command_port=0, lead_s=0.2) as replay:
@@ -230,7 +230,7 @@ def test_replay_answers_from_the_capture_at_recorded_timing(tmp_path):
                 raw.append((time.monotonic(), sock.recv(65536)))
     assert [r for _, r in raw] == [d for *_, d in session[-N_FRAMES:]]
     due = [replay._start + (f.t - capture.frames[0].t) for f in capture.frames]
-    late = [t - d for t, d in zip(replay.sent_at, due)]
+    late = [t - d for t, d in zip(replay.sent_at, due, strict=False)]
     assert len(late) == N_FRAMES and min(late) >= 0, "no frame before its recorded time"
     assert max(late) < 1.0, "none far behind it (a loaded machine delays some)"
 

@@ -54,7 +54,7 @@ def test_advance_leaves_its_inputs_alone():
     p, v, u, v_cmd = _states(n=50)
     copies = [a.copy() for a in (p, v, u, v_cmd)]
     model.advance(p, v, u, v_cmd, 0.05, 10)
-    for a, b in zip((p, v, u, v_cmd), copies):
+    for a, b in zip((p, v, u, v_cmd), copies, strict=True):
         np.testing.assert_array_equal(a, b)
 
 

@@ -47,7 +47,7 @@ def test_tello_djitellopy_three_drones_through_the_drone_link(flight: dict) -> N
     assert t["takeoff_all_s"] < 4.0  # in parallel: one takeoff takes ≈ 2.4 s
     assert t["modes_after_idle"] == [flight["flying"]] * 3  # the keep-alive beat the 4 s command timeout
     facing = [(1, 0), (0, 1), (-1, 0)]  # yaw 0, 90°, 180°: forward stick moves each its own way
-    for (dx, dy, _), (fx, fy) in zip(t["moved"], facing):
+    for (dx, dy, _), (fx, fy) in zip(t["moved"], facing, strict=True):
         assert dx * fx + dy * fy > 0.4 and abs(dx * fy - dy * fx) < 0.01
     assert all(95 <= b <= 100 for b in t["batteries"])
     assert t["status"] == {f"tello{k}": [True, True] for k in (1, 2, 3)}

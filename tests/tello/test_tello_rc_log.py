@@ -52,7 +52,7 @@ def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_pat
         ("tello2", [1, 2, 3, 4]),
         ("tello1", [-5, 0, 0, 7]),
     ]
-    for row, t0, t1 in zip(rows, [sent[0], sent[1], sent[4]], [sent[1], sent[2], after]):
+    for row, t0, t1 in zip(rows, [sent[0], sent[1], sent[4]], [sent[1], sent[2], after], strict=True):
         assert t0 < row["recv_ns"] < t1
     logged = {f["frame"]: f["transmit_ns"] for f in map(json.loads, frame_log.read_text().splitlines())}
     assert len(frames) >= 20
