@@ -4,7 +4,8 @@ held --hold seconds) on this machine. Target (issue 5): p50 ≤ 3 ms, p99 ≤ 10
 The dry run runs in a spawned process (as its manager); this process listens on its hub for every planner's
 diagnostics — the mocap frame each rc was planned on, stamped when the rc went out. The simulator logs each
 frame's transmit stamp (taken as the fake server hands the encoded frame to its socket) and each rc it
-accepted, stamped on receipt (fleet.dryrun RC_RECEIPTS, MOCAP_FRAMES; one host, one monotonic clock). Per drone, rc receipts are matched in order to the planner's sends (loopback UDP
+accepted, stamped on receipt (fleet.dryrun RC_RECEIPTS, MOCAP_FRAMES; one host, one monotonic clock).
+Per drone, rc receipts are matched in order to the planner's sends (loopback UDP
 keeps order): a receipt takes the earliest unmatched send before it with the same sticks; sends skipped on the
 way count as dropped. Latency = receipt − transmit of the frame planned on, over sends on fresh states.
 

@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         time.sleep(0.3)  # in-flight samples reach the subscriber
         stats, cstats = sp.stats, client.stats
     finally:
-        sub_out, server_out = _finish(subscriber), _finish(server)
+        _, server_out = _finish(subscriber), _finish(server)  # the subscriber's output is not reported
         for closable in (sp, client, pub_session, hub):
             if closable is not None:
                 closable.close()

@@ -2,9 +2,11 @@
 
 This script is the hub and plays the manager: SwarmState of `--drones` drones at 120 Hz (a 0.5 m line jittered a
 little every frame so no two plans are alike) dealt to the planners at their rate (fleet.turns), a form-phase
-MissionState at 10 Hz over a letter S ShapeDef, obstacles and mode PLANNER for every drone. It starts one planner subprocess per drone (each sending rc to its own
+MissionState at 10 Hz over a letter S ShapeDef, obstacles and mode PLANNER for every drone.
+It starts one planner subprocess per drone (each sending rc to its own
 UDP socket here), waits until every one sends rc, then reads their CPU time and RSS with psutil over `--seconds`,
-and the planners' own compute time and SwarmState publish → rc send latency from their PlannerDiag. Prints one JSON object (cpu as a fraction of one core).
+and the planners' own compute time and SwarmState publish → rc send latency from their PlannerDiag.
+Prints one JSON object (cpu as a fraction of one core).
 """
 
 from __future__ import annotations

@@ -139,7 +139,8 @@ def verify(rec: BatchRecording) -> BatchVerdict:
             r = int(np.flatnonzero(~ok)[0])
             first = (
                 f"robot r{r} step {s} (t = {st['t'][s]:.2f} s): replanned candidate {int(res.choice[r])}, "
-                f"u {tuple(np.round(res.u[r], 4))} (recorded {int(st['choice'][s, r])}, {tuple(np.round(st['u'][s, r], 4))})"
+                f"u {tuple(np.round(res.u[r], 4))} "
+                f"(recorded {int(st['choice'][s, r])}, {tuple(np.round(st['u'][s, r], 4))})"
             )
     return BatchVerdict(len(st["t"]), rec.settings["n"], same, first, time.perf_counter() - t0)
 

@@ -5,7 +5,8 @@ drone-link process owns djitellopy (ports 8889/8890) for the session commands. A
 this socket (e.g. `error Not joystick` for rc while landed) is drained and counted, never mixed into the
 drone link's reply queue.
 
-Link delay (with `probe`, as the planner uses it): while the gate is open, `battery?` goes out every PROBE_S on the same socket; the round trip to
+Link delay (with `probe`, as the planner uses it): while the gate is open, `battery?` goes out every PROBE_S
+on the same socket; the round trip to
 its numeric reply is sampled and `one_way_s()` is half the median of the last RTT_SAMPLES (the planner plans
 for when its rc lands, fleet.planner_node). A reply after PROBE_TIMEOUT_S is not sampled.
 

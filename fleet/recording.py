@@ -80,7 +80,10 @@ def flight_blueprint(
 
 
 def open_flight(path, recording_id: str, viewer: bool = False, names: Sequence[str] = ()) -> rr.RecordingStream:
-    """A flight recording saving to `path` with the flight blueprint; `viewer` also spawns a viewer and streams to it."""
+    """A flight recording saving to `path` with the flight blueprint.
+
+    `viewer` also spawns a viewer and streams to it.
+    """
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     if viewer:
         rr.spawn(connect=False, recording=rec)
@@ -125,7 +128,10 @@ def log_labels(rec: rr.RecordingStream, t_ns: int, labels: Sequence[str]) -> Non
 def send_series(
     rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, values: npt.ArrayLike, names: Sequence[str] = ()
 ) -> None:
-    """Scalar rows (T,) or (T, K) at flight times t_ns (T,) [ns] as one column batch; `names` label the K series once."""
+    """Scalar rows (T,) or (T, K) at flight times t_ns (T,) [ns] as one column batch.
+
+    `names` label the K series once.
+    """
     data = np.asarray(values, dtype=float)
     if len(data) == 0:
         return
@@ -191,7 +197,10 @@ def box_edges(lo: Sequence[float], hi: Sequence[float]) -> list[Array]:
     """The 12 edges of the box lo..hi as line strips (an infinite floor is drawn at z = 0)."""
     lo3 = np.array([c if np.isfinite(c) else 0.0 for c in lo], dtype=float)
     hi3 = np.asarray(hi, dtype=float)
-    corner = lambda i, j, k: np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])
+
+    def corner(i: int, j: int, k: int) -> np.ndarray:
+        return np.array([(lo3, hi3)[i][0], (lo3, hi3)[j][1], (lo3, hi3)[k][2]])
+
     bottom = [corner(0, 0, 0), corner(1, 0, 0), corner(1, 1, 0), corner(0, 1, 0), corner(0, 0, 0)]
     top = [c + np.array([0.0, 0.0, hi3[2] - lo3[2]]) for c in bottom]
     posts = [np.array([b, t]) for b, t in zip(bottom[:4], top[:4], strict=True)]

@@ -83,7 +83,8 @@ class DroneMap:
                 continue
             if body_id in out:
                 raise InputError(
-                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} both resolve to rigid body id {body_id}"
+                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} "
+                    f"both resolve to rigid body id {body_id}"
                 )
             out[body_id] = i
         return out
@@ -110,14 +111,15 @@ class StatePublisher:
         model_defs: Mapping[int, str] | None = None,
         latency_s: Callable[[Any], float],
         malformed: Callable[[], int] = lambda: 0,
-        filter_params: VelocityFilterParams = VelocityFilterParams(),
-        watchdog: WatchdogConfig = WatchdogConfig(),
+        filter_params: VelocityFilterParams = VelocityFilterParams(),  # noqa: B008 - frozen dataclass
+        watchdog: WatchdogConfig = WatchdogConfig(),  # noqa: B008 - frozen dataclass
         clock_ns: Callable[[], int] = time.monotonic_ns,
         turn_hz: float | None = None,
     ) -> None:
         """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
         malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
-        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone> (None: no turns)."""
+        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
+        (None: no turns)."""
         self.drone_map = drone_map
         self._names = dict(model_defs or {})
         self._body_to_drone = drone_map.resolve(self._names)

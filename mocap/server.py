@@ -1,7 +1,8 @@
 """What every Motive stand-in shares: the command socket, its clients, the answers to commands, the frame schedule.
 
 It answers NAT_CONNECT and NAT_DISCOVERY with NAT_SERVERINFO (only a connect makes a unicast client), echo
-requests, requests for the last frame. A subclass says what is served — `server_info`, the NAT_MODELDEF packet, the answer to a NAT_REQUEST command —
+requests, requests for the last frame. A subclass says what is served — `server_info`, the NAT_MODELDEF packet,
+the answer to a NAT_REQUEST command —
 and when and what the next frame is (`_due`, `_emit`). Unicast frames go from the command socket to every client
 that connected; a client stays while it sends anything (keep-alives) and is dropped after `client_timeout_s` of
 silence or on NAT_DISCONNECT. Multicast frames go to (multicast_group, data_port) through the interface of `host`.

@@ -213,7 +213,10 @@ PRESETS["sim1-cal"] = dataclasses.replace(PRESETS["sim1-cal"], k_vel=3.0)
 
 
 def preset(name: str) -> GRFParams:
-    """The named preset ("sim1", "sim2", "real" = Table I; "sim1-cal", "sim2-cal", "real-cal"); InputError names the known ones."""
+    """The named preset ("sim1", "sim2", "real" = Table I; "sim1-cal", "sim2-cal", "real-cal").
+
+    InputError names the known ones.
+    """
     try:
         return PRESETS[name]
     except KeyError:

@@ -3,8 +3,9 @@
 A scenario is data: start states, obstacles, a navigation route and a sequence of shape phases. Geometry
 (metres, world frame x forward, y left):
 
-- passage: 6 robots in three rows (0.9 m wide, random initial headings at 0.15 m/s) follow a virtual leader along a route through two round obstacles and a
-  0.9 m wide gap between two blocks (≈ 2 robot spacings of 0.45 m; a robot is ≈ 0.2 m across), then a bend.
+- passage: 6 robots in three rows (0.9 m wide, random initial headings at 0.15 m/s) follow a virtual leader
+  along a route through two round obstacles and a 0.9 m wide gap between two blocks (≈ 2 robot spacings
+  of 0.45 m; a robot is ≈ 0.2 m across), then a bend.
 - butterfly: 50 robots at random starts (minimum separation 0.5 m) in a 6 m square; a 4.4 m butterfly of
   ≈ 9752 cells moves along an S-curve at 0.12 m/s.
 - letters: 10 Tello-like (velocity-tracking) robots on a line with 0.5 m spacing form S, Y, S, U in turn,

@@ -9,7 +9,8 @@ Tellos. One thread runs a selector loop over all sockets and the world's physics
 Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
 start when the drone stops answering and sending state, as if out of Wi-Fi range, for `silent_for` seconds; it
 keeps flying its last rc until the command timeout lands it), `garbage` (probability that a reply is replaced
-by the non-ASCII bytes real firmware sometimes sends, DJITelloPy#214) and a start `battery` level; the world and the fake mocap of
+by the non-ASCII bytes real firmware sometimes sends, DJITelloPy#214) and a start `battery` level;
+the world and the fake mocap of
 `tello-fleet sim-tellos` take the others (`Faults`, `StreamFaults`). Fault times are simulator seconds.
 
 The radio (`links`, sim_backend.radio): per drone and direction, delay, jitter and (burst) loss of every datagram,

@@ -37,7 +37,7 @@ class World:
         names: Sequence[str],
         p0: Array,
         yaw0: float | Array = 0.0,
-        params: TelloParams = TelloParams(),
+        params: TelloParams = TelloParams(),  # noqa: B008 - frozen dataclass
         battery: Array | None = None,
         physics_hz: float = 200.0,
         drift: Array | None = None,

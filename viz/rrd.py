@@ -54,7 +54,7 @@ def log_obstacles(rec: rr.RecordingStream, obstacles: Obstacles, height: float =
         ring = np.column_stack([x + r * np.cos(theta), y + r * np.sin(theta)])
         strips += [np.column_stack([ring, np.full(len(ring), z)]) for z in (0.0, height)]
     n_c = len(obstacles.radii)
-    for j, closed in enumerate(obstacles.closed):
+    for j in range(len(obstacles.closed)):
         segs = obstacles.segments[obstacles.owner == n_c + j]
         verts = np.vstack([segs[:, 0], segs[-1:, 1]])
         strips += [np.column_stack([verts, np.full(len(verts), z)]) for z in (0.0, height)]
@@ -180,7 +180,10 @@ def log_obstacle_arrays(rec: rr.RecordingStream, entity: str, obstacles: Obstacl
 
 def obstacles_from_values(values: Mapping[str, Sequence]) -> Obstacles:
     """The Obstacles logged by log_obstacle_arrays (values: column -> its row's list; empty ones are not stored)."""
-    get = lambda name, dtype: np.asarray(values.get(name) or [], dtype)
+
+    def get(name: str, dtype: npt.DTypeLike) -> np.ndarray:
+        return np.asarray(values.get(name) or [], dtype)
+
     return Obstacles(
         get("centres", float).reshape(-1, 2),
         get("radii", float),

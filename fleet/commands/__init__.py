@@ -1,1 +1,4 @@
-"""One module per `tello-fleet` subcommand; each defines `register(subparsers)` and keeps heavy imports in its run function."""
+"""One module per `tello-fleet` subcommand.
+
+Each defines `register(subparsers)` and keeps heavy imports in its run function.
+"""

@@ -16,8 +16,8 @@ NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FAILSAFE = ["CONNECTED", "TAKING_OFF", "PLANNER", "HOVER", "LANDING", "LANDED"]
 
 
-def _run(tmp_path, faults, hold_s=14.0, failsafe={}):
-    s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe)
+def _run(tmp_path, faults, hold_s=14.0, failsafe=None):
+    s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe or {})
     assert s["sim_mission_start_s"] < FAULT_AT - 1.0, "the simulator's faults came before the mission started"
     assert s["collisions"] == 0, s["collision_pairs"]
     assert s["rrd_verified"], s["rrd_verify_output"]

@@ -191,7 +191,7 @@ def test_the_view_separates_units_names_modes_and_covers_every_event(flight, rec
     )
     # modes: named per drone, on the labels, and every change an event at its time
     changes = []
-    for i, n in enumerate(names):
+    for n in names:
         for c in ent[f"/modes/{n}"]:
             changes += [(t, n, txt[0]) for t, txt in zip(c["flight_time"], c["TextLog:text"], strict=True)]
     assert {m for _, _, m in changes} <= {m.name for m in Mode} and len(changes) >= 5 * len(names)

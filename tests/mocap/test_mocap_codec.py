@@ -60,7 +60,7 @@ def payload(packet: bytes, expect_id: int) -> bytes:
     return body
 
 
-def frame_payload(version: natnet.Version, extras: FrameExtras = FrameExtras(), frame: FrameOfData = FRAME) -> bytes:
+def frame_payload(version: natnet.Version, extras: FrameExtras = FrameExtras(), frame: FrameOfData = FRAME) -> bytes:  # noqa: B008 - frozen
     return payload(natnet.encode_frame(frame, version, extras), natnet.NAT_FRAMEOFDATA)
 
 

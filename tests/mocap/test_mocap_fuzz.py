@@ -131,7 +131,7 @@ def test_mutated_packets_never_crash_or_hang(seed):
             assert exc.kind in natnet.DECODE_ERROR_KINDS, str(exc)
             assert str(exc), "a rejection must say which field"
             rejected[exc.kind] += 1
-        except Exception as exc:  # pragma: no cover - the failure being tested for
+        except Exception as exc:  # noqa: BLE001  # pragma: no cover - any other exception is the bug sought
             pytest.fail(f"{type(exc).__name__}: {exc} decoding {packet.hex()} (version {version})")
         else:
             accepted += 1

@@ -54,15 +54,15 @@ def test_nearest_free_cell_skips_cells_another_robot_occupies():
 
 def brute_mean_shift(view: RegionView, p, others, valid, r_sen, r_occ):
     """Eq. msVs by a loop over robots and cells, with p_i and its others snapped to cell centres."""
-    s, l = view.shape, view.shape.cell_size
+    s, size = view.shape, view.shape.cell_size
     out = []
     for i in range(len(p)):
         r, c = s.index(view.to_local(p[i]))
-        q = np.array([(c - s.origin[1]) * l, (s.origin[0] - r) * l])
+        q = np.array([(c - s.origin[1]) * size, (s.origin[0] - r) * size])
         snapped = []
         for k in np.flatnonzero(valid[i]):
             rk, ck = s.index(view.to_local(others[i, k]))
-            snapped.append([(ck - s.origin[1]) * l, (s.origin[0] - rk) * l])
+            snapped.append([(ck - s.origin[1]) * size, (s.origin[0] - rk) * size])
         num, den = np.zeros(2), 0.0
         for cell in s.cells:
             d = np.linalg.norm(cell - q)

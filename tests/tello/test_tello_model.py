@@ -13,7 +13,7 @@ from sim_backend.world import World, line_start
 from tello.sdk import Command
 
 
-def airborne_world(n: int = 1, params: TelloParams = TelloParams(), yaw0: float = 0.0) -> World:
+def airborne_world(n: int = 1, params: TelloParams = TelloParams(), yaw0: float = 0.0) -> World:  # noqa: B008 - frozen
     world = World([f"t{k}" for k in range(n)], line_start(n), yaw0, params)
     for i in range(n):
         assert world.command(i, Command("takeoff")) is Await.TAKEOFF
