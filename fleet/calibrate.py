@@ -219,11 +219,11 @@ def run_step_tests(
         return max(1, math.ceil(seconds * plan.sample_hz / rc_every)) * rc_every
 
     segments: list[tuple[tuple[int, int, int, int], int, StepTest | None]] = []
-    for test in plan.tests():
-        sticks = [0, 0, 0, 0]
-        sticks[test.channel] = test.sign * plan.amplitude
+    for planned in plan.tests():
+        step = [0, 0, 0, 0]
+        step[planned.channel] = planned.sign * plan.amplitude
         segments.append(((0, 0, 0, 0), samples(plan.settle), None))
-        segments.append((tuple(sticks), samples(plan.duration), test))  # type: ignore[arg-type]
+        segments.append(((step[0], step[1], step[2], step[3]), samples(plan.duration), planned))
 
     records = []
     start, k = clock(), 0

@@ -323,7 +323,7 @@ class DroneLink:
 
         t0 = self._clock()
         ok_seen = False
-        sends, errors = 0, []
+        sends, errors = 0, list[str]()
         while self._clock() - t0 < TAKEOFF_S:
             if not started():
                 if sends >= TAKEOFF_SENDS:  # its state never moved: refused (low battery …) or not listening

@@ -9,6 +9,7 @@ c = +up = k_z·(z_ref − z), d = +clockwise = −k_yaw·wrap(ψ_ref − ψ). Th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -42,7 +43,7 @@ class RcGains:
             raise InputError(f"RcGains.rc_max must be within 1..100, got {self.rc_max!r}")
 
     @classmethod
-    def from_calibration(cls, gain_xy: float, **kwargs: float) -> RcGains:
+    def from_calibration(cls, gain_xy: float, **kwargs: Any) -> RcGains:
         """Gains for a drone calibrated to fly gain_xy m/s at full stick (`tello-fleet calibrate`)."""
         if not gain_xy > 0:
             raise InputError(f"calibrated gain_xy must be positive, got {gain_xy!r}")

@@ -130,7 +130,7 @@ class RcSender:
             if self._clock() - self._last_sent_at < self.min_interval:
                 self.stats.rate_limited += 1
                 return False
-            sent = self._send_locked(values)  # type: ignore[arg-type]
+            sent = self._send_locked(values)
             now = self._clock()
             if sent and self._probe and now - self._last_probe >= PROBE_S:
                 self._last_probe = now

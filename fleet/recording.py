@@ -7,6 +7,7 @@ in no view). Generic rerun helpers (closing, reading back, `rrd verify`) live in
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -59,7 +60,7 @@ def flight_blueprint(
         )
         for n in names
     ]
-    right = [
+    right: list[rrb.Container | rrb.View] = [
         rrb.TimeSeriesView(origin="/metrics", contents=[f"/metrics/{m}" for m in RATES], name="rates [0..1]"),
         rrb.TimeSeriesView(origin="/metrics", contents=["/metrics/d_min"], name="nearest distance [m]"),
         *([rrb.Tabs(*drones, name="commands")] if drones else []),
@@ -188,7 +189,7 @@ def log_shape(
     )
 
 
-def log_static_values(rec: rr.RecordingStream, entity: str, **values: object) -> None:
+def log_static_values(rec: rr.RecordingStream, entity: str, **values: Any) -> None:
     """Static AnyValues (names, counters, settings) under `entity`."""
     rec.log(entity, rr.AnyValues(**values), static=True)
 

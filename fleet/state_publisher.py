@@ -52,7 +52,8 @@ class DroneMap:
         pairs = list(pairs)
         if not pairs:
             raise InputError("the drone map is empty: name at least one (drone, rigid body) pair")
-        drones, bodies = [], []
+        drones: list[str] = []
+        bodies: list[BodyRef] = []
         for drone, body in pairs:
             bus.key_segment(drone)
             if isinstance(body, bool) or not isinstance(body, (str, int)) or body == "":
@@ -74,8 +75,8 @@ class DroneMap:
         Bodies named but absent from `model_defs` are left out (the pre-flight reports them).
         """
         by_name: dict[str, int] = {}
-        for body_id, name in model_defs.items():
-            by_name.setdefault(name, body_id)
+        for streaming_id, name in model_defs.items():
+            by_name.setdefault(name, streaming_id)
         out: dict[int, int] = {}
         for i, body in enumerate(self.bodies):
             body_id = by_name.get(body) if isinstance(body, str) else body
@@ -137,7 +138,7 @@ class StatePublisher:
         self._received = self._published = self._lost = 0
         self._last_frame: int | None = None
         self._unknown: set[int] = set()
-        opts = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        opts: dict[str, Any] = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
         self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
         self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
         self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)

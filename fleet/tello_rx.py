@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from planner.errors import InputError
-from sim_backend.tello_sdk import StateReport, parse_state
+from tello.sdk import StateReport, parse_state
 
 log = logging.getLogger(__name__)
 

@@ -49,7 +49,7 @@ class TurnDealer:
         if self._last_t is not None and 0.0 < timestamp - self._last_t < MAX_GAP_S:
             dt = timestamp - self._last_t
             first = self.interval_s is None
-            self.interval_s = dt if first else self.interval_s + SMOOTHING * (dt - self.interval_s)
+            self.interval_s = dt if self.interval_s is None else self.interval_s + SMOOTHING * (dt - self.interval_s)
             estimate = 1.0 / (self.interval_s * self.control_hz)
             if first or abs(estimate - self.frames_per_turn) > 0.5 + HYSTERESIS:
                 self.frames_per_turn = max(1, round(estimate))

@@ -132,7 +132,7 @@ class TelloState:
 
     @classmethod
     def on_ground(
-        cls, p0: Array, yaw0: Array, params: TelloParams, battery: Array | None = None, t: float = 0.0
+        cls, p0: npt.ArrayLike, yaw0: npt.ArrayLike, params: TelloParams, battery: npt.ArrayLike | None = None, t: float = 0.0
     ) -> TelloState:
         """N landed drones at p0 (N, 3) facing yaw0 (N,), with battery (N,) [%] (default full)."""
         p0 = np.asarray(p0, dtype=float)

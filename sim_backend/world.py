@@ -38,10 +38,10 @@ class World:
         p0: Array,
         yaw0: float | Array = 0.0,
         params: TelloParams = TelloParams(),  # noqa: B008 - frozen dataclass
-        battery: Array | None = None,
+        battery: npt.ArrayLike | None = None,
         physics_hz: float = 200.0,
-        drift: Array | None = None,
-        drift_after: Array | None = None,
+        drift: npt.ArrayLike | None = None,
+        drift_after: npt.ArrayLike | None = None,
     ) -> None:
         if len(set(names)) != len(names) or not names:
             raise InputError(f"drone names must be unique and not empty, got {list(names)}")

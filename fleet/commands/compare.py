@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         if all(np.all(np.isnan(s)) for s in stacks.values()):
             continue
         bands = {m: (np.nanmean(s, axis=0), np.nanstd(s, axis=0)) for m, s in stacks.items()}
+        assert t_axis is not None  # a curve is there, so a run has set the time axis
         plots.plot_bands(args.out / f"compare_{key}.png", t_axis, bands, ylabel, title)
     print("\n".join(md))
     print(f"wrote {args.out}/table.md, table.csv, compare_*.png, runs/")

@@ -131,8 +131,13 @@ def run(args: argparse.Namespace) -> int:
     if args.frame_log is not None and args.mocap_port is None:
         raise InputError("--frame-log needs --mocap-port (the frames are the fake mocap's)")
     names = [f"tello{k}" for k in range(1, args.count + 1)]
-    faults = dict(parse_fault(f) for f in args.fault)
-    stream = faults.pop(MOCAP, StreamFaults())
+    faults: dict[str, Faults] = {}
+    stream = StreamFaults()
+    for name, parsed in (parse_fault(text) for text in args.fault):
+        if isinstance(parsed, StreamFaults):  # the one for name MOCAP
+            stream = parsed
+        else:
+            faults[name] = parsed
     each = [faults.get(n, Faults()) for n in names]
     world = World(
         names,
