@@ -15,7 +15,7 @@ from fleet.out_dir import check_out_dir
 from fleet.tello_rx import check_state, plausible_reply
 from planner.errors import InputError
 from sim_backend.radio import Link, parse_link, parse_spec
-from sim_backend.tello_sdk import StateReport
+from tello.sdk import StateReport
 
 STATE = StateReport(h=90, bat=80, time=12).encode()
 
