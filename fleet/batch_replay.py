@@ -14,7 +14,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -25,6 +25,9 @@ from planner.params import GRFParams, parse_overrides, preset
 from planner.shapes import RegionView, Shape
 from planner.types import Scene
 from viz.rrd import obstacles_from_values
+
+if TYPE_CHECKING:
+    from fleet.messages import PlannerDiag
 
 Array = npt.NDArray[np.float64]
 
@@ -167,7 +170,9 @@ def what_if(rec: BatchRecording, params: GRFParams) -> Any:
         [np.zeros(len(t), np.int64)] * n,
         [st["v_cmd"][:, i] for i in range(n)],
         [v_new[:, i] for i in range(n)],
-        [[_StepTick(s) for s in range(len(t))]] * n,
+        # _StepTick stands in for PlannerDiag: Divergence reads only its `seq` (typing that field with a
+        # protocol in fleet/replan.py would make this cast unnecessary)
+        cast("list[list[PlannerDiag]]", [[_StepTick(s) for s in range(len(t))]] * n),
     )
 
 

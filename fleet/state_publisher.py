@@ -138,7 +138,9 @@ class StatePublisher:
         self._received = self._published = self._lost = 0
         self._last_frame: int | None = None
         self._unknown: set[int] = set()
-        opts: dict[str, Any] = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        opts: dict[str, Any] = dict(
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True
+        )
         self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
         self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
         self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)

@@ -89,4 +89,5 @@ def yaw(quaternions: npt.ArrayLike) -> Array:
     intrinsic Z-Y-X (yaw, pitch, roll) Euler angles, = scipy's as_euler("ZYX")[..., 0] away from ±90° pitch."""
     q = np.asarray(quaternions, dtype=float)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    result: Array = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return result

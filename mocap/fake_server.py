@@ -157,8 +157,8 @@ class FakeNatNetServer(NatNetServer):
     def server_info(self) -> natnet.ServerInfo:
         return natnet.ServerInfo(
             name="tello-fleet fake-mocap",
-            app_version=MOTIVE_VERSIONS[self.version],  # type: ignore[arg-type]
-            natnet_version=(*self.version, 0, 0),  # type: ignore[arg-type]
+            app_version=MOTIVE_VERSIONS[self.version],
+            natnet_version=(*self.version, 0, 0),
             clock_frequency=CLOCK_FREQUENCY,
             data_port=self._data_port,
             is_multicast=self._group is not None,
@@ -239,12 +239,12 @@ class FakeNatNetServer(NatNetServer):
         for i, pi, qi, mi, ok in zip(
             ids.tolist(), p.tolist(), q.tolist(), markers.tolist(), tracked.tolist(), strict=True
         ):
-            bodies.append(natnet.RigidBody(i, tuple(pi), tuple(qi), error, ok))  # type: ignore[arg-type]
+            bodies.append(natnet.RigidBody(i, tuple(pi), tuple(qi), error, ok))
             points = tuple(map(tuple, mi)) if ok else ()
             marker_sets.append((self._names.get(i, str(i)), points))
             labeled += [(((i & 0x7FFF) << 16) | (k + 1), m, MARKER_SIZE, 0x04, error) for k, m in enumerate(points)]
         marker_sets.append(("all", tuple(m for _, points in marker_sets for m in points)))
-        extras = natnet.FrameExtras(tuple(marker_sets), labeled_markers=tuple(labeled))  # type: ignore[arg-type]
+        extras = natnet.FrameExtras(tuple(marker_sets), labeled_markers=tuple(labeled))
         frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, time.monotonic_ns())
         return bytearray(natnet.encode_frame(frame, self.version, extras))
 

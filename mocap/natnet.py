@@ -377,11 +377,11 @@ def decode_server_info(payload: bytes) -> ServerInfo:
     name = _text(raw_name[:nul], "NAT_SERVERINFO.szName")
     app, natnet = tuple(numbers[:4]), tuple(numbers[4:])
     if natnet[0] < 3:
-        return ServerInfo(name, app, natnet, 0)  # type: ignore[arg-type]
+        return ServerInfo(name, app, natnet, 0)
     _need(buf, _SERVER_INFO.size, _SERVER_CLOCK.size, "NAT_SERVERINFO.HighResClockFrequency/DataPort/Multicast")
     clock, port, multicast, group = _SERVER_CLOCK.unpack_from(buf, _SERVER_INFO.size)
     group_text = str(ipaddress.IPv4Address(group))
-    return ServerInfo(name, app, natnet, clock, port, multicast, group_text)  # type: ignore[arg-type]
+    return ServerInfo(name, app, natnet, clock, port, multicast, group_text)
 
 
 def encode_keepalive() -> bytes:
@@ -492,7 +492,7 @@ def _rigid_body_description(buf: bytes, off: int, version: Version, field: str) 
             off = _cstr_end(buf, off, f"{field}.markerName[{k}]")
     if not math.isfinite(sum(offset) + sum(rotation) + sum(map(sum, markers))):
         raise NatNetDecodeError("bad_value", f"{field} (rigid body {rb_id}): non-finite offset")
-    return RigidBodyDescription(rb_id, name, parent, tuple(offset), rotation, markers), off  # type: ignore[arg-type]
+    return RigidBodyDescription(rb_id, name, parent, tuple(offset), rotation, markers), off
 
 
 @dataclass(frozen=True)

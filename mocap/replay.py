@@ -86,7 +86,7 @@ class ReplayNatNetServer(NatNetServer):
         if packet is not None:
             info = natnet.decode_server_info(natnet.decode_header(packet)[1])
         elif version is not None:
-            info = natnet.ServerInfo("tello-fleet replay", (0, 0, 0, 0), (*version, 0, 0), 0)  # type: ignore[arg-type]
+            info = natnet.ServerInfo("tello-fleet replay", (0, 0, 0, 0), (*version, 0, 0), 0)
         else:
             raise MocapInputError(
                 f"{capture.path}: no NAT_SERVERINFO in the capture to tell its NatNet version; "

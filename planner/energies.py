@@ -21,7 +21,8 @@ EPS = 1e-9
 
 def norm(x: ArrayLike) -> Array:
     """Euclidean norm over the last axis: (…, 2) -> (…)."""
-    return np.linalg.norm(np.asarray(x, dtype=float), axis=-1)
+    result: Array = np.linalg.norm(np.asarray(x, dtype=float), axis=-1)
+    return result
 
 
 def angle_between(a: ArrayLike, b: ArrayLike) -> Array:
@@ -79,7 +80,8 @@ def rho_h(z: ArrayLike, h: float) -> Array:
 def sigma(z: ArrayLike) -> Array:
     """σ(z) = z / √(1 + z²) (eq. φ_β)."""
     z = np.asarray(z, dtype=float)
-    return z / np.sqrt(1.0 + z * z)
+    result: Array = z / np.sqrt(1.0 + z * z)
+    return result
 
 
 def phi_beta(z: ArrayLike, d_beta: float, h: float) -> Array:
@@ -101,7 +103,8 @@ def psi_o(d: ArrayLike, k_o: float, d_beta: float, h: float) -> Array:
 def w_o(phi: ArrayLike, d_beta: float, h: float) -> Array:
     """Interaction weight w_o = 1 − |φ_β|/range(φ_β) ∈ [0, 1] (eq. w_o); h is unused (range(φ_β) is h-free)."""
     del h
-    return np.clip(1.0 - np.abs(np.asarray(phi, dtype=float)) / phi_beta_range(d_beta), 0.0, 1.0)
+    result: Array = np.clip(1.0 - np.abs(np.asarray(phi, dtype=float)) / phi_beta_range(d_beta), 0.0, 1.0)
+    return result
 
 
 def psi_acc(u: ArrayLike, u_last: ArrayLike, k_acc: float, k_c: float, k_d: float) -> Array:

@@ -24,6 +24,7 @@ neighbours has no interaction: Q_i is the softmax of −unary_i and its sweep co
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -197,7 +198,7 @@ def mean_field(
     weighted = not ((w_i == 1.0).all() and (w_j == 1.0).all())  # w_o ≡ 1 without obstacles: skip the products
     padded = not valid.all()
     mask = valid[:, None, :].astype(dt)
-    active = valid.any(axis=0)
+    active = cast(BoolArray, valid.any(axis=0))  # with an axis, an array (numpy's stubs: or a scalar)
     # q[0] = Q_i, q[1:] = Q_j, one (1+k, C, M) array so that ΔQ and the freeze of converged cliques are one pass.
     q = np.empty((1 + len(valid), c, m), dtype=dt)
     q[0] = dt.type(1.0 / c)
@@ -221,9 +222,9 @@ def mean_field(
             else:
                 q[..., rows], sweeps[rows] = work, done
                 rows = rows[keep]
-            psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active = (
-                a[..., keep] for a in (psi_i, psi_j, unary_i, unary_j, w_i, w_j, mask, work, done, active)
-            )
+            psi_i, psi_j, unary_i, unary_j = psi_i[..., keep], psi_j[..., keep], unary_i[..., keep], unary_j[..., keep]
+            w_i, w_j, mask, work = w_i[..., keep], w_j[..., keep], mask[..., keep], work[..., keep]
+            done, active = done[..., keep], active[..., keep]
             new = np.empty_like(work)
         e_i = np.einsum("jabm,jbm->am", psi_i, work[1:])
         if weighted:

@@ -15,4 +15,5 @@ def clip_norm(x: Array, limit: float | Array) -> Array:
     if lim.ndim:
         lim = lim[..., None]
     scale = np.minimum(1.0, lim / np.maximum(norm, 1e-12))
-    return x * scale
+    result: Array = x * scale
+    return result

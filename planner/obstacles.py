@@ -104,7 +104,8 @@ class Obstacles:
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if self.count == 0:
             return np.full(len(pts), np.inf)
-        return self.nearest(pts)[1].min(axis=1)
+        result: Array = self.nearest(pts)[1].min(axis=1)
+        return result
 
     def beta_agents(self, points: Array, d_beta: float) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
         """β-agents perceived within d_β: q (P, B, 2), distance (P, B), perceived mask (P, B)."""
@@ -119,4 +120,5 @@ def _inside(points: Array, segments: Array) -> npt.NDArray[np.bool_]:
     straddles = (a[..., 1] > y) != (b[..., 1] > y)
     dy = np.where(b[..., 1] != a[..., 1], b[..., 1] - a[..., 1], 1.0)
     x_cross = a[..., 0] + (y - a[..., 1]) * (b[..., 0] - a[..., 0]) / dy
-    return (np.count_nonzero(straddles & (x < x_cross), axis=1) % 2) == 1
+    result: npt.NDArray[np.bool_] = (np.count_nonzero(straddles & (x < x_cross), axis=1) % 2) == 1
+    return result

@@ -16,6 +16,7 @@ import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from planner.errors import InputError
 
@@ -120,7 +121,7 @@ class GRFParams:
     def with_overrides(self, overrides: Mapping[str, object]) -> GRFParams:
         """A copy with fields replaced; values may be numbers or strings ('0.9', 'inf', 'none' for t_eval)."""
         known = {f.name for f in dataclasses.fields(self)}
-        changes = {}
+        changes: dict[str, Any] = {}  # each value checked by _coerce, the whole by __post_init__
         for name, raw in overrides.items():
             if name not in known:
                 raise InputError(f"unknown GRF parameter {name!r}; known: {', '.join(sorted(known))}")

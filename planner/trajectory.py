@@ -107,7 +107,7 @@ class Route:
         return foot[rows, best], tangent, self._arc[best] + f[rows, best] * seg_len[best]
 
 
-def SCurve(start: Array, end: Array, speed: float, amplitude: float, heading: float = 0.0) -> Route:
+def SCurve(start: npt.ArrayLike, end: npt.ArrayLike, speed: float, amplitude: float, heading: float = 0.0) -> Route:
     """One sine period of `amplitude` [m] across the start→end line (positive first to the line's left), as a Route.
 
     Sim 2 moves the butterfly along such a curve at 0.12 m/s. Sampled finely enough to be exact to ≪ 1 mm.
@@ -125,7 +125,7 @@ def SCurve(start: Array, end: Array, speed: float, amplitude: float, heading: fl
     return Route(pts, speed, heading)
 
 
-def _vector(value: Array, name: str) -> Array:
+def _vector(value: npt.ArrayLike, name: str) -> Array:
     v = np.array(value, dtype=float)
     if v.shape != (2,) or not np.all(np.isfinite(v)):
         raise InputError(f"{name} must be a finite (x, y) position, got {value!r}")

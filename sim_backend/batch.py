@@ -79,5 +79,5 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
         if progress is not None:
             progress(step + 1)
     wall = time.perf_counter() - start
-    t_axis = dt * np.arange(1, steps + 1)
+    t_axis = np.arange(1, steps + 1, dtype=np.float64) * dt
     return Trace(t_axis, out_p, out_v, out_u, out_vc, choice, sweeps, phase_idx, plan_s, wall)

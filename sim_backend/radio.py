@@ -13,10 +13,13 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass, fields
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from planner.errors import InputError
+
+Item = TypeVar("Item")
 
 PRESETS = {"typical": "delay=40,jitter=20,loss=0.03", "bad": "delay=80,jitter=40,loss=0.10", "none": ""}
 MAX_DELAY_MS = 5000.0
@@ -119,14 +122,14 @@ class Link:
         return at
 
 
-class Radio:
+class Radio(Generic[Item]):
     """Datagrams in flight: `push(link, now, item)` schedules (or drops) one, `pop_due(now)` the arrived ones."""
 
     def __init__(self) -> None:
-        self._heap: list[tuple[float, int, object]] = []
+        self._heap: list[tuple[float, int, Item]] = []
         self._seq = itertools.count()
 
-    def push(self, link: Link, now: float, item: object) -> bool:
+    def push(self, link: Link, now: float, item: Item) -> bool:
         at = link.due(now)
         if at is None:
             return False
@@ -136,7 +139,7 @@ class Radio:
     def next_due(self) -> float:
         return self._heap[0][0] if self._heap else math.inf
 
-    def pop_due(self, now: float) -> list[object]:
+    def pop_due(self, now: float) -> list[Item]:
         out = []
         while self._heap and self._heap[0][0] <= now:
             out.append(heapq.heappop(self._heap)[2])

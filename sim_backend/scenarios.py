@@ -129,7 +129,7 @@ def load_shape(spec: str, size: float) -> Shape:
 def passage(robots: int | None, seed: int, duration: float | None, shape: str | None) -> Scenario:
     n = robots or 6
     waypoints = [(0.6, 0.0), (3.0, 0.0), (7.0, 0.0), (8.8, 1.5), (10.8, 1.5)]
-    route = Route(waypoints, speed=0.3)
+    route = Route(np.array(waypoints), speed=0.3)
     obstacles = Obstacles.build(
         circles=[(2.3, 0.45, 0.2), (2.6, -0.5, 0.2)],
         polygons=[

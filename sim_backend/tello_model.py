@@ -132,7 +132,12 @@ class TelloState:
 
     @classmethod
     def on_ground(
-        cls, p0: npt.ArrayLike, yaw0: npt.ArrayLike, params: TelloParams, battery: npt.ArrayLike | None = None, t: float = 0.0
+        cls,
+        p0: npt.ArrayLike,
+        yaw0: npt.ArrayLike,
+        params: TelloParams,
+        battery: npt.ArrayLike | None = None,
+        t: float = 0.0,
     ) -> TelloState:
         """N landed drones at p0 (N, 3) facing yaw0 (N,), with battery (N,) [%] (default full)."""
         p0 = np.asarray(p0, dtype=float)
@@ -382,7 +387,7 @@ def report(state: TelloState, i: int) -> StateReport:
     return StateReport(
         pitch=int(round(tilt_pitch)) if airborne else 0,
         roll=int(round(tilt_roll)) if airborne else 0,
-        yaw=int(round(np.degrees(-wrap_angle(state.yaw[i] - psi0)))),
+        yaw=int(round(float(np.degrees(-wrap_angle(state.yaw[i] - psi0))))),
         vgx=int(round(fwd0 * 10)),
         vgy=int(round(-left0 * 10)),
         vgz=int(round(-vz * 10)),

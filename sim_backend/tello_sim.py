@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -193,7 +194,7 @@ class SimTellos:
         link_rng = np.random.default_rng(seed + 1)
         self._up = [None if up.ideal else Link(up, link_rng) for up, _ in both]
         self._down = [None if down.ideal else Link(down, link_rng) for _, down in both]
-        self._radio = Radio()
+        self._radio: Radio[tuple[Any, ...]] = Radio()  # ("up" | "down", the handler's arguments…)
         self.counters = [DroneCounters() for _ in world.names]
         self._clock = clock
         self._on_rc = on_rc
@@ -259,9 +260,9 @@ class SimTellos:
             self._drain(key.fileobj, key.data)  # type: ignore[arg-type]
         for item in self._radio.pop_due(self._clock()):
             if item[0] == "up":
-                self._handle(*item[1:])  # type: ignore[misc]
+                self._handle(*item[1:])
             else:
-                self._transmit(*item[1:])  # type: ignore[misc]
+                self._transmit(*item[1:])
         self._catch_up()
         self._settle()
         if self.world.t >= self._next_state:
@@ -378,9 +379,10 @@ class SimTellos:
             elif kind == "empty":
                 data = b""
             else:
-                if self._controller[i] is None:
+                controller = self._controller[i]
+                if controller is None:
                     continue
-                data, to = (b"ok" if self._rng.random() < 0.5 else b"error"), self._controller[i]
+                data, to = (b"ok" if self._rng.random() < 0.5 else b"error"), controller
             self.hostile_sent[i][kind] += 1
             try:
                 sock.sendto(data, to)

@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
 
     from common.addresses import AddressError, parse_ip
     from planner.errors import InputError
-    from sim_backend.tello_sim import MOCAP, Faults, SimTellos, StreamFaults, parse_fault
+    from sim_backend.tello_sim import Faults, SimTellos, StreamFaults, parse_fault
     from sim_backend.world import World, line_start
 
     try:

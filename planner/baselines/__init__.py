@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from numbers import Real
 from typing import Self
@@ -58,7 +58,7 @@ def check_fields(
     """Raise InputError naming the first field out of range: positive and nonnegative are finite (> 0, ≥ 0),
     fraction is in (0, 1), limits are > 0 and may be +inf (no limit)."""
     cls = type(params).__name__
-    rules = [
+    rules: list[tuple[Iterable[str], Callable[[float], bool], str]] = [
         (positive, lambda x: math.isfinite(x) and x > 0, "a finite number > 0"),
         (nonnegative, lambda x: math.isfinite(x) and x >= 0, "a finite number >= 0"),
         (fraction, lambda x: 0 < x < 1, "a number in (0, 1)"),
@@ -108,7 +108,8 @@ def obstacle_frame(obstacles: Obstacles, p: Array) -> ObstacleFrame:
 
 def norms(x: Array) -> Array:
     """Euclidean norm over the last axis: (…, 2) -> (…)."""
-    return np.linalg.norm(x, axis=-1)
+    result: Array = np.linalg.norm(x, axis=-1)
+    return result
 
 
 def result(u_star: Array, u: Array, v_cmd: Array, terms: dict[str, Array]) -> PlanResult:

@@ -116,12 +116,14 @@ PRESETS: dict[str, OlfatiSaberParams] = {
 
 def sigma_norm(z: Array, eps: float) -> Array:
     """‖z‖_σ = (√(1 + ε‖z‖²) − 1)/ε over the last axis: (…, 2) -> (…)."""
-    return (np.sqrt(1.0 + eps * np.einsum("...k,...k->...", z, z)) - 1.0) / eps
+    result: Array = (np.sqrt(1.0 + eps * np.einsum("...k,...k->...", z, z)) - 1.0) / eps
+    return result
 
 
 def sigma_grad(z: Array, eps: float) -> Array:
     """σ_ε(z) = z/√(1 + ε‖z‖²), the gradient of the σ-norm: (…, 2) -> (…, 2)."""
-    return z / np.sqrt(1.0 + eps * np.einsum("...k,...k->...", z, z))[..., None]
+    result: Array = z / np.sqrt(1.0 + eps * np.einsum("...k,...k->...", z, z))[..., None]
+    return result
 
 
 def sigma_1(z: Array) -> Array:
