@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fleet import bus  # noqa: E402
-from fleet.commands._options import positive_float, positive_int  # noqa: E402
+from fleet import bus
+from fleet.commands._options import positive_float, positive_int
 
 READY_TIMEOUT_S = 15.0
 
@@ -38,8 +38,9 @@ def serve(args: argparse.Namespace) -> int:
     from mocap.fake_server import FakeNatNetServer
     from mocap.sources import CircleSource
 
-    with FakeNatNetServer(CircleSource(args.bodies, radius=2.0, speed=0.5), host="127.0.0.1",
-                          command_port=args.port, rate_hz=args.rate) as server:
+    with FakeNatNetServer(
+        CircleSource(args.bodies, radius=2.0, speed=0.5), host="127.0.0.1", command_port=args.port, rate_hz=args.rate
+    ) as server:
         print("ready", flush=True)
         sys.stdin.read()
         print(json.dumps({"frames_sent": server.frames_sent}), flush=True)
@@ -53,6 +54,7 @@ def subscribe(args: argparse.Namespace) -> int:
     rows: list[tuple[int, int, int]] = []
     session = bus.open_client(args.endpoint, timeout_s=READY_TIMEOUT_S)
     try:
+
         def on_sample(sample) -> None:  # zenoh's callback thread
             now = time.monotonic_ns()
             m = SwarmState.decode(sample.payload)
@@ -103,7 +105,11 @@ def _pct(x_ns: np.ndarray) -> dict[str, float]:
     if len(x_ns) == 0:
         return {"p50_ms": float("nan"), "p99_ms": float("nan"), "max_ms": float("nan")}
     p50, p99 = np.percentile(x_ns, [50, 99]) * 1e-6
-    return {"p50_ms": round(float(p50), 3), "p99_ms": round(float(p99), 3), "max_ms": round(float(x_ns.max()) * 1e-6, 3)}
+    return {
+        "p50_ms": round(float(p50), 3),
+        "p99_ms": round(float(p99), 3),
+        "max_ms": round(float(x_ns.max()) * 1e-6, 3),
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, object]:
@@ -130,8 +136,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         client.connect(timeout=5.0)
         names = client.model_definitions(timeout=5.0)
         drone_map = DroneMap.from_pairs([(f"d{i}", name) for i, name in enumerate(sorted(names.values()))])
-        sp = StatePublisher(pub_session, drone_map, model_defs=names, latency_s=client.latency_s,
-                            malformed=lambda: sum(client.stats.malformed.values()))
+        sp = StatePublisher(
+            pub_session,
+            drone_map,
+            model_defs=names,
+            latency_s=client.latency_s,
+            malformed=lambda: sum(client.stats.malformed.values()),
+        )
         time.sleep(0.3)  # let the subscriber's declaration reach the publisher's session
         running = threading.Event()
         running.set()
@@ -154,7 +165,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         time.sleep(0.3)  # in-flight samples reach the subscriber
         stats, cstats = sp.stats, client.stats
     finally:
-        sub_out, server_out = _finish(subscriber), _finish(server)
+        _, server_out = _finish(subscriber), _finish(server)  # the subscriber's output is not reported
         for closable in (sp, client, pub_session, hub):
             if closable is not None:
                 closable.close()
@@ -164,8 +175,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     sent_a = np.array(sent, dtype=np.int64).reshape(-1, 3)
     got_frames = set(rows[:, 0].tolist())
     pub_frames = set(sent_a[:, 0].tolist())
-    transmit = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 1].tolist()))
-    client_recv = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 2].tolist()))
+    transmit = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 1].tolist(), strict=True))
+    client_recv = dict(zip(sent_a[:, 0].tolist(), sent_a[:, 2].tolist(), strict=True))
     matched = np.array([f in transmit for f in rows[:, 0]], dtype=bool)
     r = rows[matched]
     tx = np.array([transmit[f] for f in r[:, 0].tolist()], dtype=np.int64)

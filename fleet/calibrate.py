@@ -27,7 +27,7 @@ import time
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -148,8 +148,11 @@ def fit_axes(records: Sequence[StepRecord]) -> dict[str, AxisCalibration]:
         fits = tuple(fit_step(r.t, r.x, r.rc) for r in records if r.test in tests)
         if fits:
             out[axis] = AxisCalibration(
-                axis, float(np.mean([f.gain for f in fits])), float(np.mean([f.tau for f in fits])),
-                float(np.mean([f.delay for f in fits])), fits,
+                axis,
+                float(np.mean([f.gain for f in fits])),
+                float(np.mean([f.tau for f in fits])),
+                float(np.mean([f.delay for f in fits])),
+                fits,
             )
     return out
 
@@ -216,11 +219,11 @@ def run_step_tests(
         return max(1, math.ceil(seconds * plan.sample_hz / rc_every)) * rc_every
 
     segments: list[tuple[tuple[int, int, int, int], int, StepTest | None]] = []
-    for test in plan.tests():
-        sticks = [0, 0, 0, 0]
-        sticks[test.channel] = test.sign * plan.amplitude
+    for planned in plan.tests():
+        step = [0, 0, 0, 0]
+        step[planned.channel] = planned.sign * plan.amplitude
         segments.append(((0, 0, 0, 0), samples(plan.settle), None))
-        segments.append((tuple(sticks), samples(plan.duration), test))  # type: ignore[arg-type]
+        segments.append(((step[0], step[1], step[2], step[3]), samples(plan.duration), planned))
 
     records = []
     start, k = clock(), 0
@@ -262,7 +265,7 @@ def calibration_values(axes: Mapping[str, AxisCalibration], when: datetime | Non
         values[f"gain_{axis}"] = round(cal.gain, 4)
         values[f"tau_{axis}"] = round(cal.tau, 4)
         values[f"delay_{axis}"] = round(cal.delay, 4)
-    values["calibrated_at"] = (when or datetime.now(timezone.utc)).replace(microsecond=0)
+    values["calibrated_at"] = (when or datetime.now(UTC)).replace(microsecond=0)
     return values
 
 

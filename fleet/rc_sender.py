@@ -5,7 +5,8 @@ drone-link process owns djitellopy (ports 8889/8890) for the session commands. A
 this socket (e.g. `error Not joystick` for rc while landed) is drained and counted, never mixed into the
 drone link's reply queue.
 
-Link delay (with `probe`, as the planner uses it): while the gate is open, `battery?` goes out every PROBE_S on the same socket; the round trip to
+Link delay (with `probe`, as the planner uses it): while the gate is open, `battery?` goes out every PROBE_S
+on the same socket; the round trip to
 its numeric reply is sampled and `one_way_s()` is half the median of the last RTT_SAMPLES (the planner plans
 for when its rc lands, fleet.planner_node). A reply after PROBE_TIMEOUT_S is not sampled.
 
@@ -129,7 +130,7 @@ class RcSender:
             if self._clock() - self._last_sent_at < self.min_interval:
                 self.stats.rate_limited += 1
                 return False
-            sent = self._send_locked(values)  # type: ignore[arg-type]
+            sent = self._send_locked(values)
             now = self._clock()
             if sent and self._probe and now - self._last_probe >= PROBE_S:
                 self._last_probe = now
@@ -182,7 +183,7 @@ class RcSender:
             rtt = self._clock() - self._probe_at
             if data.strip().isdigit() and rtt <= PROBE_TIMEOUT_S:  # the probe's answer, not the drone's to rc
                 self._probe_at = -float("inf")
-                self._rtts = [*self._rtts[-(RTT_SAMPLES - 1):], rtt]
+                self._rtts = [*self._rtts[-(RTT_SAMPLES - 1) :], rtt]
                 self.stats.rtt_samples += 1
                 continue
             self.stats.replies += 1

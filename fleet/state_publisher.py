@@ -52,7 +52,8 @@ class DroneMap:
         pairs = list(pairs)
         if not pairs:
             raise InputError("the drone map is empty: name at least one (drone, rigid body) pair")
-        drones, bodies = [], []
+        drones: list[str] = []
+        bodies: list[BodyRef] = []
         for drone, body in pairs:
             bus.key_segment(drone)
             if isinstance(body, bool) or not isinstance(body, (str, int)) or body == "":
@@ -74,15 +75,18 @@ class DroneMap:
         Bodies named but absent from `model_defs` are left out (the pre-flight reports them).
         """
         by_name: dict[str, int] = {}
-        for body_id, name in model_defs.items():
-            by_name.setdefault(name, body_id)
+        for streaming_id, name in model_defs.items():
+            by_name.setdefault(name, streaming_id)
         out: dict[int, int] = {}
         for i, body in enumerate(self.bodies):
             body_id = by_name.get(body) if isinstance(body, str) else body
             if body_id is None:
                 continue
             if body_id in out:
-                raise InputError(f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} both resolve to rigid body id {body_id}")
+                raise InputError(
+                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} "
+                    f"both resolve to rigid body id {body_id}"
+                )
             out[body_id] = i
         return out
 
@@ -108,14 +112,15 @@ class StatePublisher:
         model_defs: Mapping[int, str] | None = None,
         latency_s: Callable[[Any], float],
         malformed: Callable[[], int] = lambda: 0,
-        filter_params: VelocityFilterParams = VelocityFilterParams(),
-        watchdog: WatchdogConfig = WatchdogConfig(),
+        filter_params: VelocityFilterParams = VelocityFilterParams(),  # noqa: B008 - frozen dataclass
+        watchdog: WatchdogConfig = WatchdogConfig(),  # noqa: B008 - frozen dataclass
         clock_ns: Callable[[], int] = time.monotonic_ns,
         turn_hz: float | None = None,
     ) -> None:
         """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
         malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
-        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone> (None: no turns)."""
+        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
+        (None: no turns)."""
         self.drone_map = drone_map
         self._names = dict(model_defs or {})
         self._body_to_drone = drone_map.resolve(self._names)
@@ -133,14 +138,21 @@ class StatePublisher:
         self._received = self._published = self._lost = 0
         self._last_frame: int | None = None
         self._unknown: set[int] = set()
-        opts = dict(congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        opts: dict[str, Any] = dict(
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True
+        )
         self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
         self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
         self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)
-        self._pub_turn = [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones] \
-            if turn_hz is not None else []
+        self._pub_turn = (
+            [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones]
+            if turn_hz is not None
+            else []
+        )
         self._pub_health = session.declare_publisher(bus.KEY_HEALTH_MOCAP)
-        self._pub_event = session.declare_publisher(bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pub_event = session.declare_publisher(
+            bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK
+        )
 
     # --- client callback -------------------------------------------------------------------------------------
     def on_frame(self, frame: Any, recv_ns: int) -> None:
@@ -182,19 +194,21 @@ class StatePublisher:
             if self._dealer is not None:
                 for i in self._dealer.deal(float(frame.timestamp)):
                     self._pub_turn[i].put(payload)
-            for pub, payload in zip(self._pub_drone, state.drone_payloads()):
+            for pub, payload in zip(self._pub_drone, state.drone_payloads(), strict=True):
                 pub.put(payload)
             self._published += 1
             if self._seen.all():
                 self._all_seen.set()
-        self._emit([WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown])
+        self._emit(
+            [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
+        )
 
     # --- caller side ---------------------------------------------------------------------------------------
     def preflight(self, timeout: float) -> list[str]:
         """Wait up to `timeout` [s] for every configured body to be tracked once; return those never seen."""
         self._all_seen.wait(timeout)
         with self._lock:
-            return [str(body) for body, seen in zip(self.drone_map.bodies, self._seen) if not seen]
+            return [str(body) for body, seen in zip(self.drone_map.bodies, self._seen, strict=True) if not seen]
 
     def check(self, now_ns: int | None = None) -> list[WatchdogEvent]:
         """Evaluate the watchdogs, publish and log their events and a MocapHealth; return the events."""
@@ -202,8 +216,15 @@ class StatePublisher:
         with self._lock:
             readings, events = self._watchdog.evaluate(now_ns)
             health = MocapHealth(
-                readings.rate_hz, readings.latency_s, float(np.max(readings.age_s)), self._received,
-                self._published, self._lost, int(self._malformed()), len(self._unknown), now_ns,
+                readings.rate_hz,
+                readings.latency_s,
+                float(np.max(readings.age_s)),
+                self._received,
+                self._published,
+                self._lost,
+                int(self._malformed()),
+                len(self._unknown),
+                now_ns,
             )
         self._emit(events)
         self._pub_health.put(health.encode())
@@ -223,8 +244,15 @@ class StatePublisher:
                 log.warning("mocap: rigid body %d (%s) is not in the drone map: ignored", ev.subject, name)
             else:
                 subject = f" {self.drone_map.drones[ev.subject]}" if ev.kind is WatchdogKind.BODY_AGE else ""
-                log.log(logging.WARNING if ev.active else logging.INFO, "mocap watchdog %s%s %s: %.4g (limit %.4g)",
-                        ev.kind.name, subject, "raised" if ev.active else "cleared", ev.value, ev.limit)
+                log.log(
+                    logging.WARNING if ev.active else logging.INFO,
+                    "mocap watchdog %s%s %s: %.4g (limit %.4g)",
+                    ev.kind.name,
+                    subject,
+                    "raised" if ev.active else "cleared",
+                    ev.value,
+                    ev.limit,
+                )
             self._pub_event.put(ev.encode())
 
     def close(self) -> None:

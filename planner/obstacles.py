@@ -26,7 +26,7 @@ class Obstacles:
     closed: npt.NDArray[np.bool_]
 
     @classmethod
-    def empty(cls) -> "Obstacles":
+    def empty(cls) -> Obstacles:
         return cls.build()
 
     @classmethod
@@ -35,7 +35,7 @@ class Obstacles:
         circles: Sequence[tuple[float, float, float]] = (),
         polygons: Sequence[Sequence[tuple[float, float]]] = (),
         walls: Sequence[Sequence[tuple[float, float]]] = (),
-    ) -> "Obstacles":
+    ) -> Obstacles:
         """circles as (x, y, r); polygons as closed vertex lists (≥ 3); walls as open polylines (≥ 2 vertices)."""
         c = np.asarray(circles, dtype=float).reshape(-1, 3)
         if np.any(c[:, 2] <= 0):
@@ -84,7 +84,9 @@ class Obstacles:
         if n_p:
             a, b = self.segments[:, 0], self.segments[:, 1]
             ab = b - a
-            t = np.einsum("psk,sk->ps", pts[:, None, :] - a[None], ab) / np.maximum(np.einsum("sk,sk->s", ab, ab), 1e-18)
+            t = np.einsum("psk,sk->ps", pts[:, None, :] - a[None], ab) / np.maximum(
+                np.einsum("sk,sk->s", ab, ab), 1e-18
+            )
             foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
             seg_d = np.linalg.norm(pts[:, None, :] - foot, axis=-1)
             for j in range(n_p):
@@ -102,7 +104,8 @@ class Obstacles:
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if self.count == 0:
             return np.full(len(pts), np.inf)
-        return self.nearest(pts)[1].min(axis=1)
+        result: Array = self.nearest(pts)[1].min(axis=1)
+        return result
 
     def beta_agents(self, points: Array, d_beta: float) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
         """β-agents perceived within d_β: q (P, B, 2), distance (P, B), perceived mask (P, B)."""
@@ -117,4 +120,5 @@ def _inside(points: Array, segments: Array) -> npt.NDArray[np.bool_]:
     straddles = (a[..., 1] > y) != (b[..., 1] > y)
     dy = np.where(b[..., 1] != a[..., 1], b[..., 1] - a[..., 1], 1.0)
     x_cross = a[..., 0] + (y - a[..., 1]) * (b[..., 0] - a[..., 0]) / dy
-    return (np.count_nonzero(straddles & (x < x_cross), axis=1) % 2) == 1
+    result: npt.NDArray[np.bool_] = (np.count_nonzero(straddles & (x < x_cross), axis=1) % 2) == 1
+    return result

@@ -16,13 +16,33 @@ import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from planner.errors import InputError
 
 _INT_FIELDS = frozenset({"n_a", "k_neighbours", "max_sweeps"})
 _POSITIVE = (
-    "k_a", "k_o", "k_l", "k_c", "k_d", "k_v", "k_align", "k_acc", "k_vel", "k_ro", "k_ri",
-    "d_beta", "delta_u", "t_p", "alpha", "r_a", "r_sen", "u_max", "v_max", "tol", "ro_lin",
+    "k_a",
+    "k_o",
+    "k_l",
+    "k_c",
+    "k_d",
+    "k_v",
+    "k_align",
+    "k_acc",
+    "k_vel",
+    "k_ro",
+    "k_ri",
+    "d_beta",
+    "delta_u",
+    "t_p",
+    "alpha",
+    "r_a",
+    "r_sen",
+    "u_max",
+    "v_max",
+    "tol",
+    "ro_lin",
 )
 
 
@@ -98,10 +118,10 @@ class GRFParams:
         """Horizon [s] at which the energies judge predicted states: t_eval, or t_p when t_eval is None."""
         return self.t_p if self.t_eval is None else float(self.t_eval)
 
-    def with_overrides(self, overrides: Mapping[str, object]) -> "GRFParams":
+    def with_overrides(self, overrides: Mapping[str, object]) -> GRFParams:
         """A copy with fields replaced; values may be numbers or strings ('0.9', 'inf', 'none' for t_eval)."""
         known = {f.name for f in dataclasses.fields(self)}
-        changes = {}
+        changes: dict[str, Any] = {}  # each value checked by _coerce, the whole by __post_init__
         for name, raw in overrides.items():
             if name not in known:
                 raise InputError(f"unknown GRF parameter {name!r}; known: {', '.join(sorted(known))}")
@@ -142,8 +162,25 @@ def parse_overrides(items: Iterable[str]) -> dict[str, float | int | None]:
 
 
 _SIM1 = GRFParams(
-    k_a=0.8, k_o=1.0, k_l=4.0, k_c=7.0, k_d=15.0, k_v=2.0, k_align=0.2, k_acc=10.0, k_vel=0.07,
-    k_ro=5.0, k_ri=10.0, h=1 / 3, d_beta=0.2, n_a=6, delta_u=1 / 6, t_p=0.15, alpha=0.9, r_a=0.3, r_sen=0.5,
+    k_a=0.8,
+    k_o=1.0,
+    k_l=4.0,
+    k_c=7.0,
+    k_d=15.0,
+    k_v=2.0,
+    k_align=0.2,
+    k_acc=10.0,
+    k_vel=0.07,
+    k_ro=5.0,
+    k_ri=10.0,
+    h=1 / 3,
+    d_beta=0.2,
+    n_a=6,
+    delta_u=1 / 6,
+    t_p=0.15,
+    alpha=0.9,
+    r_a=0.3,
+    r_sen=0.5,
 )
 _SIM2 = dataclasses.replace(_SIM1, k_a=0.7, k_ro=25.0)
 
@@ -177,7 +214,10 @@ PRESETS["sim1-cal"] = dataclasses.replace(PRESETS["sim1-cal"], k_vel=3.0)
 
 
 def preset(name: str) -> GRFParams:
-    """The named preset ("sim1", "sim2", "real" = Table I; "sim1-cal", "sim2-cal", "real-cal"); InputError names the known ones."""
+    """The named preset ("sim1", "sim2", "real" = Table I; "sim1-cal", "sim2-cal", "real-cal").
+
+    InputError names the known ones.
+    """
     try:
         return PRESETS[name]
     except KeyError:

@@ -13,10 +13,13 @@ import heapq
 import itertools
 import math
 from dataclasses import dataclass, fields
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from planner.errors import InputError
+
+Item = TypeVar("Item")
 
 PRESETS = {"typical": "delay=40,jitter=20,loss=0.03", "bad": "delay=80,jitter=40,loss=0.10", "none": ""}
 MAX_DELAY_MS = 5000.0
@@ -33,8 +36,9 @@ class LinkSpec:
 
     def __post_init__(self) -> None:
         if not (0 <= self.delay <= MAX_DELAY_MS and 0 <= self.jitter <= MAX_DELAY_MS):
-            raise InputError(f"link delay and jitter must be within 0..{MAX_DELAY_MS:g} ms, got "
-                             f"{self.delay:g}, {self.jitter:g}")
+            raise InputError(
+                f"link delay and jitter must be within 0..{MAX_DELAY_MS:g} ms, got {self.delay:g}, {self.jitter:g}"
+            )
         if not 0 <= self.loss < 1:
             raise InputError(f"link loss must be within [0, 1), got {self.loss:g}")
         if not 1 <= self.burst <= 1000:
@@ -57,8 +61,9 @@ def parse_spec(text: str) -> LinkSpec:
     for item in filter(None, (part.strip() for part in text.split(","))):
         key, eq, raw = item.partition("=")
         if not eq or key not in known:
-            raise InputError(f"link {text!r}: {item!r} is not key=value with key in {sorted(known)} "
-                             f"(or one of {', '.join(PRESETS)})")
+            raise InputError(
+                f"link {text!r}: {item!r} is not key=value with key in {sorted(known)} (or one of {', '.join(PRESETS)})"
+            )
         try:
             values[key] = float(raw)
         except ValueError:
@@ -117,14 +122,14 @@ class Link:
         return at
 
 
-class Radio:
+class Radio(Generic[Item]):
     """Datagrams in flight: `push(link, now, item)` schedules (or drops) one, `pop_due(now)` the arrived ones."""
 
     def __init__(self) -> None:
-        self._heap: list[tuple[float, int, object]] = []
+        self._heap: list[tuple[float, int, Item]] = []
         self._seq = itertools.count()
 
-    def push(self, link: Link, now: float, item: object) -> bool:
+    def push(self, link: Link, now: float, item: Item) -> bool:
         at = link.due(now)
         if at is None:
             return False
@@ -134,7 +139,7 @@ class Radio:
     def next_due(self) -> float:
         return self._heap[0][0] if self._heap else math.inf
 
-    def pop_due(self, now: float) -> list[object]:
+    def pop_due(self, now: float) -> list[Item]:
         out = []
         while self._heap and self._heap[0][0] <= now:
             out.append(heapq.heappop(self._heap)[2])

@@ -3,8 +3,9 @@
 A scenario is data: start states, obstacles, a navigation route and a sequence of shape phases. Geometry
 (metres, world frame x forward, y left):
 
-- passage: 6 robots in three rows (0.9 m wide, random initial headings at 0.15 m/s) follow a virtual leader along a route through two round obstacles and a
-  0.9 m wide gap between two blocks (≈ 2 robot spacings of 0.45 m; a robot is ≈ 0.2 m across), then a bend.
+- passage: 6 robots in three rows (0.9 m wide, random initial headings at 0.15 m/s) follow a virtual leader
+  along a route through two round obstacles and a 0.9 m wide gap between two blocks (≈ 2 robot spacings
+  of 0.45 m; a robot is ≈ 0.2 m across), then a bend.
 - butterfly: 50 robots at random starts (minimum separation 0.5 m) in a 6 m square; a 4.4 m butterfly of
   ≈ 9752 cells moves along an S-curve at 0.12 m/s.
 - letters: 10 Tello-like (velocity-tracking) robots on a line with 0.5 m spacing form S, Y, S, U in turn,
@@ -128,10 +129,13 @@ def load_shape(spec: str, size: float) -> Shape:
 def passage(robots: int | None, seed: int, duration: float | None, shape: str | None) -> Scenario:
     n = robots or 6
     waypoints = [(0.6, 0.0), (3.0, 0.0), (7.0, 0.0), (8.8, 1.5), (10.8, 1.5)]
-    route = Route(waypoints, speed=0.3)
+    route = Route(np.array(waypoints), speed=0.3)
     obstacles = Obstacles.build(
         circles=[(2.3, 0.45, 0.2), (2.6, -0.5, 0.2)],
-        polygons=[[(4.5, 0.45), (6.0, 0.45), (6.0, 2.0), (4.5, 2.0)], [(4.5, -0.45), (6.0, -0.45), (6.0, -2.0), (4.5, -2.0)]],
+        polygons=[
+            [(4.5, 0.45), (6.0, 0.45), (6.0, 2.0), (4.5, 2.0)],
+            [(4.5, -0.45), (6.0, -0.45), (6.0, -2.0), (4.5, -2.0)],
+        ],
     )
     rng = np.random.default_rng(seed)
     p0 = _grid_start(n, 0.45, rows=3, origin=(0.0, 0.0)) + rng.normal(0.0, 0.03, (n, 2))
@@ -187,7 +191,9 @@ BUILDERS: dict[str, Callable[[int | None, int, float | None, str | None], Scenar
 }
 
 
-def build(name: str, *, robots: int | None = None, seed: int = 0, duration: float | None = None, shape: str | None = None) -> Scenario:
+def build(
+    name: str, *, robots: int | None = None, seed: int = 0, duration: float | None = None, shape: str | None = None
+) -> Scenario:
     """Build a scenario by name; unknown names, non-positive counts or durations are InputErrors."""
     if name not in BUILDERS:
         raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIO_NAMES)}")

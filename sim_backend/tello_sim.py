@@ -9,7 +9,8 @@ Tellos. One thread runs a selector loop over all sockets and the world's physics
 Faults per drone: `loss` (probability that a received datagram is dropped), `silent_after` (seconds after the
 start when the drone stops answering and sending state, as if out of Wi-Fi range, for `silent_for` seconds; it
 keeps flying its last rc until the command timeout lands it), `garbage` (probability that a reply is replaced
-by the non-ASCII bytes real firmware sometimes sends, DJITelloPy#214) and a start `battery` level; the world and the fake mocap of
+by the non-ASCII bytes real firmware sometimes sends, DJITelloPy#214) and a start `battery` level;
+the world and the fake mocap of
 `tello-fleet sim-tellos` take the others (`Faults`, `StreamFaults`). Fault times are simulator seconds.
 
 The radio (`links`, sim_backend.radio): per drone and direction, delay, jitter and (burst) loss of every datagram,
@@ -29,14 +30,15 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
 from planner.errors import InputError
 from sim_backend.radio import Link, LinkSpec, Radio
 from sim_backend.tello_model import Await
-from tello.sdk import MAX_DATAGRAM, parse_command
 from sim_backend.world import World
+from tello.sdk import MAX_DATAGRAM, parse_command
 
 log = logging.getLogger(__name__)
 
@@ -76,8 +78,9 @@ class Faults:
         if not 0.0 <= self.loss <= 1.0:
             raise InputError(f"fault loss must be within 0..1, got {self.loss}")
         if self.silent_after is not None and not (self.silent_after >= 0 and self.silent_for > 0):
-            raise InputError(f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, "
-                             f"{self.silent_for}")
+            raise InputError(
+                f"fault silent_after must be ≥ 0 s and silent_for > 0 s, got {self.silent_after}, {self.silent_for}"
+            )
         if not 0.0 <= self.hostile <= 10000.0:
             raise InputError(f"fault hostile must be within 0..10000 datagrams/s, got {self.hostile}")
         if not 0.0 <= self.garbage <= 1.0:
@@ -85,8 +88,10 @@ class Faults:
         if not 0.0 <= self.battery <= 100.0:
             raise InputError(f"fault battery must be within 0..100 %, got {self.battery}")
         if not (math.isfinite(self.drift_vx) and math.isfinite(self.drift_vy) and self.drift_after >= 0):
-            raise InputError(f"fault drift_vx, drift_vy must be finite and drift_after ≥ 0 s, got "
-                             f"{self.drift_vx}, {self.drift_vy}, {self.drift_after}")
+            raise InputError(
+                f"fault drift_vx, drift_vy must be finite and drift_after ≥ 0 s, got "
+                f"{self.drift_vx}, {self.drift_vy}, {self.drift_after}"
+            )
         _window(self.untracked_after, self.untracked_for, "untracked")
 
     @property
@@ -189,7 +194,7 @@ class SimTellos:
         link_rng = np.random.default_rng(seed + 1)
         self._up = [None if up.ideal else Link(up, link_rng) for up, _ in both]
         self._down = [None if down.ideal else Link(down, link_rng) for _, down in both]
-        self._radio = Radio()
+        self._radio: Radio[tuple[Any, ...]] = Radio()  # ("up" | "down", the handler's arguments…)
         self.counters = [DroneCounters() for _ in world.names]
         self._clock = clock
         self._on_rc = on_rc
@@ -255,9 +260,9 @@ class SimTellos:
             self._drain(key.fileobj, key.data)  # type: ignore[arg-type]
         for item in self._radio.pop_due(self._clock()):
             if item[0] == "up":
-                self._handle(*item[1:])  # type: ignore[misc]
+                self._handle(*item[1:])
             else:
-                self._transmit(*item[1:])  # type: ignore[misc]
+                self._transmit(*item[1:])
         self._catch_up()
         self._settle()
         if self.world.t >= self._next_state:
@@ -374,9 +379,10 @@ class SimTellos:
             elif kind == "empty":
                 data = b""
             else:
-                if self._controller[i] is None:
+                controller = self._controller[i]
+                if controller is None:
                     continue
-                data, to = (b"ok" if self._rng.random() < 0.5 else b"error"), self._controller[i]
+                data, to = (b"ok" if self._rng.random() < 0.5 else b"error"), controller
             self.hostile_sent[i][kind] += 1
             try:
                 sock.sendto(data, to)

@@ -37,11 +37,11 @@ class World:
         names: Sequence[str],
         p0: Array,
         yaw0: float | Array = 0.0,
-        params: TelloParams = TelloParams(),
-        battery: Array | None = None,
+        params: TelloParams = TelloParams(),  # noqa: B008 - frozen dataclass
+        battery: npt.ArrayLike | None = None,
         physics_hz: float = 200.0,
-        drift: Array | None = None,
-        drift_after: Array | None = None,
+        drift: npt.ArrayLike | None = None,
+        drift_after: npt.ArrayLike | None = None,
     ) -> None:
         if len(set(names)) != len(names) or not names:
             raise InputError(f"drone names must be unique and not empty, got {list(names)}")
@@ -59,8 +59,10 @@ class World:
         self._drift = np.zeros((n, 3)) if drift is None else np.asarray(drift, float)
         self._drift_after = np.zeros(n) if drift_after is None else np.asarray(drift_after, float)
         if self._drift.shape != (n, 3) or self._drift_after.shape != (n,) or not np.isfinite(self._drift).all():
-            raise InputError(f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
-                             f"{self._drift.shape}, {self._drift_after.shape}")
+            raise InputError(
+                f"drift must be finite (N, 3) and drift_after (N,) for N = {n}, got "
+                f"{self._drift.shape}, {self._drift_after.shape}"
+            )
         self._drifts = bool(self._drift.any())  # no drift: the physics steps skip it
 
     @property
@@ -106,7 +108,7 @@ class World:
     # --- PoseSource (read by the fake NatNet server) ---
     def bodies(self) -> list[tuple[int, str]]:
         """Mocap rigid bodies: (streaming id, name), one per drone."""
-        return [(int(i), name) for i, name in zip(self._ids, self.names)]
+        return [(int(i), name) for i, name in zip(self._ids, self.names, strict=True)]
 
     def sample(self, t: float) -> tuple[npt.NDArray[np.int64], Array, Array, npt.NDArray[np.bool_]]:
         """The poses of the latest physics step (at most one physics period old in a real-time server); t [s] on

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,9 +54,8 @@ def cell(values: list[Any]) -> tuple[str, float | None, float | None, int]:
 
 def run(args: argparse.Namespace) -> int:
     from planner.errors import InputError
-
-    from viz import plots
     from sim_backend.report import write_csv
+    from viz import plots
 
     names = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in names:
@@ -77,11 +75,23 @@ def run(args: argparse.Namespace) -> int:
             (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
             write_csv(run_dir / "metrics.csv", table)
             summaries[m].append(summary)
-            for key in ("order", "d_min", "d_avg", "d_max", "obstacle_d", "entering_rate", "coverage_rate", "region_energy", "mean_abs_du"):
+            for key in (
+                "order",
+                "d_min",
+                "d_avg",
+                "d_max",
+                "obstacle_d",
+                "entering_rate",
+                "coverage_rate",
+                "region_energy",
+                "mean_abs_du",
+            ):
                 curves[m].setdefault(key, []).append(table[key])
             t_axis = table["t"]
-            print(f"{m:<13} seed {seed:>3}: collisions {summary['collisions']}, d_min {summary['d_min']:.3f}, "
-                  f"order_final {summary['order_final']:.3f}, wall {summary['wall_s']:.1f} s")
+            print(
+                f"{m:<13} seed {seed:>3}: collisions {summary['collisions']}, d_min {summary['d_min']:.3f}, "
+                f"order_final {summary['order_final']:.3f}, wall {summary['wall_s']:.1f} s"
+            )
 
     header = ["metric"] + names
     md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -93,15 +103,30 @@ def run(args: argparse.Namespace) -> int:
             if all(c[1] is None for c in cells):
                 continue
             md.append("| " + " | ".join([label] + [c[0] for c in cells]) + " |")
-            w.writerow([key] + [x for c in cells for x in ("" if c[1] is None else f"{c[1]:.6g}", "" if c[2] is None else f"{c[2]:.6g}", c[3])])
+            w.writerow(
+                [key]
+                + [
+                    x
+                    for c in cells
+                    for x in ("" if c[1] is None else f"{c[1]:.6g}", "" if c[2] is None else f"{c[2]:.6g}", c[3])
+                ]
+            )
     title = f"{args.scenario}: {len(seeds)} seeds, mean ± std"
     (args.out / "table.md").write_text(f"# {title}\n\n" + "\n".join(md) + "\n")
-    for key, ylabel in (("order", "order"), ("d_min", "d_min [m]"), ("d_avg", "d_avg [m]"), ("obstacle_d", "obstacle clearance [m]"),
-                        ("entering_rate", "entering rate"), ("coverage_rate", "coverage rate"), ("mean_abs_du", "mean ‖Δu‖ [m/s²]")):
+    for key, ylabel in (
+        ("order", "order"),
+        ("d_min", "d_min [m]"),
+        ("d_avg", "d_avg [m]"),
+        ("obstacle_d", "obstacle clearance [m]"),
+        ("entering_rate", "entering rate"),
+        ("coverage_rate", "coverage rate"),
+        ("mean_abs_du", "mean ‖Δu‖ [m/s²]"),
+    ):
         stacks = {m: np.vstack(curves[m][key]) for m in names}
         if all(np.all(np.isnan(s)) for s in stacks.values()):
             continue
         bands = {m: (np.nanmean(s, axis=0), np.nanstd(s, axis=0)) for m, s in stacks.items()}
+        assert t_axis is not None  # a curve is there, so a run has set the time axis
         plots.plot_bands(args.out / f"compare_{key}.png", t_axis, bands, ylabel, title)
     print("\n".join(md))
     print(f"wrote {args.out}/table.md, table.csv, compare_*.png, runs/")

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.dryrun import DryRunFaults, mission_of, spawned_dry_run as dry_run
+from fleet.dryrun import DryRunFaults, mission_of
+from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 FAULT_AT = 12.0  # [s] simulator time
@@ -15,8 +16,8 @@ NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FAILSAFE = ["CONNECTED", "TAKING_OFF", "PLANNER", "HOVER", "LANDING", "LANDED"]
 
 
-def _run(tmp_path, faults, hold_s=14.0, failsafe={}):
-    s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe)
+def _run(tmp_path, faults, hold_s=14.0, failsafe=None):
+    s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe or {})
     assert s["sim_mission_start_s"] < FAULT_AT - 1.0, "the simulator's faults came before the mission started"
     assert s["collisions"] == 0, s["collision_pairs"]
     assert s["rrd_verified"], s["rrd_verify_output"]
@@ -27,13 +28,16 @@ def _final_heights_and_max_x(out, rrd):
     from fleet.replay import load_flight
 
     data = load_flight(out / rrd)
-    return (dict(zip(data.names, data.p[-1, :, 2].astype(float))),
-            dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float))))
+    return (
+        dict(zip(data.names, data.p[-1, :, 2].astype(float), strict=True)),
+        dict(zip(data.names, data.p[:, :, 0].max(axis=0).astype(float), strict=True)),
+    )
 
 
 def test_body_lost_planner_dead_planner_hung(tmp_path):
-    faults = DryRunFaults(sim=(f"tello1:untracked_after={FAULT_AT}",), planner_kill={"tello2": 5.0},
-                          planner_stop={"tello3": 5.0})
+    faults = DryRunFaults(
+        sim=(f"tello1:untracked_after={FAULT_AT}",), planner_kill={"tello2": 5.0}, planner_stop={"tello3": 5.0}
+    )
     s = _run(tmp_path, faults)
     assert s["modes"]["tello1"] == FAILSAFE
     assert s["modes"]["tello2"] == FAILSAFE

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from fleet.dryrun import mission_of, spawned_dry_run as dry_run
+from fleet.dryrun import mission_of
+from fleet.dryrun import spawned_dry_run as dry_run
 from fleet.flight_report import write_report
 from fleet.recording import verify_rrd
 from fleet.replay import load_flight
@@ -42,7 +43,13 @@ def test_nothing_is_lost_end_to_end(flight):
     assert s["mocap_frames_missed"] == 0
     # the fake server's own log: every frame it sent while the manager listened arrived (at most a frame or two
     # were in flight when the manager disconnected)
-    assert s["mocap_frames_sent"] == s["mocap_frames_received"] == s["states_published"] == s["states_received"] == s["states_logged"]
+    assert (
+        s["mocap_frames_sent"]
+        == s["mocap_frames_received"]
+        == s["states_published"]
+        == s["states_received"]
+        == s["states_logged"]
+    )
     assert s["mocap_frames_sent_outside"] <= 3
     assert s["frames_logged"] == s["states_logged"]
 

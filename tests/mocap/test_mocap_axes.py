@@ -62,7 +62,9 @@ def test_z_up_is_identity_and_frames_convert_bodies():
 def test_frame_to_world_is_stream_to_world_body_by_body():
     rng = np.random.default_rng(4)
     p_stream, q_stream = rng.normal(size=(20, 3)), Rotation.random(20, random_state=2).as_quat()
-    frame = FrameOfData(7, tuple(RigidBody(i, tuple(p), tuple(q)) for i, (p, q) in enumerate(zip(p_stream, q_stream))))
+    frame = FrameOfData(
+        7, tuple(RigidBody(i, tuple(p), tuple(q)) for i, (p, q) in enumerate(zip(p_stream, q_stream, strict=True)))
+    )
     world = frame_to_world(frame, "y")
     p, q = stream_to_world(p_stream, q_stream, "y")
     np.testing.assert_array_equal([b.position for b in world.rigid_bodies], p)
@@ -79,7 +81,9 @@ def test_bad_up_axis_and_shapes_are_named():
 
 def test_yaw_is_scipys_first_zyx_angle():
     rng = np.random.default_rng(5)
-    angles = np.column_stack([rng.uniform(-np.pi, np.pi, 500), rng.uniform(-1.4, 1.4, 500), rng.uniform(-np.pi, np.pi, 500)])
+    angles = np.column_stack(
+        [rng.uniform(-np.pi, np.pi, 500), rng.uniform(-1.4, 1.4, 500), rng.uniform(-np.pi, np.pi, 500)]
+    )
     q = Rotation.from_euler("ZYX", angles).as_quat() * rng.choice([-1.0, 1.0], (500, 1))  # q and −q: one rotation
     np.testing.assert_allclose(axes.yaw(q), angles[:, 0], atol=1e-12)
     assert axes.yaw((0.0, 0.0, np.sin(0.35), np.cos(0.35))) == pytest.approx(0.7)

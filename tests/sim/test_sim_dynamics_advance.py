@@ -8,8 +8,12 @@ from sim_backend.dynamics import DoubleIntegrator, VelocityTracking
 
 def _states(n=400, seed=3):
     rng = np.random.default_rng(seed)
-    return (rng.normal(size=(n, 2)), rng.uniform(-0.38, 0.38, (n, 2)), rng.uniform(-0.9, 0.9, (n, 2)),
-            rng.uniform(-0.7, 0.7, (n, 2)))
+    return (
+        rng.normal(size=(n, 2)),
+        rng.uniform(-0.38, 0.38, (n, 2)),
+        rng.uniform(-0.9, 0.9, (n, 2)),
+        rng.uniform(-0.7, 0.7, (n, 2)),
+    )
 
 
 def _substeps(model, p, v, u, v_cmd, dt, substeps):
@@ -50,7 +54,7 @@ def test_advance_leaves_its_inputs_alone():
     p, v, u, v_cmd = _states(n=50)
     copies = [a.copy() for a in (p, v, u, v_cmd)]
     model.advance(p, v, u, v_cmd, 0.05, 10)
-    for a, b in zip((p, v, u, v_cmd), copies):
+    for a, b in zip((p, v, u, v_cmd), copies, strict=True):
         np.testing.assert_array_equal(a, b)
 
 

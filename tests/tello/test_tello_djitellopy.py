@@ -19,8 +19,9 @@ SCRIPT = Path(__file__).with_name("djitellopy_flight.py")
 
 @pytest.fixture(scope="module")
 def flight() -> dict:
-    proc = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=120,
-                          cwd=Path(__file__).parents[2])
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[2]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     if "skip" in result:
@@ -30,7 +31,9 @@ def flight() -> dict:
 
 def test_tello_djitellopy_single_drone_session(flight: dict) -> None:
     s = flight["single"]
-    assert s["state_bat"] >= 95 and s["state_h0"] == 0  # after the drone link's flight (run first) and s["state_yaw"] == 0  # state fields via get_*()
+    assert (
+        s["state_bat"] >= 95 and s["state_h0"] == 0
+    )  # after the drone link's flight (run first) and s["state_yaw"] == 0  # state fields via get_*()
     assert 75 <= s["h_after_takeoff"] <= 100  # cm, read from the state stream after takeoff()
     dx, dy, _ = s["moved"]
     assert dx > 0.6 and abs(dy) < 0.01  # facing +x, rc forward 50 for 2 s moved it along +x
@@ -44,7 +47,7 @@ def test_tello_djitellopy_three_drones_through_the_drone_link(flight: dict) -> N
     assert t["takeoff_all_s"] < 4.0  # in parallel: one takeoff takes ≈ 2.4 s
     assert t["modes_after_idle"] == [flight["flying"]] * 3  # the keep-alive beat the 4 s command timeout
     facing = [(1, 0), (0, 1), (-1, 0)]  # yaw 0, 90°, 180°: forward stick moves each its own way
-    for (dx, dy, _), (fx, fy) in zip(t["moved"], facing):
+    for (dx, dy, _), (fx, fy) in zip(t["moved"], facing, strict=True):
         assert dx * fx + dy * fy > 0.4 and abs(dx * fy - dy * fx) < 0.01
     assert all(95 <= b <= 100 for b in t["batteries"])
     assert t["status"] == {f"tello{k}": [True, True] for k in (1, 2, 3)}

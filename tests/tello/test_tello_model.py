@@ -9,11 +9,11 @@ import pytest
 
 from planner.errors import InputError
 from sim_backend.tello_model import Await, Mode, TelloParams
-from tello.sdk import Command
 from sim_backend.world import World, line_start
+from tello.sdk import Command
 
 
-def airborne_world(n: int = 1, params: TelloParams = TelloParams(), yaw0: float = 0.0) -> World:
+def airborne_world(n: int = 1, params: TelloParams = TelloParams(), yaw0: float = 0.0) -> World:  # noqa: B008 - frozen
     world = World([f"t{k}" for k in range(n)], line_start(n), yaw0, params)
     for i in range(n):
         assert world.command(i, Command("takeoff")) is Await.TAKEOFF
@@ -58,14 +58,17 @@ def test_tello_model_emergency_cuts_motors_and_gives_no_reply() -> None:
     assert world.command(0, Command("rc", (0, 50, 0, 0))) == "error Not joystick"
 
 
-@pytest.mark.parametrize(("yaw_deg", "sticks", "direction"), [
-    (0, (0, 50, 0, 0), (1, 0)),  # facing +x, forward -> +x
-    (0, (50, 0, 0, 0), (0, -1)),  # facing +x, right -> −y
-    (90, (0, 50, 0, 0), (0, 1)),  # facing +y, forward -> +y
-    (90, (50, 0, 0, 0), (1, 0)),  # facing +y, right -> +x
-    (180, (0, 50, 0, 0), (-1, 0)),  # facing −x, forward -> −x
-    (180, (-50, 0, 0, 0), (0, -1)),  # facing −x, left -> −y
-])
+@pytest.mark.parametrize(
+    ("yaw_deg", "sticks", "direction"),
+    [
+        (0, (0, 50, 0, 0), (1, 0)),  # facing +x, forward -> +x
+        (0, (50, 0, 0, 0), (0, -1)),  # facing +x, right -> −y
+        (90, (0, 50, 0, 0), (0, 1)),  # facing +y, forward -> +y
+        (90, (50, 0, 0, 0), (1, 0)),  # facing +y, right -> +x
+        (180, (0, 50, 0, 0), (-1, 0)),  # facing −x, forward -> −x
+        (180, (-50, 0, 0, 0), (0, -1)),  # facing −x, left -> −y
+    ],
+)
 def test_tello_model_rc_moves_in_the_body_frame(yaw_deg: float, sticks: tuple, direction: tuple) -> None:
     world = airborne_world(yaw0=math.radians(yaw_deg))
     p0 = world.pose(0)[0]
@@ -163,8 +166,10 @@ def test_tello_model_auto_lands_on_critical_battery() -> None:
     assert Mode(world.state.mode[0]) is Mode.LANDING
 
 
-@pytest.mark.parametrize("cmd", [Command("rc", (0, 10, 0, 0)), Command("forward", (50,)), Command("cw", (90,)),
-                                 Command("land"), Command("stop")])
+@pytest.mark.parametrize(
+    "cmd",
+    [Command("rc", (0, 10, 0, 0)), Command("forward", (50,)), Command("cw", (90,)), Command("land"), Command("stop")],
+)
 def test_tello_model_refuses_flight_commands_on_the_ground(cmd: Command) -> None:
     world = World(["t"], line_start(1))
     before = world.state
