@@ -81,7 +81,12 @@ class ClockOffset:
 
 
 def observation(
-    swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: Array, v_max: float,
+    swarm: SwarmState,
+    me: int,
+    mission: MissionState,
+    k: int,
+    u_last: Array,
+    v_max: float,
     route: Route | None = None,
 ) -> Observation:
     """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
@@ -111,8 +116,15 @@ def observation(
         v_d = follow_route(route, mission.t_route, p[None], v_max).reshape(1, 2)
     goal = np.array([mission.goal if all(map(math.isfinite, mission.goal)) else p], dtype=float)
     return Observation(
-        p=p[None], v=v_all[me : me + 1], u_last=np.asarray(u_last, float).reshape(1, 2), v_d=v_d, goal=goal,
-        nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2], nbr_valid=valid,
+        p=p[None],
+        v=v_all[me : me + 1],
+        u_last=np.asarray(u_last, float).reshape(1, 2),
+        v_d=v_d,
+        goal=goal,
+        nbr_p=nbr[0],
+        nbr_v=nbr[1],
+        nbr_u=nbr[2],
+        nbr_valid=valid,
     )
 
 
@@ -157,7 +169,11 @@ class PlannerCore:
             self.shapes[shape_def.shape_id] = shape
 
     def judge(
-        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
+        self,
+        drone_id: int | None,
+        swarm: SwarmState | None,
+        age_ms: float,
+        mission: MissionState | None,
         mission_age_s: float,
     ) -> tuple[int | None, Shape | None, Route | None, bool]:
         """(own record, the mission's shape and route, whether the inputs are stale) of a tick's inputs."""
@@ -165,16 +181,26 @@ class PlannerCore:
         shape = self.shapes.get(mission.shape_id) if mission is not None else None
         route = self.routes.get(mission.route_id) if mission is not None else None
         stale = bool(
-            me is None or not swarm.tracking[me] or not age_ms <= self.stale_ms  # type: ignore[union-attr]
-            or not np.isfinite(swarm.position[me]).all()  # type: ignore[union-attr]  # a NaN pose is no pose
-            or mission is None or not mission_age_s <= MISSION_STALE_S or (mission.shape_id and shape is None)
+            me is None
+            or swarm is None
+            or not swarm.tracking[me]
+            or not age_ms <= self.stale_ms
+            or not np.isfinite(swarm.position[me]).all()  # a NaN pose is no pose
+            or mission is None
+            or not mission_age_s <= MISSION_STALE_S
+            or (mission.shape_id and shape is None)
             or (mission.route_id and route is None)
         )
         return me, shape, route, stale
 
     def tick(
-        self, drone_id: int | None, swarm: SwarmState | None, age_ms: float, mission: MissionState | None,
-        mission_age_s: float, link_delay_s: float = 0.0,
+        self,
+        drone_id: int | None,
+        swarm: SwarmState | None,
+        age_ms: float,
+        mission: MissionState | None,
+        mission_age_s: float,
+        link_delay_s: float = 0.0,
     ) -> Tick:
         """Plan one step for drone `drone_id` (its SwarmState drone_id; None while unknown).
 
@@ -193,21 +219,36 @@ class PlannerCore:
         if self.yaw_ref is None:
             self.yaw_ref = yaw
         t0 = time.perf_counter()
-        obs = planned_observation(swarm, me, mission, self.k, self.u_last, self.params.v_max, route, age_ms,
-                                  link_delay_s)
-        if self._scene is None or self._scene[0] is not mission or self._scene[1] is not shape \
-                or self._scene[2] is not self.obstacles:  # a new mission state (≤ 10 Hz), shape or obstacle set
+        obs = planned_observation(
+            swarm, me, mission, self.k, self.u_last, self.params.v_max, route, age_ms, link_delay_s
+        )
+        if (
+            self._scene is None
+            or self._scene[0] is not mission
+            or self._scene[1] is not shape
+            or self._scene[2] is not self.obstacles
+        ):  # a new mission state (≤ 10 Hz), shape or obstacle set
             self._scene = (mission, shape, self.obstacles, scene(mission, shape, self.obstacles))
         result = plan(obs, self._scene[3], self.params)
         compute_us = (time.perf_counter() - t0) * 1e6
         self.u_last = result.u[0].copy()
-        rc = rc_command(result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height,
-                        self.yaw_ref, self.gains)[0]
+        rc = rc_command(
+            result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height, self.yaw_ref, self.gains
+        )[0]
         return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
 
 
-def planned_observation(swarm: SwarmState, me: int, mission: MissionState, k: int, u_last: np.ndarray,
-                        v_max: float, route: Route | None, age_ms: float, link_delay_s: float) -> Observation:
+def planned_observation(
+    swarm: SwarmState,
+    me: int,
+    mission: MissionState,
+    k: int,
+    u_last: np.ndarray,
+    v_max: float,
+    route: Route | None,
+    age_ms: float,
+    link_delay_s: float,
+) -> Observation:
     """What a tick plans on: the observation of record `me`, predicted the pose age plus the radio's one-way delay
     ahead (planner.plan.advance), to when the command takes effect."""
     obs = observation(swarm, me, mission, k, u_last, v_max, route)
@@ -236,8 +277,16 @@ class TickInputs:
     link_delay_s: float = 0.0  # the radio's one-way delay the tick predicted ahead by
 
 
-def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inputs: TickInputs = TickInputs(),
-         errors: int = 0, malformed: int = 0) -> PlannerDiag:
+def diag(
+    drone_id: int,
+    seq: int,
+    stamp_ns: int,
+    tick: Tick,
+    enabled: bool,
+    inputs: TickInputs = TickInputs(),
+    errors: int = 0,
+    malformed: int = 0,
+) -> PlannerDiag:
     """The PlannerDiag of one tick (with the inputs it started from; errors, malformed: the node's counts)."""
     r = tick.result
     q_peak = math.nan
@@ -249,8 +298,30 @@ def diag(drone_id: int, seq: int, stamp_ns: int, tick: Tick, enabled: bool, inpu
         terms = tuple(float(r.terms[name][0]) for name in TERMS)
         q_peak = float(r.q_peak[0]) if r.q_peak is not None else math.nan
     age = tick.age_ms if math.isfinite(tick.age_ms) else -1.0
-    return PlannerDiag(drone_id, seq & 0xFFFFFFFF, stamp_ns, tick.frame & 0xFFFFFFFF, age, tick.compute_us,
-                       choice, sweeps, u_star, v_cmd, tick.rc, terms, tick.stale, enabled,
-                       errors & 0xFFFFFFFF, malformed & 0xFFFFFFFF, inputs.mission_seq,
-                       (tick.age_ms, inputs.mission_age_s), inputs.u_last, tick.yaw, inputs.yaw_ref, q_peak,
-                       inputs.have, inputs.obstacles_crc, inputs.link_delay_s)
+    return PlannerDiag(
+        drone_id,
+        seq & 0xFFFFFFFF,
+        stamp_ns,
+        tick.frame & 0xFFFFFFFF,
+        age,
+        tick.compute_us,
+        choice,
+        sweeps,
+        u_star,
+        v_cmd,
+        tick.rc,
+        terms,
+        tick.stale,
+        enabled,
+        errors & 0xFFFFFFFF,
+        malformed & 0xFFFFFFFF,
+        inputs.mission_seq,
+        (tick.age_ms, inputs.mission_age_s),
+        inputs.u_last,
+        tick.yaw,
+        inputs.yaw_ref,
+        q_peak,
+        inputs.have,
+        inputs.obstacles_crc,
+        inputs.link_delay_s,
+    )

@@ -61,10 +61,10 @@ def test_ip_versions_multicast_loopback_and_ports():
 
 
 def test_every_caller_uses_the_one_parser():
+    from fleet.commands._options import parse_address as planner_address
     from fleet.commands.calibrate import parse_address as calibrate_address
     from fleet.config import FieldError, MocapConfig
     from fleet.config import parse_address as config_address
-    from fleet.commands._options import parse_address as planner_address
     from fleet.rc_sender import RcSender
     from mocap.natnet import parse_ipv4 as natnet_ipv4
 

@@ -18,10 +18,10 @@ import zenoh
 
 from fleet import bus
 from fleet.bus import KEY_OBSTACLES
+from fleet.commands._options import parse_address, parse_gains
 from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
-from fleet.commands._options import parse_address, parse_gains
 from fleet.planner_core import ClockOffset, PlannerCore, observation
 from fleet.rc import RcGains
 from fleet.turns import TurnDealer
