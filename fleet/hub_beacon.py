@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 BEAT_S = 0.05  # the manager beats this often
 LOSS_S = 0.8  # no beat this long: the hub is lost (within 1 s; 0.5 s fired falsely on an overloaded host)
+STALL_S = 0.25  # a gap this long between two checks is this process's own stall, not the hub's silence
 FIRST_BEAT_S = 30.0  # a planner that never heard its hub this long after its start gives up
 ID_BYTES = 8
 
@@ -109,6 +110,9 @@ class HubWatch:
         self.started = clock()
         self.last = -float("inf")
         self.beats = self.refused = 0
+        # a long tick of this process (a new shape's tables) holds back the beats that arrived meanwhile: silence
+        # counts only from when it could listen again (`_heard_from`), checked by every fresh() / lost() call
+        self._checked = self._heard_from = self.started
         self._sub = session.declare_subscriber(bus.key_hub(self.instance), self._on_beat)
 
     def _on_beat(self, sample: Any) -> None:
@@ -123,15 +127,30 @@ class HubWatch:
         self.beats += 1
         self.last = self._clock()
 
+    def _silence(self) -> tuple[float, float]:
+        """(now, how long the hub has been silent while this process could hear it)."""
+        now = self._clock()
+        if now - self._checked > STALL_S:  # this process was busy: the beats of that time may still be queued
+            self._heard_from = now
+        self._checked = now
+        return now, now - max(self.last, self._heard_from)
+
+    def listening(self, busy_since: float) -> None:
+        """The caller's work since `busy_since` [clock s] is done (a tick that built a new shape's tables): if it took
+        longer than STALL_S, silence counts from now (its thread may be the one zenoh delivers the beats on)."""
+        now = self._clock()
+        if now - busy_since > STALL_S:
+            self._heard_from = now
+
     def fresh(self) -> bool:
-        """A beat came within LOSS_S."""
-        return self._clock() - self.last < LOSS_S
+        """A beat came within LOSS_S (of the time this process could hear one)."""
+        return self._silence()[1] < LOSS_S
 
     def lost(self) -> str | None:
         """Why the hub counts as gone (no beat for LOSS_S after one, or none at all for FIRST_BEAT_S), else None."""
-        now = self._clock()
-        if self.beats and now - self.last >= LOSS_S:
-            return f"no beat of hub {self.instance} for {now - self.last:.2f} s"
+        now, silent = self._silence()
+        if self.beats and silent >= LOSS_S:
+            return f"no beat of hub {self.instance} for {silent:.2f} s"
         if not self.beats and now - self.started >= FIRST_BEAT_S:
             return f"no beat of hub {self.instance} within {FIRST_BEAT_S:g} s of the start"
         return None

@@ -53,7 +53,7 @@ PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
 SHAPE_EVERY = 5  # ticks between ShapeDefs: the current phase's and the next of the mission's, alternately
 RECORDING_LOW_MB = 20.0  # in flight, less free space than this on the output disk is an event
 NOT_LANDED = 4  # exit code: some drone not confirmed landed
-BEAT_STALE_S = 0.5  # in flight, the hub beats only while the loop ticked within this
+BEAT_STALE_S = 2.0  # in flight, the hub beats only while the loop ticked within this
 _DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENCY, Mode.LOST})
 
 

@@ -355,12 +355,16 @@ class PlannerNode:
     def _tick(self, turned: bool) -> None:
         """Run one tick (from either thread, one at a time) and wake the main thread's wait."""
         with self._tick_lock:
+            busy_since = time.monotonic()
             try:
                 self.step()
             except Exception as exc:  # noqa: BLE001 - step() guards its parts; this is the last line
                 self._failed("tick", exc)
                 self._guarded("rc", lambda: self.rc.send(ZERO_RC) if self.mode == Mode.PLANNER else None)
                 self.ticks += 1
+            finally:
+                if self.hub is not None:  # a tick in zenoh's receive thread holds back the hub's beats meanwhile
+                    self.hub.listening(busy_since)
             self._turned = turned
             with self._ticked:  # step() counted it in self.ticks
                 self._ticked.notify_all()
