@@ -1,7 +1,7 @@
 """Fault injection in shortened dry runs (4 drones, one letter): each failsafe's mode sequence, the rest go on,
 every drone ends on the ground, no collision. Faults of the simulated world are in simulator time: the mission
-starts 4.4–5.3 s after sim-tellos here (2 cores) and must start ≥ 1 s before FAULT_AT (asserted), leaving ≥ 6 s of
-the 14 s letter after it."""
+starts 5–15 s after sim-tellos here (2 cores; the planners' start-up with TLS and the compiled kernel is most of
+it) and must start ≥ 1 s before FAULT_AT (asserted), leaving ≥ 6 s of the 22 s letter after it."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from fleet.dryrun import DryRunFaults, mission_of
 from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
-FAULT_AT = 12.0  # [s] simulator time
+FAULT_AT = 18.0  # [s] simulator time
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FAILSAFE = ["CONNECTED", "TAKING_OFF", "PLANNER", "HOVER", "LANDING", "LANDED"]
 
 
-def _run(tmp_path, faults, hold_s=14.0, failsafe=None):
+def _run(tmp_path, faults, hold_s=22.0, failsafe=None):
     s = dry_run(4, tmp_path, mission=mission_of("S", 4, hold_s=hold_s), faults=faults, failsafe=failsafe or {})
     assert s["sim_mission_start_s"] < FAULT_AT - 1.0, "the simulator's faults came before the mission started"
     assert s["collisions"] == 0, s["collision_pairs"]
@@ -58,7 +58,7 @@ def test_body_lost_planner_dead_planner_hung(tmp_path):
 
 def test_drone_silent_battery_critical_geofence(tmp_path):
     faults = DryRunFaults(
-        sim=("tello1:silent_after=16", "tello2:battery=18", f"tello3:drift_vx=0.8,drift_after={FAULT_AT}"),
+        sim=("tello1:silent_after=22", "tello2:battery=18", f"tello3:drift_vx=0.8,drift_after={FAULT_AT}"),
         sim_params=("command_timeout=3", "drain_flying=0.4"),
     )
     s = _run(tmp_path, faults, failsafe={"battery_takeoff_min": 16.0, "battery_critical": 15.0})
