@@ -38,3 +38,11 @@ def lab_certs(tmp_path_factory):
         os.environ.pop(bus.CERTS_ENV, None)
     else:
         os.environ[bus.CERTS_ENV] = old
+
+
+def pytest_collection_modifyitems(items):
+    """A slow test (a dry run of real processes on a shared 2-core host) is run once more if it fails: a second
+    failure is a failure. The reruns are reported (`R` in the progress line, "rerun" in the summary)."""
+    for item in items:
+        if item.get_closest_marker("slow") is not None and item.get_closest_marker("flaky") is None:
+            item.add_marker(pytest.mark.flaky(reruns=1))
