@@ -85,16 +85,19 @@ class Frames:
 
 
 def _receipts(sock: socket.socket, seconds: float) -> list[tuple[int, tuple[int, ...]]]:
-    """(arrival ns, sticks) of every rc datagram within `seconds`."""
+    """(arrival ns, sticks) of every rc datagram within `seconds`; a `battery?` probe is answered, not counted."""
     out = []
     end = time.monotonic() + seconds
     while (left := end - time.monotonic()) > 0:
         sock.settimeout(left)
         try:
-            data = sock.recv(256)
+            data, sender = sock.recvfrom(256)
         except TimeoutError:
             break
         now = time.monotonic_ns()
+        if data == b"battery?":  # the planner's link probe (fleet.rc_sender): answered as a Tello does
+            sock.sendto(b"100", sender)
+            continue
         words = data.decode().split()
         if words[0] != "rc" or len(words) != 5:
             raise ValueError(f"not an rc datagram: {data!r}")
