@@ -130,11 +130,16 @@ class Radio(Generic[Item]):
         self._seq = itertools.count()
 
     def push(self, link: Link, now: float, item: Item) -> bool:
+        """Send `item` over `link` at `now`; False when the link loses it."""
         at = link.due(now)
         if at is None:
             return False
-        heapq.heappush(self._heap, (at, next(self._seq), item))
+        self.schedule(at, item)
         return True
+
+    def schedule(self, at: float, item: Item) -> None:
+        """Deliver `item` at `at` (a time `Link.due` gave)."""
+        heapq.heappush(self._heap, (at, next(self._seq), item))
 
     def next_due(self) -> float:
         return self._heap[0][0] if self._heap else math.inf

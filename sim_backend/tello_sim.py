@@ -16,8 +16,10 @@ the world and the fake mocap of
 The radio (`links`, sim_backend.radio): per drone and direction, delay, jitter and (burst) loss of every datagram,
 commands and rc on the way up, replies and state on the way down.
 
-`on_rc(drone index, receive ns, sticks)` (optional) hears of every rc datagram a drone accepts, stamped with
-time.monotonic_ns() on receipt — the far end of the fleet's latency path (mocap frame → rc at the drone).
+`on_rc(drone index, receive ns, sticks)` (optional) hears of every rc datagram a drone accepts, stamped on the
+time.monotonic_ns() clock when it reached the drone — the kernel's arrival stamp of the datagram (SO_TIMESTAMPNS,
+so a busy loop does not make it late) plus the radio's delay — the far end of the fleet's latency path (mocap
+frame → rc at the drone).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import logging
 import math
 import selectors
 import socket
+import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -45,6 +49,9 @@ log = logging.getLogger(__name__)
 STATE_PERIOD = 0.1  # s, the Tello's 10 Hz state stream
 MAX_CATCHUP_S = 0.05  # simulated seconds of physics per loop turn at most (then sockets get their turn)
 MAX_READS_PER_WAKE = 64  # datagrams read from one socket before physics gets its turn
+SO_TIMESTAMPNS = 35  # Linux: a datagram's kernel arrival time (CLOCK_REALTIME) in its ancillary data
+_STAMPED = sys.platform.startswith("linux")
+_TIMESPEC = struct.Struct("qq")
 
 
 HOSTILE_KINDS = ("non-ascii", "truncated", "out-of-range", "oversized", "empty", "stray-reply")
@@ -223,6 +230,8 @@ class SimTellos:
                 except OSError as exc:
                     raise InputError(f"simulated drone {name!r}: cannot bind {drone_host(i)}:{port}: {exc}") from None
                 sock.setblocking(False)
+                if _STAMPED:
+                    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
                 self._selector.register(sock, selectors.EVENT_READ, i)
                 self.endpoints.append(Endpoint(name, *sock.getsockname()))
         except BaseException:
@@ -284,20 +293,26 @@ class SimTellos:
     def _drain(self, sock: socket.socket, i: int) -> None:
         for _ in range(MAX_READS_PER_WAKE):
             try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM + 1)
+                data, ancillary, _flags, addr = sock.recvmsg(MAX_DATAGRAM + 1, 64)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:  # e.g. ICMP port unreachable reported on the socket
                 log.debug("drone %s: recv error %s", self.world.names[i], exc)
                 continue
+            arrived_ns = _arrival_ns(ancillary)
             up = self._up[i]
             if up is None:
-                self._handle(sock, i, data, addr)
-            elif not self._radio.push(up, self._clock(), ("up", sock, i, data, addr, time.monotonic_ns())):
+                self._handle(sock, i, data, addr, arrived_ns)
+                continue
+            now = self._clock()
+            due = up.due(now)
+            if due is None:
                 self.counters[i].lost += 1
+            else:  # it reaches the drone the radio's delay after it reached the antenna
+                self._radio.schedule(due, ("up", sock, i, data, addr, arrived_ns + round((due - now) * 1e9)))
 
-    def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int], sent_ns: int = 0) -> None:
-        recv_ns = time.monotonic_ns()  # the datagram reaches the drone now (after the radio's delay)
+    def _handle(self, sock: socket.socket, i: int, data: bytes, addr: tuple[str, int], recv_ns: int) -> None:
+        """A datagram that reached drone i at recv_ns [monotonic ns]."""
         counters = self.counters[i]
         counters.received += 1
         if self._silent(i) or self._rng.random() < self.faults[i].loss:
@@ -312,7 +327,6 @@ class SimTellos:
             return
         if cmd.word == "rc" and self._on_rc is not None:
             self._on_rc(i, recv_ns, cmd.args)  # type: ignore[arg-type]
-        self._catch_up()
         reply = self.world.command(i, cmd)
         if cmd.word == "command":
             self._sdk[i] = True
@@ -388,6 +402,15 @@ class SimTellos:
                 sock.sendto(data, to)
             except OSError:
                 pass
+
+
+def _arrival_ns(ancillary: list[tuple[int, int, bytes]]) -> int:
+    """A received datagram's kernel arrival stamp on the time.monotonic_ns() clock (now, when there is none)."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec * 1_000_000_000 + nsec - (time.time_ns() - time.monotonic_ns())
+    return time.monotonic_ns()
 
 
 def start_in_thread(sim: SimTellos) -> tuple[threading.Thread, threading.Event]:

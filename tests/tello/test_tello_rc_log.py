@@ -15,11 +15,6 @@ from fleet.commands.sim_tellos import JsonLines
 pytestmark = pytest.mark.timeout(60)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="KNOWN, open (fifth session's closing note): a receipt is stamped up to 20 ms after the next datagram "
-    "was sent — the simulator's loop reads its sockets late since the radio and physics catch-up of issue 11",
-)
 def test_rc_and_frame_logs_hold_what_the_drones_and_the_mocap_client_saw(tmp_path, sim_tellos) -> None:
     from mocap.client import NatNetClient
 
