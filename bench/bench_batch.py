@@ -65,8 +65,10 @@ def command(out: str, kernel: str) -> dict[str, float]:
     before = os.times()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     after = os.times()
-    return {"wall_s": round(time.perf_counter() - start, 3),
-            "cpu_s": round(after.children_user + after.children_system - before.children_user - before.children_system, 3)}
+    return {
+        "wall_s": round(time.perf_counter() - start, 3),
+        "cpu_s": round(after.children_user + after.children_system - before.children_user - before.children_system, 3),
+    }
 
 
 def main() -> None:
@@ -82,19 +84,27 @@ def main() -> None:
     out: dict[str, object] = {"load_average": list(os.getloadavg()), "kernel_load_s": round(warm(), 3)}
     for kernel in ("numba", "numpy") if args.numpy else ("numba",):
         butterfly = run_one("butterfly", 50, args.duration, args.repeats if kernel == "numba" else 1, kernel)
-        sweep = [run_one("butterfly", n, args.sweep_duration, args.repeats if kernel == "numba" else 1, kernel)
-                 for n in (50, 200, 1000)]
+        sweep = [
+            run_one("butterfly", n, args.sweep_duration, args.repeats if kernel == "numba" else 1, kernel)
+            for n in (50, 200, 1000)
+        ]
         out[kernel] = {
             "butterfly_50": butterfly,
             "sweep": sweep,
             "sweep_cost_ratio_1000_vs_50": round(sweep[-1]["us_per_robot_step"] / sweep[0]["us_per_robot_step"], 2),
-            "sweep_cost_ratio_1000_vs_50_cpu": round(sweep[-1]["cpu_us_per_robot_step"] / sweep[0]["cpu_us_per_robot_step"], 2),
+            "sweep_cost_ratio_1000_vs_50_cpu": round(
+                sweep[-1]["cpu_us_per_robot_step"] / sweep[0]["cpu_us_per_robot_step"], 2
+            ),
         }
         if not args.no_command:
             with tempfile.TemporaryDirectory() as tmp:
                 out[kernel]["command_sim_butterfly"] = command(tmp, kernel)
-    out["targets"] = {"butterfly_50_realtime_factor": 100, "realtime_factor_1000": 10, "cost_ratio_max": 2,
-                      "command_s": 4}
+    out["targets"] = {
+        "butterfly_50_realtime_factor": 100,
+        "realtime_factor_1000": 10,
+        "cost_ratio_max": 2,
+        "command_s": 4,
+    }
     print(json.dumps(out, indent=2))
 
 

@@ -36,8 +36,12 @@ def timed(obs: Observation, scene: Scene, params, repeats: int, kernel: str) -> 
         plan(obs, scene, params, kernel)
         times.append(time.perf_counter() - start)
         cpu.append(time.process_time() - c0)
-    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times),
-            "cpu_median_ms": 1e3 * statistics.median(cpu), "sweeps_mean": float(result.sweeps.mean())}
+    return {
+        "median_ms": 1e3 * statistics.median(times),
+        "min_ms": 1e3 * min(times),
+        "cpu_median_ms": 1e3 * statistics.median(cpu),
+        "sweeps_mean": float(result.sweeps.mean()),
+    }
 
 
 def swarm(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -88,8 +92,10 @@ def main() -> None:
             entry: dict[str, object] = {"single_m1_k3_c25_mean_shift": single(params, reps_single, kernel)}
             for shaped in (False, True):
                 label = "shape" if shaped else "no_shape"
-                runs = {n: batch(n, params, reps_batch // (4 if kernel == "numpy" and n > 50 else 1), shaped, kernel)
-                        for n in (50, 1000)}
+                runs = {
+                    n: batch(n, params, reps_batch // (4 if kernel == "numpy" and n > 50 else 1), shaped, kernel)
+                    for n in (50, 1000)
+                }
                 runs_out: dict[str, object] = {f"n{n}": r for n, r in runs.items()}
                 runs_out["per_robot_ratio_1000_vs_50"] = runs[1000]["cpu_per_robot_us"] / runs[50]["cpu_per_robot_us"]
                 entry[label] = runs_out

@@ -91,8 +91,15 @@ def mission_of(letters: str, n: int, hold_s: float, spacing: float = 0.5, height
     return MissionPlan.compile([TakeOff(height), *forms, Land()])
 
 
-def build_config(n: int, endpoints: list[tuple[str, str, int]], mocap_port: int, hub: str,
-                 mission: MissionPlan | None, failsafe: Mapping[str, Any] = {}, cert_dir: Path | None = None) -> LabConfig:
+def build_config(
+    n: int,
+    endpoints: list[tuple[str, str, int]],
+    mocap_port: int,
+    hub: str,
+    mission: MissionPlan | None,
+    failsafe: Mapping[str, Any] = {},
+    cert_dir: Path | None = None,
+) -> LabConfig:
     """The dry-run LabConfig: fleet.config.dryrun_config(n) with the simulator's endpoints (name, host, port),
     its mocap command port, the hub endpoint, the mission (None: the lab's S, Y, S, U), failsafe overrides and
     the certificate directory (None: the config's)."""
@@ -100,7 +107,9 @@ def build_config(n: int, endpoints: list[tuple[str, str, int]], mocap_port: int,
     by_name = {name: (host, port) for name, host, port in endpoints}
     drones = tuple(dataclasses.replace(d, host=by_name[d.name][0], port=by_name[d.name][1]) for d in cfg.drones)
     return dataclasses.replace(
-        cfg, drones=drones, mocap=dataclasses.replace(cfg.mocap, command_port=mocap_port),
+        cfg,
+        drones=drones,
+        mocap=dataclasses.replace(cfg.mocap, command_port=mocap_port),
         zenoh=dataclasses.replace(cfg.zenoh, endpoint=hub, **({} if cert_dir is None else {"cert_dir": str(cert_dir)})),
         mission=mission or cfg.mission,
         failsafe=dataclasses.replace(cfg.failsafe, **{**DRYRUN_FAILSAFE, **failsafe}),
@@ -109,8 +118,9 @@ def build_config(n: int, endpoints: list[tuple[str, str, int]], mocap_port: int,
 
 def planner_faults(faults: DryRunFaults) -> Any:
     """A Manager on_tick that signals planners at their fault times (each once)."""
-    pending = [(t, n, signal.SIGKILL) for n, t in faults.planner_kill.items()] + \
-              [(t, n, signal.SIGSTOP) for n, t in faults.planner_stop.items()]
+    pending = [(t, n, signal.SIGKILL) for n, t in faults.planner_kill.items()] + [
+        (t, n, signal.SIGSTOP) for n, t in faults.planner_stop.items()
+    ]
 
     def on_tick(manager: Any, t_mission: float) -> None:
         for item in [p for p in pending if t_mission >= p[0]]:
@@ -121,11 +131,27 @@ def planner_faults(faults: DryRunFaults) -> Any:
     return on_tick
 
 
-def start_sim(n: int, out: Path, faults: DryRunFaults) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
+def start_sim(
+    n: int, out: Path, faults: DryRunFaults
+) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
     """Start `tello-fleet sim-tellos` (ephemeral drone ports, fake mocap on a free port); its endpoints, mocap port
     and time origin (time.monotonic() [s] at simulator time 0)."""
-    cmd = [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port", "0", "--mocap-port", "0",
-           "--rc-log", str(out / RC_RECEIPTS), "--frame-log", str(out / MOCAP_FRAMES)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "fleet.cli",
+        "sim-tellos",
+        "--count",
+        str(n),
+        "--base-port",
+        "0",
+        "--mocap-port",
+        "0",
+        "--rc-log",
+        str(out / RC_RECEIPTS),
+        "--frame-log",
+        str(out / MOCAP_FRAMES),
+    ]
     for spec in faults.sim:
         cmd += ["--fault", spec]
     for spec in faults.sim_params:
@@ -208,11 +234,20 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
     return {"mocap_frames_sent": inside, "mocap_frames_sent_outside": len(frames) - inside}
 
 
-def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: DryRunFaults = DryRunFaults(),
-            failsafe: Mapping[str, Any] = {}, viewer: bool = False, hub: str | None = None,
-            mocap_replay: Path | None = None, certs_dir: Path | None = None,
-            console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None,
-            kernel: str = "numba") -> dict[str, Any]:
+def dry_run(
+    n: int,
+    out: Path,
+    *,
+    mission: MissionPlan | None = None,
+    faults: DryRunFaults = DryRunFaults(),
+    failsafe: Mapping[str, Any] = {},
+    viewer: bool = False,
+    hub: str | None = None,
+    mocap_replay: Path | None = None,
+    certs_dir: Path | None = None,
+    console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None,
+    kernel: str = "numba",
+) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
     mocap_replay: a NatNet capture the manager reads its mocap from (see the module docstring);
@@ -234,8 +269,9 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         if mocap_replay is not None:
             replay, mocap_port, replay_frames = start_replay(mocap_replay, out)
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
-        manager = Manager(cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults),
-                                              planner_args=("--kernel", kernel)))
+        manager = Manager(
+            cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults), planner_args=("--kernel", kernel))
+        )
         t_start = time.monotonic()
         with console(manager) if console is not None else contextlib.nullcontext():
             result = manager.run()
@@ -244,15 +280,26 @@ def dry_run(n: int, out: Path, *, mission: MissionPlan | None = None, faults: Dr
         sim_code = stop_sim(sim)
         replay_code = None if replay is None else stop_sim(replay)
     ok, text = recording.verify_rrd(result.rrd)
-    result.counts.update(server_frame_counts(out / MOCAP_FRAMES, result.counts.get("mocap_first_frame"),
-                                             result.counts.get("mocap_last_frame")))
+    result.counts.update(
+        server_frame_counts(
+            out / MOCAP_FRAMES, result.counts.get("mocap_first_frame"), result.counts.get("mocap_last_frame")
+        )
+    )
     extra = {
-        "exit_code": result.code, "wall_s": wall, "sim_exit_code": sim_code, "rrd": result.rrd.name,
-        "rrd_verified": ok, "rrd_verify_output": text[-300:],
-        "preflight": [dataclasses.asdict(r) for r in result.preflight], **result.counts,
-        "mission_s": cfg.mission.duration, "resources": result.resources,
+        "exit_code": result.code,
+        "wall_s": wall,
+        "sim_exit_code": sim_code,
+        "rrd": result.rrd.name,
+        "rrd_verified": ok,
+        "rrd_verify_output": text[-300:],
+        "preflight": [dataclasses.asdict(r) for r in result.preflight],
+        **result.counts,
+        "mission_s": cfg.mission.duration,
+        "resources": result.resources,
         "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
-        "not_landed": result.not_landed, "link": result.link, "events": result.events,
+        "not_landed": result.not_landed,
+        "link": result.link,
+        "events": result.events,
     }
     if mocap_replay is not None:
         extra.update(mocap_replay=str(mocap_replay), mocap_replay_frames=replay_frames, replay_exit_code=replay_code)

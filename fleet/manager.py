@@ -112,8 +112,14 @@ def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[
     out = {}
     for d in cfg.drones:
         g = d.rc
-        out[d.name] = ["--address", d.address, *common, "--gains",
-                       f"k_v={g.k_v:g},k_z={g.k_z:g},k_yaw={g.k_yaw:g},rc_max={g.rc_max}", *extra]
+        out[d.name] = [
+            "--address",
+            d.address,
+            *common,
+            "--gains",
+            f"k_v={g.k_v:g},k_z={g.k_z:g},k_yaw={g.k_yaw:g},rc_max={g.rc_max}",
+            *extra,
+        ]
     return out
 
 
@@ -184,14 +190,22 @@ class Manager:
     # --- the console's read-only view --------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
         """The fleet now, for the console (any thread; copies)."""
-        return Snapshot(self.stage, dict(self.modes), self.health, dict(self.plan_us), self.t_mission, self.step,
-                        self.signals, self.event_count)
+        return Snapshot(
+            self.stage,
+            dict(self.modes),
+            self.health,
+            dict(self.plan_us),
+            self.t_mission,
+            self.step,
+            self.signals,
+            self.event_count,
+        )
 
     def events_since(self, count: int) -> tuple[int, list[tuple[float, failsafe.Event]]]:
         """The failsafe events so far, and those after the first `count` (as many as are kept), oldest first."""
         with self._lock:
             new = min(self.event_count - count, len(self.events))
-            return self.event_count, list(self.events)[len(self.events) - new:] if new > 0 else []
+            return self.event_count, list(self.events)[len(self.events) - new :] if new > 0 else []
 
     # --- callbacks (other threads) -----------------------------------------------------------------------------
     def _on_diag(self, diag: Any, recv_ns: int) -> None:
@@ -251,15 +265,17 @@ class Manager:
         try:
             self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
             stack.callback(self._restore_signals)
-            hub = bus.open_hub(cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir,
-                               drones=self.names)
+            hub = bus.open_hub(
+                cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir, drones=self.names
+            )
             _closing(stack, hub.close)
             self.hub_id = new_instance_id()
             beacon = Beacon(hub, self.hub_id, self._beat_ok)
             _closing(stack, beacon.close)
             r_cover = cfg.planner.params.r_a
-            self.flight_log = FlightLog(result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover,
-                                        viewer=self.opt.viewer)
+            self.flight_log = FlightLog(
+                result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover, viewer=self.opt.viewer
+            )
             _closing(stack, self.flight_log.close)
             self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
             self.flight_log.planners(planner_args(cfg, self.opt.planner_args), dataclasses.asdict(cfg.planner.params))
@@ -272,27 +288,39 @@ class Manager:
             _closing(stack, swarm_sub.undeclare)
 
             m = cfg.mocap
-            client = NatNetClient(m.server, local_ip=m.interface, command_port=m.command_port, data_port=m.data_port,
-                                  multicast_group=m.group, up_axis=m.up_axis)
+            client = NatNetClient(
+                m.server,
+                local_ip=m.interface,
+                command_port=m.command_port,
+                data_port=m.data_port,
+                multicast_group=m.group,
+                up_axis=m.up_axis,
+            )
             self._client = client
             after_client = stack.enter_context(ExitStack())  # what the client feeds, closed once it stopped
             _closing(stack, client.close)
             try:
                 client.connect()
             except (TimeoutError, OSError) as exc:
-                raise InputError(f"mocap: Motive at {m.server}:{m.command_port} did not answer: "
-                                 f"{exc or type(exc).__name__}") from None
+                raise InputError(
+                    f"mocap: Motive at {m.server}:{m.command_port} did not answer: {exc or type(exc).__name__}"
+                ) from None
             model_defs = client.model_definitions()
             self._publisher = StatePublisher(
-                hub, DroneMap.from_pairs((d.name, d.body) for d in cfg.drones), model_defs=model_defs,
-                latency_s=client.latency_s, malformed=lambda: sum(client.stats.malformed.values()),
-                turn_hz=cfg.planner.rate_hz)
+                hub,
+                DroneMap.from_pairs((d.name, d.body) for d in cfg.drones),
+                model_defs=model_defs,
+                latency_s=client.latency_s,
+                malformed=lambda: sum(client.stats.malformed.values()),
+                turn_hz=cfg.planner.rate_hz,
+            )
             _closing(after_client, self._publisher.close)  # the client stops first
             client.start(self._on_frame)
 
             try:
-                self.link = DroneLink([DroneAddress(d.name, d.host, d.port) for d in cfg.drones],
-                                      give_up_s=cfg.failsafe.land_give_up_s)
+                self.link = DroneLink(
+                    [DroneAddress(d.name, d.host, d.port) for d in cfg.drones], give_up_s=cfg.failsafe.land_give_up_s
+                )
             except DroneLinkError as exc:
                 raise InputError(f"drone link: {exc}") from None
             _closing(stack, self.link.close)
@@ -306,9 +334,14 @@ class Manager:
             for n in self.names:
                 self._set_mode(n, Mode.CONNECTED)
 
-            self.supervisor = PlannerSupervisor(hub, planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
-                                                cfg.zenoh.endpoint, log_dir=self.opt.out_dir, on_diag=self._on_diag,
-                                                certs_dir=cfg.zenoh.cert_dir)
+            self.supervisor = PlannerSupervisor(
+                hub,
+                planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
+                cfg.zenoh.endpoint,
+                log_dir=self.opt.out_dir,
+                on_diag=self._on_diag,
+                certs_dir=cfg.zenoh.cert_dir,
+            )
             _closing(stack, self.supervisor.close)
             self.supervisor.start()
             missing = self.supervisor.wait_alive(self.opt.planner_start_s)
@@ -335,8 +368,10 @@ class Manager:
         finally:
             self.stage = "down"
             if self.link is not None:
-                result.link = {n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
-                               for n, c in self.link.rx_counts().items()}
+                result.link = {
+                    n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
+                    for n, c in self.link.rx_counts().items()
+                }
             result.events += self.recording_events
             stack.close()
             stats = self._publisher.stats if self._publisher is not None else None
@@ -344,8 +379,10 @@ class Manager:
                 cs = self._client.stats
                 span = self.frame_span or (None, None)
                 result.counts = {
-                    "mocap_frames_received": self.frames_in, "mocap_frames_missed": cs.missed_frames,
-                    "mocap_first_frame": span[0], "mocap_last_frame": span[1],
+                    "mocap_frames_received": self.frames_in,
+                    "mocap_frames_missed": cs.missed_frames,
+                    "mocap_first_frame": span[0],
+                    "mocap_last_frame": span[1],
                     "states_published": stats.frames_published if stats else 0,
                     "states_received": self.states_received,
                 }
@@ -389,10 +426,14 @@ class Manager:
         for i, name in enumerate(self.names):
             bat = status[name].battery
             drones[name] = failsafe.DroneHealth(
-                position=tuple(pos[i]), tracked=bool(tracked[i]) and last >= 0 and now - last < 5e8,
+                position=tuple(pos[i]),
+                tracked=bool(tracked[i]) and last >= 0 and now - last < 5e8,
                 pose_age_s=(now - seen[i]) / 1e9 if seen[i] >= 0 else math.inf,
-                planner_alive=self.supervisor.alive(name), planner_age_s=self.supervisor.command_age_s(name),
-                link_age_s=self.link.link_age(name), battery_pct=math.nan if bat is None else float(bat))
+                planner_alive=self.supervisor.alive(name),
+                planner_age_s=self.supervisor.command_age_s(name),
+                link_age_s=self.link.link_age(name),
+                battery_pct=math.nan if bat is None else float(bat),
+            )
         mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
         self.health = failsafe.FleetHealth(drones, mocap_age, self.signals)
         return self.health
@@ -481,13 +522,15 @@ class Manager:
                     last_static = now
                     for n in self.names:
                         self._set_mode(n, self.modes[n], force=True)
-                decision = failsafe.decide(now, self.modes, self._health(), self.cfg.failsafe, state,
-                                           geofence=self.cfg.arena.geofence)
+                decision = failsafe.decide(
+                    now, self.modes, self._health(), self.cfg.failsafe, state, geofence=self.cfg.arena.geofence
+                )
                 state = decision.state
                 for event in decision.events:
                     log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
-                    self.flight_log.event(time.monotonic_ns(), event.level,
-                                          f"{event.drone}: {event.text}" if event.drone else event.text)
+                    self.flight_log.event(
+                        time.monotonic_ns(), event.level, f"{event.drone}: {event.text}" if event.drone else event.text
+                    )
                     with self._lock:
                         self.events.append((now, event))
                         self.event_count += 1
@@ -506,8 +549,11 @@ class Manager:
                 if mission_t0 is not None and all(m in _DOWN for m in self.modes.values()) and not self._busy():
                     break
                 if mission_t0 is not None and t_mission > plan.duration + self.opt.tail_s:
-                    log.error("drones still up %.0f s after the mission: %s", self.opt.tail_s,
-                              {n: m.name for n, m in self.modes.items() if m not in _DOWN})
+                    log.error(
+                        "drones still up %.0f s after the mission: %s",
+                        self.opt.tail_s,
+                        {n: m.name for n, m in self.modes.items() if m not in _DOWN},
+                    )
                     break
                 next_tick += period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
@@ -543,8 +589,11 @@ class Manager:
 
         wall = (time.monotonic_ns() - self.t0_ns) / 1e9
         me = psutil.Process()
-        out: dict[str, Any] = {"manager_cpu_pct": 100 * sum(me.cpu_times()[:2]) / wall,
-                               "manager_rss_mb": me.memory_info().rss / 2**20, "planner_cpu_pct": {}}
+        out: dict[str, Any] = {
+            "manager_cpu_pct": 100 * sum(me.cpu_times()[:2]) / wall,
+            "manager_rss_mb": me.memory_info().rss / 2**20,
+            "planner_cpu_pct": {},
+        }
         for name, proc in self.supervisor.procs.items():
             try:
                 p = psutil.Process(proc.pid)
@@ -553,8 +602,11 @@ class Manager:
                 out["planner_cpu_pct"][name] = None
         lat = np.array(self.flight_log.latency_ms)
         if len(lat):
-            out["state_to_rc_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                                     "n": int(len(lat))}
+            out["state_to_rc_ms"] = {
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+                "n": int(len(lat)),
+            }
         return out
 
     def _busy(self) -> bool:
@@ -598,10 +650,22 @@ class Manager:
         heading = region.heading if region is not None else 0.0
         goal = tuple(phase.target) if phase.target is not None else (math.nan, math.nan)
         vel = tuple(phase.velocity)
-        msg = MissionState(seq, t_mission, phase.index if t_mission >= 0 else -1, PHASE_KINDS.index(phase.kind),
-                           shape_id, centre if region is not None else (0.0, 0.0), heading, vel, goal, vel,
-                           self.cfg.arena.flight_height, region is not None,
-                           0 if phase.route_step is None else phase.route_step + 1, phase.t_route)  # id: 1 + step
+        msg = MissionState(
+            seq,
+            t_mission,
+            phase.index if t_mission >= 0 else -1,
+            PHASE_KINDS.index(phase.kind),
+            shape_id,
+            centre if region is not None else (0.0, 0.0),
+            heading,
+            vel,
+            goal,
+            vel,
+            self.cfg.arena.flight_height,
+            region is not None,
+            0 if phase.route_step is None else phase.route_step + 1,
+            phase.t_route,
+        )  # id: 1 + step
         payload = msg.encode()
         self._pub_mission.put(payload)
         now = time.monotonic_ns()
@@ -620,7 +684,9 @@ class Manager:
                     self._put_logged(self._pub_route, RouteDef.of(i + 1, step.route), now)
         ids = self._mission_shapes()
         if seq % SHAPE_EVERY == 0 and ids:  # the current shape and, in turn, every other one (planners keep the newest)
-            pick = shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]
+            pick = (
+                shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]
+            )
             self._put_logged(self._pub_shape, ShapeDef.of(pick, self._form_shape(pick)), time.monotonic_ns())
 
     def _put_logged(self, pub: Any, msg: Any, now_ns: int) -> None:

@@ -167,7 +167,9 @@ class FixedMessage:
                     if len(coerced) != n:
                         raise ValueError(f"{len(coerced)} values")
             except (TypeError, ValueError) as exc:
-                raise InputError(f"{type(self).__name__}.{name} must be {n} x {cast.__name__}, got {value!r} ({exc})") from None
+                raise InputError(
+                    f"{type(self).__name__}.{name} must be {n} x {cast.__name__}, got {value!r} ({exc})"
+                ) from None
             object.__setattr__(self, name, coerced)
 
     @property
@@ -250,8 +252,12 @@ class DroneState(FixedMessage):
 
     def _validate(self) -> None:
         _drone_id(type(self), "drone_id", self.drone_id)
-        for name, value, limit in (("position", self.position, WORLD_M), ("quaternion", self.quaternion, 2.0),
-                                   ("yaw", self.yaw, MAX_ANGLE), ("velocity", self.velocity, MAX_SPEED)):
+        for name, value, limit in (
+            ("position", self.position, WORLD_M),
+            ("quaternion", self.quaternion, 2.0),
+            ("yaw", self.yaw, MAX_ANGLE),
+            ("velocity", self.velocity, MAX_SPEED),
+        ):
             (_finite if self.tracking and name != "velocity" else _finite_or_none)(type(self), name, value, limit)
 
 
@@ -294,7 +300,9 @@ class WatchdogEvent(FixedMessage):
         try:
             object.__setattr__(self, "kind", WatchdogKind(self.kind))
         except ValueError:
-            raise InputError(f"WatchdogEvent: field 'kind' is {self.kind}, not one of {[k.value for k in WatchdogKind]}") from None
+            raise InputError(
+                f"WatchdogEvent: field 'kind' is {self.kind}, not one of {[k.value for k in WatchdogKind]}"
+            ) from None
 
     def _validate(self) -> None:
         for name in ("value", "limit"):  # an age may be +inf (a body never seen); NaN means nothing
@@ -354,8 +362,12 @@ SWARM_RECORD = np.dtype(
 )
 _SWARM_HEAD = struct.Struct("<BBIqqH")  # type, version, frame, capture_ns, publish_ns, n
 # (field, its columns of a record's 11 doubles, limit, NaN throughout allowed even when tracked)
-_SWARM_GROUPS = (("position", slice(0, 3), WORLD_M, False), ("quaternion", slice(3, 7), 2.0, False),
-                 ("yaw", slice(7, 8), MAX_ANGLE, False), ("velocity", slice(8, 11), MAX_SPEED, True))
+_SWARM_GROUPS = (
+    ("position", slice(0, 3), WORLD_M, False),
+    ("quaternion", slice(3, 7), 2.0, False),
+    ("yaw", slice(7, 8), MAX_ANGLE, False),
+    ("velocity", slice(8, 11), MAX_SPEED, True),
+)
 _SWARM_LIMITS = np.concatenate([np.full(g[1].stop - g[1].start, g[2]) for g in _SWARM_GROUPS])
 Array = npt.NDArray[np.float64]
 
@@ -415,7 +427,9 @@ class SwarmState:
         buf = _as_bytes(payload)
         _check_header(buf, cls)
         if len(buf) < _SWARM_HEAD.size:
-            raise InputError(f"SwarmState: field 'size' is {len(buf)} bytes, shorter than the {_SWARM_HEAD.size}-byte header")
+            raise InputError(
+                f"SwarmState: field 'size' is {len(buf)} bytes, shorter than the {_SWARM_HEAD.size}-byte header"
+            )
         _, _, frame, capture_ns, publish_ns, n = _SWARM_HEAD.unpack_from(buf)
         expected = _SWARM_HEAD.size + n * SWARM_RECORD.itemsize
         if len(buf) != expected:
@@ -425,8 +439,13 @@ class SwarmState:
         rec = np.frombuffer(buf, SWARM_RECORD, count=n, offset=_SWARM_HEAD.size)
         msg = cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in SWARM_RECORD.names})
         # the 11 doubles of each record (position, quaternion, yaw, velocity) are contiguous: one (n, 11) view
-        floats = np.ndarray((n, 11), "<f8", buf, _SWARM_HEAD.size + SWARM_RECORD.fields["position"][1],
-                            (SWARM_RECORD.itemsize, 8)) if n else np.zeros((0, 11))
+        floats = (
+            np.ndarray(
+                (n, 11), "<f8", buf, _SWARM_HEAD.size + SWARM_RECORD.fields["position"][1], (SWARM_RECORD.itemsize, 8)
+            )
+            if n
+            else np.zeros((0, 11))
+        )
         msg._validate(floats)
         return msg
 
@@ -453,8 +472,15 @@ class SwarmState:
     def drone(self, i: int) -> DroneState:
         """Record i as a DroneState (same frame and stamps)."""
         return DroneState(
-            int(self.drone_id[i]), self.frame, self.capture_ns, self.position[i], self.quaternion[i],
-            self.yaw[i], self.velocity[i], self.tracking[i], self.publish_ns,
+            int(self.drone_id[i]),
+            self.frame,
+            self.capture_ns,
+            self.position[i],
+            self.quaternion[i],
+            self.yaw[i],
+            self.velocity[i],
+            self.tracking[i],
+            self.publish_ns,
         )
 
     def drone_payloads(self) -> list[bytes]:
@@ -463,8 +489,14 @@ class SwarmState:
         pack, head = DroneState._STRUCT.pack, (DroneState.TYPE_ID, DroneState.VERSION)
         return [
             pack(*head, d, self.frame, self.capture_ns, *p, *q, y, *v, t, self.publish_ns)
-            for d, p, q, y, v, t in zip(self.drone_id.tolist(), self.position.tolist(), self.quaternion.tolist(),
-                                        self.yaw.tolist(), self.velocity.tolist(), self.tracking.tolist())
+            for d, p, q, y, v, t in zip(
+                self.drone_id.tolist(),
+                self.position.tolist(),
+                self.quaternion.tolist(),
+                self.yaw.tolist(),
+                self.velocity.tolist(),
+                self.tracking.tolist(),
+            )
         ]
 
 
@@ -555,9 +587,15 @@ class MissionState(FixedMessage):
 
     def _validate(self) -> None:
         cls = type(self)
-        for name, limit in (("t_mission", MAX_TIME_S), ("centre", WORLD_M), ("heading", MAX_ANGLE),
-                            ("region_velocity", MAX_SPEED), ("v_d", MAX_SPEED), ("height", WORLD_M),
-                            ("t_route", MAX_TIME_S)):
+        for name, limit in (
+            ("t_mission", MAX_TIME_S),
+            ("centre", WORLD_M),
+            ("heading", MAX_ANGLE),
+            ("region_velocity", MAX_SPEED),
+            ("v_d", MAX_SPEED),
+            ("height", WORLD_M),
+            ("t_route", MAX_TIME_S),
+        ):
             _finite(cls, name, getattr(self, name), limit)
         _finite_or_none(cls, "goal", self.goal, WORLD_M)  # NaN, NaN: no goal
         if self.phase_index < -1:
@@ -643,8 +681,10 @@ class ShapeDef:
     def encode(self) -> bytes:
         """The wire bytes: header then the packed mask bits."""
         h, w = self.mask.shape
-        return _SHAPE_HEAD.pack(self.TYPE_ID, self.VERSION, self.shape_id, self.cell_size, h, w) + \
-            np.packbits(self.mask, axis=None).tobytes()
+        return (
+            _SHAPE_HEAD.pack(self.TYPE_ID, self.VERSION, self.shape_id, self.cell_size, h, w)
+            + np.packbits(self.mask, axis=None).tobytes()
+        )
 
     @classmethod
     def decode(cls, payload: Any) -> ShapeDef:
@@ -721,12 +761,18 @@ class ObstacleSet:
 
     def encode(self) -> bytes:
         """The wire bytes (class docstring)."""
-        table = np.array([(len(v), c) for v, c in zip(self.polylines, self.closed)], dtype=[("n", "<u2"), ("closed", "u1")])
+        table = np.array(
+            [(len(v), c) for v, c in zip(self.polylines, self.closed)], dtype=[("n", "<u2"), ("closed", "u1")]
+        )
         verts = np.concatenate(self.polylines) if self.polylines else np.zeros((0, 2))
-        return b"".join([
-            struct.pack("<BBHH", self.TYPE_ID, self.VERSION, len(self.circles), len(self.polylines)),
-            self.circles.astype("<f8").tobytes(), table.tobytes(), verts.astype("<f8").tobytes(),
-        ])
+        return b"".join(
+            [
+                struct.pack("<BBHH", self.TYPE_ID, self.VERSION, len(self.circles), len(self.polylines)),
+                self.circles.astype("<f8").tobytes(),
+                table.tobytes(),
+                verts.astype("<f8").tobytes(),
+            ]
+        )
 
     @classmethod
     def decode(cls, payload: Any) -> ObstacleSet:
@@ -736,7 +782,9 @@ class ObstacleSet:
         r = _Reader(buf, cls.__name__)
         n_c, n_p = r.take("HH", "counts")
         if n_c > MAX_CIRCLES or n_p > MAX_POLYLINES:
-            raise _bad(cls, "counts", f"are {n_c} circles and {n_p} polylines, beyond {MAX_CIRCLES} and {MAX_POLYLINES}")
+            raise _bad(
+                cls, "counts", f"are {n_c} circles and {n_p} polylines, beyond {MAX_CIRCLES} and {MAX_POLYLINES}"
+            )
         circles = r.array("<f8", 3 * n_c, "circles").reshape(n_c, 3)
         table = r.array("u1", 3 * n_p, "polylines").reshape(n_p, 3)
         counts = table[:, 0].astype(np.int64) | (table[:, 1].astype(np.int64) << 8)

@@ -169,13 +169,19 @@ class PlannerNode:
             self._closers.append(self.diag_pub.undeclare)
             self.subs = {
                 name: self.session.declare_subscriber(key, _ring())
-                for name, key in (("mission", bus.KEY_MISSION), ("shape", bus.KEY_SHAPE),
-                                  ("obstacles", bus.KEY_OBSTACLES), ("mode", bus.key_mode(cfg.drone)))
+                for name, key in (
+                    ("mission", bus.KEY_MISSION),
+                    ("shape", bus.KEY_SHAPE),
+                    ("obstacles", bus.KEY_OBSTACLES),
+                    ("mode", bus.key_mode(cfg.drone)),
+                )
             }
             self.subs["route"] = self.session.declare_subscriber(bus.KEY_ROUTE, _ring(ROUTE_QUEUE))
             self._closers.extend(s.undeclare for s in self.subs.values())
             # undeclared by session.close (undeclaring it while its thread blocks in recv() is refused)
-            self.swarm_in = Newest(self.session.declare_subscriber(bus.key_turn(cfg.drone), _ring()), f"{cfg.drone}-turn")
+            self.swarm_in = Newest(
+                self.session.declare_subscriber(bus.key_turn(cfg.drone), _ring()), f"{cfg.drone}-turn"
+            )
             self._closers.insert(0, self.swarm_in.join)  # after session.close has ended its recv()
         except BaseException:
             self.close()
@@ -256,8 +262,13 @@ class PlannerNode:
         kind = f"{where}: {type(exc).__name__}"
         if kind not in self._error_kinds:
             self._error_kinds.add(kind)
-            log.error("planner %s: %s failed (rc 0 0 0 0 sent; counted in diagnostics, logged once): %s",
-                      self.cfg.drone, where, exc, exc_info=exc)
+            log.error(
+                "planner %s: %s failed (rc 0 0 0 0 sent; counted in diagnostics, logged once): %s",
+                self.cfg.drone,
+                where,
+                exc,
+                exc_info=exc,
+            )
 
     def step(self) -> Tick:
         """One control tick: take the swarm state and mode, plan, gate by mode, send rc; then take the mission
@@ -274,8 +285,9 @@ class PlannerNode:
         age = self.clock.age_ms(self.swarm.publish_ns, now) if self.swarm is not None else math.inf
         inputs = self._inputs(now / 1e9 - self.mission_at, self.rc.one_way_s())
         try:
-            tick = self.core.tick(self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s,
-                                  inputs.link_delay_s)
+            tick = self.core.tick(
+                self.drone_id, self.swarm, age, self.mission, inputs.mission_age_s, inputs.link_delay_s
+            )
         except Exception as exc:  # noqa: BLE001 - the drone gets zero sticks, the planner lives on
             self._failed("plan", exc)
             tick = Tick(ZERO_RC, True, None, self.swarm.frame if self.swarm is not None else 0, age, 0.0)
@@ -289,8 +301,12 @@ class PlannerNode:
         self._guarded("mission inputs", self.poll_mission)
         drone_id = self.drone_id
         if drone_id is not None:
-            self._guarded("diagnostics", lambda: self.diag_pub.put(
-                diag(drone_id, self.ticks, sent_ns, tick, enabled, inputs, self.errors, self.malformed).encode()))
+            self._guarded(
+                "diagnostics",
+                lambda: self.diag_pub.put(
+                    diag(drone_id, self.ticks, sent_ns, tick, enabled, inputs, self.errors, self.malformed).encode()
+                ),
+            )
         self.ticks += 1
         return tick
 
@@ -304,9 +320,15 @@ class PlannerNode:
         """The core's state and the mission inputs a tick is about to start from (logged with its diagnostics)."""
         core, m = self.core, self.mission
         have = 0 if m is None else (m.shape_id in core.shapes) | (m.route_id in core.routes) << 1
-        return TickInputs(0 if m is None else m.seq, mission_age_s, (float(core.u_last[0]), float(core.u_last[1])),
-                          math.nan if core.yaw_ref is None else core.yaw_ref, have, self.obstacles_crc,
-                          link_delay_s)
+        return TickInputs(
+            0 if m is None else m.seq,
+            mission_age_s,
+            (float(core.u_last[0]), float(core.u_last[1])),
+            math.nan if core.yaw_ref is None else core.yaw_ref,
+            have,
+            self.obstacles_crc,
+            link_delay_s,
+        )
 
     def run(self, stop: threading.Event) -> int:
         """Tick on every frame dealt to this drone, in the swarm thread as it arrives, and here when none came for a

@@ -125,7 +125,7 @@ def _column(batches: list[Any], name: str, width: int | None = None) -> tuple[np
         col = b.column(name)
         if width is None:
             offsets, flat = col.offsets.to_numpy(), col.values.to_numpy(zero_copy_only=False).astype(np.uint8).tobytes()
-            vals += [flat[offsets[k]:offsets[k + 1]] for k in range(len(col))]
+            vals += [flat[offsets[k] : offsets[k + 1]] for k in range(len(col))]
         else:
             flat = col.flatten()
             while hasattr(flat, "flatten"):  # list<fixed_size_list<f32, 3>> (positions) flattens twice
@@ -164,8 +164,13 @@ def load_inputs(path: Path) -> Recording:
     planners = ent.get("/inputs/planners")
     ticks_present = any(k.startswith("/planner/") for k in ent)
     if planners is None or not ticks_present or "/inputs/frames" not in ent:
-        what = "a batch simulator run written before its inputs were logged" if "/world/robots" in ent else "a flight recording written before planner ticks " \
-            "were logged" if "/fleet" in ent else "not a tello-fleet recording"
+        what = (
+            "a batch simulator run written before its inputs were logged"
+            if "/world/robots" in ent
+            else "a flight recording written before planner ticks were logged"
+            if "/fleet" in ent
+            else "not a tello-fleet recording"
+        )
         raise InputError(f"{path}: no planner ticks to replan ({what}; record with fly or dryrun of this version)")
     names = tuple(_static(planners, "names"))
     n = len(names)
@@ -173,22 +178,29 @@ def load_inputs(path: Path) -> Recording:
     setups = {name: parse_planner_args(args[name]) for name in names}
     status = ent.get("/inputs/status")
     if status and (_static(status, "inexact_positions") or [0])[0]:
-        raise InputError(f"{path}: {int(_static(status, 'inexact_positions')[0])} frames' positions were not float32 "
-                         "values; their recorded copies cannot replay the planners exactly")
+        raise InputError(
+            f"{path}: {int(_static(status, 'inexact_positions')[0])} frames' positions were not float32 "
+            "values; their recorded copies cannot replay the planners exactly"
+        )
     t_p, pos = _column(ent.get("/world/drones", []), "Points3D:positions", 3 * n)
     t_f, frame = _column(ent["/inputs/frames"], "frame", 1)
     _, vel = _column(ent["/inputs/frames"], "velocity", 2 * n)
     _, trk = _column(ent["/inputs/frames"], "tracking", n)
     if not np.array_equal(t_p, t_f):
-        raise InputError(f"{path}: world/drones and inputs/frames do not hold the same frames ({len(t_p)} and {len(t_f)})")
+        raise InputError(
+            f"{path}: world/drones and inputs/frames do not hold the same frames ({len(t_p)} and {len(t_f)})"
+        )
     frames = frame[:, 0].astype(np.int64)
     rows = {int(f): i for i, f in enumerate(frames)}
     missions, mission_t = {}, {}
     for t_ns, payload in zip(*_column(ent.get("/inputs/mission", []), "payload")):
         m = MissionState.decode(payload)
         missions[m.seq], mission_t[m.seq] = m, int(t_ns)
-    labels = {int(k.rsplit("/", 1)[-1]): (_static(b, "label") or ["?"])[0] for k, b in ent.items()
-              if k.startswith("/mission/shapes/")}
+    labels = {
+        int(k.rsplit("/", 1)[-1]): (_static(b, "label") or ["?"])[0]
+        for k, b in ent.items()
+        if k.startswith("/mission/shapes/")
+    }
     shapes, routes, obstacles = {}, {}, {}
     for key, batches in ent.items():
         payload = _static(batches, "payload")
@@ -210,9 +222,22 @@ def load_inputs(path: Path) -> Recording:
     if not any(ticks):
         raise InputError(f"{path}: no planner ticks to replan (the planners never reported)")
     params = json.loads(_static(planners, "params")[0])
-    return Recording(path, names, setups, t_f, rows, pos.reshape(-1, n, 3).astype(float), vel.reshape(-1, n, 2),
-                     trk.astype(bool), missions, shapes, routes, obstacles, ticks,
-                     {"fleet_params": params, "mission_t": mission_t, "labels": labels})
+    return Recording(
+        path,
+        names,
+        setups,
+        t_f,
+        rows,
+        pos.reshape(-1, n, 3).astype(float),
+        vel.reshape(-1, n, 2),
+        trk.astype(bool),
+        missions,
+        shapes,
+        routes,
+        obstacles,
+        ticks,
+        {"fleet_params": params, "mission_t": mission_t, "labels": labels},
+    )
 
 
 def _diags(path: Path, name: str, payloads: list[bytes]) -> list[PlannerDiag]:
@@ -223,8 +248,10 @@ def _diags(path: Path, name: str, payloads: list[bytes]) -> list[PlannerDiag]:
     out = []
     for k, buf in enumerate(payloads):
         if len(buf) != size or tuple(buf[:2]) != head:
-            raise InputError(f"{path.name}: planner/{name} row {k} is not a PlannerDiag v{PlannerDiag.VERSION} "
-                             f"({len(buf)} bytes, type {buf[0] if buf else None}, version {buf[1] if len(buf) > 1 else None})")
+            raise InputError(
+                f"{path.name}: planner/{name} row {k} is not a PlannerDiag v{PlannerDiag.VERSION} "
+                f"({len(buf)} bytes, type {buf[0] if buf else None}, version {buf[1] if len(buf) > 1 else None})"
+            )
         flat = PlannerDiag._STRUCT.unpack(buf)[2:]
         d = object.__new__(PlannerDiag)
         i = 0
@@ -257,8 +284,10 @@ def _prepare(core: PlannerCore, rec: Recording, d: PlannerDiag) -> tuple[SwarmSt
     """Put `core` in the state the recorded tick `d` started from; its swarm state and mission."""
     mission = rec.missions.get(d.mission_seq) if d.mission_seq else None
     if d.mission_seq and mission is None:
-        raise InputError(f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} used MissionState {d.mission_seq}, "
-                         "which is not in the recording")
+        raise InputError(
+            f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} used MissionState {d.mission_seq}, "
+            "which is not in the recording"
+        )
     core.shapes = {}
     core.routes = {}
     if mission is not None:
@@ -269,14 +298,18 @@ def _prepare(core: PlannerCore, rec: Recording, d: PlannerDiag) -> tuple[SwarmSt
     core.obstacles = _EMPTY
     if d.obstacles_crc:
         if d.obstacles_crc not in rec.obstacles:
-            raise InputError(f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} used an ObstacleSet (crc32 "
-                             f"{d.obstacles_crc}) that is not in the recording")
+            raise InputError(
+                f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} used an ObstacleSet (crc32 "
+                f"{d.obstacles_crc}) that is not in the recording"
+            )
         core.obstacles = rec.obstacles[d.obstacles_crc]
     core.yaw_ref = None if math.isnan(d.yaw_ref) else d.yaw_ref
     swarm = swarm_at(rec, d.frame, d.drone_id, d.yaw) if d.frame else None
     if d.frame and swarm is None and not d.stale:
-        raise InputError(f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} planned on mocap frame {d.frame}, "
-                         "which is not in the recording")
+        raise InputError(
+            f"{rec.path.name}: {rec.names[d.drone_id]} tick {d.seq} planned on mocap frame {d.frame}, "
+            "which is not in the recording"
+        )
     return swarm, mission
 
 
@@ -360,20 +393,43 @@ def _batched(rec: Recording) -> set[tuple[int, int]]:
                 alone.add((i, k))
                 continue
             assert swarm is not None and mission is not None and me is not None
-            obs = planned_observation(swarm, me, mission, setup.k, np.asarray(d.u_last, dtype=float),
-                                      setup.params.v_max, route, d.ages[0], d.link_delay_s)
+            obs = planned_observation(
+                swarm,
+                me,
+                mission,
+                setup.k,
+                np.asarray(d.u_last, dtype=float),
+                setup.params.v_max,
+                route,
+                d.ages[0],
+                d.link_delay_s,
+            )
             yaw = float(swarm.yaw[me])
-            key = (setup.params, setup.gains, setup.k, mission.seq, mission.shape_id if shape is not None else 0,
-                   d.obstacles_crc)
+            key = (
+                setup.params,
+                setup.gains,
+                setup.k,
+                mission.seq,
+                mission.shape_id if shape is not None else 0,
+                d.obstacles_crc,
+            )
             if key not in groups:
                 groups[key] = [(mission, shape, core.obstacles)]
-            groups[key].append((i, k, d, obs, float(swarm.position[me, 2]), yaw, yaw if math.isnan(d.yaw_ref) else d.yaw_ref))
+            groups[key].append(
+                (i, k, d, obs, float(swarm.position[me, 2]), yaw, yaw if math.isnan(d.yaw_ref) else d.yaw_ref)
+            )
     for (params, gains, *_), (head, *items) in groups.items():
         mission, shape, obstacles = head
         obs = _stack([it[3] for it in items])
         res = plan(obs, scene(mission, shape, obstacles), params)
-        rc = rc_command(res.v_cmd, np.array([it[4] for it in items]), np.array([it[5] for it in items]),
-                        mission.height, np.array([it[6] for it in items]), gains)
+        rc = rc_command(
+            res.v_cmd,
+            np.array([it[4] for it in items]),
+            np.array([it[5] for it in items]),
+            mission.height,
+            np.array([it[6] for it in items]),
+            gains,
+        )
         for r, (i, k, d, *_rest) in enumerate(items):
             if tuple(int(x) for x in rc[r]) != tuple(d.rc) or int(res.choice[r]) != d.choice:
                 alone.add((i, k))
@@ -409,9 +465,14 @@ class Divergence:
             if not len(dv):
                 continue
             k = int(np.argmax(dv))
-            out["drones"][name] = {"ticks": len(dv), "mean_dv": float(dv.mean()), "max_dv": float(dv[k]),
-                                   "at_s": float(self.t[i][k]), "changed_rc_pct": float(100 * np.mean(self.drc[i] > 0)),
-                                   "max_drc": int(self.drc[i].max())}
+            out["drones"][name] = {
+                "ticks": len(dv),
+                "mean_dv": float(dv.mean()),
+                "max_dv": float(dv[k]),
+                "at_s": float(self.t[i][k]),
+                "changed_rc_pct": float(100 * np.mean(self.drc[i] > 0)),
+                "max_drc": int(self.drc[i].max()),
+            }
             rows += [(float(dv[j]), name, float(self.t[i][j]), int(self.ticks[i][j].seq)) for j in range(len(dv))]
         rows.sort(reverse=True)
         out["largest"] = [{"drone": n, "t_s": t, "tick": s, "dv": v} for v, n, t, s in rows[:top]]
@@ -479,36 +540,77 @@ def explain_tick(rec: Recording, d: PlannerDiag, params: GRFParams | None = None
     core = _core(rec, setup, params)
     tick = replan_tick(core, rec, d)
     out: dict[str, Any] = {
-        "drone": name, "tick": d.seq, "frame": d.frame, "stale": d.stale, "enabled": d.enabled,
-        "state_age_ms": d.ages[0], "mission_age_s": d.ages[1], "u_last": list(d.u_last), "yaw": d.yaw,
-        "recorded": {"rc": list(d.rc), "choice": d.choice, "u_star": list(d.u_star), "v_cmd": list(d.v_cmd),
-                     "sweeps": d.sweeps, "q_peak": d.q_peak, "terms": dict(zip(PlannerDiag.TERMS, d.terms))},
+        "drone": name,
+        "tick": d.seq,
+        "frame": d.frame,
+        "stale": d.stale,
+        "enabled": d.enabled,
+        "state_age_ms": d.ages[0],
+        "mission_age_s": d.ages[1],
+        "u_last": list(d.u_last),
+        "yaw": d.yaw,
+        "recorded": {
+            "rc": list(d.rc),
+            "choice": d.choice,
+            "u_star": list(d.u_star),
+            "v_cmd": list(d.v_cmd),
+            "sweeps": d.sweeps,
+            "q_peak": d.q_peak,
+            "terms": dict(zip(PlannerDiag.TERMS, d.terms)),
+        },
         "replanned": {"rc": list(tick.rc), "stale": tick.stale},
     }
     swarm, mission = _prepare(core, rec, d)
     if mission is not None:
-        out["mission"] = {"seq": mission.seq, "t_mission": mission.t_mission, "step": mission.phase_index,
-                          "kind": mission.kind, "shape_id": mission.shape_id, "centre": list(mission.centre),
-                          "heading": mission.heading, "v_d": list(mission.v_d), "route_id": mission.route_id}
+        out["mission"] = {
+            "seq": mission.seq,
+            "t_mission": mission.t_mission,
+            "step": mission.phase_index,
+            "kind": mission.kind,
+            "shape_id": mission.shape_id,
+            "centre": list(mission.centre),
+            "heading": mission.heading,
+            "v_d": list(mission.v_d),
+            "route_id": mission.route_id,
+        }
     if tick.stale or swarm is None or mission is None:
         return out
     me = d.drone_id
     route = core.routes.get(mission.route_id)
-    obs = planned_observation(swarm, me, mission, setup.k, np.asarray(d.u_last), core.params.v_max, route,
-                              d.ages[0], d.link_delay_s)
+    obs = planned_observation(
+        swarm, me, mission, setup.k, np.asarray(d.u_last), core.params.v_max, route, d.ages[0], d.link_delay_s
+    )
     scn = scene(mission, core.shapes.get(mission.shape_id), core.obstacles)
     ex = explain(obs, scn, core.params)
     p_all = swarm.position[:, :2]
     dist = np.hypot(*(p_all - p_all[me]).T)
     order = [int(j) for j in np.argsort(np.where(np.arange(len(dist)) == me, np.inf, dist))[: setup.k]]
-    out["own"] = {"p": obs.p[0].tolist(), "z": float(swarm.position[me, 2]), "v": obs.v[0].tolist(),
-                  "v_d": obs.v_d[0].tolist()}
-    out["neighbours"] = [{"drone": rec.names[j], "p": p_all[j].tolist(), "v": obs.nbr_v[0, n].tolist(),
-                          "distance": float(dist[j]), "tracked": bool(swarm.tracking[j])}
-                         for n, j in enumerate(order) if obs.nbr_valid[0, n]]
-    out["replanned"].update(choice=int(tick.result.choice[0]), sweeps=int(tick.result.sweeps[0]),
-                            v_cmd=tick.result.v_cmd[0].tolist(), q_peak=float(tick.result.q_peak[0]))
+    out["own"] = {
+        "p": obs.p[0].tolist(),
+        "z": float(swarm.position[me, 2]),
+        "v": obs.v[0].tolist(),
+        "v_d": obs.v_d[0].tolist(),
+    }
+    out["neighbours"] = [
+        {
+            "drone": rec.names[j],
+            "p": p_all[j].tolist(),
+            "v": obs.nbr_v[0, n].tolist(),
+            "distance": float(dist[j]),
+            "tracked": bool(swarm.tracking[j]),
+        }
+        for n, j in enumerate(order)
+        if obs.nbr_valid[0, n]
+    ]
+    out["replanned"].update(
+        choice=int(tick.result.choice[0]),
+        sweeps=int(tick.result.sweeps[0]),
+        v_cmd=tick.result.v_cmd[0].tolist(),
+        q_peak=float(tick.result.q_peak[0]),
+    )
     out["w_o"] = float(ex.w_o[0])
-    out["candidates"] = [{"index": a, "u": ex.u[a].tolist(), **{n: float(ex.terms[n][a, 0]) for n in ex.terms},
-                          "q": float(ex.q[a, 0])} for a in range(len(ex.u))]
+    out["candidates"] = [
+        {"index": a, "u": ex.u[a].tolist(), **{n: float(ex.terms[n][a, 0]) for n in ex.terms}, "q": float(ex.q[a, 0])}
+        for a in range(len(ex.u))
+    ]
     return out

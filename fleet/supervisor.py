@@ -89,8 +89,13 @@ class PlannerSupervisor:
         compiling (or loading) the planner kernel's disk cache once here, so that ten planners never compile it at
         once."""
         if any(_kernel_of(args) == "numba" for args in self.drones.values()):
-            subprocess.run([sys.executable, "-m", "planner.kernel"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                           check=False, timeout=WARM_TIMEOUT_S)
+            subprocess.run(
+                [sys.executable, "-m", "planner.kernel"],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                check=False,
+                timeout=WARM_TIMEOUT_S,
+            )
         for name, args in self.drones.items():
             cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
             err = None

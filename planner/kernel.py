@@ -361,11 +361,37 @@ def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupi
 
 @njit(**_OPTS)
 def plan_kernel(
-    p, v, u_last, v_d, nbr_p, nbr_v, nbr_u, nbr_valid,
-    cand, cand_f, par,
-    beta_q, beta_d, beta_seen,
-    rg, ri, patches, tab_inside, occupied, byte_sums, near, index, ring, cells,
-    out_u, out_vcmd, out_ustar, out_choice, out_sweeps, out_terms, out_qpeak,
+    p,
+    v,
+    u_last,
+    v_d,
+    nbr_p,
+    nbr_v,
+    nbr_u,
+    nbr_valid,
+    cand,
+    cand_f,
+    par,
+    beta_q,
+    beta_d,
+    beta_seen,
+    rg,
+    ri,
+    patches,
+    tab_inside,
+    occupied,
+    byte_sums,
+    near,
+    index,
+    ring,
+    cells,
+    out_u,
+    out_vcmd,
+    out_ustar,
+    out_choice,
+    out_sweeps,
+    out_terms,
+    out_qpeak,
 ):
     """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
 
@@ -379,7 +405,16 @@ def plan_kernel(
     nodes = k + 1
     t, v_max, u_max, k_acc, k_d, k_vel, k_v = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
     k_a, r_a, k_align, k_l, tol, max_sweeps = par[7], par[8], par[9], par[10], par[11], np.int64(par[12])
-    k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p = par[13], par[14], par[15], par[16], par[17], par[18], par[19], par[20]
+    k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p = (
+        par[13],
+        par[14],
+        par[15],
+        par[16],
+        par[17],
+        par[18],
+        par[19],
+        par[20],
+    )
     eps = 1e-9
     has_region, mean_shift = ri[0] != 0, ri[1] != 0
     radius, pad_h, pad_w = ri[2], ri[5], ri[6]
@@ -416,24 +451,63 @@ def plan_kernel(
     psi_i, psi_j = np.zeros((c, k * c), dtype=np.float32), np.zeros((c, k * c), dtype=np.float32)
     rep = np.zeros((c, k * c), dtype=np.float32)
     psi_i3, psi_j3, rep3 = psi_i.reshape(c, k, c), psi_j.reshape(c, k, c), rep.reshape(c, k, c)
-    qn, newn, en = np.zeros(k * c, dtype=np.float32), np.zeros(k * c, dtype=np.float32), np.zeros(k * c, dtype=np.float32)
+    qn, newn, en = (
+        np.zeros(k * c, dtype=np.float32),
+        np.zeros(k * c, dtype=np.float32),
+        np.zeros(k * c, dtype=np.float32),
+    )
     qn2, newn2, en2 = qn.reshape(k, c), newn.reshape(k, c), en.reshape(k, c)
-    qi, newi, ei = np.zeros((1, c), dtype=np.float32), np.zeros((1, c), dtype=np.float32), np.zeros((1, c), dtype=np.float32)
+    qi, newi, ei = (
+        np.zeros((1, c), dtype=np.float32),
+        np.zeros((1, c), dtype=np.float32),
+        np.zeros((1, c), dtype=np.float32),
+    )
 
     for r in range(m):
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
         for n in range(nodes):
             if n == 0:
-                px[n], py[n], vx[n], vy[n], lx, ly, ok[n] = p[r, 0], p[r, 1], v[r, 0], v[r, 1], u_last[r, 0], u_last[r, 1], True
+                px[n], py[n], vx[n], vy[n], lx, ly, ok[n] = (
+                    p[r, 0],
+                    p[r, 1],
+                    v[r, 0],
+                    v[r, 1],
+                    u_last[r, 0],
+                    u_last[r, 1],
+                    True,
+                )
             else:
-                px[n], py[n], vx[n], vy[n] = nbr_p[r, n - 1, 0], nbr_p[r, n - 1, 1], nbr_v[r, n - 1, 0], nbr_v[r, n - 1, 1]
+                px[n], py[n], vx[n], vy[n] = (
+                    nbr_p[r, n - 1, 0],
+                    nbr_p[r, n - 1, 1],
+                    nbr_v[r, n - 1, 0],
+                    nbr_v[r, n - 1, 1],
+                )
                 lx, ly, ok[n] = nbr_u[r, n - 1, 0], nbr_u[r, n - 1, 1], nbr_valid[r, n - 1]
             if not ok[n]:
                 continue
             s0 = math.sqrt(vx[n] * vx[n] + vy[n] * vy[n])
             reach[n] = 0.5 * t * (s0 + min(s0 + u_max * t, v_max))
-            _predict(n, px[n], py[n], vx[n], vy[n], cand, t, v_max, gain_scale, eps, ppx, ppy, x32, y32, vpx, vpy,
-                     gain, moving)
+            _predict(
+                n,
+                px[n],
+                py[n],
+                vx[n],
+                vy[n],
+                cand,
+                t,
+                v_max,
+                gain_scale,
+                eps,
+                ppx,
+                ppy,
+                x32,
+                y32,
+                vpx,
+                vpy,
+                gain,
+                moving,
+            )
             _headings(vpx, vpy, th, n)
             turn0 = math.atan2(ly, lx)
             last_moving = 1.0 if math.sqrt(lx * lx + ly * ly) > eps else 0.0
@@ -486,12 +560,15 @@ def plan_kernel(
                 if mean_shift:
                     inside = tab_inside[patch]
                 else:
-                    inside = 0 <= rows[n] < index.shape[0] and 0 <= cols[n] < index.shape[1] and index[rows[n], cols[n]] >= 0
+                    inside = (
+                        0 <= rows[n] < index.shape[0] and 0 <= cols[n] < index.shape[1] and index[rows[n], cols[n]] >= 0
+                    )
                 if not inside:
                     tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, ring, cells)
                 elif mean_shift:
-                    tx, ty = _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums,
-                                         occ)
+                    tx, ty = _mean_shift(
+                        n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ
+                    )
                 else:
                     continue
                 tx += rg[7]
@@ -583,8 +660,9 @@ def plan_kernel(
         out_terms[4, r] = vel[0, best]
         out_terms[5, r] = r_out[0, best]
         out_terms[6, r] = r_in[0, best]
-        out_terms[7, r] = w[0] * np.float64(pair) + (obst[0, best] + acc[0, best] + vel[0, best] + r_out[0, best]
-                                                     + r_in[0, best])
+        out_terms[7, r] = w[0] * np.float64(pair) + (
+            obst[0, best] + acc[0, best] + vel[0, best] + r_out[0, best] + r_in[0, best]
+        )
         out_choice[r] = best
         out_qpeak[r] = qi[0, best]
         out_sweeps[r] = sweeps
@@ -635,10 +713,21 @@ def warm() -> float:
 
     t0 = time.perf_counter()
     z = np.zeros((1, 2))
-    obs = Observation(p=z, v=z, u_last=z, v_d=z, goal=z, nbr_p=np.ones((1, 1, 2)), nbr_v=np.zeros((1, 1, 2)),
-                      nbr_u=np.zeros((1, 1, 2)), nbr_valid=np.ones((1, 1), dtype=bool))
+    obs = Observation(
+        p=z,
+        v=z,
+        u_last=z,
+        v_d=z,
+        goal=z,
+        nbr_p=np.ones((1, 1, 2)),
+        nbr_v=np.zeros((1, 1, 2)),
+        nbr_u=np.zeros((1, 1, 2)),
+        nbr_valid=np.ones((1, 1), dtype=bool),
+    )
     plan(obs, Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1))), preset("real-cal"), kernel="numba")
-    cover_counts(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0)
+    cover_counts(
+        np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0
+    )
     return time.perf_counter() - t0
 
 

@@ -42,7 +42,9 @@ def order(v: Array, nbr_idx: npt.NDArray[np.int64], nbr_valid: npt.NDArray[np.bo
     idx = np.asarray(nbr_idx, dtype=np.int64)
     valid = np.ones(idx.shape, dtype=bool) if nbr_valid is None else np.asarray(nbr_valid, dtype=bool)
     if idx.shape != valid.shape or idx.ndim != 2 or idx.shape[0] != len(v):
-        raise InputError(f"order nbr_idx and nbr_valid must both have shape ({len(v)}, k), got {idx.shape} and {valid.shape}")
+        raise InputError(
+            f"order nbr_idx and nbr_valid must both have shape ({len(v)}, k), got {idx.shape} and {valid.shape}"
+        )
     if len(v) == 0:
         return 0.0
     speed = np.linalg.norm(v, axis=1)
@@ -286,7 +288,10 @@ def summarise(
         out.update({f"{name}_mean": x.mean(), f"{name}_min": x.min(), f"{name}_max": x.max(), f"{name}_final": x[-1]})
     out["collisions_total"] = int(np.sum(columns["collisions"]))
     out["t_order"] = convergence_time(t, np.asarray(columns["order"], dtype=float), order_threshold, hold)
-    for name, key, threshold in (("entering", "t_entering", shape_threshold), ("coverage", "t_coverage", shape_threshold)):
+    for name, key, threshold in (
+        ("entering", "t_entering", shape_threshold),
+        ("coverage", "t_coverage", shape_threshold),
+    ):
         if f"{name}_mean" in out:
             out[key] = convergence_time(t, np.asarray(columns[name], dtype=float), threshold, hold)
     if "region_energy_mean" in out:

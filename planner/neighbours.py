@@ -60,7 +60,13 @@ def knn(points: Array, k: int, exclude_self: bool = True, tree: cKDTree | None =
 
 
 def observe(
-    p: Array, v: Array, u_last: Array, v_d: Array, goal: Array, k: int, rows: npt.ArrayLike | None = None,
+    p: Array,
+    v: Array,
+    u_last: Array,
+    v_d: Array,
+    goal: Array,
+    k: int,
+    rows: npt.ArrayLike | None = None,
 ) -> Observation:
     """The Observation of robots `rows` (default all) from the whole swarm's arrays.
 
@@ -90,6 +96,13 @@ def observe(
         for a in nbr:
             a[~valid] = 0.0
     return Observation(
-        p=mine[0], v=mine[1], u_last=mine[2], v_d=vd, goal=gl, nbr_p=nbr[0], nbr_v=nbr[1], nbr_u=nbr[2],
+        p=mine[0],
+        v=mine[1],
+        u_last=mine[2],
+        v_d=vd,
+        goal=gl,
+        nbr_p=nbr[0],
+        nbr_v=nbr[1],
+        nbr_u=nbr[2],
         nbr_valid=valid,
     )

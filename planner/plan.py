@@ -127,9 +127,15 @@ def _clique(obs: Observation, const: _Constants, params: GRFParams) -> _Clique:
     pp, vp = predict(pos[:, :, None, :], vel[:, :, None, :], const.u_cf, t, params.v_max, axis=0)
     s0 = np.sqrt(vel[0] * vel[0] + vel[1] * vel[1])
     return _Clique(
-        pos=pos, vel=vel, last=last, valid=valid,
+        pos=pos,
+        vel=vel,
+        last=last,
+        valid=valid,
         node_valid=np.concatenate([np.ones((1, obs.m), dtype=bool), valid]),
-        pp=pp, vp=vp, speed=np.sqrt(vp[0] * vp[0] + vp[1] * vp[1]), theta=np.arctan2(vp[1], vp[0]),
+        pp=pp,
+        vp=vp,
+        speed=np.sqrt(vp[0] * vp[0] + vp[1] * vp[1]),
+        theta=np.arctan2(vp[1], vp[0]),
         reach=0.5 * t * (s0 + np.minimum(s0 + params.u_max * t, params.v_max)),
     )
 
@@ -161,7 +167,10 @@ def _unary(cl: _Clique, obs: Observation, scene: Scene, const: _Constants, param
     return _Unary(
         acc=const.acc_mag + params.k_acc * np.exp(_turn(const, cl.last) / params.k_d),
         vel=params.k_vel * np.expm1(np.sqrt(dvx * dvx + dvy * dvy) / params.k_v),
-        obstacle=obstacle, region_out=region_out, region_in=region_in, w=w,
+        obstacle=obstacle,
+        region_out=region_out,
+        region_in=region_in,
+        w=w,
     )
 
 
@@ -175,8 +184,13 @@ def advance(obs: Observation, delay_s: float, v_max: float = math.inf) -> Observ
         return obs
     p, v = predict(obs.p, obs.v, obs.u_last, delay_s, v_max)
     nbr_p, nbr_v = predict(obs.nbr_p, obs.nbr_v, obs.nbr_u, delay_s, v_max)
-    return dataclasses.replace(obs, p=p, v=v, nbr_p=np.where(obs.nbr_valid[..., None], nbr_p, obs.nbr_p),
-                               nbr_v=np.where(obs.nbr_valid[..., None], nbr_v, obs.nbr_v))
+    return dataclasses.replace(
+        obs,
+        p=p,
+        v=v,
+        nbr_p=np.where(obs.nbr_valid[..., None], nbr_p, obs.nbr_p),
+        nbr_v=np.where(obs.nbr_valid[..., None], nbr_v, obs.nbr_v),
+    )
 
 
 KERNELS = ("numba", "numpy")
@@ -212,16 +226,35 @@ def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
     cl = _clique(obs, const, params)
     un = _unary(cl, obs, scene, const, params)
     unary = un.total()
-    tables = pair_tables(cl.pp, cl.speed, cl.theta, cl.reach, cl.pos, cl.valid,
-                         params.k_a, params.r_a, params.k_align, params.k_l, params.horizon, _scratch())
+    tables = pair_tables(
+        cl.pp,
+        cl.speed,
+        cl.theta,
+        cl.reach,
+        cl.pos,
+        cl.valid,
+        params.k_a,
+        params.r_a,
+        params.k_align,
+        params.k_l,
+        params.horizon,
+        _scratch(),
+    )
     field = mean_field(unary[0], unary[1:], tables, un.w[0], un.w[1:], cl.valid, params.tol, params.max_sweeps)
 
     choice = np.argmax(field.q_i, axis=0)
     u_star = const.u[choice]
     u, _ = clip_speed((1.0 - params.alpha) * obs.u_last + params.alpha * u_star, params.u_max)
     v_cmd, _ = clip_speed(obs.v + u * params.t_p, params.v_max)
-    return PlanResult(u=u, v_cmd=v_cmd, u_star=u_star, choice=choice.astype(np.int64), sweeps=field.sweeps,
-                      terms=_terms(choice, un, tables, field.q_j), q_peak=field.q_i.max(axis=0).astype(float))
+    return PlanResult(
+        u=u,
+        v_cmd=v_cmd,
+        u_star=u_star,
+        choice=choice.astype(np.int64),
+        sweeps=field.sweeps,
+        terms=_terms(choice, un, tables, field.q_j),
+        q_peak=field.q_i.max(axis=0).astype(float),
+    )
 
 
 def _terms(choice: npt.NDArray[np.int64], un: _Unary, tables: PairTables, q_j: Array) -> dict[str, Array]:
@@ -282,8 +315,9 @@ def _obstacle_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Arra
     d = np.sqrt(np.einsum("rcbk,rcbk->rcb", rel, rel))
     d = np.where(np.einsum("rcbk,rbk->rcb", rel, outward) < 0.0, 0.0, d)
     energy = np.zeros((nodes, c, m))
-    energy[node, :, robot] = (psi_o(d, params.k_o, params.d_beta, params.h) * seen[:, None, :]).sum(axis=-1) / \
-        seen.sum(axis=-1)[:, None]
+    energy[node, :, robot] = (psi_o(d, params.k_o, params.d_beta, params.h) * seen[:, None, :]).sum(axis=-1) / seen.sum(
+        axis=-1
+    )[:, None]
     nearest = np.where(seen, np.maximum(dist, 0.0), np.inf).min(axis=1)
     w[node, robot] = w_o(phi_beta(nearest, params.d_beta, params.h), params.d_beta, params.h)
     return energy, w
@@ -297,8 +331,9 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
     pos, pp = cl.pos, cl.pp
     _, nodes, c, m = pp.shape
     valid = cl.node_valid.reshape(-1)  # nodes flattened node-major: node n of robot r is row n·M + r
-    inside, target = region.clique_targets(pos.reshape(2, -1).T, valid, _fellows(nodes, m), params.r_sen,
-                                           params.r_a, scene.mean_shift)
+    inside, target = region.clique_targets(
+        pos.reshape(2, -1).T, valid, _fellows(nodes, m), params.r_sen, params.r_a, scene.mean_shift
+    )
     target += region.velocity * params.horizon
     dx = pp[0] - target[:, 0].reshape(nodes, 1, m)
     dy = pp[1] - target[:, 1].reshape(nodes, 1, m)
@@ -312,9 +347,16 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
 # ---- the compiled kernel (planner.kernel): argument packing --------------------------------------------------
 
 _NO_REGION = (
-    np.zeros(10), np.zeros(7, dtype=np.int64), np.zeros((1, 1), dtype=np.uint8), np.zeros(1, dtype=np.bool_),
-    np.zeros((1, 1), dtype=np.uint8), np.zeros((256, 3)), np.zeros((1, 1), dtype=np.int32),
-    np.full((1, 1), -1, dtype=np.int32), np.zeros((1, 1), dtype=np.int32), np.zeros((1, 2)),
+    np.zeros(10),
+    np.zeros(7, dtype=np.int64),
+    np.zeros((1, 1), dtype=np.uint8),
+    np.zeros(1, dtype=np.bool_),
+    np.zeros((1, 1), dtype=np.uint8),
+    np.zeros((256, 3)),
+    np.zeros((1, 1), dtype=np.int32),
+    np.full((1, 1), -1, dtype=np.int32),
+    np.zeros((1, 1), dtype=np.int32),
+    np.zeros((1, 2)),
 )
 
 
@@ -322,12 +364,35 @@ _NO_REGION = (
 def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
     """Candidates (C, 2), their (acc_mag, heading, moving) (3, C) and the scalar parameters the kernel reads."""
     const = _constants(params)
-    par = np.array([
-        params.horizon, params.v_max, params.u_max, params.k_acc, params.k_d, params.k_vel, params.k_v,
-        params.k_a, params.r_a, params.k_align, params.k_l, params.tol, params.max_sweeps,
-        params.k_o, params.d_beta, params.h, params.k_ro, params.ro_lin, params.k_ri, params.alpha, params.t_p,
-    ], dtype=float)
-    cand_f = np.ascontiguousarray(np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float)
+    par = np.array(
+        [
+            params.horizon,
+            params.v_max,
+            params.u_max,
+            params.k_acc,
+            params.k_d,
+            params.k_vel,
+            params.k_v,
+            params.k_a,
+            params.r_a,
+            params.k_align,
+            params.k_l,
+            params.tol,
+            params.max_sweeps,
+            params.k_o,
+            params.d_beta,
+            params.h,
+            params.k_ro,
+            params.ro_lin,
+            params.k_ri,
+            params.alpha,
+            params.t_p,
+        ],
+        dtype=float,
+    )
+    cand_f = np.ascontiguousarray(
+        np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float
+    )
     return const.u.copy(), cand_f, par  # writable, as every kernel argument (_arg)
 
 
@@ -340,13 +405,27 @@ def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
     ri, tables = _region_tables(shape, float(params.r_sen), float(params.r_a))
     r0, c0 = shape.origin
     shift = region.velocity * params.horizon
-    rg = np.array([region.centre[0], region.centre[1], math.cos(region.heading), math.sin(region.heading),
-                   shape.cell_size, r0, c0, shift[0], shift[1], params.r_a])
+    rg = np.array(
+        [
+            region.centre[0],
+            region.centre[1],
+            math.cos(region.heading),
+            math.sin(region.heading),
+            shape.cell_size,
+            r0,
+            c0,
+            shift[0],
+            shift[1],
+            params.r_a,
+        ]
+    )
     return (rg, ri[int(scene.mean_shift)], *tables)
 
 
 @functools.lru_cache(maxsize=16)
-def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
+def _region_tables(
+    shape: Shape, r_sen: float, r_occ: float
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
     """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`, `_Nearest`)."""
     from planner.shapes import _nearest_tables, _stencil_tables
 
@@ -355,8 +434,10 @@ def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.n
     h, w = shape.mask.shape
     index = np.full((h, w), -1, dtype=np.int32)
     index[shape.mask] = np.arange(shape.n, dtype=np.int32)  # row-major, as Shape.cells
-    tables = tuple(_arg(a, a.dtype) for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, index,
-                                            nt.ring, shape.cells))
+    tables = tuple(
+        _arg(a, a.dtype)
+        for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, index, nt.ring, shape.cells)
+    )
     return ri, tables  # type: ignore[return-value]
 
 
@@ -392,9 +473,34 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
     out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
     q_peak = np.empty(m)
-    plan_kernel(f(obs.p, dtype=float), f(obs.v, dtype=float), f(obs.u_last, dtype=float), f(obs.v_d, dtype=float),
-                f(obs.nbr_p, dtype=float), f(obs.nbr_v, dtype=float), f(obs.nbr_u, dtype=float),
-                f(obs.nbr_valid, dtype=np.bool_), cand, cand_f, par, *_beta_args(obs, scene, params),
-                *_region_args(scene, params), out_u, out_vcmd, out_ustar, choice, sweeps, terms, q_peak)
-    return PlanResult(u=out_u, v_cmd=out_vcmd, u_star=out_ustar, choice=choice, sweeps=sweeps,
-                      terms=dict(zip(TERMS, terms)), q_peak=q_peak)
+    plan_kernel(
+        f(obs.p, dtype=float),
+        f(obs.v, dtype=float),
+        f(obs.u_last, dtype=float),
+        f(obs.v_d, dtype=float),
+        f(obs.nbr_p, dtype=float),
+        f(obs.nbr_v, dtype=float),
+        f(obs.nbr_u, dtype=float),
+        f(obs.nbr_valid, dtype=np.bool_),
+        cand,
+        cand_f,
+        par,
+        *_beta_args(obs, scene, params),
+        *_region_args(scene, params),
+        out_u,
+        out_vcmd,
+        out_ustar,
+        choice,
+        sweeps,
+        terms,
+        q_peak,
+    )
+    return PlanResult(
+        u=out_u,
+        v_cmd=out_vcmd,
+        u_star=out_ustar,
+        choice=choice,
+        sweeps=sweeps,
+        terms=dict(zip(TERMS, terms)),
+        q_peak=q_peak,
+    )

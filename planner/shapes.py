@@ -124,7 +124,13 @@ class Shape:
 
     @classmethod
     def from_text(
-        cls, text: str, size: float, *, cells: int | None = None, cell_size: float | None = None, font: str | None = None
+        cls,
+        text: str,
+        size: float,
+        *,
+        cells: int | None = None,
+        cell_size: float | None = None,
+        font: str | None = None,
     ) -> "Shape":
         """Text rendered with Pillow (its scalable default font, or the TrueType/OpenType file `font`), cropped to ink.
 
@@ -151,7 +157,13 @@ class Shape:
 
     @classmethod
     def from_image(
-        cls, path: str | Path, size: float, *, cells: int | None = None, cell_size: float | None = None, threshold: float = 0.5
+        cls,
+        path: str | Path,
+        size: float,
+        *,
+        cells: int | None = None,
+        cell_size: float | None = None,
+        threshold: float = 0.5,
     ) -> "Shape":
         """Dark pixels (luminance < threshold, transparent pixels count as white) of an image file, cropped to them."""
         if not (0.0 < threshold <= 1.0):
@@ -210,7 +222,9 @@ def _resolution(ink: Mask, size: float, cells: int | None, cell_size: float | No
     return _DEFAULT_RES
 
 
-def _rendered(render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str) -> "Shape":
+def _rendered(
+    render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str
+) -> "Shape":
     """Render at a trial scale, re-render finely enough for the grid (≥ _OVERSAMPLE px per cell), then fit."""
     px = 256
     ink = _crop(render(px))
@@ -264,7 +278,9 @@ def _binarise(ink: Mask, res: int, cells: int | None) -> Mask:
     """The ink's coverage on a grid `res` cells across, thresholded as `_fit` says and cropped."""
     scale = res / max(ink.shape)
     grid = (max(1, round(ink.shape[1] * scale)), max(1, round(ink.shape[0] * scale)))
-    coverage = np.asarray(Image.fromarray(ink.astype(np.uint8) * 255).resize(grid, Image.Resampling.BOX), dtype=float) / 255.0
+    coverage = (
+        np.asarray(Image.fromarray(ink.astype(np.uint8) * 255).resize(grid, Image.Resampling.BOX), dtype=float) / 255.0
+    )
     threshold = 0.5
     if cells is not None:
         ranked = np.sort(coverage, axis=None)[::-1]
@@ -336,11 +352,19 @@ class RegionView:
         all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
         pts = _points(points, "points")
         row, col = self._cell(pts)
-        return self._nearest_free(pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
-                                  float(r_occ))
+        return self._nearest_free(
+            pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool), float(r_occ)
+        )
 
-    def _nearest_free(self, pts: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
-                      valid: npt.NDArray[np.bool_], r_occ: float) -> Array:
+    def _nearest_free(
+        self,
+        pts: Array,
+        row: npt.NDArray[np.int64],
+        col: npt.NDArray[np.int64],
+        others: Array,
+        valid: npt.NDArray[np.bool_],
+        r_occ: float,
+    ) -> Array:
         """nearest_free_cell for points pts (P, 2) in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
         tab = _nearest_tables(self.shape)
         h, w = tab.near.shape
@@ -376,13 +400,20 @@ class RegionView:
         if valid.shape != others.shape[:2]:
             raise InputError(f"mean_shift_target others_valid must have shape {others.shape[:2]}, got {valid.shape}")
         tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
-        rows, cols = (a.reshape(len(p), 1 + others.shape[1])
-                      for a in self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2)))
+        rows, cols = (
+            a.reshape(len(p), 1 + others.shape[1])
+            for a in self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2))
+        )
         row, col = rows[:, 0], cols[:, 0]
         return self._mean_shift(p, row, col, self._patch(row, col, tab), rows[:, 1:], cols[:, 1:], valid, tab)
 
     def clique_targets(
-        self, points: Array, valid: npt.NDArray[np.bool_], others: npt.NDArray[np.int64], r_sen: float, r_occ: float,
+        self,
+        points: Array,
+        valid: npt.NDArray[np.bool_],
+        others: npt.NDArray[np.int64],
+        r_sen: float,
+        r_occ: float,
         mean_shift: bool = True,
     ) -> tuple[npt.NDArray[np.bool_], Array]:
         """Where each member of a clique is drawn by the region: (inside (P,), target (P, 2)).
@@ -405,13 +436,13 @@ class RegionView:
         if outside.any():
             at = np.flatnonzero(outside)
             fellows = others[at]
-            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows],
-                                            float(r_occ))
+            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows], float(r_occ))
         if mean_shift and inside.any():
             at = np.flatnonzero(inside)
             fellows = others[at]
-            target[at] = self._mean_shift(points[at], row[at], col[at], patch[at], row[fellows], col[fellows],
-                                          valid[fellows], tab)
+            target[at] = self._mean_shift(
+                points[at], row[at], col[at], patch[at], row[fellows], col[fellows], valid[fellows], tab
+            )
         return inside, target
 
     @staticmethod
@@ -430,8 +461,15 @@ class RegionView:
         return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
 
     def _mean_shift(
-        self, p: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], patch: npt.NDArray[np.intp],
-        o_row: npt.NDArray[np.int64], o_col: npt.NDArray[np.int64], o_valid: npt.NDArray[np.bool_], tab: _Stencil,
+        self,
+        p: Array,
+        row: npt.NDArray[np.int64],
+        col: npt.NDArray[np.int64],
+        patch: npt.NDArray[np.intp],
+        o_row: npt.NDArray[np.int64],
+        o_col: npt.NDArray[np.int64],
+        o_valid: npt.NDArray[np.bool_],
+        tab: _Stencil,
     ) -> Array:
         """mean_shift_target from grid cells: robots (P, 2) in cells (row, col) (P,) with stencil rows `patch`, their
         others in cells (o_row, o_col) (P, K), o_valid (P, K)."""
@@ -561,8 +599,9 @@ def prepare(shape: Shape, r_sen: float, r_occ: float) -> None:
     _stencil_tables(shape, float(r_sen), float(r_occ))
 
 
-def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
-                 ) -> npt.NDArray[np.uint8]:
+def _pack_shifts(
+    image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
+) -> npt.NDArray[np.uint8]:
     """(H·W, ⌈S/8⌉) uint8, row-major over size = (H, W): bit s (packbits' order) of pixel (a, b) is
     image[row0[s] + a, col0[s] + b] — one shifted view of the image per bit, OR-ed into its byte's plane."""
     h, w = size

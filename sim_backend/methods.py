@@ -33,8 +33,9 @@ def parse_assignments(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def make_method(name: str, preset: str | None = None, overrides: Mapping[str, str] | None = None, k: int = 3,
-                kernel: str = "numba") -> Method:
+def make_method(
+    name: str, preset: str | None = None, overrides: Mapping[str, str] | None = None, k: int = 3, kernel: str = "numba"
+) -> Method:
     """Build a method by name with a named preset and NAME=VALUE overrides (unknown names are errors); kernel:
     the GRF implementation (planner.plan.KERNELS)."""
     overrides = dict(overrides or {})

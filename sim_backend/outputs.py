@@ -76,9 +76,15 @@ def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) 
             heading = np.where(speed > 1e-3, trace.v[last] / np.maximum(speed, 1e-9), 0.0)
             snaps.append((phase.label, cells, trail, heading))
     return {
-        "p": trace.p, "obstacles": scenario.obstacles, "regions": regions, "snaps": snaps, "table": table,
+        "p": trace.p,
+        "obstacles": scenario.obstacles,
+        "regions": regions,
+        "snaps": snaps,
+        "table": table,
         "route": None if scenario.route is None else np.asarray(scenario.route.waypoints, dtype=float),
-        "shaped": bool(scenario.phases), "r_coll": scenario.r_coll, "r_body": scenario.r_body,
+        "shaped": bool(scenario.phases),
+        "r_coll": scenario.r_coll,
+        "r_body": scenario.r_body,
     }
 
 
@@ -96,28 +102,47 @@ def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
     t = table["t"]
     plots.plot_series(paths[1], t, {"order": table["order"]}, "order", title, hline=0.9)
     plots.plot_series(
-        paths[2], t, {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
-        "nearest-neighbour distance [m]", title, band=(table["d_min"], table["d_max"]), hline=inputs["r_coll"],
+        paths[2],
+        t,
+        {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
+        "nearest-neighbour distance [m]",
+        title,
+        band=(table["d_min"], table["d_max"]),
+        hline=inputs["r_coll"],
     )
     if obstacles.count:
         paths.append(out / "obstacle_distance.png")
-        plots.plot_series(paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title,
-                          hline=inputs["r_body"])
+        plots.plot_series(
+            paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title, hline=inputs["r_body"]
+        )
     if inputs["shaped"]:
         paths.append(out / "region_energy.png")
-        plots.plot_series(paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title)
+        plots.plot_series(
+            paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title
+        )
         paths.append(out / "shapes.png")
         plots.plot_phase_snapshots(paths[-1], inputs["snaps"], title)
         paths.append(out / "shape_rates.png")
         plots.plot_series(
-            paths[-1], t, {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
-            "rate", title, hline=0.9,
+            paths[-1],
+            t,
+            {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
+            "rate",
+            title,
+            hline=0.9,
         )
     return paths
 
 
-def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], recording_id: str,
-                    method: Any, summary: dict[str, Any]) -> None:
+def write_recording(
+    path: Path,
+    scenario: Scenario,
+    trace: Trace,
+    table: dict[str, np.ndarray],
+    recording_id: str,
+    method: Any,
+    summary: dict[str, Any],
+) -> None:
     from viz import rrd as recording
 
     rec = recording.open_recording(path, recording_id)
@@ -127,7 +152,9 @@ def write_recording(path: Path, scenario: Scenario, trace: Trace, table: dict[st
     for s, idx in enumerate(trace.phase):
         if idx != last and idx >= 0:
             phase = scenario.phases[idx]
-            recording.log_region(rec, float(trace.t[s]), scenario.region(trace.t[s] - scenario.dt).cells_world(), phase.label)
+            recording.log_region(
+                rec, float(trace.t[s]), scenario.region(trace.t[s] - scenario.dt).cells_world(), phase.label
+            )
         last = idx
     metric_cols = {k: v for k, v in table.items() if k not in ("t", "phase") and not np.all(np.isnan(v))}
     recording.send_metrics(rec, trace.t, metric_cols)
@@ -162,25 +189,70 @@ def log_inputs(rec: Any, scenario: Scenario, trace: Trace, method: Any, summary:
         else:
             pose[s, 0] = -1
     params = dataclasses.asdict(method.params) if dataclasses.is_dataclass(method.params) else {}
-    settings = {"scenario": scenario.name, "seed": scenario.seed, "n": n, "duration": scenario.duration,
-                "model": scenario.model, "dt": scenario.dt, "substeps": scenario.substeps, "r_coll": scenario.r_coll,
-                "r_body": scenario.r_body, "mean_shift": scenario.mean_shift, "grf_preset": scenario.grf_preset, "method": method.name, "k": method.k}
-    rec.log("inputs/batch", rr.AnyValues(settings=json.dumps(settings), params=json.dumps(params),
-                                          summary=json.dumps(summary)), static=True)
+    settings = {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "n": n,
+        "duration": scenario.duration,
+        "model": scenario.model,
+        "dt": scenario.dt,
+        "substeps": scenario.substeps,
+        "r_coll": scenario.r_coll,
+        "r_body": scenario.r_body,
+        "mean_shift": scenario.mean_shift,
+        "grf_preset": scenario.grf_preset,
+        "method": method.name,
+        "k": method.k,
+    }
+    rec.log(
+        "inputs/batch",
+        rr.AnyValues(settings=json.dumps(settings), params=json.dumps(params), summary=json.dumps(summary)),
+        static=True,
+    )
     rec.log("inputs/start", rr.AnyValues(p0=scenario.p0.astype(float).reshape(-1), v0=v0.reshape(-1)), static=True)
     rrd.log_obstacle_arrays(rec, "inputs/obstacles", scenario.obstacles)
     for i, phase in enumerate(scenario.phases):
         h, w = phase.shape.mask.shape
-        rec.log(f"inputs/phases/{i}", rr.AnyValues(mask=np.packbits(phase.shape.mask, axis=None), height=h, width=w,
-                                                   cell_size=float(phase.shape.cell_size), label=phase.label,
-                                                   t_start=float(phase.t_start), t_end=float(phase.t_end)), static=True)
+        rec.log(
+            f"inputs/phases/{i}",
+            rr.AnyValues(
+                mask=np.packbits(phase.shape.mask, axis=None),
+                height=h,
+                width=w,
+                cell_size=float(phase.shape.cell_size),
+                label=phase.label,
+                t_start=float(phase.t_start),
+                t_end=float(phase.t_end),
+            ),
+            static=True,
+        )
     index = [rr.TimeColumn("step", sequence=np.arange(steps))]
-    rrd.send_values(rec, "inputs/steps", index, t=trace.t - scenario.dt, p=p_in, v=v_in, u_last=u_in, v_d=v_d,
-                    goal=goal, region=pose, u=trace.u, v_cmd=trace.v_cmd, choice=trace.choice)
+    rrd.send_values(
+        rec,
+        "inputs/steps",
+        index,
+        t=trace.t - scenario.dt,
+        p=p_in,
+        v=v_in,
+        u_last=u_in,
+        v_d=v_d,
+        goal=goal,
+        region=pose,
+        u=trace.u,
+        v_cmd=trace.v_cmd,
+        choice=trace.choice,
+    )
 
 
-def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], summary: dict[str, Any],
-              method: Any, plotter: Plotter | None = None) -> None:
+def write_run(
+    out: Path,
+    scenario: Scenario,
+    trace: Trace,
+    table: dict[str, np.ndarray],
+    summary: dict[str, Any],
+    method: Any,
+    plotter: Plotter | None = None,
+) -> None:
     """summary.json, metrics.csv, the plots (by `plotter` while the recording is written, if given) and run.rrd
     with the run's input log (method: the run's, for replay --replan / --resim)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -191,5 +263,6 @@ def write_run(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.n
     else:
         plotter.submit(out, scenario, trace, table, title)
     write_csv(out / "metrics.csv", table)
-    write_recording(out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}",
-                    method, summary)
+    write_recording(
+        out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}", method, summary
+    )

@@ -41,7 +41,9 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     cols["sweeps_mean"] = trace.sweeps.mean(axis=1)
     speed = np.linalg.norm(trace.v, axis=-1)
     total = speed.sum(axis=1)
-    cols["polarisation"] = np.where(total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0)
+    cols["polarisation"] = np.where(
+        total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0
+    )
     r_pair = np.nextafter(scenario.r_coll, 0.0)
     variance = np.zeros(steps)
     for s in range(steps):
@@ -75,9 +77,23 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
 
 
 COLUMNS = (
-    "t", "phase", "order", "d_min", "d_avg", "d_max", "obstacle_d", "collisions", "obstacle_contacts",
-    "polarisation", "entering_rate", "coverage_rate", "distance_variance", "region_energy", "mean_abs_du",
-    "plan_ms", "sweeps_mean",
+    "t",
+    "phase",
+    "order",
+    "d_min",
+    "d_avg",
+    "d_max",
+    "obstacle_d",
+    "collisions",
+    "obstacle_contacts",
+    "polarisation",
+    "entering_rate",
+    "coverage_rate",
+    "distance_variance",
+    "region_energy",
+    "mean_abs_du",
+    "plan_ms",
+    "sweeps_mean",
 )
 
 
@@ -90,7 +106,7 @@ def collision_pairs(trace: Trace, r_coll: float) -> set[tuple[int, int]]:
 
 
 def _tail_mean(x: Array, frac: float = 0.1) -> float | None:
-    tail = x[-max(1, int(len(x) * frac)):]
+    tail = x[-max(1, int(len(x) * frac)) :]
     return None if np.all(np.isnan(tail)) else float(np.nanmean(tail))
 
 

@@ -17,28 +17,61 @@ from fleet.commands._options import positive_float, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dryrun", help="fly the mission with simulated drones (all processes, loopback)", description=__doc__)
+    p = sub.add_parser(
+        "dryrun", help="fly the mission with simulated drones (all processes, loopback)", description=__doc__
+    )
     p.add_argument("--drones", type=positive_int, default=10, help="number of drones (default 10)")
     p.add_argument("--mission", default="lab", help="'lab' (S, Y, S, U) or the letters to form (default lab)")
     p.add_argument("--hold", type=positive_float, default=25.0, help="seconds each letter is held (LETTERS only)")
     p.add_argument("--out", default="dryrun", help="output directory (default ./dryrun)")
     p.add_argument("--viewer", action="store_true", help="also stream to a spawned rerun viewer")
-    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
-                   help="the planners' implementation: compiled (default) or the numpy reference")
-    p.add_argument("--fault", action="append", default=[], metavar="NAME:KEY=VALUE[,…]", help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
-                   "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
-                   "mocap:pause_after=12,pause_for=4, tello4:battery=18")
-    p.add_argument("--link", action="append", default=[], metavar="[NAME:][up:|down:]SPEC",
-                   help="the simulated radio: typical (40 ± 20 ms, 3 %% loss), bad (80 ± 40 ms, 10 %%) or "
-                        "delay=MS,jitter=MS,loss=P[,burst=N] (sim-tellos --link)")
+    p.add_argument(
+        "--kernel",
+        choices=("numba", "numpy"),
+        default="numba",
+        help="the planners' implementation: compiled (default) or the numpy reference",
+    )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="NAME:KEY=VALUE[,…]",
+        help="a fault of the simulated world in simulator seconds (sim-tellos --fault), e.g. "
+        "tello2:silent_after=20, tello3:drift_vx=0.8,drift_after=12, tello1:untracked_after=12,untracked_for=3, "
+        "mocap:pause_after=12,pause_for=4, tello4:battery=18",
+    )
+    p.add_argument(
+        "--link",
+        action="append",
+        default=[],
+        metavar="[NAME:][up:|down:]SPEC",
+        help="the simulated radio: typical (40 ± 20 ms, 3 %% loss), bad (80 ± 40 ms, 10 %%) or "
+        "delay=MS,jitter=MS,loss=P[,burst=N] (sim-tellos --link)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated radio and loss faults")
     p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
-    p.add_argument("--mocap-replay", metavar="FILE", help="read the mocap from this NatNet capture (pcap/pcapng, "
-                   "e.g. from mocap-record) replayed by fake-mocap --replay, not from the simulator")
-    p.add_argument("--kill-planner", action="append", default=[], type=_planner_fault, metavar="NAME=SECONDS",
-                   help="SIGKILL drone NAME's planner at mission time SECONDS (0: take-off done), e.g. tello2=5")
-    p.add_argument("--stop-planner", action="append", default=[], type=_planner_fault, metavar="NAME=SECONDS",
-                   help="SIGSTOP (hang) drone NAME's planner at mission time SECONDS")
+    p.add_argument(
+        "--mocap-replay",
+        metavar="FILE",
+        help="read the mocap from this NatNet capture (pcap/pcapng, "
+        "e.g. from mocap-record) replayed by fake-mocap --replay, not from the simulator",
+    )
+    p.add_argument(
+        "--kill-planner",
+        action="append",
+        default=[],
+        type=_planner_fault,
+        metavar="NAME=SECONDS",
+        help="SIGKILL drone NAME's planner at mission time SECONDS (0: take-off done), e.g. tello2=5",
+    )
+    p.add_argument(
+        "--stop-planner",
+        action="append",
+        default=[],
+        type=_planner_fault,
+        metavar="NAME=SECONDS",
+        help="SIGSTOP (hang) drone NAME's planner at mission time SECONDS",
+    )
     p.set_defaults(run=run)
 
 
@@ -61,9 +94,11 @@ def summary_line(summary: dict, out: str) -> str:
     shapes = " ".join(f"{s['label']} {s['entering_rate_max']:.2f}" for s in summary.get("shapes", []))
     d_min = summary.get("d_min")
     d_min_text = f"{d_min:.3f} m" if isinstance(d_min, (int, float)) else "—"
-    return (f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
-            f"collisions {summary.get('collisions')}, d_min {d_min_text}, entering {shapes or '—'}, "
-            f"rrd verified {summary.get('rrd_verified')} → {out}/summary.json")
+    return (
+        f"dryrun: {summary.get('drones')} drones, {summary.get('duration_s', 0):.0f} s, "
+        f"collisions {summary.get('collisions')}, d_min {d_min_text}, entering {shapes or '—'}, "
+        f"rrd verified {summary.get('rrd_verified')} → {out}/summary.json"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -89,12 +124,25 @@ def run(args: argparse.Namespace) -> int:
     from fleet.landing import summary_line as not_landed_line
 
     links_of(args.link, names)  # a bad --link fails here, named
-    faults = DryRunFaults(sim=tuple(args.fault), sim_params=tuple(args.sim_param), link=tuple(args.link),
-                          seed=args.seed, planner_kill=dict(args.kill_planner), planner_stop=dict(args.stop_planner))
+    faults = DryRunFaults(
+        sim=tuple(args.fault),
+        sim_params=tuple(args.sim_param),
+        link=tuple(args.link),
+        seed=args.seed,
+        planner_kill=dict(args.kill_planner),
+        planner_stop=dict(args.stop_planner),
+    )
     replay = None if args.mocap_replay is None else Path(args.mocap_replay)
-    summary = dry_run(args.drones, Path(args.out), mission=mission, faults=faults, viewer=args.viewer,
-                      mocap_replay=replay, kernel=args.kernel,
-                      console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration))
+    summary = dry_run(
+        args.drones,
+        Path(args.out),
+        mission=mission,
+        faults=faults,
+        viewer=args.viewer,
+        mocap_replay=replay,
+        kernel=args.kernel,
+        console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration),
+    )
     print(summary_line(summary, args.out))
     if summary.get("not_landed"):
         print(f"dryrun: {not_landed_line(summary['not_landed'])}")

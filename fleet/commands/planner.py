@@ -22,19 +22,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("planner", help="one drone's planner process", description=__doc__)
     p.add_argument("--drone", required=True, help="the drone's name (as in the lab config)")
     p.add_argument("--hub", default="tls/127.0.0.1:7447", help="the hub's zenoh endpoint")
-    p.add_argument("--certs", default=None, metavar="DIR",
-                   help="the lab's certificate directory (default: $TELLO_FLEET_CERTS)")
+    p.add_argument(
+        "--certs", default=None, metavar="DIR", help="the lab's certificate directory (default: $TELLO_FLEET_CERTS)"
+    )
     p.add_argument("--hub-id", required=True, help="the hub instance served (the manager passes it)")
     p.add_argument("--address", required=True, metavar="HOST[:PORT]", help="the drone's rc address (port 8889)")
     p.add_argument("--rate", type=positive_float, default=20.0, help="control rate [Hz] (default 20)")
     p.add_argument("--preset", default="real-cal", help="GRF parameter preset (default real-cal)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="override a GRF parameter")
     p.add_argument("--k", type=nonnegative_int, default=3, help="neighbours perceived (default 3)")
-    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
-                   help="planner implementation: compiled (default) or the numpy reference")
+    p.add_argument(
+        "--kernel",
+        choices=("numba", "numpy"),
+        default="numba",
+        help="planner implementation: compiled (default) or the numpy reference",
+    )
     p.add_argument("--stale-ms", type=positive_float, default=200.0, help="swarm state age limit [ms]")
-    p.add_argument("--gains", action="append", default=[], metavar="NAME=VALUE[,…]",
-                   help="rc gains k_v, k_z, k_yaw, rc_max (fleet.rc.RcGains)")
+    p.add_argument(
+        "--gains",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE[,…]",
+        help="rc gains k_v, k_z, k_yaw, rc_max (fleet.rc.RcGains)",
+    )
     p.set_defaults(run=run)
 
 
@@ -52,9 +62,15 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING, format=f"planner {args.drone}: %(levelname)s %(message)s")
     cfg = NodeConfig(
-        drone=bus.key_segment(args.drone), hub=bus.check_endpoint(args.hub), address=parse_address(args.address),
-        params=preset(args.preset).with_overrides(parse_overrides(args.param)), rate_hz=args.rate, k=args.k,
-        stale_ms=args.stale_ms, gains=parse_gains(args.gains), certs_dir=args.certs,
+        drone=bus.key_segment(args.drone),
+        hub=bus.check_endpoint(args.hub),
+        address=parse_address(args.address),
+        params=preset(args.preset).with_overrides(parse_overrides(args.param)),
+        rate_hz=args.rate,
+        k=args.k,
+        stale_ms=args.stale_ms,
+        gains=parse_gains(args.gains),
+        certs_dir=args.certs,
         hub_id=check_instance_id(args.hub_id),
     )
     set_default_kernel(args.kernel)

@@ -17,10 +17,18 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=positive_float, default=None, help="simulated seconds (scenario default)")
     p.add_argument("--shape", default=None, help="text to render, or a path to a PNG/JPEG bitmap")
     p.add_argument("--no-mean-shift", action="store_true", help="ablation: no mean-shift exploration energy")
-    p.add_argument("--preset", default=None, help="parameter preset of the method (grf: sim1, sim2, real = Table I; sim1-cal, sim2-cal, real-cal = calibrated; default: the scenario\'s -cal)")
+    p.add_argument(
+        "--preset",
+        default=None,
+        help="parameter preset of the method (grf: sim1, sim2, real = Table I; sim1-cal, sim2-cal, real-cal = calibrated; default: the scenario's -cal)",
+    )
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="override one parameter")
-    p.add_argument("--kernel", choices=("numba", "numpy"), default="numba",
-                   help="GRF planner implementation: compiled (default) or the numpy reference")
+    p.add_argument(
+        "--kernel",
+        choices=("numba", "numpy"),
+        default="numba",
+        help="GRF planner implementation: compiled (default) or the numpy reference",
+    )
     p.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -65,16 +73,30 @@ def simulate(scenario, method, desc: str, quiet: bool = False):
 
 
 def print_summary(summary: dict) -> None:
-    keys = ("collisions", "d_min", "obstacle_d_min", "order_final", "order_convergence_s", "entering_rate_final",
-            "coverage_rate_final", "mean_abs_du", "wall_s", "realtime_factor")
-    print(f"{summary['scenario']} · {summary['method']} · seed {summary['seed']} · {summary['robots']} robots · {summary['duration_s']:.0f} s")
+    keys = (
+        "collisions",
+        "d_min",
+        "obstacle_d_min",
+        "order_final",
+        "order_convergence_s",
+        "entering_rate_final",
+        "coverage_rate_final",
+        "mean_abs_du",
+        "wall_s",
+        "realtime_factor",
+    )
+    print(
+        f"{summary['scenario']} · {summary['method']} · seed {summary['seed']} · {summary['robots']} robots · {summary['duration_s']:.0f} s"
+    )
     for k in keys:
         v = summary[k]
         print(f"  {k:<22} {'—' if v is None else (f'{v:.3f}' if isinstance(v, float) else v)}")
     for ph in summary["phases"]:
         tte = ph["time_to_enter_s"]
-        print(f"  shape {ph['label']!r:<8} entering max {ph['entering_rate_max']:.2f}  coverage max {ph['coverage_rate_max']:.2f}"
-              f"  entered (≥0.9) after {'never' if tte is None else f'{tte:.1f} s'}")
+        print(
+            f"  shape {ph['label']!r:<8} entering max {ph['entering_rate_max']:.2f}  coverage max {ph['coverage_rate_max']:.2f}"
+            f"  entered (≥0.9) after {'never' if tte is None else f'{tte:.1f} s'}"
+        )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -83,7 +83,9 @@ def test_recorded_cliques_exercise_every_term():
     """The recordings cover perception of obstacles, robots outside and inside a region, and repulsion."""
     seen = {name: 0.0 for name in TERMS}
     for _, obs, scene in recorded():
-        for name, value in plan_numpy(obs, scene, preset(f"{'sim1' if scene.obstacles.count else 'sim2'}-cal")).terms.items():
+        for name, value in plan_numpy(
+            obs, scene, preset(f"{'sim1' if scene.obstacles.count else 'sim2'}-cal")
+        ).terms.items():
             seen[name] = max(seen[name], float(np.max(np.abs(value))))
     assert all(seen[name] > 0 for name in TERMS), seen
 
@@ -93,8 +95,17 @@ def test_ties_are_broken_alike():
     # candidates have equal energies, and both kernels pick the lower index.
     params = preset("sim2-cal").with_overrides({"k_acc": 1e-6})
     z = np.zeros((1, 2))
-    obs = Observation(z, z, z, np.array([[0.3, 0.0]]), z, np.zeros((1, 3, 2)), np.zeros((1, 3, 2)),
-                      np.zeros((1, 3, 2)), np.zeros((1, 3), dtype=bool))
+    obs = Observation(
+        z,
+        z,
+        z,
+        np.array([[0.3, 0.0]]),
+        z,
+        np.zeros((1, 3, 2)),
+        np.zeros((1, 3, 2)),
+        np.zeros((1, 3, 2)),
+        np.zeros((1, 3), dtype=bool),
+    )
     ref = plan_numpy(obs, Scene(), params)
     got = plan(obs, Scene(), params, kernel="numba")
     q_best = ref.terms["total"][0]
@@ -111,8 +122,12 @@ def test_ties_are_broken_alike():
 def test_kernel_is_selectable_by_name():
     assert KERNELS == ("numba", "numpy")
     with pytest.raises(InputError, match="kernel 'cuda'"):
-        plan(Observation(*(np.zeros((1, 2)),) * 5, *(np.zeros((1, 0, 2)),) * 3, np.zeros((1, 0), dtype=bool)),
-             Scene(), preset("sim2"), kernel="cuda")
+        plan(
+            Observation(*(np.zeros((1, 2)),) * 5, *(np.zeros((1, 0, 2)),) * 3, np.zeros((1, 0), dtype=bool)),
+            Scene(),
+            preset("sim2"),
+            kernel="cuda",
+        )
     with pytest.raises(InputError, match="kernel"):
         set_default_kernel("fortran")
 
@@ -124,7 +139,8 @@ def test_one_compiled_specialisation_serves_every_scene():
     for _, obs, scene in recorded()[::7]:
         for sc in (scene, Scene(scene.obstacles, None, True), Scene()):
             plan(obs, sc, preset("real-cal"), kernel="numba")
-    frozen = Observation(*(np.broadcast_to(np.zeros(2), (1, 2)),) * 5, *(np.zeros((1, 2, 2)),) * 3,
-                         np.ones((1, 2), dtype=bool))
+    frozen = Observation(
+        *(np.broadcast_to(np.zeros(2), (1, 2)),) * 5, *(np.zeros((1, 2, 2)),) * 3, np.ones((1, 2), dtype=bool)
+    )
     plan(frozen, Scene(), preset("sim1"), kernel="numba")
     assert len(plan_kernel.signatures) == 1
