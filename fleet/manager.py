@@ -33,7 +33,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +41,8 @@ import numpy as np
 
 from fleet import bus, certs, failsafe
 from fleet.config import LabConfig
-from fleet.mission import FollowRoute, Form, Hold
 from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
+from fleet.mission import FollowRoute, Form, Hold
 from fleet.modes import Mode, transition
 from planner.errors import InputError
 
@@ -251,7 +251,7 @@ class Manager:
 
         cfg = self.cfg
         self.t0_ns = time.monotonic_ns()
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+        stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         from fleet.drone_link import DroneLinkError
         from fleet.out_dir import check_out_dir
 

@@ -496,6 +496,7 @@ class SwarmState:
                 self.yaw.tolist(),
                 self.velocity.tolist(),
                 self.tracking.tolist(),
+                strict=True,
             )
         ]
 
@@ -728,7 +729,7 @@ class ObstacleSet:
             raise InputError(f"ObstacleSet: {len(lines)} polylines but {len(closed)} closed flags")
         if len(circles) > 0xFFFF or len(lines) > 0xFFFF:
             raise InputError(f"ObstacleSet holds at most 65535 circles and polylines, got {len(circles)}, {len(lines)}")
-        for i, (v, c) in enumerate(zip(lines, closed)):
+        for i, (v, c) in enumerate(zip(lines, closed, strict=True)):
             if v.ndim != 2 or v.shape[1] != 2 or not (3 if c else 2) <= len(v) <= 0xFFFF:
                 raise InputError(f"ObstacleSet.polylines[{i}] must be (V, 2) with V ≥ {3 if c else 2}, got {v.shape}")
         object.__setattr__(self, "circles", circles)
@@ -747,8 +748,8 @@ class ObstacleSet:
 
     def obstacles(self) -> Obstacles:
         """As planner.obstacles.Obstacles (circles, then polygons and walls)."""
-        polygons = [v for v, c in zip(self.polylines, self.closed) if c]
-        walls = [v for v, c in zip(self.polylines, self.closed) if not c]
+        polygons = [v for v, c in zip(self.polylines, self.closed, strict=True) if c]
+        walls = [v for v, c in zip(self.polylines, self.closed, strict=True) if not c]
         try:
             return Obstacles.build([tuple(c) for c in self.circles], polygons, walls)
         except ValueError as exc:
@@ -762,7 +763,8 @@ class ObstacleSet:
     def encode(self) -> bytes:
         """The wire bytes (class docstring)."""
         table = np.array(
-            [(len(v), c) for v, c in zip(self.polylines, self.closed)], dtype=[("n", "<u2"), ("closed", "u1")]
+            [(len(v), c) for v, c in zip(self.polylines, self.closed, strict=True)],
+            dtype=[("n", "<u2"), ("closed", "u1")],
         )
         verts = np.concatenate(self.polylines) if self.polylines else np.zeros((0, 2))
         return b"".join(

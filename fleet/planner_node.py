@@ -1,8 +1,8 @@
 """One drone's planner process: latest swarm state + mission in, GRF plan for M = 1, rc out, diagnostics back.
 
-The I/O shell (`PlannerNode`) of the pure core (fleet.planner_core.PlannerCore): a zenoh client of the hub reading every input
-through a `RingChannel(1)` (the newest sample only: the frames dealt to this drone read by a receiving thread, the
-others polled once per tick, after its rc went out), an RcSender gated by the drone's mode (PLANNER), and a
+The I/O shell (`PlannerNode`) of the pure core (fleet.planner_core.PlannerCore): a zenoh client of the hub reading
+every input through a `RingChannel(1)` (the newest sample only: the frames dealt to this drone read by a receiving
+thread, the others polled once per tick, after its rc went out), an RcSender gated by the drone's mode (PLANNER), and a
 PlannerDiag published per tick.
 
 Timing: the manager deals the mocap frames to the planners at the control rate (fleet.turns: each drone gets
@@ -73,7 +73,7 @@ class Newest:
         while True:
             try:
                 sample = self._sub.recv()
-            except Exception:  # ZError "channel is empty and closed": the session closed
+            except Exception:  # noqa: BLE001 -- ZError "channel is empty and closed": the session closed
                 return
             recv_ns = time.monotonic_ns()
             with self._lock:
@@ -199,7 +199,7 @@ class PlannerNode:
             closer = self._closers.pop()
             try:
                 closer()
-            except Exception as exc:  # keep closing the rest
+            except Exception as exc:  # noqa: BLE001 -- keep closing the rest
                 log.warning("planner %s: closing failed: %s", self.cfg.drone, exc)
 
     def _poll(self, name: str, cls: type[MessageT]) -> MessageT | None:
@@ -342,7 +342,7 @@ class PlannerNode:
             while not stop.is_set():
                 ticks, wait = self.ticks, self._period * (1.0 + FRESH_WAIT if self._turned else 1.0)
                 with self._ticked:
-                    self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)
+                    self._ticked.wait_for(lambda ticks=ticks: self.ticks != ticks or stop.is_set(), wait)
                 if self.ticks == ticks and not stop.is_set():
                     self._tick(turned=False)
                 if self.hub is not None and (reason := self.hub.lost()) is not None:

@@ -193,7 +193,7 @@ def load_inputs(path: Path) -> Recording:
     frames = frame[:, 0].astype(np.int64)
     rows = {int(f): i for i, f in enumerate(frames)}
     missions, mission_t = {}, {}
-    for t_ns, payload in zip(*_column(ent.get("/inputs/mission", []), "payload")):
+    for t_ns, payload in zip(*_column(ent.get("/inputs/mission", []), "payload"), strict=True):
         m = MissionState.decode(payload)
         missions[m.seq], mission_t[m.seq] = m, int(t_ns)
     labels = {
@@ -218,7 +218,7 @@ def load_inputs(path: Path) -> Recording:
     ticks: list[list[tuple[int, PlannerDiag]]] = []
     for name in names:
         t, payloads = _column(ent.get(f"/planner/{name}", []), "payload")
-        ticks.append(list(zip(t.tolist(), _diags(path, name, payloads))))
+        ticks.append(list(zip(t.tolist(), _diags(path, name, payloads), strict=True)))
     if not any(ticks):
         raise InputError(f"{path}: no planner ticks to replan (the planners never reported)")
     params = json.loads(_static(planners, "params")[0])
@@ -556,7 +556,7 @@ def explain_tick(rec: Recording, d: PlannerDiag, params: GRFParams | None = None
             "v_cmd": list(d.v_cmd),
             "sweeps": d.sweeps,
             "q_peak": d.q_peak,
-            "terms": dict(zip(PlannerDiag.TERMS, d.terms)),
+            "terms": dict(zip(PlannerDiag.TERMS, d.terms, strict=True)),
         },
         "replanned": {"rc": list(tick.rc), "stale": tick.stale},
     }

@@ -100,7 +100,7 @@ class PlannerSupervisor:
             cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
             err = None
             if self.log_dir is not None:
-                err = open(self.log_dir / f"planner-{name}.log", "wb")  # noqa: SIM115 - closed in close()
+                err = open(self.log_dir / f"planner-{name}.log", "wb")
                 self._logs.append(err)
             self.procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
 

@@ -278,9 +278,9 @@ def _softmin(e, n, q):
 def _cell(x, y, rg):
     """Grid (row, col) of world point (x, y) in region rg (RegionView._cell)."""
     dx, dy = x - rg[0], y - rg[1]
-    c, s, l = rg[2], rg[3], rg[4]
-    gr = dx * (s / l) + dy * (-c / l) + rg[5]
-    gc = dx * (c / l) + dy * (s / l) + rg[6]
+    c, s, cell = rg[2], rg[3], rg[4]
+    gr = dx * (s / cell) + dy * (-c / cell) + rg[5]
+    gc = dx * (c / cell) + dy * (s / cell) + rg[6]
     big = 4.0 * 2.0**40
     gr = np.rint(min(max(gr, -big), big))
     gc = np.rint(min(max(gc, -big), big))
@@ -355,8 +355,8 @@ def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupi
         return px[n], py[n]
     gr = w_row / w_sum + rows[n] - rg[5]
     gc = w_col / w_sum + cols[n] - rg[6]
-    c, s, l = rg[2], rg[3], rg[4]
-    return gr * (l * s) + gc * (l * c) + rg[0], gr * (-l * c) + gc * (l * s) + rg[1]
+    c, s, cell = rg[2], rg[3], rg[4]
+    return gr * (cell * s) + gc * (cell * c) + rg[0], gr * (-cell * c) + gc * (cell * s) + rg[1]
 
 
 @njit(**_OPTS)
@@ -397,8 +397,8 @@ def plan_kernel(
 
     p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
     moving; par: see planner.plan._kernel_constants; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B)
-    (B = 0 without obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the shape's
-    tables; out_terms (8, M) in planner.plan.TERMS order; out_qpeak (M,) the chosen candidate's Q_i.
+    (B = 0 without obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the
+    shape's tables; out_terms (8, M) in planner.plan.TERMS order; out_qpeak (M,) the chosen candidate's Q_i.
     """
     m, k = nbr_valid.shape
     c = cand.shape[0]

@@ -114,11 +114,11 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     steps, n = p.shape[:2]
     if n == 0 or steps == 0:
         return np.zeros(steps)
-    l, (r0, c0) = shape.cell_size, shape.origin
+    cell, (r0, c0) = shape.cell_size, shape.origin
     h, w = shape.mask.shape
     index = np.full(h * w, -1, dtype=np.int64)
     index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
-    reach = r_cover / l  # [cells]
+    reach = r_cover / cell  # [cells]
     half = math.ceil(reach) + 1
     span = np.arange(-half, half + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
@@ -127,8 +127,8 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     offsets = np.ascontiguousarray(np.stack([d_row[can], d_col[can]], axis=1).astype(np.int64))
     cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
     d = p - centres[:, None, :]
-    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / l)  # (T, N) fractional grid coordinates
-    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / l + c0)
+    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / cell)  # (T, N) fractional grid coordinates
+    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / cell + c0)
     from planner.kernel import cover_counts
 
     return cover_counts(u_row, u_col, offsets, index.reshape(h, w), reach * reach) / shape.n

@@ -426,7 +426,8 @@ def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
 def _region_tables(
     shape: Shape, r_sen: float, r_occ: float
 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
-    """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`, `_Nearest`)."""
+    """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`,
+    `_Nearest`)."""
     from planner.shapes import _nearest_tables, _stencil_tables
 
     st, nt = _stencil_tables(shape, r_sen, r_occ), _nearest_tables(shape)
@@ -442,7 +443,8 @@ def _region_tables(
 
 
 def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array, Array, np.ndarray]:
-    """β-agents every clique node perceives: q (M, 1+k, B, 2), distance and seen (M, 1+k, B); B = 0 without obstacles."""
+    """β-agents every clique node perceives: q (M, 1+k, B, 2), distance and seen (M, 1+k, B); B = 0 without
+    obstacles."""
     m, k = obs.m, obs.k
     if scene.obstacles.count == 0:
         return _NO_BETA
@@ -501,6 +503,6 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
         u_star=out_ustar,
         choice=choice,
         sweeps=sweeps,
-        terms=dict(zip(TERMS, terms)),
+        terms=dict(zip(TERMS, terms, strict=True)),
         q_peak=q_peak,
     )

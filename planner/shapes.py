@@ -113,7 +113,7 @@ class Shape:
         out[ok] = self.mask[row[ok], col[ok]]
         return out
 
-    def sized_for(self, robots: int, spacing: float) -> "Shape":
+    def sized_for(self, robots: int, spacing: float) -> Shape:
         """A copy rescaled so its area equals `robots` discs of diameter `spacing` [m] (Sun 2023's cell-size rule)."""
         if int(robots) != robots or robots < 1:
             raise InputError(f"sized_for robots must be a positive integer, got {robots!r}")
@@ -131,7 +131,7 @@ class Shape:
         cells: int | None = None,
         cell_size: float | None = None,
         font: str | None = None,
-    ) -> "Shape":
+    ) -> Shape:
         """Text rendered with Pillow (its scalable default font, or the TrueType/OpenType file `font`), cropped to ink.
 
         size [m] is the largest extent; the grid has `cells` cells (±~1 %), or cells of `cell_size` [m], or 100
@@ -164,7 +164,7 @@ class Shape:
         cells: int | None = None,
         cell_size: float | None = None,
         threshold: float = 0.5,
-    ) -> "Shape":
+    ) -> Shape:
         """Dark pixels (luminance < threshold, transparent pixels count as white) of an image file, cropped to them."""
         if not (0.0 < threshold <= 1.0):
             raise InputError(f"shape image threshold must be in (0, 1], got {threshold!r}")
@@ -179,7 +179,7 @@ class Shape:
         return _fit(gray < threshold, size, cells, cell_size, f"shape image {str(path)!r}")
 
     @classmethod
-    def butterfly(cls, size: float = 4.4, cells: int | None = 9752) -> "Shape":
+    def butterfly(cls, size: float = 4.4, cells: int | None = 9752) -> Shape:
         """The paper's Sim 2 region: the filled outline of Fay's butterfly curve, upright (head +y), `size` m across.
 
         The curve r(t) = e^{cos t} − 2 cos 4t − sin⁵(t/12), point r·(sin t, cos t), t ∈ [0, 24π], loops over itself;
@@ -224,7 +224,7 @@ def _resolution(ink: Mask, size: float, cells: int | None, cell_size: float | No
 
 def _rendered(
     render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str
-) -> "Shape":
+) -> Shape:
     """Render at a trial scale, re-render finely enough for the grid (≥ _OVERSAMPLE px per cell), then fit."""
     px = 256
     ink = _crop(render(px))
@@ -330,8 +330,8 @@ class RegionView:
 
     def _cell(self, points: Array) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         """shape.index(to_local(points)) for world points (N, 2) as one affine map: (row, col) each (N,)."""
-        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        grid = (points - self.centre) @ np.array([[s / l, c / l], [-c / l, s / l]])
+        c, s, cell = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        grid = (points - self.centre) @ np.array([[s / cell, c / cell], [-c / cell, s / cell]])
         grid += self.shape.origin
         big = 4.0 * 2**40  # as in Shape.index: far (or NaN) points stay far, without integer overflow
         np.fmin(np.fmax(grid, -big, out=grid), big, out=grid)
@@ -384,7 +384,8 @@ class RegionView:
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
     ) -> Array:
-        """p_ms of eq. msVs for each robot: the f(‖p_i − p_j‖/r_sen)-weighted mean of the free region cells within r_sen.
+        """p_ms of eq. msVs for each robot: the f(‖p_i − p_j‖/r_sen)-weighted mean of the free region cells within
+        r_sen.
 
         points (P, 2) world robot positions; others (P, K, 2) world positions of the robots each one perceives,
         others_valid (P, K) marks the real ones. A cell is occupied for robot i when it lies within r_occ [m] of one
@@ -457,8 +458,8 @@ class RegionView:
 
     def _grid_to_world(self, grid: Array) -> Array:
         """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
-        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
+        c, s, cell = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        return (grid - self.shape.origin) @ np.array([[cell * s, -cell * c], [cell * c, cell * s]]) + self.centre
 
     def _mean_shift(
         self,
@@ -518,30 +519,32 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
         raise InputError(f"mean shift r_sen must be a positive number of metres, got {r_sen!r}")
     if not (math.isfinite(r_occ) and r_occ >= 0):
         raise InputError(f"mean shift r_occ must be a non-negative number of metres, got {r_occ!r}")
-    l = shape.cell_size
-    radius = int(math.floor(r_sen / l))
+    cell = shape.cell_size
+    radius = int(math.floor(r_sen / cell))
     span = np.arange(-radius, radius + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
-    keep = np.hypot(d_row, d_col) * l < r_sen
+    keep = np.hypot(d_row, d_col) * cell < r_sen
     d_row, d_col = d_row[keep], d_col[keep]
-    f = raised_cosine(np.hypot(d_row, d_col) * l / r_sen)
+    f = raised_cosine(np.hypot(d_row, d_col) * cell / r_sen)
     n_bytes = (len(f) + 7) // 8
     h, w = shape.mask.shape
     grid = (h + 2 * radius) * (w + 2 * radius)
     if grid * n_bytes > _MAX_TABLE_BYTES:
-        raise InputError(f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {l:.3g} m: too large a stencil")
+        raise InputError(
+            f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {cell:.3g} m: too large a stencil"
+        )
     # patches: the cell at offset (dr, dc) of robot cell (a − R, b − R) is padded[a + R + dr, b + R + dc].
     padded = np.pad(shape.mask, 2 * radius)
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
     patches[:-1] = _pack_shifts(padded, radius + d_row, radius + d_col, (h + 2 * radius, w + 2 * radius))
     inside = np.zeros(grid + 1, dtype=bool)
     inside[:-1] = np.pad(shape.mask, radius).reshape(-1)
-    # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·l ≤ r_occ;
+    # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·cell ≤ r_occ;
     # on a disc table centred at (reach + R, reach + R) that is disc[R − dr + reach + o_row, R − dc + reach + o_col]
     # (the disc is symmetric), so the (2·reach + 1)² others are again one shifted view per stencil offset.
-    reach = radius + int(math.ceil(r_occ / l)) + 1
+    reach = radius + int(math.ceil(r_occ / cell)) + 1
     span = np.arange(-(reach + radius), reach + radius + 1)
-    disc = np.hypot(span[:, None], span[None, :]) * l <= r_occ
+    disc = np.hypot(span[:, None], span[None, :]) * cell <= r_occ
     occupied = np.zeros(((2 * reach + 1) ** 2 + 1, n_bytes), dtype=np.uint8)
     occupied[:-1] = _pack_shifts(disc, radius - d_row, radius - d_col, (2 * reach + 1, 2 * reach + 1))
     weights = np.zeros((n_bytes * 8, 3))
@@ -611,7 +614,7 @@ def _pack_shifts(
     plane = np.empty((h, w), dtype=np.uint8)
     for byte in range(n_bytes):
         plane[:] = 0
-        for bit, (r, c) in enumerate(zip(row0[8 * byte : 8 * byte + 8], col0[8 * byte : 8 * byte + 8])):
+        for bit, (r, c) in enumerate(zip(row0[8 * byte : 8 * byte + 8], col0[8 * byte : 8 * byte + 8], strict=True)):
             plane |= shifted[bit][r : r + h, c : c + w]
         out[:, byte] = plane.reshape(-1)
     return out
@@ -625,7 +628,7 @@ def _points(points: Array, name: str) -> Array:
     return p
 
 
-def region_at(shape: Shape, trajectory: "Trajectory", t: float) -> RegionView:
+def region_at(shape: Shape, trajectory: Trajectory, t: float) -> RegionView:
     """The region `shape` posed by `trajectory` at time t [s]."""
     centre, heading, velocity = trajectory.pose(t)
     return RegionView(shape, centre, heading, velocity)

@@ -182,5 +182,5 @@ def write_csv(path: Path, table: Mapping[str, Array]) -> None:
     with open(path, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(COLUMNS)
-        for row in zip(*(table[c] for c in COLUMNS)):
+        for row in zip(*(table[c] for c in COLUMNS), strict=True):
             writer.writerow(["" if np.isnan(x) else f"{x:.6g}" for x in row])

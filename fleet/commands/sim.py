@@ -20,7 +20,8 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--preset",
         default=None,
-        help="parameter preset of the method (grf: sim1, sim2, real = Table I; sim1-cal, sim2-cal, real-cal = calibrated; default: the scenario's -cal)",
+        help="parameter preset of the method (grf: sim1, sim2, real = Table I; sim1-cal, sim2-cal, real-cal = "
+        "calibrated; default: the scenario's -cal)",
     )
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="override one parameter")
     p.add_argument(
@@ -86,7 +87,8 @@ def print_summary(summary: dict) -> None:
         "realtime_factor",
     )
     print(
-        f"{summary['scenario']} · {summary['method']} · seed {summary['seed']} · {summary['robots']} robots · {summary['duration_s']:.0f} s"
+        f"{summary['scenario']} · {summary['method']} · seed {summary['seed']} · {summary['robots']} robots · "
+        f"{summary['duration_s']:.0f} s"
     )
     for k in keys:
         v = summary[k]
@@ -94,7 +96,8 @@ def print_summary(summary: dict) -> None:
     for ph in summary["phases"]:
         tte = ph["time_to_enter_s"]
         print(
-            f"  shape {ph['label']!r:<8} entering max {ph['entering_rate_max']:.2f}  coverage max {ph['coverage_rate_max']:.2f}"
+            f"  shape {ph['label']!r:<8} entering max {ph['entering_rate_max']:.2f}  "
+            f"coverage max {ph['coverage_rate_max']:.2f}"
             f"  entered (≥0.9) after {'never' if tte is None else f'{tte:.1f} s'}"
         )
 

@@ -65,7 +65,7 @@ def test_kernel_matches_numpy_on_recorded_cliques(preset_name):
     total = differ = 0
     worst = 0.0
     kinds = set()
-    for name, obs, scene in recorded():
+    for _name, obs, scene in recorded():
         variants = [scene, Scene(scene.obstacles, None, True)]
         if scene.region is not None:
             variants.append(dataclasses.replace(scene, mean_shift=not scene.mean_shift))
