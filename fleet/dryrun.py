@@ -110,7 +110,11 @@ def build_config(
         cfg,
         drones=drones,
         mocap=dataclasses.replace(cfg.mocap, command_port=mocap_port),
-        zenoh=dataclasses.replace(cfg.zenoh, endpoint=hub, **({} if cert_dir is None else {"cert_dir": str(cert_dir)})),
+        zenoh=(
+            dataclasses.replace(cfg.zenoh, endpoint=hub)
+            if cert_dir is None
+            else dataclasses.replace(cfg.zenoh, endpoint=hub, cert_dir=str(cert_dir))
+        ),
         mission=mission or cfg.mission,
         failsafe=dataclasses.replace(cfg.failsafe, **{**DRYRUN_FAILSAFE, **failsafe}),
     )
@@ -163,7 +167,7 @@ def start_sim(
     with open(err_path, "wb") as err:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
     try:
-        endpoints = []
+        endpoints: list[tuple[str, ...]] = []
         deadline = time.monotonic() + SIM_START_S
         os.set_blocking(proc.stdout.fileno(), False)  # type: ignore[union-attr]
         buf = b""

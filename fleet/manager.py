@@ -95,7 +95,7 @@ class FlightResult:
     rrd: Path
     code: int = 0
     preflight: list[failsafe.CheckResult] = field(default_factory=list)
-    counts: dict[str, int] = field(default_factory=dict)
+    counts: dict[str, int | None] = field(default_factory=dict)
     data: Any = None  # fleet.flight_report.FlightData
     resources: dict[str, Any] = field(default_factory=dict)
     not_landed: dict[str, str] = field(default_factory=dict)  # drone -> why it is not confirmed landed
@@ -672,8 +672,8 @@ class Manager:
         self.flight_log.mission(now, phase.index, shape_id, centre, heading)
         if region is not None and shape_id not in self._logged_shapes:
             self._logged_shapes.add(shape_id)
-            step = self.cfg.mission.steps[shape_id - 1]
-            self.flight_log.shape(shape_id, region.shape, step.shape.text or str(step.shape.image))
+            form = self._form_step(shape_id)
+            self.flight_log.shape(shape_id, region.shape, form.shape.text or str(form.shape.image))
             self.flight_log.region_cells(now, region.cells_world(), self.cfg.arena.flight_height)
         self.flight_log.published(now, msg, payload)
         if statics:
@@ -699,7 +699,13 @@ class Manager:
         return [i + 1 for i, s in enumerate(self.cfg.mission.steps) if isinstance(s, Form)]
 
     def _form_shape(self, shape_id: int) -> Any:
-        return self.cfg.mission.steps[shape_id - 1].shape.shape
+        return self._form_step(shape_id).shape.shape
+
+    def _form_step(self, shape_id: int) -> Form:
+        """The Form step of a shape id (1 + its index in the mission's steps)."""
+        step = self.cfg.mission.steps[shape_id - 1]
+        assert isinstance(step, Form)  # shape ids number the Form steps only
+        return step
 
     def _shape_id(self, index: int) -> int:
         """The shape id of the region at step `index`: 1 + the index of the Form step it comes from."""

@@ -360,6 +360,9 @@ SWARM_RECORD = np.dtype(
         ("tracking", "?"),
     ]
 )
+# the record's field names and the offset of its 11 contiguous doubles (a structured dtype has both)
+_SWARM_NAMES: tuple[str, ...] = SWARM_RECORD.names or ()
+_SWARM_FLOATS_AT: int = dict(SWARM_RECORD.fields or {})["position"][1]
 _SWARM_HEAD = struct.Struct("<BBIqqH")  # type, version, frame, capture_ns, publish_ns, n
 # (field, its columns of a record's 11 doubles, limit, NaN throughout allowed even when tracked)
 _SWARM_GROUPS = (
@@ -416,7 +419,7 @@ class SwarmState:
     def encode(self) -> bytes:
         """The wire bytes: header then one SWARM_RECORD per drone."""
         rec = np.empty(len(self), SWARM_RECORD)
-        for name in SWARM_RECORD.names:
+        for name in _SWARM_NAMES:
             rec[name] = getattr(self, name)
         head = _SWARM_HEAD.pack(self.TYPE_ID, self.VERSION, self.frame, self.capture_ns, self.publish_ns, len(self))
         return head + rec.tobytes()
@@ -437,12 +440,10 @@ class SwarmState:
         if n > MAX_DRONES:
             raise _bad(cls, "n", f"is {n}, more than {MAX_DRONES} drones")
         rec = np.frombuffer(buf, SWARM_RECORD, count=n, offset=_SWARM_HEAD.size)
-        msg = cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in SWARM_RECORD.names})
+        msg = cls(frame, capture_ns, publish_ns, **{name: rec[name] for name in _SWARM_NAMES})
         # the 11 doubles of each record (position, quaternion, yaw, velocity) are contiguous: one (n, 11) view
         floats = (
-            np.ndarray(
-                (n, 11), "<f8", buf, _SWARM_HEAD.size + SWARM_RECORD.fields["position"][1], (SWARM_RECORD.itemsize, 8)
-            )
+            np.ndarray((n, 11), "<f8", buf, _SWARM_HEAD.size + _SWARM_FLOATS_AT, (SWARM_RECORD.itemsize, 8))
             if n
             else np.zeros((0, 11))
         )

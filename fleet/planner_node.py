@@ -342,7 +342,7 @@ class PlannerNode:
             while not stop.is_set():
                 ticks, wait = self.ticks, self._period * (1.0 + FRESH_WAIT if self._turned else 1.0)
                 with self._ticked:
-                    self._ticked.wait_for(lambda ticks=ticks: self.ticks != ticks or stop.is_set(), wait)
+                    self._ticked.wait_for(lambda: self.ticks != ticks or stop.is_set(), wait)  # noqa: B023 -- called in this iteration
                 if self.ticks == ticks and not stop.is_set():
                     self._tick(turned=False)
                 if self.hub is not None and (reason := self.hub.lost()) is not None:

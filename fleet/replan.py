@@ -17,7 +17,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -115,8 +115,15 @@ def _chunks(path: Path) -> dict[str, list[Any]]:
     return out
 
 
-def _column(batches: list[Any], name: str, width: int | None = None) -> tuple[npt.NDArray[np.int64], np.ndarray]:
-    """(flight times [ns], values) of a list column over the timed batches, sorted by time; width: fixed row size."""
+@overload
+def _column(batches: list[Any], name: str, width: None = None) -> tuple[npt.NDArray[np.int64], list[bytes]]: ...
+@overload
+def _column(batches: list[Any], name: str, width: int) -> tuple[npt.NDArray[np.int64], np.ndarray]: ...
+def _column(
+    batches: list[Any], name: str, width: int | None = None
+) -> tuple[npt.NDArray[np.int64], list[bytes] | np.ndarray]:
+    """(flight times [ns], values) of a list column over the timed batches, sorted by time; width: fixed row size
+    (values (T, width)); without it each row's bytes (a list)."""
     ts, vals = [], []
     for b in batches:
         if "flight_time" not in b.schema.names or name not in b.schema.names:
@@ -132,11 +139,11 @@ def _column(batches: list[Any], name: str, width: int | None = None) -> tuple[np
                 flat = flat.flatten()
             vals.append(flat.to_numpy(zero_copy_only=False).reshape(len(col), width))
     if not ts:
-        return np.zeros(0, np.int64), np.zeros((0, width or 0))
+        return np.zeros(0, np.int64), [] if width is None else np.zeros((0, width))
     t = np.concatenate(ts)
     order = np.argsort(t, kind="stable")
     if width is None:
-        return t[order], [vals[i] for i in order]  # type: ignore[return-value]
+        return t[order], [vals[i] for i in order]
     return t[order], np.concatenate(vals)[order]
 
 
@@ -452,7 +459,7 @@ class Divergence:
     names: tuple[str, ...]
     t: list[Array]
     dv: list[Array]
-    drc: list[Array]
+    drc: list[npt.NDArray[np.int64]]
     v_rec: list[Array]
     v_new: list[Array]
     ticks: list[list[PlannerDiag]]
@@ -575,6 +582,8 @@ def explain_tick(rec: Recording, d: PlannerDiag, params: GRFParams | None = None
         }
     if tick.stale or swarm is None or mission is None:
         return out
+    result = tick.result
+    assert result is not None and result.q_peak is not None  # a fresh tick with its inputs was planned (GRF)
     me = d.drone_id
     route = core.routes.get(mission.route_id)
     obs = planned_observation(
@@ -603,10 +612,10 @@ def explain_tick(rec: Recording, d: PlannerDiag, params: GRFParams | None = None
         if obs.nbr_valid[0, n]
     ]
     out["replanned"].update(
-        choice=int(tick.result.choice[0]),
-        sweeps=int(tick.result.sweeps[0]),
-        v_cmd=tick.result.v_cmd[0].tolist(),
-        q_peak=float(tick.result.q_peak[0]),
+        choice=int(result.choice[0]),
+        sweeps=int(result.sweeps[0]),
+        v_cmd=result.v_cmd[0].tolist(),
+        q_peak=float(result.q_peak[0]),
     )
     out["w_o"] = float(ex.w_o[0])
     out["candidates"] = [

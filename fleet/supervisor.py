@@ -160,6 +160,6 @@ class PlannerSupervisor:
 WARM_TIMEOUT_S = 300.0  # a first compile takes ≈ 20 s on an idle 2-core machine
 
 
-def _kernel_of(args: list[str]) -> str:
+def _kernel_of(args: Sequence[str]) -> str:
     """The --kernel a planner's arguments select (numba by default)."""
     return args[args.index("--kernel") + 1] if "--kernel" in args[:-1] else "numba"

@@ -59,7 +59,8 @@ def nearest_distances(p: Array) -> Array:
     p = _xy(p, "p")
     if len(p) < 2:
         return np.full(len(p), np.inf)
-    return cKDTree(p).query(p, k=2)[0][:, 1]
+    nearest: Array = cKDTree(p).query(p, k=2)[0][:, 1]
+    return nearest
 
 
 def nn_distances(p: Array) -> tuple[float, float, float]:
@@ -77,7 +78,8 @@ def collision_pairs(p: Array, r_coll: float) -> set[tuple[int, int]]:
         raise InputError(f"p must have shape (N, D), got {p.shape}")
     if len(p) < 2:
         return set()
-    return cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0))
+    pairs: set[tuple[int, int]] = cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0))
+    return pairs
 
 
 def collisions(p: Array, r_coll: float) -> int:

@@ -33,10 +33,11 @@ class Obstacles:
     def build(
         cls,
         circles: Sequence[tuple[float, float, float]] = (),
-        polygons: Sequence[Sequence[tuple[float, float]]] = (),
-        walls: Sequence[Sequence[tuple[float, float]]] = (),
+        polygons: Sequence[npt.ArrayLike] = (),
+        walls: Sequence[npt.ArrayLike] = (),
     ) -> Obstacles:
-        """circles as (x, y, r); polygons as closed vertex lists (≥ 3); walls as open polylines (≥ 2 vertices)."""
+        """circles as (x, y, r); polygons as closed vertex lists (≥ 3); walls as open polylines (≥ 2 vertices);
+        a vertex list: (x, y) pairs or a (V, 2) array."""
         c = np.asarray(circles, dtype=float).reshape(-1, 3)
         if np.any(c[:, 2] <= 0):
             raise ValueError("obstacle circle radius must be positive")

@@ -285,7 +285,7 @@ def _at(energy: Array | None, choice: npt.NDArray[np.int64]) -> Array:
 
 def _turn(const: _Constants, last: Array) -> Array:
     """δθ (1+k, C, M): angle between each candidate and the node's last input (2, 1+k, M), 0 where either is ~0."""
-    turn = np.abs(const.u_theta - np.arctan2(last[1], last[0])[:, None, :])
+    turn: Array = np.abs(const.u_theta - np.arctan2(last[1], last[0])[:, None, :])
     np.minimum(turn, 2.0 * np.pi - turn, out=turn)
     turn *= (np.sqrt(last[0] * last[0] + last[1] * last[1]) > EPS)[:, None, :] & const.u_moving
     return turn

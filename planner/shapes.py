@@ -84,7 +84,8 @@ class Shape:
     @property
     def size(self) -> float:
         """Largest extent of the bitmap [m]."""
-        return max(self.mask.shape) * self.cell_size
+        extent: int = max(self.mask.shape)
+        return extent * self.cell_size
 
     @property
     def area(self) -> float:
@@ -149,7 +150,7 @@ class Shape:
                 raise InputError(f"shape font {font!r} cannot be loaded: {exc}") from exc
             left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=face)
             margin = px // 8 + 2
-            img = Image.new("L", (right - left + 2 * margin, bottom - top + 2 * margin), 0)
+            img = Image.new("L", (int(right - left + 2 * margin), int(bottom - top + 2 * margin)), 0)
             ImageDraw.Draw(img).text((margin - left, margin - top), text, fill=255, font=face)
             return np.asarray(img) >= 128
 
@@ -189,7 +190,8 @@ class Shape:
         t = phi[:, None] + 2.0 * np.pi * np.arange(12)[None, :]
 
         def r(t: Array) -> Array:
-            return np.exp(np.cos(t)) - 2.0 * np.cos(4.0 * t) - np.sin(t / 12.0) ** 5
+            radius: Array = np.exp(np.cos(t)) - 2.0 * np.cos(4.0 * t) - np.sin(t / 12.0) ** 5
+            return radius
 
         rho = np.maximum(np.maximum(r(t), -r(t + np.pi)).max(axis=1), 0.0)
         xy = rho[:, None] * np.stack([np.sin(phi), np.cos(phi)], axis=1)
@@ -258,7 +260,7 @@ def _fit(ink: Mask, size: float, cells: int | None, cell_size: float | None, wha
     res = _resolution(ink, size, cells, cell_size, what)
     mask = best = _binarise(ink, res, cells)
     for _ in range(5):  # cells ∝ res²: re-estimate res from the count, keep the best
-        count = np.count_nonzero(mask)
+        count = int(np.count_nonzero(mask))
         if cells is None or abs(count / cells - 1.0) <= 0.005:
             break
         step = round(res * math.sqrt(cells / max(1, count))) - res
@@ -379,7 +381,8 @@ class RegionView:
         rows = np.arange(len(pts))
         none = np.isinf(free_d2[rows, pick])
         pick[none] = np.argmin(d2[none], axis=1)
-        return cells[rows, pick]
+        nearest: Array = cells[rows, pick]
+        return nearest
 
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
@@ -459,7 +462,10 @@ class RegionView:
     def _grid_to_world(self, grid: Array) -> Array:
         """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
         c, s, cell = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        return (grid - self.shape.origin) @ np.array([[cell * s, -cell * c], [cell * c, cell * s]]) + self.centre
+        world: Array = (grid - self.shape.origin) @ np.array(
+            [[cell * s, -cell * c], [cell * c, cell * s]]
+        ) + self.centre
+        return world
 
     def _mean_shift(
         self,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 from planner.errors import InputError
@@ -45,6 +46,7 @@ def make_method(
 
         params = grf_preset(preset or "sim2-cal").with_overrides(overrides)
         return Method(name, params, params.k_neighbours, lambda obs, scene: plan(obs, scene, params, kernel))
+    module: ModuleType  # planner.baselines.olfati_saber or .vasarhelyi: PRESETS and plan alike
     if name == "olfati-saber":
         from planner.baselines import olfati_saber as module
     elif name == "vasarhelyi":
@@ -53,5 +55,5 @@ def make_method(
         raise InputError(f"unknown method {name!r}; known: {', '.join(METHOD_NAMES)}")
     if preset is not None and preset not in module.PRESETS:
         raise InputError(f"unknown {name} preset {preset!r}; known: {', '.join(module.PRESETS)}")
-    params = module.PRESETS[preset or "default"].with_overrides(overrides)
-    return Method(name, params, k, lambda obs, scene: module.plan(obs, scene, params))
+    base_params = module.PRESETS[preset or "default"].with_overrides(overrides)
+    return Method(name, base_params, k, lambda obs, scene: module.plan(obs, scene, base_params))

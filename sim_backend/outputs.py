@@ -69,7 +69,9 @@ def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) 
         sel = np.flatnonzero(trace.phase == i)
         if sel.size:
             last = sel[-1]
-            cells = scenario.region(trace.t[last] - scenario.dt).cells_world()
+            region = scenario.region(trace.t[last] - scenario.dt)
+            assert region is not None  # a time of phase i
+            cells = region.cells_world()
             regions.append((phase.label, cells))
             trail = trace.p[max(sel[0], last - int(5.0 / scenario.dt)) : last + 1]
             speed = np.linalg.norm(trace.v[last], axis=1, keepdims=True)
@@ -152,9 +154,9 @@ def write_recording(
     for s, idx in enumerate(trace.phase):
         if idx != last and idx >= 0:
             phase = scenario.phases[idx]
-            recording.log_region(
-                rec, float(trace.t[s]), scenario.region(trace.t[s] - scenario.dt).cells_world(), phase.label
-            )
+            region = scenario.region(trace.t[s] - scenario.dt)
+            assert region is not None  # a time of phase idx
+            recording.log_region(rec, float(trace.t[s]), region.cells_world(), phase.label)
         last = idx
     metric_cols = {k: v for k, v in table.items() if k not in ("t", "phase") and not np.all(np.isnan(v))}
     recording.send_metrics(rec, trace.t, metric_cols)
@@ -188,7 +190,11 @@ def log_inputs(rec: Any, scenario: Scenario, trace: Trace, method: Any, summary:
             pose[s] = (scenario.phase_index(t), *region.centre, region.heading, *region.velocity)
         else:
             pose[s, 0] = -1
-    params = dataclasses.asdict(method.params) if dataclasses.is_dataclass(method.params) else {}
+    params = (
+        dataclasses.asdict(method.params)
+        if dataclasses.is_dataclass(method.params) and not isinstance(method.params, type)
+        else {}
+    )
     settings = {
         "scenario": scenario.name,
         "seed": scenario.seed,

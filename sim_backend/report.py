@@ -66,13 +66,14 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     for shape in {id(r.shape): r.shape for r in regions if r is not None}.values():
         sel = np.array([r is not None and r.shape is shape for r in regions])
         at = np.flatnonzero(sel)
-        centres = np.array([regions[s].centre for s in at])
-        headings = np.array([regions[s].heading for s in at])
+        posed = [r for r in regions if r is not None and r.shape is shape]  # regions[at]
+        centres = np.array([r.centre for r in posed])
+        headings = np.array([r.heading for r in posed])
         cols["distance_variance"][at] = variance[at]
         cols["coverage_rate"][at] = metrics.coverage_rates(trace.p[at], shape, centres, headings, ref.r_a)
-        for s in at:
-            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], regions[s])
-            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], regions[s], ref.k_ro)
+        for s, region in zip(at.tolist(), posed, strict=True):
+            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], region)
+            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], region, ref.k_ro)
     return cols
 
 

@@ -44,7 +44,8 @@ def plot_trajectories(
     cmap = plt.get_cmap("tab20")
     for label, cells in regions:
         ax.scatter(cells[:, 0], cells[:, 1], s=1, color="tab:purple", alpha=0.08, lw=0, rasterized=True)
-        ax.text(*cells.mean(axis=0), label, color="tab:purple", alpha=0.5, ha="center", va="center")
+        x, y = cells.mean(axis=0)
+        ax.text(x, y, label, color="tab:purple", alpha=0.5, ha="center", va="center")
     draw_obstacles(ax, obstacles)
     if route is not None:
         ax.plot(route[:, 0], route[:, 1], "--", color="0.5", lw=1, label="route")

@@ -155,9 +155,13 @@ def send_values(rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColum
     for name, values in columns.items():
         a = np.asarray(values)
         if a.ndim == 1:
-            cols += list(rr.AnyValues.columns(**{name: a}))
+            cols += list(rr.AnyValues.columns(drop_untyped_nones=True, **{name: a}))
         else:
-            cols += list(rr.AnyValues.columns(**{name: a.reshape(-1)}).partition([int(np.prod(a.shape[1:]))] * len(a)))
+            cols += list(
+                rr.AnyValues.columns(drop_untyped_nones=True, **{name: a.reshape(-1)}).partition(
+                    [int(np.prod(a.shape[1:]))] * len(a)
+                )
+            )
     if cols:
         rec.send_columns(entity, indexes=indexes, columns=cols)
 
