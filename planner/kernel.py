@@ -15,51 +15,84 @@ compiles or loads it, `python -m planner.kernel` does so once before planners ar
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal, TypedDict, cast
 
 import numpy as np
+import numpy.typing as npt
 from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
+
+if TYPE_CHECKING:
+    from numba.core.base import BaseContext
+    from numba.core.types import Type
+    from numba.core.typing.context import BaseContext as Context
+    from numba.core.typing.templates import Signature
+
+    Codegen = Callable[[BaseContext, ir.IRBuilder, Signature, list[ir.Value]], ir.Value]
+
+
+class _JitOptions(TypedDict):
+    """The njit options of every function here (typed, so that mypy checks them against njit's)."""
+
+    cache: bool
+    nogil: bool
+    error_model: Literal["python", "numpy"]
+    fastmath: set[str]
+
+
+_F64s = npt.NDArray[np.float64]
+_F32s = npt.NDArray[np.float32]
+_Ints = npt.NDArray[np.int64]
+_I32s = npt.NDArray[np.int32]
+_Bools = npt.NDArray[np.bool_]
+_Bytes = npt.NDArray[np.uint8]
 
 _F32 = np.float32
 _LOG2E = 1.4426950408889634
 _LN2_HI = 0.693145751953125  # ln 2 split so that n·_LN2_HI is exact for |n| < 2¹¹
 _LN2_LO = 1.4286068203094172321e-6
 _PI = math.pi
-_OPTS = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"reassoc", "contract"}}
+_OPTS: _JitOptions = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"reassoc", "contract"}}
 N_TERMS = 8  # planner.plan.TERMS order
 
 
 @intrinsic
-def _f32_bits(typingctx, bits):
+def _f32_bits_ir(typingctx: Context, bits: Type) -> tuple[Signature, Codegen] | None:
     """The float32 whose IEEE bits are the int32 `bits`."""
     if bits != types.int32:
         return None
 
-    def codegen(context, builder, sig, args):
+    def codegen(context: BaseContext, builder: ir.IRBuilder, sig: Signature, args: list[ir.Value]) -> ir.Value:
         return builder.bitcast(args[0], ir.FloatType())
 
     return types.float32(types.int32), codegen
 
 
 @intrinsic
-def _f64_bits(typingctx, bits):
+def _f64_bits_ir(typingctx: Context, bits: Type) -> tuple[Signature, Codegen] | None:
     """The float64 whose IEEE bits are the int64 `bits`."""
     if bits != types.int64:
         return None
 
-    def codegen(context, builder, sig, args):
+    def codegen(context: BaseContext, builder: ir.IRBuilder, sig: Signature, args: list[ir.Value]) -> ir.Value:
         return builder.bitcast(args[0], ir.DoubleType())
 
     return types.float64(types.int64), codegen
 
 
+# The intrinsics as jitted code calls them (numba passes the typing context itself).
+_f32_bits = cast("Callable[[np.int32], np.float32]", _f32_bits_ir)
+_f64_bits = cast("Callable[[np.int64], np.float64]", _f64_bits_ir)
+
+
 @njit(inline="always", **_OPTS)
-def exp32(x):
+def exp32(x: np.float32) -> np.float32:
     """e^x for float32 x ∈ [−87, 88] (clamped): degree-6 polynomial after Cody–Waite reduction, rel. err ≈ 1e-7."""
     x = min(max(x, _F32(-87.0)), _F32(88.0))
     n = np.floor(x * _F32(_LOG2E) + _F32(0.5))
-    r = x - n * _F32(_LN2_HI) - n * _F32(_LN2_LO)
+    r: np.float32 = x - n * _F32(_LN2_HI) - n * _F32(_LN2_LO)
     p = _F32(1.0 / 720.0)
     p = p * r + _F32(1.0 / 120.0)
     p = p * r + _F32(1.0 / 24.0)
@@ -71,7 +104,7 @@ def exp32(x):
 
 
 @njit(inline="always", **_OPTS)
-def _expm1_poly(r):
+def _expm1_poly(r: float) -> float:
     """e^r − 1 for |r| ≤ ln2/2 (Taylor to r¹³, rel. err < 1e-15)."""
     p = 1.0 / 6227020800.0
     p = p * r + 1.0 / 479001600.0
@@ -90,7 +123,7 @@ def _expm1_poly(r):
 
 
 @njit(inline="always", **_OPTS)
-def exp64(x):
+def exp64(x: float) -> float:
     """e^x for float64 x ∈ [−708, 709] (clamped), rel. err ≈ 1e-15."""
     x = min(max(x, -708.0), 709.0)
     n = np.floor(x * _LOG2E + 0.5)
@@ -99,7 +132,7 @@ def exp64(x):
 
 
 @njit(inline="always", **_OPTS)
-def expm1_64(x):
+def expm1_64(x: float) -> float:
     """e^x − 1, accurate near 0 as well."""
     if abs(x) < 0.34657359027997264:
         return _expm1_poly(x)
@@ -107,7 +140,7 @@ def expm1_64(x):
 
 
 @njit(inline="always", **_OPTS)
-def atan2_64(y, x):
+def atan2_64(y: float, x: float) -> float:
     """atan2(y, x) [rad] up to a sign at y = ±0, abs. err < 1e-9: octant reduction, |t| ≤ tan π/8, odd Taylor
     series to t¹⁹; written with selects only, so that loops over it vectorise."""
     ax, ay = abs(x), abs(y)
@@ -132,7 +165,7 @@ def atan2_64(y, x):
 
 
 @njit(inline="always", **_OPTS)
-def _sin_quarter(x):
+def _sin_quarter(x: np.float32) -> np.float32:
     """sin x for float32 x ∈ [0, π/2] (odd Taylor series to x¹¹, abs. err ≈ 1e-7)."""
     s = x * x
     p = _F32(-1.0 / 39916800.0)
@@ -144,14 +177,24 @@ def _sin_quarter(x):
 
 
 @njit(inline="always", **_OPTS)
-def _headings(vx, vy, out, n):
+def _headings(vx: _F64s, vy: _F64s, out: _F32s, n: int) -> None:
     """out[n] = atan2(vy[n], vx[n]) as float32 (a branch-free loop that vectorises)."""
     for i in range(vx.shape[1]):
         out[n, i] = _F32(atan2_64(vy[n, i], vx[n, i]))
 
 
 @njit(inline="always", **_OPTS)
-def _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
+def _align_row(
+    th: _F32s,
+    gain: _F32s,
+    moving: _F32s,
+    j: int,
+    a: int,
+    psi_i: _F32s,
+    psi_j: _F32s,
+    two_pi: np.float32,
+    k_align: np.float32,
+) -> None:
     """Row a of the ψ_align tables of edge (0, j): psi_i = k_align·e^{g_0(a)Δθ}, psi_j = k_align·e^{g_j(b)Δθ}."""
     t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
     for b in range(th.shape[1]):
@@ -162,7 +205,26 @@ def _align_row(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
 
 
 @njit(inline="always", **_OPTS)
-def _predict(n, px, py, vx, vy, cand, t, v_max, gain_scale, eps, ppx, ppy, x32, y32, vpx, vpy, gain, moving):
+def _predict(
+    n: int,
+    px: float,
+    py: float,
+    vx: float,
+    vy: float,
+    cand: _F64s,
+    t: float,
+    v_max: float,
+    gain_scale: float,
+    eps: float,
+    ppx: _F64s,
+    ppy: _F64s,
+    x32: _F32s,
+    y32: _F32s,
+    vpx: _F64s,
+    vpy: _F64s,
+    gain: _F32s,
+    moving: _F32s,
+) -> None:
     """Node n's candidates at the horizon (planner.candidates.predict, speed clipped to v_max), branch-free."""
     for a in range(cand.shape[0]):
         wx, wy = vx + cand[a, 0] * t, vy + cand[a, 1] * t
@@ -179,7 +241,7 @@ def _predict(n, px, py, vx, vy, cand, t, v_max, gain_scale, eps, ppx, ppy, x32, 
 
 
 @njit(inline="always", **_OPTS)
-def exp32_small(x):
+def exp32_small(x: np.float32) -> np.float32:
     """e^x for float32 |x| ≤ ln2/2 without range reduction (Taylor to x⁶, rel. err ≈ 1.2e-7)."""
     p = _F32(1.0 / 720.0)
     p = p * x + _F32(1.0 / 120.0)
@@ -191,7 +253,17 @@ def exp32_small(x):
 
 
 @njit(inline="always", **_OPTS)
-def _align_row_small(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
+def _align_row_small(
+    th: _F32s,
+    gain: _F32s,
+    moving: _F32s,
+    j: int,
+    a: int,
+    psi_i: _F32s,
+    psi_j: _F32s,
+    two_pi: np.float32,
+    k_align: np.float32,
+) -> None:
     """_align_row when every exponent is at most ln2/2 (π·v_max·t/k_l ≤ ln2/2, as in the presets)."""
     t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
     for b in range(th.shape[1]):
@@ -202,21 +274,32 @@ def _align_row_small(th, gain, moving, j, a, psi_i, psi_j, two_pi, k_align):
 
 
 @njit(inline="always", **_OPTS)
-def _repulsion_row(x, y, j, a, rep, psi_i, psi_j, r_a, k_a, scale):
+def _repulsion_row(
+    x: _F32s,
+    y: _F32s,
+    j: int,
+    a: int,
+    rep: _F32s,
+    psi_i: _F32s,
+    psi_j: _F32s,
+    r_a: np.float32,
+    k_a: np.float32,
+    scale: np.float32,
+) -> None:
     """Row a of ψ_a = k_a(1 − sin(π d / 2r_a)) of edge (0, j), d clipped to r_a (as the float32 reference), added
     to the ψ_inter tables."""
     x0, y0 = x[0, a], y[0, a]
     for b in range(x.shape[1]):
         dx, dy = x0 - x[j, b], y0 - y[j, b]
         d = min(math.sqrt(dx * dx + dy * dy), r_a)
-        ra = k_a - k_a * _sin_quarter(d * scale)
+        ra = k_a - k_a * _sin_quarter(d * scale)  # type: ignore[operator]  # mypy: float sqrt, min a protocol
         rep[a, j - 1, b] = ra
         psi_i[a, j - 1, b] += ra
         psi_j[a, j - 1, b] += ra
 
 
 @njit(inline="always", **_OPTS)
-def _dot(table, a, q):
+def _dot(table: _F32s, a: int, q: _F32s) -> np.float32:
     """Σ_x table[a, x]·q[x]: row a of a (C, k·C) table against the neighbours' Q flattened (k·C,)."""
     s = _F32(0.0)
     for x in range(table.shape[1]):
@@ -225,14 +308,14 @@ def _dot(table, a, q):
 
 
 @njit(inline="always", **_OPTS)
-def _axpy(alpha, table, a, e):
+def _axpy(alpha: np.float32, table: _F32s, a: int, e: _F32s) -> None:
     """e[x] += alpha·table[a, x] over a row of a (C, k·C) table."""
     for x in range(table.shape[1]):
         e[x] += alpha * table[a, x]
 
 
 @njit(inline="always", **_OPTS)
-def _phi_beta(z, d_beta, h):
+def _phi_beta(z: float, d_beta: float, h: float) -> float:
     """φ_β(z) = ρ_h(z/d_β)(σ(z − d_β) − 1) (planner.energies.phi_beta)."""
     q = z / d_beta
     if q >= 0.0 and q < h:
@@ -246,7 +329,7 @@ def _phi_beta(z, d_beta, h):
 
 
 @njit(inline="always", **_OPTS)
-def _clip2(x, y, limit):
+def _clip2(x: float, y: float, limit: float) -> tuple[float, float]:
     """(x, y) scaled down to norm ≤ limit (planner.candidates.clip_speed)."""
     s = math.sqrt(x * x + y * y)
     if s > limit:
@@ -256,7 +339,7 @@ def _clip2(x, y, limit):
 
 
 @njit(inline="always", **_OPTS)
-def _softmin(e, n, q):
+def _softmin(e: _F32s, n: int, q: _F32s) -> None:
     """q[n] ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e, q (·, C) float32.
 
     The helpers take whole arrays and row indices: a view made per row would cost two atomic reference-count
@@ -275,7 +358,7 @@ def _softmin(e, n, q):
 
 
 @njit(inline="always", **_OPTS)
-def _cell(x, y, rg):
+def _cell(x: float, y: float, rg: _F64s) -> tuple[np.int64, np.int64]:
     """Grid (row, col) of world point (x, y) in region rg (RegionView._cell)."""
     dx, dy = x - rg[0], y - rg[1]
     c, s, cell = rg[2], rg[3], rg[4]
@@ -288,7 +371,7 @@ def _cell(x, y, rg):
 
 
 @njit(inline="always", **_OPTS)
-def _cell_world(k, cells, rg):
+def _cell_world(k: int, cells: _F64s, rg: _F64s) -> tuple[float, float]:
     """World centre of shape cell k (RegionView.to_world of Shape.cells[k])."""
     qx, qy = cells[k, 0], cells[k, 1]
     c, s = rg[2], rg[3]
@@ -296,7 +379,7 @@ def _cell_world(k, cells, rg):
 
 
 @njit(**_OPTS)
-def _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
+def _occupied(wx: float, wy: float, n: int, nodes: int, px: _F64s, py: _F64s, ok: _Bools, r_occ: float) -> bool:
     """Whether a valid clique node other than n lies within r_occ of (wx, wy)."""
     for f in range(nodes):
         if f != n and ok[f]:
@@ -307,7 +390,20 @@ def _occupied(wx, wy, n, nodes, px, py, ok, r_occ):
 
 
 @njit(**_OPTS)
-def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, ring, cells):
+def _nearest_free(
+    n: int,
+    nodes: int,
+    row: int,
+    col: int,
+    px: _F64s,
+    py: _F64s,
+    ok: _Bools,
+    rg: _F64s,
+    ri: _Ints,
+    near: _I32s,
+    ring: _I32s,
+    cells: _F64s,
+) -> tuple[float, float]:
     """RegionView._nearest_free for clique node n (its fellows: the other valid nodes)."""
     pad, hn, wn = ri[4], near.shape[0], near.shape[1]
     r_occ = rg[9]
@@ -328,7 +424,22 @@ def _nearest_free(n, nodes, row, col, px, py, ok, rg, ri, near, ring, cells):
 
 
 @njit(**_OPTS)
-def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ):
+def _mean_shift(
+    n: int,
+    nodes: int,
+    patch: int,
+    rows: _Ints,
+    cols: _Ints,
+    px: _F64s,
+    py: _F64s,
+    ok: _Bools,
+    rg: _F64s,
+    ri: _Ints,
+    patches: _Bytes,
+    occupied: _Bytes,
+    byte_sums: _F64s,
+    occ: _Ints,
+) -> tuple[float, float]:
     """RegionView._mean_shift for clique node n from the bit-packed stencil tables (byte_sums transposed,
     (B·256, 3)); occ: scratch for the fellows' rows of `occupied`."""
     reach = ri[3]
@@ -344,7 +455,7 @@ def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupi
             count += 1
     w_sum = w_row = w_col = 0.0
     for b in range(n_bytes):
-        taken = 0
+        taken = np.int64(0)
         for f in range(count):
             taken |= np.int64(occupied[occ[f], b])
         at = 256 * b + (np.int64(patches[patch, b]) & ~taken)
@@ -361,38 +472,38 @@ def _mean_shift(n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupi
 
 @njit(**_OPTS)
 def plan_kernel(
-    p,
-    v,
-    u_last,
-    v_d,
-    nbr_p,
-    nbr_v,
-    nbr_u,
-    nbr_valid,
-    cand,
-    cand_f,
-    par,
-    beta_q,
-    beta_d,
-    beta_seen,
-    rg,
-    ri,
-    patches,
-    tab_inside,
-    occupied,
-    byte_sums,
-    near,
-    index,
-    ring,
-    cells,
-    out_u,
-    out_vcmd,
-    out_ustar,
-    out_choice,
-    out_sweeps,
-    out_terms,
-    out_qpeak,
-):
+    p: _F64s,
+    v: _F64s,
+    u_last: _F64s,
+    v_d: _F64s,
+    nbr_p: _F64s,
+    nbr_v: _F64s,
+    nbr_u: _F64s,
+    nbr_valid: _Bools,
+    cand: _F64s,
+    cand_f: _F64s,
+    par: _F64s,
+    beta_q: _F64s,
+    beta_d: _F64s,
+    beta_seen: _Bools,
+    rg: _F64s,
+    ri: _Ints,
+    patches: _Bytes,
+    tab_inside: _Bools,
+    occupied: _Bytes,
+    byte_sums: _F64s,
+    near: _I32s,
+    index: _I32s,
+    ring: _I32s,
+    cells: _F64s,
+    out_u: _F64s,
+    out_vcmd: _F64s,
+    out_ustar: _F64s,
+    out_choice: _Ints,
+    out_sweeps: _Ints,
+    out_terms: _F64s,
+    out_qpeak: _F64s,
+) -> None:
     """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
 
     p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
@@ -593,7 +704,7 @@ def plan_kernel(
                 unary[n, a] = _F32(acc[n, a] + vel[n, a] + obst[n, a] + r_out[n, a] + r_in[n, a] - mn)
         # 3. ψ_inter tables of the valid edges (repulsion only when a pair can come within r_a)
         near_pair = False
-        active = False
+        active: bool | np.bool_ = False
         for j in range(1, nodes):
             if ok[j]:
                 active = True
@@ -674,7 +785,7 @@ def plan_kernel(
 
 
 @njit(**_OPTS)
-def cover_counts(u_row, u_col, offsets, index, reach2):
+def cover_counts(u_row: _F64s, u_col: _F64s, offsets: _Ints, index: _Ints, reach2: float) -> _F64s:
     """Per step, the number of shape cells within √reach2 cells of some robot (planner.metrics.coverage_rates):
     robots at fractional grid coordinates u_row, u_col (T, N); offsets (S, 2) the cell offsets to try around a
     robot's own cell; index (H, W) each bitmap cell's number, −1 off the shape."""

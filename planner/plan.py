@@ -346,7 +346,10 @@ def _region_energy(scene: Scene, cl: _Clique, params: GRFParams) -> tuple[Array 
 
 # ---- the compiled kernel (planner.kernel): argument packing --------------------------------------------------
 
-_NO_REGION = (
+# the shape's tables as the kernel reads them: patches, inside, occupied, byte_sums (B·256, 3), near, index, ring, cells
+_ShapeTables = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+_RegionArgs = tuple[np.ndarray, np.ndarray, *_ShapeTables]  # rg, ri, then the shape's tables
+_NO_REGION: _RegionArgs = (
     np.zeros(10),
     np.zeros(7, dtype=np.int64),
     np.zeros((1, 1), dtype=np.uint8),
@@ -396,7 +399,7 @@ def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
     return const.u.copy(), cand_f, par  # writable, as every kernel argument (_arg)
 
 
-def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
+def _region_args(scene: Scene, params: GRFParams) -> _RegionArgs:
     """The region's pose (rg), sizes (ri) and the shape's grid tables, as planner.kernel.plan_kernel reads them."""
     region = scene.region
     if region is None:
@@ -423,9 +426,7 @@ def _region_args(scene: Scene, params: GRFParams) -> tuple[np.ndarray, ...]:
 
 
 @functools.lru_cache(maxsize=16)
-def _region_tables(
-    shape: Shape, r_sen: float, r_occ: float
-) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, ...]]:
+def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.ndarray, np.ndarray], _ShapeTables]:
     """The kernel's sizes (ri without and with mean shift) and tables of a shape (planner.shapes `_Stencil`,
     `_Nearest`)."""
     from planner.shapes import _nearest_tables, _stencil_tables
