@@ -100,7 +100,7 @@ class PlannerSupervisor:
             cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
             err = None
             if self.log_dir is not None:
-                err = open(self.log_dir / f"planner-{name}.log", "wb")
+                err = open(self.log_dir / f"planner-{name}.log", "wb")  # closed in close()
                 self._logs.append(err)
             self.procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
 
