@@ -89,13 +89,18 @@ class PlannerSupervisor:
         compiling (or loading) the planner kernel's disk cache once here, so that ten planners never compile it at
         once."""
         if any(_kernel_of(args) == "numba" for args in self.drones.values()):
-            subprocess.run([sys.executable, "-m", "planner.kernel"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                           check=False, timeout=WARM_TIMEOUT_S)
+            subprocess.run(
+                [sys.executable, "-m", "planner.kernel"],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                check=False,
+                timeout=WARM_TIMEOUT_S,
+            )
         for name, args in self.drones.items():
             cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
             err = None
             if self.log_dir is not None:
-                err = open(self.log_dir / f"planner-{name}.log", "wb")  # noqa: SIM115 - closed in close()
+                err = open(self.log_dir / f"planner-{name}.log", "wb")  # closed in close()
                 self._logs.append(err)
             self.procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
 
@@ -155,6 +160,6 @@ class PlannerSupervisor:
 WARM_TIMEOUT_S = 300.0  # a first compile takes ≈ 20 s on an idle 2-core machine
 
 
-def _kernel_of(args: list[str]) -> str:
+def _kernel_of(args: Sequence[str]) -> str:
     """The --kernel a planner's arguments select (numba by default)."""
     return args[args.index("--kernel") + 1] if "--kernel" in args[:-1] else "numba"

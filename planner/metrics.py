@@ -42,7 +42,9 @@ def order(v: Array, nbr_idx: npt.NDArray[np.int64], nbr_valid: npt.NDArray[np.bo
     idx = np.asarray(nbr_idx, dtype=np.int64)
     valid = np.ones(idx.shape, dtype=bool) if nbr_valid is None else np.asarray(nbr_valid, dtype=bool)
     if idx.shape != valid.shape or idx.ndim != 2 or idx.shape[0] != len(v):
-        raise InputError(f"order nbr_idx and nbr_valid must both have shape ({len(v)}, k), got {idx.shape} and {valid.shape}")
+        raise InputError(
+            f"order nbr_idx and nbr_valid must both have shape ({len(v)}, k), got {idx.shape} and {valid.shape}"
+        )
     if len(v) == 0:
         return 0.0
     speed = np.linalg.norm(v, axis=1)
@@ -57,7 +59,8 @@ def nearest_distances(p: Array) -> Array:
     p = _xy(p, "p")
     if len(p) < 2:
         return np.full(len(p), np.inf)
-    return cKDTree(p).query(p, k=2)[0][:, 1]
+    nearest: Array = cKDTree(p).query(p, k=2)[0][:, 1]
+    return nearest
 
 
 def nn_distances(p: Array) -> tuple[float, float, float]:
@@ -75,7 +78,8 @@ def collision_pairs(p: Array, r_coll: float) -> set[tuple[int, int]]:
         raise InputError(f"p must have shape (N, D), got {p.shape}")
     if len(p) < 2:
         return set()
-    return cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0))
+    pairs: set[tuple[int, int]] = cKDTree(p).query_pairs(np.nextafter(r_coll, 0.0))
+    return pairs
 
 
 def collisions(p: Array, r_coll: float) -> int:
@@ -112,11 +116,11 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     steps, n = p.shape[:2]
     if n == 0 or steps == 0:
         return np.zeros(steps)
-    l, (r0, c0) = shape.cell_size, shape.origin
+    cell, (r0, c0) = shape.cell_size, shape.origin
     h, w = shape.mask.shape
     index = np.full(h * w, -1, dtype=np.int64)
     index[np.flatnonzero(shape.mask.reshape(-1))] = np.arange(shape.n)
-    reach = r_cover / l  # [cells]
+    reach = r_cover / cell  # [cells]
     half = math.ceil(reach) + 1
     span = np.arange(-half, half + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
@@ -125,8 +129,8 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     offsets = np.ascontiguousarray(np.stack([d_row[can], d_col[can]], axis=1).astype(np.int64))
     cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
     d = p - centres[:, None, :]
-    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / l)  # (T, N) fractional grid coordinates
-    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / l + c0)
+    u_row = np.ascontiguousarray(r0 - (cos * d[..., 1] - sin * d[..., 0]) / cell)  # (T, N) fractional grid coordinates
+    u_col = np.ascontiguousarray((cos * d[..., 0] + sin * d[..., 1]) / cell + c0)
     from planner.kernel import cover_counts
 
     return cover_counts(u_row, u_col, offsets, index.reshape(h, w), reach * reach) / shape.n
@@ -286,7 +290,10 @@ def summarise(
         out.update({f"{name}_mean": x.mean(), f"{name}_min": x.min(), f"{name}_max": x.max(), f"{name}_final": x[-1]})
     out["collisions_total"] = int(np.sum(columns["collisions"]))
     out["t_order"] = convergence_time(t, np.asarray(columns["order"], dtype=float), order_threshold, hold)
-    for name, key, threshold in (("entering", "t_entering", shape_threshold), ("coverage", "t_coverage", shape_threshold)):
+    for name, key, threshold in (
+        ("entering", "t_entering", shape_threshold),
+        ("coverage", "t_coverage", shape_threshold),
+    ):
         if f"{name}_mean" in out:
             out[key] = convergence_time(t, np.asarray(columns[name], dtype=float), threshold, hold)
     if "region_energy_mean" in out:

@@ -84,7 +84,8 @@ class Shape:
     @property
     def size(self) -> float:
         """Largest extent of the bitmap [m]."""
-        return max(self.mask.shape) * self.cell_size
+        extent: int = max(self.mask.shape)
+        return extent * self.cell_size
 
     @property
     def area(self) -> float:
@@ -113,7 +114,7 @@ class Shape:
         out[ok] = self.mask[row[ok], col[ok]]
         return out
 
-    def sized_for(self, robots: int, spacing: float) -> "Shape":
+    def sized_for(self, robots: int, spacing: float) -> Shape:
         """A copy rescaled so its area equals `robots` discs of diameter `spacing` [m] (Sun 2023's cell-size rule)."""
         if int(robots) != robots or robots < 1:
             raise InputError(f"sized_for robots must be a positive integer, got {robots!r}")
@@ -124,8 +125,14 @@ class Shape:
 
     @classmethod
     def from_text(
-        cls, text: str, size: float, *, cells: int | None = None, cell_size: float | None = None, font: str | None = None
-    ) -> "Shape":
+        cls,
+        text: str,
+        size: float,
+        *,
+        cells: int | None = None,
+        cell_size: float | None = None,
+        font: str | None = None,
+    ) -> Shape:
         """Text rendered with Pillow (its scalable default font, or the TrueType/OpenType file `font`), cropped to ink.
 
         size [m] is the largest extent; the grid has `cells` cells (±~1 %), or cells of `cell_size` [m], or 100
@@ -143,7 +150,7 @@ class Shape:
                 raise InputError(f"shape font {font!r} cannot be loaded: {exc}") from exc
             left, top, right, bottom = ImageDraw.Draw(Image.new("L", (1, 1))).textbbox((0, 0), text, font=face)
             margin = px // 8 + 2
-            img = Image.new("L", (right - left + 2 * margin, bottom - top + 2 * margin), 0)
+            img = Image.new("L", (int(right - left + 2 * margin), int(bottom - top + 2 * margin)), 0)
             ImageDraw.Draw(img).text((margin - left, margin - top), text, fill=255, font=face)
             return np.asarray(img) >= 128
 
@@ -151,8 +158,14 @@ class Shape:
 
     @classmethod
     def from_image(
-        cls, path: str | Path, size: float, *, cells: int | None = None, cell_size: float | None = None, threshold: float = 0.5
-    ) -> "Shape":
+        cls,
+        path: str | Path,
+        size: float,
+        *,
+        cells: int | None = None,
+        cell_size: float | None = None,
+        threshold: float = 0.5,
+    ) -> Shape:
         """Dark pixels (luminance < threshold, transparent pixels count as white) of an image file, cropped to them."""
         if not (0.0 < threshold <= 1.0):
             raise InputError(f"shape image threshold must be in (0, 1], got {threshold!r}")
@@ -167,7 +180,7 @@ class Shape:
         return _fit(gray < threshold, size, cells, cell_size, f"shape image {str(path)!r}")
 
     @classmethod
-    def butterfly(cls, size: float = 4.4, cells: int | None = 9752) -> "Shape":
+    def butterfly(cls, size: float = 4.4, cells: int | None = 9752) -> Shape:
         """The paper's Sim 2 region: the filled outline of Fay's butterfly curve, upright (head +y), `size` m across.
 
         The curve r(t) = e^{cos t} − 2 cos 4t − sin⁵(t/12), point r·(sin t, cos t), t ∈ [0, 24π], loops over itself;
@@ -177,7 +190,8 @@ class Shape:
         t = phi[:, None] + 2.0 * np.pi * np.arange(12)[None, :]
 
         def r(t: Array) -> Array:
-            return np.exp(np.cos(t)) - 2.0 * np.cos(4.0 * t) - np.sin(t / 12.0) ** 5
+            radius: Array = np.exp(np.cos(t)) - 2.0 * np.cos(4.0 * t) - np.sin(t / 12.0) ** 5
+            return radius
 
         rho = np.maximum(np.maximum(r(t), -r(t + np.pi)).max(axis=1), 0.0)
         xy = rho[:, None] * np.stack([np.sin(phi), np.cos(phi)], axis=1)
@@ -210,7 +224,9 @@ def _resolution(ink: Mask, size: float, cells: int | None, cell_size: float | No
     return _DEFAULT_RES
 
 
-def _rendered(render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str) -> "Shape":
+def _rendered(
+    render: Callable[[int], Mask], size: float, cells: int | None, cell_size: float | None, what: str
+) -> Shape:
     """Render at a trial scale, re-render finely enough for the grid (≥ _OVERSAMPLE px per cell), then fit."""
     px = 256
     ink = _crop(render(px))
@@ -244,7 +260,7 @@ def _fit(ink: Mask, size: float, cells: int | None, cell_size: float | None, wha
     res = _resolution(ink, size, cells, cell_size, what)
     mask = best = _binarise(ink, res, cells)
     for _ in range(5):  # cells ∝ res²: re-estimate res from the count, keep the best
-        count = np.count_nonzero(mask)
+        count = int(np.count_nonzero(mask))
         if cells is None or abs(count / cells - 1.0) <= 0.005:
             break
         step = round(res * math.sqrt(cells / max(1, count))) - res
@@ -264,7 +280,9 @@ def _binarise(ink: Mask, res: int, cells: int | None) -> Mask:
     """The ink's coverage on a grid `res` cells across, thresholded as `_fit` says and cropped."""
     scale = res / max(ink.shape)
     grid = (max(1, round(ink.shape[1] * scale)), max(1, round(ink.shape[0] * scale)))
-    coverage = np.asarray(Image.fromarray(ink.astype(np.uint8) * 255).resize(grid, Image.Resampling.BOX), dtype=float) / 255.0
+    coverage = (
+        np.asarray(Image.fromarray(ink.astype(np.uint8) * 255).resize(grid, Image.Resampling.BOX), dtype=float) / 255.0
+    )
     threshold = 0.5
     if cells is not None:
         ranked = np.sort(coverage, axis=None)[::-1]
@@ -314,8 +332,8 @@ class RegionView:
 
     def _cell(self, points: Array) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         """shape.index(to_local(points)) for world points (N, 2) as one affine map: (row, col) each (N,)."""
-        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        grid = (points - self.centre) @ np.array([[s / l, c / l], [-c / l, s / l]])
+        c, s, cell = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        grid = (points - self.centre) @ np.array([[s / cell, c / cell], [-c / cell, s / cell]])
         grid += self.shape.origin
         big = 4.0 * 2**40  # as in Shape.index: far (or NaN) points stay far, without integer overflow
         np.fmin(np.fmax(grid, -big, out=grid), big, out=grid)
@@ -336,11 +354,19 @@ class RegionView:
         all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
         pts = _points(points, "points")
         row, col = self._cell(pts)
-        return self._nearest_free(pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool),
-                                  float(r_occ))
+        return self._nearest_free(
+            pts, row, col, np.asarray(others, dtype=float), np.asarray(others_valid, dtype=bool), float(r_occ)
+        )
 
-    def _nearest_free(self, pts: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], others: Array,
-                      valid: npt.NDArray[np.bool_], r_occ: float) -> Array:
+    def _nearest_free(
+        self,
+        pts: Array,
+        row: npt.NDArray[np.int64],
+        col: npt.NDArray[np.int64],
+        others: Array,
+        valid: npt.NDArray[np.bool_],
+        r_occ: float,
+    ) -> Array:
         """nearest_free_cell for points pts (P, 2) in grid cells (row, col) (P,), others (P, K, 2), valid (P, K)."""
         tab = _nearest_tables(self.shape)
         h, w = tab.near.shape
@@ -355,12 +381,14 @@ class RegionView:
         rows = np.arange(len(pts))
         none = np.isinf(free_d2[rows, pick])
         pick[none] = np.argmin(d2[none], axis=1)
-        return cells[rows, pick]
+        nearest: Array = cells[rows, pick]
+        return nearest
 
     def mean_shift_target(
         self, points: Array, others: Array, others_valid: npt.NDArray[np.bool_], r_sen: float, r_occ: float
     ) -> Array:
-        """p_ms of eq. msVs for each robot: the f(‖p_i − p_j‖/r_sen)-weighted mean of the free region cells within r_sen.
+        """p_ms of eq. msVs for each robot: the f(‖p_i − p_j‖/r_sen)-weighted mean of the free region cells within
+        r_sen.
 
         points (P, 2) world robot positions; others (P, K, 2) world positions of the robots each one perceives,
         others_valid (P, K) marks the real ones. A cell is occupied for robot i when it lies within r_occ [m] of one
@@ -376,13 +404,20 @@ class RegionView:
         if valid.shape != others.shape[:2]:
             raise InputError(f"mean_shift_target others_valid must have shape {others.shape[:2]}, got {valid.shape}")
         tab = _stencil_tables(self.shape, float(r_sen), float(r_occ))
-        rows, cols = (a.reshape(len(p), 1 + others.shape[1])
-                      for a in self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2)))
+        rows, cols = (
+            a.reshape(len(p), 1 + others.shape[1])
+            for a in self._cell(np.concatenate([p[:, None], others], axis=1).reshape(-1, 2))
+        )
         row, col = rows[:, 0], cols[:, 0]
         return self._mean_shift(p, row, col, self._patch(row, col, tab), rows[:, 1:], cols[:, 1:], valid, tab)
 
     def clique_targets(
-        self, points: Array, valid: npt.NDArray[np.bool_], others: npt.NDArray[np.int64], r_sen: float, r_occ: float,
+        self,
+        points: Array,
+        valid: npt.NDArray[np.bool_],
+        others: npt.NDArray[np.int64],
+        r_sen: float,
+        r_occ: float,
         mean_shift: bool = True,
     ) -> tuple[npt.NDArray[np.bool_], Array]:
         """Where each member of a clique is drawn by the region: (inside (P,), target (P, 2)).
@@ -405,13 +440,13 @@ class RegionView:
         if outside.any():
             at = np.flatnonzero(outside)
             fellows = others[at]
-            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows],
-                                            float(r_occ))
+            target[at] = self._nearest_free(points[at], row[at], col[at], points[fellows], valid[fellows], float(r_occ))
         if mean_shift and inside.any():
             at = np.flatnonzero(inside)
             fellows = others[at]
-            target[at] = self._mean_shift(points[at], row[at], col[at], patch[at], row[fellows], col[fellows],
-                                          valid[fellows], tab)
+            target[at] = self._mean_shift(
+                points[at], row[at], col[at], patch[at], row[fellows], col[fellows], valid[fellows], tab
+            )
         return inside, target
 
     @staticmethod
@@ -426,12 +461,22 @@ class RegionView:
 
     def _grid_to_world(self, grid: Array) -> Array:
         """World points (N, 2) at fractional grid coordinates (row, col) (N, 2): to_world of the local point."""
-        c, s, l = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
-        return (grid - self.shape.origin) @ np.array([[l * s, -l * c], [l * c, l * s]]) + self.centre
+        c, s, cell = math.cos(self.heading), math.sin(self.heading), self.shape.cell_size
+        world: Array = (grid - self.shape.origin) @ np.array(
+            [[cell * s, -cell * c], [cell * c, cell * s]]
+        ) + self.centre
+        return world
 
     def _mean_shift(
-        self, p: Array, row: npt.NDArray[np.int64], col: npt.NDArray[np.int64], patch: npt.NDArray[np.intp],
-        o_row: npt.NDArray[np.int64], o_col: npt.NDArray[np.int64], o_valid: npt.NDArray[np.bool_], tab: _Stencil,
+        self,
+        p: Array,
+        row: npt.NDArray[np.int64],
+        col: npt.NDArray[np.int64],
+        patch: npt.NDArray[np.intp],
+        o_row: npt.NDArray[np.int64],
+        o_col: npt.NDArray[np.int64],
+        o_valid: npt.NDArray[np.bool_],
+        tab: _Stencil,
     ) -> Array:
         """mean_shift_target from grid cells: robots (P, 2) in cells (row, col) (P,) with stencil rows `patch`, their
         others in cells (o_row, o_col) (P, K), o_valid (P, K)."""
@@ -480,30 +525,32 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
         raise InputError(f"mean shift r_sen must be a positive number of metres, got {r_sen!r}")
     if not (math.isfinite(r_occ) and r_occ >= 0):
         raise InputError(f"mean shift r_occ must be a non-negative number of metres, got {r_occ!r}")
-    l = shape.cell_size
-    radius = int(math.floor(r_sen / l))
+    cell = shape.cell_size
+    radius = int(math.floor(r_sen / cell))
     span = np.arange(-radius, radius + 1)
     d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
-    keep = np.hypot(d_row, d_col) * l < r_sen
+    keep = np.hypot(d_row, d_col) * cell < r_sen
     d_row, d_col = d_row[keep], d_col[keep]
-    f = raised_cosine(np.hypot(d_row, d_col) * l / r_sen)
+    f = raised_cosine(np.hypot(d_row, d_col) * cell / r_sen)
     n_bytes = (len(f) + 7) // 8
     h, w = shape.mask.shape
     grid = (h + 2 * radius) * (w + 2 * radius)
     if grid * n_bytes > _MAX_TABLE_BYTES:
-        raise InputError(f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {l:.3g} m: too large a stencil")
+        raise InputError(
+            f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {cell:.3g} m: too large a stencil"
+        )
     # patches: the cell at offset (dr, dc) of robot cell (a − R, b − R) is padded[a + R + dr, b + R + dc].
     padded = np.pad(shape.mask, 2 * radius)
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)
     patches[:-1] = _pack_shifts(padded, radius + d_row, radius + d_col, (h + 2 * radius, w + 2 * radius))
     inside = np.zeros(grid + 1, dtype=bool)
     inside[:-1] = np.pad(shape.mask, radius).reshape(-1)
-    # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·l ≤ r_occ;
+    # occupied: stencil cell s is within r_occ of another robot at (o_row, o_col) when ‖(dr, dc) − o‖·cell ≤ r_occ;
     # on a disc table centred at (reach + R, reach + R) that is disc[R − dr + reach + o_row, R − dc + reach + o_col]
     # (the disc is symmetric), so the (2·reach + 1)² others are again one shifted view per stencil offset.
-    reach = radius + int(math.ceil(r_occ / l)) + 1
+    reach = radius + int(math.ceil(r_occ / cell)) + 1
     span = np.arange(-(reach + radius), reach + radius + 1)
-    disc = np.hypot(span[:, None], span[None, :]) * l <= r_occ
+    disc = np.hypot(span[:, None], span[None, :]) * cell <= r_occ
     occupied = np.zeros(((2 * reach + 1) ** 2 + 1, n_bytes), dtype=np.uint8)
     occupied[:-1] = _pack_shifts(disc, radius - d_row, radius - d_col, (2 * reach + 1, 2 * reach + 1))
     weights = np.zeros((n_bytes * 8, 3))
@@ -561,8 +608,9 @@ def prepare(shape: Shape, r_sen: float, r_occ: float) -> None:
     _stencil_tables(shape, float(r_sen), float(r_occ))
 
 
-def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
-                 ) -> npt.NDArray[np.uint8]:
+def _pack_shifts(
+    image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.int64], size: tuple[int, int]
+) -> npt.NDArray[np.uint8]:
     """(H·W, ⌈S/8⌉) uint8, row-major over size = (H, W): bit s (packbits' order) of pixel (a, b) is
     image[row0[s] + a, col0[s] + b] — one shifted view of the image per bit, OR-ed into its byte's plane."""
     h, w = size
@@ -572,7 +620,7 @@ def _pack_shifts(image: Mask, row0: npt.NDArray[np.int64], col0: npt.NDArray[np.
     plane = np.empty((h, w), dtype=np.uint8)
     for byte in range(n_bytes):
         plane[:] = 0
-        for bit, (r, c) in enumerate(zip(row0[8 * byte : 8 * byte + 8], col0[8 * byte : 8 * byte + 8])):
+        for bit, (r, c) in enumerate(zip(row0[8 * byte : 8 * byte + 8], col0[8 * byte : 8 * byte + 8], strict=True)):
             plane |= shifted[bit][r : r + h, c : c + w]
         out[:, byte] = plane.reshape(-1)
     return out
@@ -586,7 +634,7 @@ def _points(points: Array, name: str) -> Array:
     return p
 
 
-def region_at(shape: Shape, trajectory: "Trajectory", t: float) -> RegionView:
+def region_at(shape: Shape, trajectory: Trajectory, t: float) -> RegionView:
     """The region `shape` posed by `trajectory` at time t [s]."""
     centre, heading, velocity = trajectory.pose(t)
     return RegionView(shape, centre, heading, velocity)

@@ -41,7 +41,9 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     cols["sweeps_mean"] = trace.sweeps.mean(axis=1)
     speed = np.linalg.norm(trace.v, axis=-1)
     total = speed.sum(axis=1)
-    cols["polarisation"] = np.where(total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0)
+    cols["polarisation"] = np.where(
+        total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0
+    )
     r_pair = np.nextafter(scenario.r_coll, 0.0)
     variance = np.zeros(steps)
     for s in range(steps):
@@ -64,20 +66,35 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     for shape in {id(r.shape): r.shape for r in regions if r is not None}.values():
         sel = np.array([r is not None and r.shape is shape for r in regions])
         at = np.flatnonzero(sel)
-        centres = np.array([regions[s].centre for s in at])
-        headings = np.array([regions[s].heading for s in at])
+        posed = [r for r in regions if r is not None and r.shape is shape]  # regions[at]
+        centres = np.array([r.centre for r in posed])
+        headings = np.array([r.heading for r in posed])
         cols["distance_variance"][at] = variance[at]
         cols["coverage_rate"][at] = metrics.coverage_rates(trace.p[at], shape, centres, headings, ref.r_a)
-        for s in at:
-            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], regions[s])
-            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], regions[s], ref.k_ro)
+        for s, region in zip(at.tolist(), posed, strict=True):
+            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], region)
+            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], region, ref.k_ro)
     return cols
 
 
 COLUMNS = (
-    "t", "phase", "order", "d_min", "d_avg", "d_max", "obstacle_d", "collisions", "obstacle_contacts",
-    "polarisation", "entering_rate", "coverage_rate", "distance_variance", "region_energy", "mean_abs_du",
-    "plan_ms", "sweeps_mean",
+    "t",
+    "phase",
+    "order",
+    "d_min",
+    "d_avg",
+    "d_max",
+    "obstacle_d",
+    "collisions",
+    "obstacle_contacts",
+    "polarisation",
+    "entering_rate",
+    "coverage_rate",
+    "distance_variance",
+    "region_energy",
+    "mean_abs_du",
+    "plan_ms",
+    "sweeps_mean",
 )
 
 
@@ -90,7 +107,7 @@ def collision_pairs(trace: Trace, r_coll: float) -> set[tuple[int, int]]:
 
 
 def _tail_mean(x: Array, frac: float = 0.1) -> float | None:
-    tail = x[-max(1, int(len(x) * frac)):]
+    tail = x[-max(1, int(len(x) * frac)) :]
     return None if np.all(np.isnan(tail)) else float(np.nanmean(tail))
 
 
@@ -166,5 +183,5 @@ def write_csv(path: Path, table: Mapping[str, Array]) -> None:
     with open(path, "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(COLUMNS)
-        for row in zip(*(table[c] for c in COLUMNS)):
+        for row in zip(*(table[c] for c in COLUMNS), strict=True):
             writer.writerow(["" if np.isnan(x) else f"{x:.6g}" for x in row])
