@@ -40,9 +40,58 @@ def lab_certs(tmp_path_factory):
         os.environ[bus.CERTS_ENV] = old
 
 
+# Tests that bind the Tello ports 8889/8890 (djitellopy, dry runs), run process trees or time a real loop: with
+# pytest-xdist (`-n 2`, pyproject.toml) they all run on one worker, one at a time, in this order; the other
+# worker runs the rest meanwhile. The 10-drone lab mission needs both cores and runs last.
+SERIAL = (
+    "tests/fleet/test_bus_security.py",
+    "tests/fleet/test_console.py",
+    "tests/fleet/test_dryrun_",
+    "tests/fleet/test_fly_errors.py",
+    "tests/fleet/test_manager_signals.py",
+    "tests/fleet/test_planner_guard.py",
+    "tests/fleet/test_planner_latency.py",
+    "tests/fleet/test_planner_node.py",
+    "tests/fleet/test_replan.py",
+    "tests/fleet/test_state_e2e.py",
+    "tests/fleet/test_state_mocap.py",
+    "tests/mocap/test_mocap_capture.py",
+    "tests/mocap/test_mocap_multicast.py",
+    "tests/tello/",
+)
+LAST = ("tests/fleet/test_dryrun_link_faults.py", "tests/fleet/test_dryrun_lab_mission.py")
+
+
+def _serial_rank(item) -> int | None:
+    """None for a test that may run beside others; else its place in the serial order (LAST at the end)."""
+    path = item.nodeid.split("::")[0]
+    if not any(path.startswith(prefix) for prefix in SERIAL):
+        return None
+    return 1 + LAST.index(path) if path in LAST else 0
+
+
+_niced = False
+
+
+@pytest.fixture(autouse=True)
+def _give_way_to_the_serial_tests(request):
+    """Under xdist, a worker that runs a test beside the serial ones gives way to them from then on (nice 10):
+    the dry runs keep their timing while the other core runs the rest. The serial group is the largest unit
+    and is dealt first, so its worker runs it before any other test (xdist's loadgroup scheduling)."""
+    global _niced
+    if not _niced and os.environ.get("PYTEST_XDIST_WORKER") and _serial_rank(request.node) is None:
+        os.nice(10)
+        _niced = True
+    yield
+
+
 def pytest_collection_modifyitems(items):
-    """A slow test (a dry run of real processes on a shared 2-core host) is run once more if it fails: a second
-    failure is a failure. The reruns are reported (`R` in the progress line, "rerun" in the summary)."""
+    """Serial tests share one xdist group, in order (LAST at the end). A slow test (a dry run of real processes
+    on a shared 2-core host) is run once more if it fails: a second failure is a failure. The reruns are
+    reported (`R` in the progress line, "rerun" in the summary)."""
     for item in items:
+        if _serial_rank(item) is not None:
+            item.add_marker(pytest.mark.xdist_group("serial"))
         if item.get_closest_marker("slow") is not None and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=1))
+    items.sort(key=lambda item: _serial_rank(item) or 0)  # stable: collection order within a rank

@@ -1,5 +1,5 @@
-"""The operator's console (fleet.console): the live view through a pseudo-terminal and plain lines in a pipe,
-each in a shortened dry run with an injected fault; the rows, the mission line and Ctrl-C's banner from a
+"""The operator's console (fleet.console): the live view through a pseudo-terminal in a shortened dry run with an
+injected fault, and plain lines in a pipe (the session's short flight, tests/fleet/conftest.py); the rows, the mission line and Ctrl-C's banner from a
 scripted manager snapshot."""
 
 from __future__ import annotations
@@ -111,24 +111,21 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(180)
-def test_console_plain_lines_in_a_pipe(tmp_path):
-    proc = subprocess.run([*DRYRUN, "--out", str(tmp_path)], capture_output=True, text=True, env=_env(), timeout=160)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = proc.stdout
+def test_console_plain_lines_in_a_pipe(short_flight):
+    out = short_flight.stdout  # the session's short flight, run in a pipe (tests/fleet/conftest.py)
+    assert short_flight.code == 0, out[-3000:]
     assert "\x1b[" not in out  # no terminal codes in a pipe
     lines = out.splitlines()
     stamp = r"^\s*\d+\.\d s  "
     assert all(re.match(stamp, ln) for ln in lines[:-1]), out
-    assert re.search(stamp + r"WARNING\s+tello2: PLANNER → HOVER: planner dead", out, re.M)
     assert re.search(
         stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
     )
-    assert re.search(stamp + r"modes: PLANNER ×4$", out, re.M)
-    assert re.search(stamp + r"modes: HOVER ×1, PLANNER ×3$", out, re.M)
-    assert re.search(stamp + r"modes: LANDED ×4$", out, re.M)
+    assert re.search(stamp + r"modes: TAKING_OFF ×3$", out, re.M)
+    assert re.search(stamp + r"modes: PLANNER ×3$", out, re.M)
+    assert re.search(stamp + r"modes: LANDED ×3$", out, re.M)
     assert re.match(
-        r"dryrun: 4 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-1]
+        r"dryrun: 3 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-1]
     )
 
 

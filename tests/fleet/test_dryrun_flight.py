@@ -1,4 +1,5 @@
-"""A short dry run end to end (3 drones, letter S): real processes and sockets on loopback, then its replay."""
+"""A short dry run end to end (3 drones, letter S; the session's `short_flight`, tests/fleet/conftest.py): real
+processes and sockets on loopback, then its replay."""
 
 from __future__ import annotations
 
@@ -6,8 +7,6 @@ import json
 
 import pytest
 
-from fleet.dryrun import mission_of
-from fleet.dryrun import spawned_dry_run as dry_run
 from fleet.flight_report import write_report
 from fleet.recording import verify_rrd
 from fleet.replay import load_flight
@@ -17,10 +16,9 @@ NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("dryrun")
-    summary = dry_run(3, out, mission=mission_of("S", 3, hold_s=20.0))
-    return out, summary
+def flight(short_flight):
+    assert short_flight.code == 0, short_flight.stdout[-2000:]
+    return short_flight.out, short_flight.summary
 
 
 def test_short_dry_run_lands_every_drone_without_collision(flight):
@@ -30,9 +28,9 @@ def test_short_dry_run_lands_every_drone_without_collision(flight):
     assert s["modes"] == {f"tello{k}": NORMAL for k in (1, 2, 3)}
     assert s["failsafe_events"] == []
     assert all(row["ok"] for row in s["preflight"]) and len(s["preflight"]) == 1 + 5 * 3
-    assert 20.0 <= s["duration_s"] < 60.0
+    assert 10.0 <= s["duration_s"] < 50.0
     (shape,) = s["shapes"]
-    assert shape["label"] == "S" and shape["entering_rate_max"] >= 0.9 and shape["time_to_enter_s"] < 20.0
+    assert shape["label"] == "S" and shape["entering_rate_max"] >= 0.9 and shape["time_to_enter_s"] < 10.0
     assert json.loads((out / "summary.json").read_text())["collisions"] == 0
     assert {"trajectories.png", "metrics.png", "shapes.png"} <= {p.name for p in out.iterdir()}
 

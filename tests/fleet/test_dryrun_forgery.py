@@ -21,7 +21,7 @@ from fleet.dryrun import dry_run, mission_of
 from fleet.messages import DroneMode, PlannerDiag, SwarmState
 from fleet.modes import Mode
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]
 FORGED_FRAME = 0xDEADBEEF
 DRONES = ["tello1", "tello2", "tello3"]

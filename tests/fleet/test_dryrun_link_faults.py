@@ -20,7 +20,7 @@ import pytest
 from fleet.dryrun import DryRunFaults, mission_of
 from fleet.dryrun import spawned_dry_run as dry_run
 
-pytestmark = pytest.mark.timeout(200)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(200)]
 N = 4
 HOSTILE_PER_S = 60.0  # per drone, from its own address (sim fault); with the blaster ≥ 10 000 over the run
 
@@ -153,7 +153,6 @@ def _reap(procs) -> None:
             pass
 
 
-@pytest.mark.slow
 def test_manager_sigkill_mid_mission_planners_land_every_drone_and_exit(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _start_dryrun(out, hold_s=40.0)
@@ -185,7 +184,6 @@ def test_manager_sigkill_mid_mission_planners_land_every_drone_and_exit(tmp_path
         _reap((planners or []) + ([sim] if sim else []))
 
 
-@pytest.mark.slow
 def test_manager_sigstop_20s_drones_landed_before_it_resumes(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _start_dryrun(out, hold_s=40.0)

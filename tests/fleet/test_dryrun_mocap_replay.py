@@ -14,7 +14,7 @@ from fleet.dryrun import mission_of, spawned_dry_run
 from mocap import natnet
 from mocap.capture import read_capture
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 RECORD_S = 4.0
 
 

@@ -1,4 +1,4 @@
-"""A short dry run's recording (3 drones, letter S) replayed: every planner tick replans to the same rc; a tampered
+"""The session's short flight (3 drones, letter S; tests/fleet/conftest.py) replayed: every planner tick replans to the same rc; a tampered
 frame is caught and named; a what-if moves the commands; a tick is explained with the planner's own terms; the
 view a lab reads (units, named modes, events); bad input is one line and exit 2."""
 
@@ -14,26 +14,20 @@ from rerun.chunk import LazyChunkStream, RrdReader
 
 from fleet import recording, replan
 from fleet.cli import main
-from fleet.dryrun import mission_of, spawned_dry_run
 from fleet.modes import Mode
 from fleet.replay import VIEWER_PORT
 from planner.candidates import candidate_inputs
 from planner.plan import TERMS
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    """A dry run in which every drone flew the mission under its planner. On a loaded machine a simulated Tello's
-    take-off reply can be lost (djitellopy then reads another command's reply); that flight is flown again, once."""
-    for _ in range(2):
-        out = tmp_path_factory.mktemp("dryrun")
-        summary = spawned_dry_run(3, out, mission=mission_of("S", 3, hold_s=6.0))
-        if all("PLANNER" in modes for modes in summary["modes"].values()):
-            break
-    assert summary["exit_code"] == 0 and all("PLANNER" in m for m in summary["modes"].values()), summary["modes"]
-    return out / summary["rrd"], summary
+def flight(short_flight):
+    """The session's short flight (tests/fleet/conftest.py): every drone flew the mission under its planner."""
+    s = short_flight.summary
+    assert s["exit_code"] == 0 and all("PLANNER" in m for m in s["modes"].values()), s["modes"]
+    return short_flight.rrd, s
 
 
 @pytest.fixture(scope="module")
