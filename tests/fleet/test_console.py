@@ -1,6 +1,6 @@
 """The operator's console (fleet.console): the live view through a pseudo-terminal in a shortened dry run with an
-injected fault, and plain lines in a pipe (the session's short flight, tests/fleet/conftest.py); the rows, the mission line and Ctrl-C's banner from a
-scripted manager snapshot."""
+injected fault, and plain lines in a pipe (the session's short flight, tests/fleet/conftest.py); the rows, the
+mission line and Ctrl-C's banner from a scripted manager snapshot."""
 
 from __future__ import annotations
 

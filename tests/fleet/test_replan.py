@@ -1,6 +1,6 @@
-"""The session's short flight (3 drones, letter S; tests/fleet/conftest.py) replayed: every planner tick replans to the same rc; a tampered
-frame is caught and named; a what-if moves the commands; a tick is explained with the planner's own terms; the
-view a lab reads (units, named modes, events); bad input is one line and exit 2."""
+"""The session's short flight (3 drones, letter S; tests/fleet/conftest.py) replayed: every planner tick replans
+to the same rc; a tampered frame is caught and named; a what-if moves the commands; a tick is explained with the
+planner's own terms; the view a lab reads (units, named modes, events); bad input is one line and exit 2."""
 
 from __future__ import annotations
 
