@@ -285,8 +285,15 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
         rig.proc.send_signal(sig)
         code = rig.proc.wait(5)
         assert _wait(lambda: not _alive(rig.hub), 3.0)
-        kinds = [s.kind for s in iter(watch.try_recv, None)]
-        assert kinds[0] == zenoh.SampleKind.PUT and kinds[-1] == zenoh.SampleKind.DELETE
+        kinds: list[zenoh.SampleKind] = []  # the subscriber's DELETE may come a moment after the query says gone
+        deadline = time.monotonic() + 3.0
+        while (not kinds or kinds[-1] != zenoh.SampleKind.DELETE) and time.monotonic() < deadline:
+            sample = watch.try_recv()
+            if sample is None:
+                time.sleep(0.02)
+            else:
+                kinds.append(sample.kind)
+        assert kinds[0] == zenoh.SampleKind.PUT and kinds[-1] == zenoh.SampleKind.DELETE, kinds
         if sig == signal.SIGTERM:
             assert code == 0, rig.proc.stderr.read()
             assert rig.collect(0.3)[-1][1] == (0, 0, 0, 0)  # the gate closed with an explicit zero
