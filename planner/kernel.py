@@ -404,7 +404,8 @@ def _nearest_free(
     ring: _I32s,
     cells: _F64s,
 ) -> tuple[float, float]:
-    """RegionView._nearest_free for clique node n (its fellows: the other valid nodes)."""
+    """RegionView._nearest_free for clique node n (its fellows: the other valid nodes): the nearest free cell of
+    k0's ring, else of the whole shape, else the nearest ring cell."""
     pad, hn, wn = ri[4], near.shape[0], near.shape[1]
     r_occ = rg[9]
     k0 = near[min(max(row + pad, 0), hn - 1), min(max(col + pad, 0), wn - 1)]
@@ -416,6 +417,14 @@ def _nearest_free(
         d2 = dx * dx + dy * dy
         if d2 < best_d2:
             best_d2, best_x, best_y = d2, x, y
+        if d2 < free_d2 and not _occupied(x, y, n, nodes, px, py, ok, r_occ):
+            free_d2, free_x, free_y = d2, x, y
+    if free_d2 < np.inf:
+        return free_x, free_y
+    for k in range(cells.shape[0]):  # the ring is all occupied: the whole shape, in Shape.cells order
+        x, y = _cell_world(k, cells, rg)
+        dx, dy = x - px[n], y - py[n]
+        d2 = dx * dx + dy * dy
         if d2 < free_d2 and not _occupied(x, y, n, nodes, px, py, ok, r_occ):
             free_d2, free_x, free_y = d2, x, y
     if free_d2 < np.inf:

@@ -350,8 +350,9 @@ class RegionView:
     ) -> Array:
         """(P, 2) world centre of the region cell nearest to each point that no valid other (P, K, 2) occupies
         (lies within r_occ of), among the FREE_SEARCH shape cells nearest to the cell that is nearest to the
-        point's grid cell (the shape's distance transform and cell rings, `_Nearest`); the nearest of them when
-        all are occupied. O(FREE_SEARCH) a point, whatever the shape's size."""
+        point's grid cell (the shape's distance transform and cell rings, `_Nearest`): O(FREE_SEARCH) a point.
+        When all of those are occupied (the ring spans a few cells, r_occ many), the nearest free cell of the whole
+        shape, O(n·K); the nearest ring cell when no cell of the shape is free."""
         pts = _points(points, "points")
         row, col = self._cell(pts)
         return self._nearest_free(
@@ -382,6 +383,10 @@ class RegionView:
         none = np.isinf(free_d2[rows, pick])
         pick[none] = np.argmin(d2[none], axis=1)
         nearest: Array = cells[rows, pick]
+        if none.any():
+            every = self.cells_world()
+            for i in np.flatnonzero(none):  # one point at a time: (n, K) distances, not (P, n, K)
+                nearest[i] = _free_nearest(every, pts[i], others[i][valid[i]], r_occ, nearest[i])
         return nearest
 
     def mean_shift_target(
@@ -493,6 +498,17 @@ class RegionView:
         grid[:, 0] += row
         grid[:, 1] += col
         return np.where(has[:, None], self._grid_to_world(grid), p)
+
+
+def _free_nearest(cells: Array, p: Array, others: Array, r_occ: float, fallback: Array) -> Array:
+    """The cell of cells (n, 2) nearest to p (2,) that no point of others (K, 2) lies within r_occ of; `fallback`
+    when every cell is occupied (the full scan of RegionView._nearest_free, first index among equal distances)."""
+    rel = cells - p
+    d2 = rel[:, 0] * rel[:, 0] + rel[:, 1] * rel[:, 1]
+    blocked = np.any(np.linalg.norm(cells[:, None, :] - others[None, :, :], axis=-1) < r_occ, axis=-1)
+    d2[blocked] = np.inf
+    k = int(np.argmin(d2))
+    return cells[k] if math.isfinite(d2[k]) else fallback
 
 
 class _Stencil(NamedTuple):

@@ -119,6 +119,22 @@ def test_ties_are_broken_alike():
     assert got.choice.tolist() == ref.choice.tolist()
 
 
+def test_kernels_agree_where_a_nearest_cells_ring_is_occupied():
+    # A lab dry run's second S (2.4 m, 2.4 cm cells): tello1 and tello3 at rest above and below its bottom stroke,
+    # 0.36 m apart. Every cell of each one's ring is within r_a of the other: both kernels look past the ring to
+    # the nearest free cells, and the same candidate moves each of the two (not the zero input that held them).
+    view = RegionView(Shape.from_text("S", 2.4, cell_size=0.024), centre=[1.8, 2.25])
+    p = np.array([[1.819, 1.378], [1.797, 1.017], [2.360, 1.378], [2.429, 1.920]])
+    z = np.zeros((4, 2))
+    obs = observe(p, z, z, np.zeros(2), np.zeros(2), 3)
+    scene = Scene(region=view, mean_shift=True)
+    params = preset("real-cal")
+    n, differ, err = compare(obs, scene, params)
+    assert differ == 0 and err <= 1e-4
+    got = plan(obs, scene, params, kernel="numba")
+    assert np.all(np.linalg.norm(got.u_star[:2], axis=1) > 0), got.u_star[:2]
+
+
 def test_kernel_is_selectable_by_name():
     assert KERNELS == ("numba", "numpy")
     with pytest.raises(InputError, match="kernel 'cuda'"):

@@ -52,6 +52,23 @@ def test_nearest_free_cell_skips_cells_another_robot_occupies():
     assert view.nearest_free_cell(p[:1], everywhere, valid[:1], r_occ=5.0) == pytest.approx(np.array([[0.4, 0.0]]))
 
 
+def test_nearest_free_cell_looks_past_its_ring_when_the_ring_is_occupied():
+    # A bar 3 cells thick: a robot 0.1 m above its middle, another 0.1 m below it. Every cell of the first's ring
+    # (the FREE_SEARCH cells around its nearest one, ±0.1 m along the bar) lies within r_occ of the other; the
+    # nearest free cell of the whole bar is ~0.39 m along it (the occupied one in between held them face to face).
+    s = Shape(np.ones((3, 100), dtype=bool), 0.02)
+    view = RegionView(s, centre=[0.0, 0.0], heading=0.0)
+    p, other = np.array([[0.0, 0.1]]), np.array([[[0.0, -0.1]]])
+    got = view.nearest_free_cell(p, other, np.ones((1, 1), dtype=bool), r_occ=0.4)[0]
+    cells = view.cells_world()
+    free = np.linalg.norm(cells - other[0, 0], axis=1) >= 0.4
+    d = np.where(free, np.linalg.norm(cells - p[0], axis=1), np.inf)
+    assert got == pytest.approx(cells[np.argmin(d)])
+    assert np.linalg.norm(got - other[0, 0]) >= 0.4 and abs(got[0]) == pytest.approx(0.39, abs=0.011)
+    # the nearest cell still, when no cell of the shape is free
+    assert view.nearest_free_cell(p, other, np.ones((1, 1), dtype=bool), r_occ=9.0)[0] == pytest.approx([0.01, 0.02])
+
+
 def brute_mean_shift(view: RegionView, p, others, valid, r_sen, r_occ):
     """Eq. msVs by a loop over robots and cells, with p_i and its others snapped to cell centres."""
     s, size = view.shape, view.shape.cell_size

@@ -84,6 +84,34 @@ def test_letters_each_shape_entered_within_its_hold():
             assert phase["time_to_enter_s"] is not None and phase["time_to_enter_s"] < 25.0, phase
 
 
+# Where the lab mission's Y left the drones (a dry run's recording, at the start of the second S): the Y's stem
+# leaves tello1 (1.82, 1.44) and tello3 (1.80, 0.95) above and below the S's bottom stroke (y 1.07..1.33 there).
+LAB_END_OF_Y = [
+    [1.819, 1.441], [1.645, 1.889], [1.797, 0.951], [1.53, 2.337], [1.277, 2.751],
+    [2.184, 2.495], [2.04, 2.065], [1.006, 3.149], [2.408, 2.869], [2.711, 3.196],
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_second_s_entered_from_where_the_lab_missions_y_left_the_drones(kernel):
+    """Each of the two aims at the S's nearest cell the other leaves free, not at the occupied cell between them
+    (there they held each other at 0.36 m by repulsion: entering 0.8 for the whole hold)."""
+    from planner.obstacles import Obstacles
+    from planner.shapes import Shape
+    from planner.trajectory import Static
+
+    s = Shape.from_text("S", 2.4, cell_size=0.024)  # the lab mission's letter (fleet.dryrun.mission_of)
+    phase = scenarios.ShapePhase("S", s, Static(np.array([1.8, 2.25])), 0.0, 12.0)
+    scenario = scenarios.Scenario(
+        "lab-y-to-s", 0, np.array(LAB_END_OF_Y), 12.0, "velocity_tracking", Obstacles.empty(), None, (phase,), "real"
+    )
+    method = methods.make_method("grf", "real-cal", kernel=kernel)
+    trace = batch.run(scenario, method)
+    (summary,) = report.summarise(scenario, "grf", trace, report.step_table(scenario, trace, method.k))["phases"]
+    assert summary["entering_rate_max"] == 1.0, summary
+    assert summary["time_to_enter_s"] is not None and summary["time_to_enter_s"] < 8.0, summary
+
+
 def test_runs_are_deterministic_given_the_seed():
     a, b = (_summary(("passage", 3, 8.0, True)) for _ in range(2))
     for key in ("collisions", "d_min", "obstacle_d_min", "order_final", "mean_abs_du"):
