@@ -39,6 +39,6 @@ def test_full_lab_mission(tmp_path):
         for shape in s["shapes"]
         if shape["entering_rate_max"] < 0.9
     ]
-    if low:  # KNOWN, open (closing note of the fifth session): after the merge of issues 11 and 13 one letter of
-        # a run reached 0.8 (the second S); the bar stays 0.9 and this marks the run, it does not pass it
-        pytest.xfail(f"a letter's entering rate below 0.9: {low}")
+    # the second S at 0.8 (two drones left by the Y's stem across its bottom stroke, each aiming at the occupied
+    # cell between them) was a nearest-free-cell search confined to a ring narrower than r_a: fixed, no xfail
+    assert not low, f"a letter's entering rate below 0.9: {low}"
