@@ -165,7 +165,10 @@ def start_sim(
     cmd += ["--seed", str(faults.seed)]
     err_path = out / "sim-tellos.log"
     with open(err_path, "wb") as err:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
+        # its own session: a Ctrl-C at the terminal reaches the manager alone, which lands the drones first
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, start_new_session=True
+        )
     try:
         endpoints: list[tuple[str, ...]] = []
         deadline = time.monotonic() + SIM_START_S
@@ -195,7 +198,10 @@ def start_replay(capture: Path, out: Path) -> tuple[subprocess.Popen, int, int]:
     capture's frame count."""
     cmd = [sys.executable, "-m", "fleet.cli", "fake-mocap", "--replay", str(capture), "--command-port", "0"]
     with open(out / "fake-mocap.log", "wb") as err:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err)
+        # its own session: a Ctrl-C at the terminal reaches the manager alone, which lands the drones first
+        proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err, start_new_session=True
+        )
     try:
         line = proc.stdout.readline().decode() if proc.stdout is not None else ""  # its ready line, or EOF
         m = _REPLAY_RE.search(line)

@@ -102,7 +102,11 @@ class PlannerSupervisor:
             if self.log_dir is not None:
                 err = open(self.log_dir / f"planner-{name}.log", "wb")  # closed in close()
                 self._logs.append(err)
-            self.procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err)
+            # its own session: a Ctrl-C at the terminal reaches the manager alone, which lands the fleet; a
+            # planner whose manager is gone lands its drone itself (fleet.hub_beacon)
+            self.procs[name] = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True
+            )
 
     def wait_alive(self, timeout_s: float) -> list[str]:
         """Wait up to timeout_s for every planner's token; the names still missing."""

@@ -12,7 +12,8 @@ and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream 
 delay=MS,jitter=MS,loss=P[,burst=N]; without NAME every drone, without up/down both directions (up: to the drone).
 --rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
 with time.monotonic_ns()), --frame-log FILE one {"frame", "transmit_ns"} per mocap frame sent; each stops at
-LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0.
+LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0, and so does the end of the process that
+started it.
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import gc
+    import os
     import signal
     import sys
     import threading
@@ -153,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     if args.mocap_port is None and (lost or stream.pause):
         raise InputError("mocap faults (untracked_after, mocap:pause_after) need --mocap-port")
     stop = threading.Event()
+    threading.Thread(target=_stop_when_orphaned, args=(stop, os.getppid()), name="orphan-watch", daemon=True).start()
     with ExitStack() as stack:
         for sig in (signal.SIGINT, signal.SIGTERM):
             stack.callback(signal.signal, sig, signal.signal(sig, lambda *_: stop.set()))
@@ -202,6 +205,16 @@ def run(args: argparse.Namespace) -> int:
         gc.freeze()  # the set-up is not scanned by later collections: they would stall the simulated drones
         sim.serve(stop)
     return 0
+
+
+def _stop_when_orphaned(stop, parent: int) -> None:
+    """Set `stop` once the process that started us is gone (we were re-parented): a dry run killed outright
+    leaves no simulator behind, though it runs in a session of its own."""
+    import os
+
+    while not stop.wait(0.5):
+        if os.getppid() != parent:
+            stop.set()
 
 
 def _open_log(stack, path: Path, option: str) -> JsonLines:

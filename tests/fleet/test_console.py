@@ -1,11 +1,12 @@
 """The operator's console (fleet.console): the live view through a pseudo-terminal in a shortened dry run with an
-injected fault, and plain lines in a pipe (the session's short flight, tests/fleet/conftest.py); the rows, the
-mission line and Ctrl-C's banner from a scripted manager snapshot."""
+injected fault and a Ctrl-C typed at the terminal, and plain lines in a pipe (the session's short flight,
+tests/fleet/conftest.py); the rows, the mission line and Ctrl-C's banner from a scripted manager snapshot."""
 
 from __future__ import annotations
 
 import fcntl
 import io
+import json
 import logging
 import math
 import os
@@ -27,6 +28,7 @@ from fleet.console import _Watch, mission_line, watch
 from fleet.dryrun import mission_of
 from fleet.manager import Snapshot
 from fleet.modes import Mode
+from fleet.replay import load_flight
 
 ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
 DRONES = [f"tello{k}" for k in range(1, 5)]
@@ -55,11 +57,27 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
 
 
-def _run_in_pty(cmd: list[str], timeout_s: float, cols: int = 150, rows: int = 50) -> tuple[int, str]:
-    """Run cmd with stdin/stdout/stderr on a pseudo-terminal of cols × rows; its exit code and all it wrote."""
+def _run_in_pty(
+    cmd: list[str], timeout_s: float, press: tuple[str, bytes] | None = None, cols: int = 150, rows: int = 50
+) -> tuple[int, str]:
+    """Run cmd with stdin/stdout/stderr on a pseudo-terminal of cols × rows; its exit code and all it wrote.
+    press = (text, keys): type keys at the terminal once text has appeared on it (b"\x03" is Ctrl-C: the
+    terminal sends SIGINT to its foreground process group, as it does to an operator's)."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
-    proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=_env(), close_fds=True)
+    env = {k: v for k, v in _env().items() if k not in ("COLUMNS", "LINES")}  # the terminal's size decides
+    # a session of its own with the terminal as its controlling terminal, as a login shell sets it up: typed
+    # Ctrl-C then signals its foreground process group
+    ctty = "import fcntl, os, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); os.execv(sys.argv[1], sys.argv[1:])"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", ctty, *cmd],
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=env,
+        close_fds=True,
+        start_new_session=True,
+    )
     os.close(slave)
     chunks, deadline = [], time.monotonic() + timeout_s
     try:
@@ -73,6 +91,9 @@ def _run_in_pty(cmd: list[str], timeout_s: float, cols: int = 150, rows: int = 5
                 if not data:
                     break
                 chunks.append(data)
+                if press is not None and press[0] in ANSI.sub("", b"".join(chunks).decode("utf-8", "replace")):
+                    os.write(master, press[1])
+                    press = None
             elif proc.poll() is not None:
                 break
         code = proc.wait(10.0)
@@ -86,10 +107,12 @@ def _run_in_pty(cmd: list[str], timeout_s: float, cols: int = 150, rows: int = 5
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)
-def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path):
-    code, raw = _run_in_pty([*DRYRUN, "--out", str(tmp_path)], 160)
+def test_console_live_in_a_terminal_shows_every_drone_the_failsafe_and_ctrl_c(tmp_path):
+    # Ctrl-C is typed once tello2 (its planner killed 3 s into the 10 s letter) hovered and went to land
+    code, raw = _run_in_pty([*DRYRUN, "--out", str(tmp_path)], 160, press=("HOVER → LANDING", b"\x03"))
     text = ANSI.sub("", raw)
-    assert code == 0, text[-3000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert code == 1 and s["exit_code"] == 130, text[-3000:]  # interrupted: landed, not finished
     assert "\x1b[" in raw  # drawn with cursor movement and colour, not printed line by line
     rows = {m.group(1): m for m in ROW.finditer(text)}
     assert sorted(rows) == DRONES, text[-3000:]
@@ -107,6 +130,16 @@ def test_console_live_in_a_terminal_shows_every_drone_and_the_failsafe(tmp_path)
     last = text[text.rfind("failsafe events, newest first") :]
     assert last.index("HOVER → LANDING") < last.index("PLANNER → HOVER: planner dead")
     assert re.search(r"step 2 of 3: form S, \d+ s left · mission \d+ of 10 s · elapsed \d+ s of ≈ \d+ s", text)
+    # Ctrl-C at the terminal reached the manager only: it says so on screen and lands the others itself
+    assert "Ctrl-C: landing every drone — Ctrl-C again cuts the motors" in text
+    assert any("interrupt: landing every drone" in e for e in s["failsafe_events"])
+    assert {n: m[-3:] for n, m in s["modes"].items() if n != "tello2"} == dict.fromkeys(
+        ["tello1", "tello3", "tello4"], ["PLANNER", "LANDING", "LANDED"]
+    ), s["modes"]
+    assert s["rrd_verified"] and s["collisions"] == 0, s["rrd_verify_output"]
+    assert s["duration_s"] < 25.0  # before the letter's end
+    heights = load_flight(tmp_path / s["rrd"]).p[-1, :, 2]
+    assert float(heights.max()) < 0.05  # every drone on the floor
     assert "dryrun: 4 drones" in text and re.search(r"d_min \d\.\d{3} m, entering S \d\.\d\d,", text)
 
 

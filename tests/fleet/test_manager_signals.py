@@ -1,5 +1,5 @@
-"""Ctrl-C in a dry run (the `tello-fleet dryrun` process): once lands every drone and still leaves a verified
-.rrd; twice is an emergency (motors cut). Every wait is bounded."""
+"""Two SIGINTs to a dry run (the `tello-fleet dryrun` process) are an emergency (motors cut), and the recording is
+still verified. One Ctrl-C, typed at a terminal, is tests/fleet/test_console.py's. Every wait is bounded."""
 
 from __future__ import annotations
 
@@ -10,9 +10,6 @@ import sys
 import time
 
 import pytest
-
-from fleet.recording import verify_rrd
-from fleet.replay import load_flight
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -54,19 +51,6 @@ def _interrupted_run(tmp_path, signals: int):
             proc.wait(5)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     return proc.returncode, summary, out.decode()
-
-
-def test_one_interrupt_lands_every_drone_and_leaves_a_verified_recording(tmp_path):
-    code, s, out = _interrupted_run(tmp_path, 1)
-    assert code == 1 and s["exit_code"] == 130 and "dryrun:" in out
-    assert s["modes"] == {f"tello{k}": ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"] for k in (1, 2, 3)}
-    assert any("interrupt: landing every drone" in e for e in s["failsafe_events"])
-    assert s["duration_s"] < 25.0  # well before the mission's 30 s hold ended
-    rrd = tmp_path / "out" / s["rrd"]
-    ok, text = verify_rrd(rrd)
-    assert ok, text
-    data = load_flight(rrd)
-    assert s["collisions"] == 0 and float(data.p[-1, :, 2].max()) < 0.05
 
 
 def test_second_interrupt_is_an_emergency(tmp_path):
