@@ -97,7 +97,8 @@ class DroneLink:
     Methods taking `*names` act on those drones (all when none are given) in parallel and raise
     `DroneLinkError` listing every drone that failed, after all have been tried.
     timeout_s: how long connect keeps trying `command` [s]; retries: kept for callers (tries are by time now);
-    give_up_s: land gives up on a drone whose link has been silent this long [s].
+    give_up_s: land gives up on a drone whose link has been silent this long [s]; ports: the UDP (control,
+    state) ports our receivers bind (fleet.tello_rx; a real Tello's are 8889 and 8890).
     """
 
     def __init__(
@@ -108,6 +109,7 @@ class DroneLink:
         keepalive_s: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
         give_up_s: float = 10.0,
+        ports: tuple[int, int] = (8889, 8890),
     ) -> None:
         names = [d.name for d in drones]
         if not drones or len(set(names)) != len(names):
@@ -133,11 +135,12 @@ class DroneLink:
         self._clock = clock
         self._drones: dict[str, _Drone] = {}
         try:
-            self.rx = TelloRx(clock)
+            self.rx = TelloRx(clock, ports)
         except OSError as exc:
             raise DroneLinkError(
                 {
-                    d.name: f"{d}: cannot bind UDP 8889/8890 ({exc}); is another drone link running on this host?"
+                    d.name: f"{d}: cannot bind UDP {ports[0]}/{ports[1]} ({exc}); is another drone link running on "
+                    "this host?"
                     for d in drones
                 }
             ) from None

@@ -16,6 +16,9 @@ Latency trace: sim-tellos writes DIR/rc-receipts.jsonl (every rc a simulated dro
 and DIR/mocap-frames.jsonl (every mocap frame's transmit stamp); with the planners' diagnostics (the frame each
 rc was planned on, stamped when sent) they give mocap frame → rc at the drone (bench/bench_fleet_latency.py).
 
+Ports: the drone link binds two free UDP ports, not a real Tello's 8889/8890 (the simulated drones send their
+state to the one given), so a dry run needs no fixed port of the host and two can run side by side.
+
 Replay (`mocap_replay`): the manager reads its mocap from `tello-fleet fake-mocap --replay FILE` (a recorded
 NatNet session) instead of the simulator's stream; the simulated drones still fly, so the flight is not the
 recorded one, but every frame of the capture goes through the manager's mocap path.
@@ -135,11 +138,26 @@ def planner_faults(faults: DryRunFaults) -> Any:
     return on_tick
 
 
+def free_link_ports() -> tuple[int, int]:
+    """Two free UDP ports for the drone link's (control, state) receivers: a dry run needs no fixed port of the
+    host (a real Tello's 8889 and 8890 stay free for a lab flight, or another dry run)."""
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        for s in socks:
+            s.bind(("", 0))
+        return socks[0].getsockname()[1], socks[1].getsockname()[1]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def start_sim(
-    n: int, out: Path, faults: DryRunFaults
+    n: int, out: Path, faults: DryRunFaults, state_port: int
 ) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
-    """Start `tello-fleet sim-tellos` (ephemeral drone ports, fake mocap on a free port); its endpoints, mocap port
-    and time origin (time.monotonic() [s] at simulator time 0)."""
+    """Start `tello-fleet sim-tellos` (ephemeral drone ports, state to 127.0.0.1:state_port, fake mocap on a free
+    port); its endpoints, mocap port and time origin (time.monotonic() [s] at simulator time 0)."""
     cmd = [
         sys.executable,
         "-m",
@@ -149,6 +167,8 @@ def start_sim(
         str(n),
         "--base-port",
         "0",
+        "--state-port",
+        str(state_port),
         "--mocap-port",
         "0",
         "--rc-log",
@@ -257,6 +277,7 @@ def dry_run(
     certs_dir: Path | None = None,
     console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None,
     kernel: str = "numba",
+    link_ports: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
@@ -264,7 +285,8 @@ def dry_run(
     certs_dir: the lab certificates (fleet.certs) of drones tello1..tello<n> (default: a throwaway CA and
     certificates made in DIR/certs) — every zenoh link of a dry run is mutual TLS, as in the lab;
     console(manager): a context manager around the flight (fleet.console.watch);
-    kernel: the planners' implementation (planner.plan.KERNELS)."""
+    kernel: the planners' implementation (planner.plan.KERNELS);
+    link_ports: the drone link's UDP (control, state) ports (default: free ones, free_link_ports)."""
     from fleet import bus, certs, recording
     from fleet.flight_report import write_report
     from fleet.manager import Manager, ManagerOptions
@@ -273,15 +295,17 @@ def dry_run(
     if certs_dir is None:
         certs_dir = out / "certs"
         certs.create(certs_dir, dryrun_config(n).names)
-    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults)
+    link_ports = link_ports or free_link_ports()
+    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults, link_ports[1])
     replay, replay_frames = None, None
     try:
         if mocap_replay is not None:
             replay, mocap_port, replay_frames = start_replay(mocap_replay, out)
         cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
-        manager = Manager(
-            cfg, ManagerOptions(out, viewer=viewer, on_tick=planner_faults(faults), planner_args=("--kernel", kernel))
+        options = ManagerOptions(
+            out, viewer=viewer, on_tick=planner_faults(faults), planner_args=("--kernel", kernel), link_ports=link_ports
         )
+        manager = Manager(cfg, options)
         t_start = time.monotonic()
         with console(manager) if console is not None else contextlib.nullcontext():
             result = manager.run()

@@ -70,6 +70,7 @@ class ManagerOptions:
     planner_start_s: float = 30.0
     preflight_s: float = 2.0
     tail_s: float = 30.0  # after the mission's end, drones still in the air are landed within this
+    link_ports: tuple[int, int] = (8889, 8890)  # UDP (control, state) of the drone link: a real Tello's
 
 
 @dataclass(frozen=True)
@@ -319,7 +320,9 @@ class Manager:
 
             try:
                 self.link = DroneLink(
-                    [DroneAddress(d.name, d.host, d.port) for d in cfg.drones], give_up_s=cfg.failsafe.land_give_up_s
+                    [DroneAddress(d.name, d.host, d.port) for d in cfg.drones],
+                    give_up_s=cfg.failsafe.land_give_up_s,
+                    ports=self.opt.link_ports,
                 )
             except DroneLinkError as exc:
                 raise InputError(f"drone link: {exc}") from None

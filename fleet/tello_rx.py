@@ -105,7 +105,11 @@ class _Drone:
 class TelloRx:
     """The receivers (one per process, like djitellopy's): `register` each drone, `expect` before a command."""
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, clock: Callable[[], float] = time.monotonic, ports: tuple[int, int] = (CONTROL_PORT, STATE_PORT)
+    ) -> None:
+        """ports: (control, state) to bind — a real Tello replies to the sender's port and sends its state to
+        8890; a dry run uses free ones, so that it needs no fixed port of the host."""
         from djitellopy import tello as dj
 
         self._dj = dj
@@ -119,8 +123,8 @@ class TelloRx:
         ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         state = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            ctl.bind(("", CONTROL_PORT))
-            state.bind(("", STATE_PORT))
+            ctl.bind(("", ports[0]))
+            state.bind(("", ports[1]))
         except OSError:
             ctl.close()
             state.close()
@@ -130,9 +134,10 @@ class TelloRx:
         self._ctl, self._state = ctl, state
         dj.client_socket = ctl
         dj.threads_initialized = True  # djitellopy's Tello() now binds nothing and starts no thread
+        self.ports = (ctl.getsockname()[1], state.getsockname()[1])
         self._threads = [
             threading.Thread(target=self._loop, args=(s, h), name=f"tello-rx-{n}", daemon=True)
-            for s, h, n in ((ctl, self._on_reply, "8889"), (state, self._on_state, "8890"))
+            for s, h, n in ((ctl, self._on_reply, "control"), (state, self._on_state, "state"))
         ]
         for t in self._threads:
             t.start()

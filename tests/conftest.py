@@ -7,6 +7,8 @@ the tests spawn (they inherit the environment) find them. A test with another dr
 certificate with `fleet.certs.issue(lab_certs, fleet.certs.planner_name(NAME))` before it opens its hub.
 """
 
+import contextlib
+import fcntl
 import multiprocessing
 import os
 
@@ -40,58 +42,54 @@ def lab_certs(tmp_path_factory):
         os.environ[bus.CERTS_ENV] = old
 
 
-# Tests that bind the Tello ports 8889/8890 (djitellopy, dry runs), run process trees or time a real loop: with
-# pytest-xdist (`-n 2`, pyproject.toml) they all run on one worker, one at a time, in this order; the other
-# worker runs the rest meanwhile. The 10-drone lab mission needs both cores and runs last.
-SERIAL = (
-    "tests/fleet/test_bus_security.py",
-    "tests/fleet/test_console.py",
-    "tests/fleet/test_dryrun_",
-    "tests/fleet/test_fly_errors.py",
-    "tests/fleet/test_manager_signals.py",
-    "tests/fleet/test_planner_guard.py",
-    "tests/fleet/test_planner_latency.py",
-    "tests/fleet/test_planner_node.py",
-    "tests/fleet/test_replan.py",
-    "tests/fleet/test_state_e2e.py",
-    "tests/fleet/test_state_mocap.py",
-    "tests/mocap/test_mocap_capture.py",
-    "tests/mocap/test_mocap_multicast.py",
-    "tests/tello/",
-)
-LAST = ("tests/fleet/test_dryrun_link_faults.py", "tests/fleet/test_dryrun_lab_mission.py")
+# pytest-xdist runs the suite on two workers (`-n 2`, pyproject.toml). What they must not do side by side is
+# held by file locks in the session's shared temporary directory:
+# - the host's Tello ports 8889/8890 (djitellopy, `fly`, sim-tellos streaming state to 8890): one test at a time
+#   (a dry run binds free ports instead, fleet.dryrun.free_link_ports);
+# - the CPU: dry runs (the `slow` tests) share it, two at most; the 10-drone lab mission needs both cores and
+#   runs alone (it is also collected last).
+TELLO_PORTS = ("tests/tello/", "tests/fleet/test_fly_errors.py")
+ALONE = "tests/fleet/test_dryrun_lab_mission.py"
+SHORT_FLIGHT = ("tests/fleet/test_dryrun_flight.py", "tests/fleet/test_replan.py", "tests/fleet/test_console.py")
 
 
-def _serial_rank(item) -> int | None:
-    """None for a test that may run beside others; else its place in the serial order (LAST at the end)."""
-    path = item.nodeid.split("::")[0]
-    if not any(path.startswith(prefix) for prefix in SERIAL):
-        return None
-    return 1 + LAST.index(path) if path in LAST else 0
+def _path(item) -> str:
+    return item.nodeid.split("::")[0]
 
 
-_niced = False
+@contextlib.contextmanager
+def _flock(path, kind: int):
+    with open(path, "a") as fh:
+        fcntl.flock(fh, kind)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 @pytest.fixture(autouse=True)
-def _give_way_to_the_serial_tests(request):
-    """Under xdist, a worker that runs a test beside the serial ones gives way to them from then on (nice 10):
-    the dry runs keep their timing while the other core runs the rest. The serial group is the largest unit
-    and is dealt first, so its worker runs it before any other test (xdist's loadgroup scheduling)."""
-    global _niced
-    if not _niced and os.environ.get("PYTEST_XDIST_WORKER") and _serial_rank(request.node) is None:
-        os.nice(10)
-        _niced = True
-    yield
+def _take_turns(request, tmp_path_factory):
+    """The locks of the test (see above): the Tello ports exclusively; the CPU shared by slow tests, exclusively
+    by the lab mission."""
+    root = tmp_path_factory.getbasetemp().parent  # shared by the xdist workers of this session
+    path = _path(request.node)
+    with contextlib.ExitStack() as stack:
+        if path.startswith(TELLO_PORTS):
+            stack.enter_context(_flock(root / "tello-ports.lock", fcntl.LOCK_EX))
+        if path == ALONE:
+            stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_EX))
+        elif request.node.get_closest_marker("slow") is not None:
+            stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_SH))
+        yield
 
 
 def pytest_collection_modifyitems(items):
-    """Serial tests share one xdist group, in order (LAST at the end). A slow test (a dry run of real processes
-    on a shared 2-core host) is run once more if it fails: a second failure is a failure. The reruns are
-    reported (`R` in the progress line, "rerun" in the summary)."""
+    """The modules of the session's short flight share one xdist group (one flight); the lab mission is last.
+    A slow test (a dry run of real processes on a shared 2-core host) is run once more if it fails: a second
+    failure is a failure. The reruns are reported (`R` in the progress line, "rerun" in the summary)."""
     for item in items:
-        if _serial_rank(item) is not None:
-            item.add_marker(pytest.mark.xdist_group("serial"))
+        if _path(item) in SHORT_FLIGHT:
+            item.add_marker(pytest.mark.xdist_group("short-flight"))
         if item.get_closest_marker("slow") is not None and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=1))
-    items.sort(key=lambda item: _serial_rank(item) or 0)  # stable: collection order within a rank
+    items.sort(key=lambda item: _path(item) == ALONE)  # stable: collection order otherwise

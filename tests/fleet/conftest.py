@@ -4,6 +4,7 @@ test_console.py its plain console lines)."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import subprocess
@@ -34,6 +35,16 @@ def short_flight(tmp_path_factory) -> Flight:
     """A flight in which every drone flew the mission under its planner. On a loaded machine a simulated Tello's
     take-off reply can be lost (djitellopy then reads another command's reply); that flight is flown again, once."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    cpu = open(tmp_path_factory.getbasetemp().parent / "cpu.lock", "a")  # a dry run's share (tests/conftest.py)
+    fcntl.flock(cpu, fcntl.LOCK_SH)
+    try:
+        return _fly(tmp_path_factory, env)
+    finally:
+        fcntl.flock(cpu, fcntl.LOCK_UN)
+        cpu.close()
+
+
+def _fly(tmp_path_factory, env: dict[str, str]) -> Flight:
     for _ in range(2):
         out = tmp_path_factory.mktemp("short-flight")
         proc = subprocess.run(

@@ -1,5 +1,5 @@
 """What a real lab throws at the fleet, injected on the wire in short 4-drone dry runs: hostile datagrams on
-8889/8890, a manager killed or stopped mid-mission, every link lost; and the one-line errors of bad set-ups."""
+the link's control and state ports, a manager killed or stopped mid-mission, every link lost; and the one-line errors of bad set-ups."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from fleet.dryrun import DryRunFaults, mission_of
+from fleet.dryrun import DryRunFaults, free_link_ports, mission_of
 from fleet.dryrun import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(200)]
@@ -25,8 +25,9 @@ N = 4
 HOSTILE_PER_S = 60.0  # per drone, from its own address (sim fault); with the blaster ≥ 10 000 over the run
 
 
-def _blast(stop: threading.Event, counts: dict) -> None:
-    """Datagrams from the drones' IPs (other ports) and from elsewhere to 8889/8890 (forged, corrupt, huge)."""
+def _blast(stop: threading.Event, counts: dict, ports: tuple[int, int]) -> None:
+    """Datagrams from the drones' IPs (other ports) and from elsewhere to the link's control and state ports
+    (forged, corrupt, huge)."""
     socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(N + 1)]
     for k, s in enumerate(socks):
         s.bind((f"127.0.0.{k + 2}" if k < N else "127.0.0.1", 0))
@@ -35,7 +36,7 @@ def _blast(stop: threading.Event, counts: dict) -> None:
     try:
         while not stop.is_set() and i < 8000:
             s = socks[i % len(socks)]
-            s.sendto(payloads[i % len(payloads)], ("127.0.0.1", 8889 if i % 2 else 8890))
+            s.sendto(payloads[i % len(payloads)], ("127.0.0.1", ports[i % 2]))
             counts["sent"] = i = i + 1
             time.sleep(0.002)
     finally:
@@ -43,9 +44,9 @@ def _blast(stop: threading.Event, counts: dict) -> None:
             s.close()
 
 
-def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) -> None:
-    stop, counts = threading.Event(), {"sent": 0}
-    blaster = threading.Thread(target=_blast, args=(stop, counts), daemon=True)
+def test_hostile_datagrams_on_the_link_ports_do_not_stop_reception(tmp_path: Path) -> None:
+    stop, counts, ports = threading.Event(), {"sent": 0}, free_link_ports()  # a lab's are 8889 and 8890
+    blaster = threading.Thread(target=_blast, args=(stop, counts, ports), daemon=True)
     blaster.start()
     try:
         s = dry_run(
@@ -53,6 +54,7 @@ def test_hostile_datagrams_on_8889_8890_do_not_stop_reception(tmp_path: Path) ->
             tmp_path,
             mission=mission_of("S", N, hold_s=8.0),
             faults=DryRunFaults(sim=tuple(f"tello{k}:hostile={HOSTILE_PER_S}" for k in range(1, N + 1))),
+            link_ports=ports,
         )
     finally:
         stop.set()
