@@ -1,5 +1,5 @@
 """What a real lab throws at the fleet, injected on the wire in short 4-drone dry runs: hostile datagrams on
-the link's control and state ports, a manager killed or stopped mid-mission, every link lost; and the one-line errors of bad set-ups."""
+the link's control and state ports, a manager killed or stopped mid-mission, every link lost."""
 
 from __future__ import annotations
 
