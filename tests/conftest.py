@@ -46,8 +46,8 @@ def lab_certs(tmp_path_factory):
 # held by file locks in the session's shared temporary directory:
 # - the host's Tello ports 8889/8890 (djitellopy, `fly`, sim-tellos streaming state to 8890): one test at a time
 #   (a dry run binds free ports instead, fleet.dryrun.free_link_ports);
-# - the CPU: dry runs (the `slow` tests) share it, two at most; the 10-drone lab mission needs both cores and
-#   runs alone (it is also collected last).
+# - the CPU: every test shares it (two at a time, one a worker) but the 10-drone lab mission, which needs both
+#   cores and runs alone (it is also collected last).
 TELLO_PORTS = ("tests/tello/", "tests/fleet/test_fly_errors.py")
 ALONE = "tests/fleet/test_dryrun_lab_mission.py"
 SHORT_FLIGHT = ("tests/fleet/test_dryrun_flight.py", "tests/fleet/test_replan.py", "tests/fleet/test_console.py")
@@ -67,19 +67,16 @@ def _flock(path, kind: int):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def _take_turns(request, tmp_path_factory):
-    """The locks of the test (see above): the Tello ports exclusively; the CPU shared by slow tests, exclusively
-    by the lab mission."""
+    """The locks of a module (see above), held while its tests and module fixtures run: the Tello ports
+    exclusively; the CPU shared, exclusively by the lab mission."""
     root = tmp_path_factory.getbasetemp().parent  # shared by the xdist workers of this session
-    path = _path(request.node)
+    path = request.node.nodeid
     with contextlib.ExitStack() as stack:
         if path.startswith(TELLO_PORTS):
             stack.enter_context(_flock(root / "tello-ports.lock", fcntl.LOCK_EX))
-        if path == ALONE:
-            stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_EX))
-        elif request.node.get_closest_marker("slow") is not None:
-            stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_SH))
+        stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_EX if path == ALONE else fcntl.LOCK_SH))
         yield
 
 

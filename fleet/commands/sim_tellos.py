@@ -13,7 +13,7 @@ delay=MS,jitter=MS,loss=P[,burst=N]; without NAME every drone, without up/down b
 --rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
 with time.monotonic_ns()), --frame-log FILE one {"frame", "transmit_ns"} per mocap frame sent; each stops at
 LOG_MAX_LINES lines. SIGINT or SIGTERM stops it with exit code 0, and so does the end of the process that
-started it.
+started it, ORPHAN_GRACE_S later.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from pathlib import Path
 
 from fleet.commands._options import nonnegative_int, positive_float, positive_int
 
+ORPHAN_GRACE_S = 30.0  # the simulated world flies on this long after the process that started us is gone
 LOG_MAX_LINES = 500_000  # per --rc-log / --frame-log file (≈ 30 MB; 40 min of 10 drones at 20 Hz)
 
 
@@ -208,12 +209,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _stop_when_orphaned(stop, parent: int) -> None:
-    """Set `stop` once the process that started us is gone (we were re-parented): a dry run killed outright
-    leaves no simulator behind, though it runs in a session of its own."""
+    """Set `stop` ORPHAN_GRACE_S after the process that started us is gone (we were re-parented): a dry run
+    killed outright leaves no simulator behind, though it runs in a session of its own — once its planners had
+    the time to land the drones, as they do when their manager dies."""
     import os
 
     while not stop.wait(0.5):
         if os.getppid() != parent:
+            stop.wait(ORPHAN_GRACE_S)
             stop.set()
 
 
