@@ -250,7 +250,9 @@ def stop_sim(proc: subprocess.Popen) -> int | None:
 
 def server_frame_counts(frame_log: Path, first: int | None, last: int | None) -> dict[str, int]:
     """What the fake NatNet server says it sent (its frame log): the frames from the first to the last one the
-    manager received (all of which must have arrived), and those sent before it listened or after it closed."""
+    manager received (all of which must have arrived), the frame numbers in that span it never sent (a stream
+    pause, or a starved simulator that skipped ahead to keep its 120 Hz schedule: the manager counts them as
+    missed, though nothing was lost on its side) and the frames sent before it listened or after it closed."""
     text = frame_log.read_text() if frame_log.exists() else ""
     frames = []
     for line in text.splitlines():  # a line cut by a full disk is skipped
@@ -259,9 +261,13 @@ def server_frame_counts(frame_log: Path, first: int | None, last: int | None) ->
         except (ValueError, KeyError, TypeError):
             continue
     if first is None or last is None:
-        return {"mocap_frames_sent": 0, "mocap_frames_sent_outside": len(frames)}
-    inside = sum(first <= f <= last for f in frames)
-    return {"mocap_frames_sent": inside, "mocap_frames_sent_outside": len(frames) - inside}
+        return {"mocap_frames_sent": 0, "mocap_frames_unsent": 0, "mocap_frames_sent_outside": len(frames)}
+    inside = len({f for f in frames if first <= f <= last})
+    return {
+        "mocap_frames_sent": inside,
+        "mocap_frames_unsent": last - first + 1 - inside,
+        "mocap_frames_sent_outside": len(frames) - inside,
+    }
 
 
 def dry_run(

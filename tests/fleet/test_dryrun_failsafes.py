@@ -82,5 +82,5 @@ def test_mocap_stale_hovers_all_then_lands(tmp_path):
     assert s["modes"] == {f"tello{k}": FAILSAFE for k in range(1, 5)}
     text = "\n".join(s["failsafe_events"])
     assert text.count(": hover") == 4 and text.count("mocap stale for") >= 8
-    assert s["mocap_frames_missed"] == 480  # 4 s × 120 Hz never sent; every frame sent arrived
+    assert s["mocap_frames_missed"] == s["mocap_frames_unsent"] == 480  # 4 s × 120 Hz never sent
     assert s["mocap_frames_sent"] == s["mocap_frames_received"]

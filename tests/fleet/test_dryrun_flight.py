@@ -38,7 +38,7 @@ def test_short_dry_run_lands_every_drone_without_collision(flight):
 def test_nothing_is_lost_end_to_end(flight):
     _, s = flight
     assert s["mocap_frames_received"] > 100 * s["duration_s"]  # 120 Hz stream
-    assert s["mocap_frames_missed"] == 0
+    assert s["mocap_frames_missed"] == s["mocap_frames_unsent"]  # every gap is one the server made
     # the fake server's own log: every frame it sent while the manager listened arrived (at most a frame or two
     # were in flight when the manager disconnected)
     assert (

@@ -22,7 +22,7 @@ def test_full_lab_mission(tmp_path):
     assert all(modes[-1] == "LANDED" for modes in s["modes"].values())
     # nothing lost: every frame the fake server sent while the manager listened was received, published,
     # delivered on the bus and logged
-    assert s["mocap_frames_missed"] == 0
+    assert s["mocap_frames_missed"] == s["mocap_frames_unsent"]  # every gap is one the server made
     assert (
         s["mocap_frames_sent"]
         == s["mocap_frames_received"]

@@ -3,6 +3,7 @@ stream recorded by `tello-fleet mocap-record`. Every frame of the capture reache
 
 from __future__ import annotations
 
+import itertools
 import re
 import subprocess
 import sys
@@ -80,5 +81,5 @@ def test_dry_run_reads_every_frame_of_a_replayed_capture(tmp_path):
     assert s["mocap_replay_frames"] == len(numbers)
     assert s["mocap_frames_received"] == len(numbers), "every frame of the capture reached the manager"
     assert (s["mocap_first_frame"], s["mocap_last_frame"]) == (numbers[0], numbers[-1])
-    assert s["mocap_frames_missed"] == 0
+    assert s["mocap_frames_missed"] == sum(b - a - 1 for a, b in itertools.pairwise(numbers))  # the capture's own gaps
     assert s["replay_exit_code"] == 0 and s["rrd_verified"], s
