@@ -34,6 +34,7 @@ Callback = Callable[[natnet.FrameOfData, int], None]
 # client sent, False for what it received.
 PacketHook = Callable[[bool, bytes, tuple[str, int], tuple[str, int], int], None]
 _RESEND_S = 0.5  # a request is sent again after this long without a reply
+RECV_BUFFER_BYTES = 0x100000  # SO_RCVBUF of the NatNet sockets: ≈ 3 s of 120 Hz frames if the reader is starved
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,8 @@ class NatNetClient:
                 self._data.bind((multicast_group, data_port))
                 membership = socket.inet_aton(multicast_group) + socket.inet_aton(local_ip)
                 self._data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+            for sock in filter(None, (self._command, self._data)):  # as NaturalPoint's PacketClient does
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
         except OSError as exc:
             self._close_sockets()
             raise MocapInputError(f"local_ip {local_ip}: cannot open the NatNet sockets: {exc}") from None
