@@ -198,6 +198,12 @@ def rig():
         _stop_rig(r)
 
 
+def _near_plan(rc, yaw: float) -> bool:
+    """rc is what PlannerCore plans on the rig's state, within one stick unit: the node predicts the state ahead
+    by the pose's measured age (a few ms), the offline plan by 5 ms."""
+    return bool(np.abs(np.subtract(rc, _expected_rc(yaw))).max() <= 1)
+
+
 def _expected_rc(yaw: float, ticks: int = 30) -> tuple[int, ...]:
     core = PlannerCore(PARAMS, 3, RcGains(), 200.0)
     for _ in range(ticks):
@@ -223,7 +229,7 @@ def test_rc_at_the_rate_while_planner_and_matches_the_plan(rig):
     sticks = np.array([rc for _, rc in got])
     # facing +x, v_d = 0.3 m/s along +x (the other drone 4.2 m away): mostly forward stick, height and yaw held
     assert _heading_error(sticks[-1], 0.0) < math.radians(35) and sticks[-1][1] > 3
-    assert tuple(sticks[-1][2:]) == (0, 0) and tuple(sticks[-1]) == _expected_rc(0.0)
+    assert tuple(sticks[-1][2:]) == (0, 0) and _near_plan(sticks[-1], 0.0)
     diags = []
     while (s := rig.diags.try_recv()) is not None:
         diags.append(PlannerDiag.decode(s.payload))
@@ -279,7 +285,7 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
         rig.collect(0.5)
         got = rig.collect(0.5)
         # facing +y, v_d along +x is to the drone's right: mostly stick a > 0; yaw held at the start yaw
-        assert got and got[-1][1] == _expected_rc(math.pi / 2) and got[-1][1][0] > 3
+        assert got and _near_plan(got[-1][1], math.pi / 2) and got[-1][1][0] > 3
         assert _heading_error(got[-1][1], math.pi / 2) < math.radians(35) and got[-1][1][3] == 0
         t0 = time.monotonic()
         rig.proc.send_signal(sig)
