@@ -44,11 +44,15 @@ def lab_certs(tmp_path_factory):
 
 # pytest-xdist runs the suite on two workers (`-n 2`, pyproject.toml). What they must not do side by side is
 # held by file locks in the session's shared temporary directory:
-# - the host's Tello ports 8889/8890 (djitellopy, `fly`, sim-tellos streaming state to 8890): one test at a time
-#   (a dry run binds free ports instead, fleet.dryrun.free_link_ports);
+# - the host's Tello ports 8889/8890 (djitellopy, `fly`, `calibrate`): one module at a time (a dry run binds free
+#   ports instead, fleet.dryrun.free_link_ports, and tests/tello's sim-tellos sends its state to one);
 # - the CPU: every test shares it (two at a time, one a worker) but the 10-drone lab mission, which needs both
 #   cores and runs alone (it is also collected last).
-TELLO_PORTS = ("tests/tello/", "tests/fleet/test_fly_errors.py")
+TELLO_PORTS = (
+    "tests/fleet/test_fly_errors.py",
+    "tests/tello/test_tello_calibrate.py",
+    "tests/tello/test_tello_djitellopy.py",
+)
 ALONE = "tests/fleet/test_dryrun_lab_mission.py"
 SHORT_FLIGHT = ("tests/fleet/test_dryrun_flight.py", "tests/fleet/test_replan.py", "tests/fleet/test_console.py")
 

@@ -10,6 +10,8 @@ from contextlib import AbstractContextManager, contextmanager
 
 import pytest
 
+from fleet.dryrun import free_link_ports
+
 SimTellos = tuple[subprocess.Popen, int, list[tuple[str, int]]]
 
 
@@ -31,6 +33,7 @@ def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
             "0",
             "--mocap-port",
             "0",
+            *(() if "--state-port" in extra else ("--state-port", str(free_link_ports()[1]))),  # not the host's 8890
             *extra,
         ],
         stdout=subprocess.PIPE,
