@@ -1,6 +1,6 @@
 """The lab mission under a bad simulated radio (`dryrun --link bad`), several seeds: collisions, every letter's
 entering rate, the longest stall of any drone's state stream. Prints JSON. Each run is a full dry run
-(10 drones ≈ 110 s on 2 cores); run it inside a network namespace (UDP 8889/8890).
+(10 drones ≈ 110 s on 2 cores).
 
     python3 bench/bench_link_bad.py [--link bad] [--seeds 0 1 2] [--drones 10] [--out /tmp/bench-link]
 """

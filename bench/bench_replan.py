@@ -2,7 +2,7 @@
 and re-decide every tick, and what the input log adds to the recording's size. Prints one JSON object.
 
     python bench/bench_replan.py [FILE.rrd]    (without FILE: flies the 110 s, 10-drone lab mission as a dry run
-                                                first; run it inside a network namespace, see DEVELOPERS.md)
+                                                first)
 The dry run is given lenient failsafe timeouts so that a loaded machine still flies the whole mission: the
 bench measures replanning, not the flight. total_s is wall time (one process); cpu_s its CPU time, which is
 what a loaded machine does not inflate.
