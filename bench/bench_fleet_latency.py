@@ -5,9 +5,11 @@ The dry run runs in a spawned process (as its manager); this process listens on 
 diagnostics — the mocap frame each rc was planned on, stamped when the rc went out. The simulator logs each
 frame's transmit stamp (taken as the fake server hands the encoded frame to its socket) and each rc it
 accepted, stamped on receipt (fleet.dryrun RC_RECEIPTS, MOCAP_FRAMES; one host, one monotonic clock).
-Per drone, rc receipts are matched in order to the planner's sends (loopback UDP
-keeps order): a receipt takes the earliest unmatched send before it with the same sticks; sends skipped on the
-way count as dropped. Latency = receipt − transmit of the frame planned on, over sends on fresh states.
+Per drone, an rc receipt comes from the planner's last send before it (sends are ≥ 23 ms apart, loopback
+delivers in well under 1 ms), which must carry the same sticks; sends without a receipt count as dropped.
+(Matching a receipt to the earliest unmatched send with the same sticks instead paired a receipt with the send
+one period before its own whenever the sticks repeated: a false 50 ms tail.)
+Latency = receipt − transmit of the frame planned on, over sends on fresh states.
 
 Prints JSON: frame_to_rc_ms (p50, p99, max, n) and its parts (frame transmit → the manager's SwarmState publish,
 publish → the planner's rc send, the planner's plan time within that, send → receipt), the rc counts (sent,
@@ -102,17 +104,16 @@ def match(
         sends_by[s["drone"]].append(s)
     for name in set(sends_by) | set(by_drone):
         out = sorted(sends_by[name], key=lambda s: s["stamp_ns"])
-        j = 0
-        for r in sorted(by_drone[name], key=lambda r: r["recv_ns"]):
-            k = j
-            while k < len(out) and out[k]["stamp_ns"] <= r["recv_ns"] and out[k]["rc"] != r["rc"]:
-                k += 1
-            if k >= len(out) or out[k]["stamp_ns"] > r["recv_ns"]:
+        stamps = np.array([s["stamp_ns"] for s in out], dtype=np.int64)
+        used: set[int] = set()
+        for r in by_drone[name]:
+            k = int(np.searchsorted(stamps, r["recv_ns"], side="right")) - 1
+            if k < 0 or out[k]["rc"] != r["rc"] or k in used:
                 counts["unmatched_receipts"] += 1  # not a planner's (e.g. the gate's closing zero)
                 continue
-            counts["dropped"] += k - j
+            used.add(k)
             counts["matched"] += 1
-            s, j = out[k], k + 1
+            s = out[k]
             sent_ns, pub_ns = transmit.get(s["frame"]), published.get(s["frame"])
             if not s["stale"] and sent_ns is not None:
                 total.append((r["recv_ns"] - sent_ns) / 1e6)
@@ -121,7 +122,7 @@ def match(
                 if pub_ns is not None:
                     to_publish.append((pub_ns - sent_ns) / 1e6)
                     to_send.append((s["stamp_ns"] - pub_ns) / 1e6)
-        counts["dropped"] += len(out) - j
+        counts["dropped"] += len(out) - len(used)
     return {
         "frame_to_rc_ms": _stats(total),
         "parts_ms": {
