@@ -71,16 +71,23 @@ def _flock(path, kind: int):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+@pytest.fixture(scope="session")
+def turn_lock(tmp_path_factory):
+    """turn_lock(name, fcntl.LOCK_SH | LOCK_EX): a context manager holding the session's lock `name` (see above),
+    shared by the xdist workers; for a session fixture, which runs before any module's locks."""
+    root = tmp_path_factory.getbasetemp().parent  # shared by the xdist workers of this session
+    return lambda name, kind: _flock(root / name, kind)
+
+
 @pytest.fixture(scope="module", autouse=True)
-def _take_turns(request, tmp_path_factory):
+def _take_turns(request, turn_lock):
     """The locks of a module (see above), held while its tests and module fixtures run: the Tello ports
     exclusively; the CPU shared, exclusively by the lab mission."""
-    root = tmp_path_factory.getbasetemp().parent  # shared by the xdist workers of this session
     path = request.node.nodeid
     with contextlib.ExitStack() as stack:
         if path.startswith(TELLO_PORTS):
-            stack.enter_context(_flock(root / "tello-ports.lock", fcntl.LOCK_EX))
-        stack.enter_context(_flock(root / "cpu.lock", fcntl.LOCK_EX if path == ALONE else fcntl.LOCK_SH))
+            stack.enter_context(turn_lock("tello-ports.lock", fcntl.LOCK_EX))
+        stack.enter_context(turn_lock("cpu.lock", fcntl.LOCK_EX if path == ALONE else fcntl.LOCK_SH))
         yield
 
 

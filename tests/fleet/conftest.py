@@ -31,17 +31,12 @@ class Flight:
 
 
 @pytest.fixture(scope="session")
-def short_flight(tmp_path_factory) -> Flight:
+def short_flight(tmp_path_factory, turn_lock) -> Flight:
     """A flight in which every drone flew the mission under its planner. On a loaded machine a simulated Tello's
     take-off reply can be lost (djitellopy then reads another command's reply); that flight is flown again, once."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-    cpu = open(tmp_path_factory.getbasetemp().parent / "cpu.lock", "a")  # a dry run's share (tests/conftest.py)
-    fcntl.flock(cpu, fcntl.LOCK_SH)
-    try:
+    with turn_lock("cpu.lock", fcntl.LOCK_SH):  # a dry run's share of the CPU (tests/conftest.py)
         return _fly(tmp_path_factory, env)
-    finally:
-        fcntl.flock(cpu, fcntl.LOCK_UN)
-        cpu.close()
 
 
 def _fly(tmp_path_factory, env: dict[str, str]) -> Flight:
