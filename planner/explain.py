@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from planner.inference import Scratch, mean_field, pair_tables
+from planner.inference import Scratch
 from planner.params import GRFParams
-from planner.plan import TERMS, _clique, _constants, _unary
+from planner.plan import TERMS, infer
 from planner.types import Observation, Scene
 
 Array = npt.NDArray[np.float64]
@@ -35,25 +35,7 @@ class Explanation:
 
 def explain(obs: Observation, scene: Scene, params: GRFParams) -> Explanation:
     """Every candidate's terms and Q_i for the M robots of obs (the same inference as planner.plan.plan)."""
-    const = _constants(params)
-    cl = _clique(obs, const, params)
-    un = _unary(cl, obs, scene, const, params)
-    unary = un.total()
-    tables = pair_tables(
-        cl.pp,
-        cl.speed,
-        cl.theta,
-        cl.reach,
-        cl.pos,
-        cl.valid,
-        params.k_a,
-        params.r_a,
-        params.k_align,
-        params.k_l,
-        params.horizon,
-        Scratch(),
-    )
-    field = mean_field(unary[0], unary[1:], tables, un.w[0], un.w[1:], cl.valid, params.tol, params.max_sweeps)
+    const, un, tables, field = infer(obs, scene, params, Scratch())
     q_j = field.q_j.astype(float)
     pair = np.einsum("jabm,jbm->am", tables.psi_i.astype(float), q_j)
     c, m = pair.shape

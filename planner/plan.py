@@ -41,7 +41,7 @@ import numpy.typing as npt
 from planner.candidates import candidate_inputs, clip_speed, predict
 from planner.energies import EPS, phi_beta, psi_o, psi_ri_at, psi_ro_at, w_o
 from planner.errors import InputError
-from planner.inference import PairTables, Scratch, mean_field, pair_tables
+from planner.inference import MeanField, PairTables, Scratch, mean_field, pair_tables
 from planner.params import GRFParams
 from planner.types import Observation, PlanResult, Scene
 
@@ -220,8 +220,11 @@ def plan(obs: Observation, scene: Scene, params: GRFParams, kernel: str | None =
     return plan_numpy(obs, scene, params)
 
 
-def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
-    """plan() by the numpy reference implementation."""
+def infer(
+    obs: Observation, scene: Scene, params: GRFParams, scratch: Scratch
+) -> tuple[_Constants, _Unary, PairTables, MeanField]:
+    """Steps 1–3 of the module docstring for the M robots of obs: candidates, unary terms, pair tables and the
+    mean-field Q_i (plan_numpy chooses from them; planner.explain shows them)."""
     const = _constants(params)
     cl = _clique(obs, const, params)
     un = _unary(cl, obs, scene, const, params)
@@ -238,10 +241,15 @@ def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
         params.k_align,
         params.k_l,
         params.horizon,
-        _scratch(),
+        scratch,
     )
     field = mean_field(unary[0], unary[1:], tables, un.w[0], un.w[1:], cl.valid, params.tol, params.max_sweeps)
+    return const, un, tables, field
 
+
+def plan_numpy(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
+    """plan() by the numpy reference implementation."""
+    const, un, tables, field = infer(obs, scene, params, _scratch())
     choice = np.argmax(field.q_i, axis=0)
     u_star = const.u[choice]
     u, _ = clip_speed((1.0 - params.alpha) * obs.u_last + params.alpha * u_star, params.u_max)
