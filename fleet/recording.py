@@ -149,12 +149,11 @@ def send_values(rec: rr.RecordingStream, entity: str, t_ns: npt.ArrayLike, **col
 
 def send_payloads(rec: rr.RecordingStream, entity: str, t_ns: Sequence[int], payloads: Sequence[bytes]) -> None:
     """Wire messages (fleet.messages bytes) at flight times, one row each, as one batch."""
-    if not payloads:
-        return
-    flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-    rec.send_columns(
-        entity, indexes=_times(t_ns), columns=rr.AnyValues.columns(payload=flat).partition([len(p) for p in payloads])
-    )
+    if payloads:
+        flat = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+        rec.send_columns(
+            entity, indexes=_times(t_ns), columns=rrd.any_rows("payload", flat, [len(p) for p in payloads])
+        )
 
 
 def log_payload(rec: rr.RecordingStream, entity: str, payload: bytes) -> None:
