@@ -92,12 +92,22 @@ def _check_header(buf: bytes, cls: type[Any]) -> None:
         raise InputError(f"{cls.__name__}: field 'version' is {version}, expected {cls.VERSION}")
 
 
+def _all_are(values: tuple[Any, ...], cast: type) -> bool:
+    return all(type(v) is cast for v in values)
+
+
 def _bad(cls: type[Any] | str, name: str, reason: str) -> InputError:
     return InputError(f"{cls if isinstance(cls, str) else cls.__name__}: field '{name}' {reason}")
 
 
 def _finite(cls: type[Any] | str, name: str, value: Any, limit: float) -> None:
     """Every number of `value` finite and within ±limit, else InputError naming the field."""
+    if isinstance(value, tuple | float | int):  # a decoded field: no numpy for a handful of numbers
+        try:
+            if all(abs(v) <= limit and math.isfinite(v) for v in (value if isinstance(value, tuple) else (value,))):
+                return
+        except TypeError:
+            pass  # not numbers: the error below names the field
     a = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(a)):
         raise _bad(cls, name, f"is not finite ({a.tolist()})")
@@ -141,7 +151,7 @@ class FixedMessage:
     VERSION: ClassVar[int] = 1
     LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = ()
     _STRUCT: ClassVar[struct.Struct]
-    _COUNTS: ClassVar[tuple[tuple[str, int, str], ...]]
+    _COUNTS: ClassVar[tuple[tuple[str, int, str, type], ...]]  # field, count, struct code, Python type
 
     @classmethod
     def _build(cls) -> None:
@@ -151,14 +161,15 @@ class FixedMessage:
         counts = []
         for name, code in cls.LAYOUT:
             n, kind = (int(code[:-1]), code[-1]) if len(code) > 1 else (1, code)
-            counts.append((name, n, kind))
+            counts.append((name, n, kind, bool if kind == "?" else float if kind in "fd" else int))
         cls._COUNTS = tuple(counts)
         cls._STRUCT = struct.Struct("<BB" + "".join(code for _, code in cls.LAYOUT))
 
     def __post_init__(self) -> None:
-        for name, n, kind in self._COUNTS:
+        for name, n, _, cast in self._COUNTS:
             value = getattr(self, name)
-            cast = bool if kind == "?" else float if kind in "fd" else int
+            if type(value) is cast if n == 1 else type(value) is tuple and len(value) == n and _all_are(value, cast):
+                continue  # already the wire type (decoded): nothing to coerce
             try:
                 if n == 1:
                     coerced: Any = cast(value)
@@ -180,7 +191,7 @@ class FixedMessage:
     def encode(self) -> bytes:
         """The wire bytes: type, version, then LAYOUT fields little-endian."""
         flat: list[Any] = []
-        for name, n, _ in self._COUNTS:
+        for name, n, _, _ in self._COUNTS:
             value = getattr(self, name)
             if n > 1:
                 flat.extend(value)
@@ -201,7 +212,7 @@ class FixedMessage:
         flat = cls._STRUCT.unpack(buf)[2:]
         kwargs: dict[str, Any] = {}
         i = 0
-        for name, n, _ in cls._COUNTS:
+        for name, n, _, _ in cls._COUNTS:
             kwargs[name] = flat[i] if n == 1 else flat[i : i + n]
             i += n
         msg = cls(**kwargs)
@@ -210,7 +221,7 @@ class FixedMessage:
 
     def _validate(self) -> None:
         """Decoded values a fleet process sends (InputError naming the field otherwise); every float finite."""
-        for name, _, kind in self._COUNTS:
+        for name, _, kind, _ in self._COUNTS:
             if kind in "fd":
                 _finite(type(self), name, getattr(self, name), math.inf)
 

@@ -262,7 +262,7 @@ def _diags(path: Path, name: str, payloads: list[bytes]) -> list[PlannerDiag]:
         flat = PlannerDiag._STRUCT.unpack(buf)[2:]
         d = object.__new__(PlannerDiag)
         i = 0
-        for field_name, n, _ in PlannerDiag._COUNTS:
+        for field_name, n, _, _ in PlannerDiag._COUNTS:
             object.__setattr__(d, field_name, flat[i] if n == 1 else flat[i : i + n])
             i += n
         out.append(d)
