@@ -21,7 +21,6 @@ those left are named in `FlightResult.not_landed` and the exit code is NOT_LANDE
 from __future__ import annotations
 
 import dataclasses
-import gc
 import logging
 import math
 import signal
@@ -39,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from common import realtime
 from fleet import bus, certs, failsafe
 from fleet.config import LabConfig
 from fleet.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
@@ -225,13 +225,8 @@ class Manager:
                 del self._frame_ns[:200]
         self._publisher.on_frame(frame, recv_ns)
 
-    def _on_swarm(self, sample: Any) -> None:
-        now = time.monotonic_ns()
-        try:
-            state = SwarmState.decode(sample.payload)
-        except ValueError as exc:
-            log.warning("swarm state skipped: %s", exc)
-            return
+    def _on_state(self, state: SwarmState, now: int) -> None:
+        """The SwarmState just published (in the mocap client's thread): the failsafes' view and the log."""
         with self._lock:
             self.states_received += 1
             ok = np.asarray(state.tracking, bool)
@@ -285,8 +280,6 @@ class Manager:
             self._pub_obstacles = hub.declare_publisher(bus.KEY_OBSTACLES)
             self._pub_route = hub.declare_publisher(bus.KEY_ROUTE)
             self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
-            swarm_sub = hub.declare_subscriber(bus.KEY_SWARM, self._on_swarm)
-            _closing(stack, swarm_sub.undeclare)
 
             m = cfg.mocap
             client = NatNetClient(
@@ -314,6 +307,7 @@ class Manager:
                 latency_s=client.latency_s,
                 malformed=lambda: sum(client.stats.malformed.values()),
                 turn_hz=cfg.planner.rate_hz,
+                on_state=self._on_state,
             )
             _closing(after_client, self._publisher.close)  # the client stops first
             client.start(self._on_frame)
@@ -360,8 +354,7 @@ class Manager:
             if not all(r.ok for r in result.preflight) or self.signals:
                 result.code = 3
                 return result
-            gc.collect()
-            gc.freeze()  # what the start-up built is not scanned again: a full collection mid-flight took 40 ms
+            realtime.settle()
             try:
                 self._fly()
             finally:

@@ -21,7 +21,6 @@ sends `land` to its drone itself every SELF_LAND_EVERY_S for SELF_LAND_S and exi
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import threading
@@ -33,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from common import realtime
 from fleet.certs import planner_name
 from fleet.messages import DroneMode, MessageT, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
@@ -335,8 +335,7 @@ class PlannerNode:
         period (plus FRESH_WAIT of one after a dealt frame), until `stop` is set or the hub is lost (then the drone
         is landed from here: `hub_lost` says why). Returns the number of ticks."""
         first = self.ticks
-        gc.collect()
-        gc.freeze()  # the imports and set-up are not scanned by later collections (a full one takes ≈ 25 ms)
+        realtime.settle()
         self.swarm_in.on_arrival = self._on_turn
         try:
             while not stop.is_set():

@@ -116,15 +116,17 @@ class StatePublisher:
         watchdog: WatchdogConfig = WatchdogConfig(),  # noqa: B008 - frozen dataclass
         clock_ns: Callable[[], int] = time.monotonic_ns,
         turn_hz: float | None = None,
+        on_state: Callable[[SwarmState, int], None] | None = None,
     ) -> None:
         """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
         malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
         turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
-        (None: no turns)."""
+        (None: no turns); on_state(state, publish_ns): called with each SwarmState once it is published."""
         self.drone_map = drone_map
         self._names = dict(model_defs or {})
         self._body_to_drone = drone_map.resolve(self._names)
         self._latency_s, self._malformed, self._clock = latency_s, malformed, clock_ns
+        self._on_state = on_state
         self._params = filter_params
         n = len(drone_map)
         self._kf = CVState.empty(n)
@@ -199,6 +201,8 @@ class StatePublisher:
             self._published += 1
             if self._seen.all():
                 self._all_seen.set()
+        if self._on_state is not None:
+            self._on_state(state, state.publish_ns)
         self._emit(
             [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
         )

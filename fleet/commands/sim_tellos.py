@@ -114,7 +114,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import gc
     import os
     import signal
     import sys
@@ -122,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     import time
     from contextlib import ExitStack
 
+    from common import realtime
     from common.addresses import AddressError, parse_ip
     from planner.errors import InputError
     from sim_backend.tello_sim import Faults, SimTellos, StreamFaults, parse_fault
@@ -202,8 +202,7 @@ def run(args: argparse.Namespace) -> int:
         for ep in sim.endpoints:
             print(f"{ep.name} {ep.host}:{ep.port}")
         sys.stdout.flush()
-        gc.collect()
-        gc.freeze()  # the set-up is not scanned by later collections: they would stall the simulated drones
+        realtime.settle()
         sim.serve(stop)
     return 0
 
