@@ -37,6 +37,7 @@ from fleet.messages import (
     SwarmState,
 )
 from fleet.modes import Mode
+from planner import metrics
 from planner.shapes import Shape
 
 log = logging.getLogger(__name__)
@@ -59,6 +60,7 @@ class FlightLog:
     ) -> None:
         self.path, self.names, self.t0_ns, self.r_cover = Path(path), names, t0_ns, r_cover
         self._rec = recording.open_flight(self.path, recording_id, viewer, names)
+        metrics.load_coverage_kernel()  # now, not in the first flush mid-flight
         recording.log_static_values(self._rec, "fleet", names=list(names), r_cover=float(r_cover))
         self._lock = threading.Lock()
         n = len(names)
@@ -91,12 +93,15 @@ class FlightLog:
         """One SwarmState received at recv_ns [ns, monotonic]: poses, velocities and tracking of every drone."""
         with self._lock:
             self._t.append(recv_ns - self.t0_ns)
-            self._p.append(np.asarray(state.position, dtype=np.float32))
-            self._v.append(np.nan_to_num(np.asarray(state.velocity, dtype=np.float32)))
+            p, v = np.asarray(state.position), np.asarray(state.velocity)
+            p32, v32 = p.astype(np.float32), v.astype(np.float32)
+            v32[np.isnan(v32)] = 0.0  # not started: drawn as no arrow (the planners' copy below keeps the NaN)
+            self._p.append(p32)
+            self._v.append(v32)
             self._tracked.append(np.array(state.tracking, dtype=bool))
             self._frame.append(state.frame)
-            self._v64.append(np.array(state.velocity[:, :2], dtype=np.float64))
-            if not np.array_equal(self._p[-1], state.position, equal_nan=True):
+            self._v64.append(np.array(v[:, :2], dtype=np.float64))
+            if not ((p32 == p) | np.isnan(p)).all():
                 self.inexact_positions += 1
             self._publish_ns[state.frame] = state.publish_ns
 

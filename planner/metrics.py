@@ -136,6 +136,15 @@ def coverage_rates(p: Array, shape: Shape, centres: Array, headings: Array, r_co
     return cover_counts(u_row, u_col, offsets, index.reshape(h, w), reach * reach) / shape.n
 
 
+def load_coverage_kernel() -> None:
+    """Load coverage_rates' compiled counter now (numba's import and its disk cache, ≈ 0.5 s), not at the first
+    call: a flight's first live metrics would hold the manager's GIL that long."""
+    from planner.kernel import cover_counts
+
+    z = np.zeros((1, 1))
+    cover_counts(z, z.copy(), np.zeros((1, 2), np.int64), np.full((1, 1), -1, np.int64), 1.0)
+
+
 def entering_rate(p: Array, region: RegionView) -> float:
     """Sun's M2: the fraction of robots inside the region."""
     inside = region.inside(_xy(p, "p"))
