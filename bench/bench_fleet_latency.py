@@ -9,7 +9,8 @@ Per drone, an rc receipt comes from the planner's last send before it (sends are
 delivers in well under 1 ms), which must carry the same sticks; sends without a receipt count as dropped.
 (Matching a receipt to the earliest unmatched send with the same sticks instead paired a receipt with the send
 one period before its own whenever the sticks repeated: a false 50 ms tail.)
-Latency = receipt − transmit of the frame planned on, over sends on fresh states.
+Latency = receipt − transmit of the frame planned on, over sends on fresh states, each frame's first rc per drone
+(a planner dealt no frame for 2 periods ticks again on the one it holds: counted as `held`, not as latency).
 
 Prints JSON: frame_to_rc_ms (p50, p99, max, n) and its parts (frame transmit → the manager's SwarmState publish,
 publish → the planner's rc send, the planner's plan time within that, send → receipt), the rc counts (sent,
@@ -98,7 +99,7 @@ def match(
     for r in receipts:
         by_drone[r["drone"]].append(r)
     total, to_publish, to_send, to_rc, plan = [], [], [], [], []
-    counts = dict(sent=len(sends), received=len(receipts), matched=0, dropped=0, unmatched_receipts=0)
+    counts = dict(sent=len(sends), received=len(receipts), matched=0, dropped=0, unmatched_receipts=0, held=0)
     sends_by: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for s in sends:
         sends_by[s["drone"]].append(s)
@@ -106,6 +107,7 @@ def match(
         out = sorted(sends_by[name], key=lambda s: s["stamp_ns"])
         stamps = np.array([s["stamp_ns"] for s in out], dtype=np.int64)
         used: set[int] = set()
+        frames: set[int] = set()
         for r in by_drone[name]:
             k = int(np.searchsorted(stamps, r["recv_ns"], side="right")) - 1
             if k < 0 or out[k]["rc"] != r["rc"] or k in used:
@@ -115,6 +117,10 @@ def match(
             counts["matched"] += 1
             s = out[k]
             sent_ns, pub_ns = transmit.get(s["frame"]), published.get(s["frame"])
+            if s["frame"] in frames:  # a tick on the frame it held (none dealt for 2 periods): not a frame's rc
+                counts["held"] += 1
+                continue
+            frames.add(s["frame"])
             if not s["stale"] and sent_ns is not None:
                 total.append((r["recv_ns"] - sent_ns) / 1e6)
                 to_rc.append((r["recv_ns"] - s["stamp_ns"]) / 1e6)

@@ -137,16 +137,18 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
         hub.close()
         drone.close()
     stamps = np.array([d.stamp_ns for d in sent])
-    out = []
+    out, planned = [], set()
     for recv_ns, text in receipts:  # each receipt comes from the last rc sent before it
         k = int(np.searchsorted(stamps, recv_ns, side="right")) - 1
         if (
             k >= 0
             and recv_ns - sent[k].stamp_ns < 20e6
             and sent[k].frame in published
+            and sent[k].frame not in planned  # once the feed stops, the planner ticks on in its held frame
             and not sent[k].stale
             and text == "rc " + " ".join(map(str, sent[k].rc))
         ):
+            planned.add(sent[k].frame)
             out.append((recv_ns - published[sent[k].frame]) / 1e6)
     per_frame = 1e3 / max(1, len(published))
     return out, (cpu1[0] - cpu0[0]) * per_frame, (cpu1[1] - cpu0[1]) * per_frame
