@@ -13,11 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -25,86 +21,37 @@ from pathlib import Path
 
 import numpy as np
 import psutil
-import zenoh
 
 from fleet import bus, certs
-from fleet.hub_beacon import Beacon, new_instance_id
-from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, SwarmState
+from fleet.messages import DroneMode, ObstacleSet
 from fleet.modes import Mode
+from fleet.planner_rig import PlannerRig, cruise, frame_latencies, pair_state
 from planner.obstacles import Obstacles
 
 DRONE, ME = "tello1", 0
 TARGET_TLS_COST_MS = 0.3  # at p50 (issue 12)
 
 
-def _swarm(frame: int, publish_ns: int) -> bytes:
-    pos = np.array([[0.0, 0.0, 1.0], [3.0, 3.0, 1.0]])
-    return SwarmState(
-        frame,
-        0,
-        publish_ns,
-        np.array([ME, ME + 1]),
-        pos,
-        np.tile([0.0, 0, 0, 1], (2, 1)),
-        np.zeros(2),
-        np.zeros((2, 3)),
-        np.ones(2, bool),
-    ).encode()
-
-
 def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[list[float], float, float]:
     """Latencies [ms] frame publish → rc receipt of `frames` frames over `proto` (tls or tcp), and the CPU time
     [ms per frame] of the planner process and of this process (the hub and the feeder)."""
-    endpoint = bus.free_endpoint(proto=proto)
-    hub = bus.open_hub(endpoint, certs_dir=cert_dir, drones=[DRONE])
-    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    drone.bind(("127.0.0.1", 0))
-    drone.settimeout(0.2)
-    diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(100_000))
-    hub_id = new_instance_id()
-    beacon = Beacon(hub, hub_id)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
-            "planner",
-            "--drone",
-            DRONE,
-            "--hub",
-            endpoint,
-            "--certs",
-            str(cert_dir),
-            "--hub-id",
-            hub_id,
-            "--address",
-            f"127.0.0.1:{drone.getsockname()[1]}",
-            "--rate",
-            f"{rate:g}",
-        ],
-        stderr=subprocess.DEVNULL,
-    )
+    rig = PlannerRig.start(DRONE, proto=proto, certs_dir=cert_dir, args=("--rate", f"{rate:g}"))
     published: dict[int, int] = {}
-    receipts: list[tuple[int, str]] = []
+    receipts: list[tuple[int, tuple[int, ...]]] = []
     stop = threading.Event()
 
     def receive() -> None:
         while not stop.is_set():
-            try:
-                data = drone.recv(256)
-            except (TimeoutError, OSError):
-                continue
-            receipts.append((time.monotonic_ns(), data.decode()))
+            receipts.extend(rig.rc(0.2))
 
     rx = threading.Thread(target=receive, daemon=True)
     rx.start()
-    mission = MissionState(
-        1, 5.0, 1, 2, 0, (0.0, 0.0), 0.0, (0.0, 0.0), (math.nan, math.nan), (0.3, 0.0), 1.0, True
-    ).encode()
+    mission = cruise().encode()
     obstacles = ObstacleSet.of(Obstacles.empty()).encode()
     period, warm = 1.0 / rate, int(2.0 * rate)
-    me, planner = psutil.Process(), psutil.Process(proc.pid)
+    me, planner = psutil.Process(), psutil.Process(rig.proc.pid)
     cpu0 = None
+    hub = rig.hub
     try:
         deadline = time.monotonic() + 20.0
         i, next_at = 0, time.monotonic()
@@ -115,7 +62,7 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
                 hub.put(bus.KEY_OBSTACLES, obstacles)
                 hub.put(bus.key_mode(DRONE), DroneMode(ME, Mode.PLANNER, i, time.monotonic_ns()).encode())
             now = time.monotonic_ns()
-            hub.put(bus.key_turn(DRONE), _swarm(i, now))
+            hub.put(bus.key_turn(DRONE), pair_state(i, now, ME).encode())
             if receipts and i > warm:  # the planner is up and past its first plans
                 if cpu0 is None:
                     cpu0 = (sum(planner.cpu_times()[:2]), sum(me.cpu_times()[:2]))
@@ -128,30 +75,13 @@ def one_round(proto: str, cert_dir: Path, rate: float, frames: int) -> tuple[lis
         time.sleep(0.2)
     finally:
         stop.set()
-        proc.terminate()
-        proc.wait(5)
         rx.join(1.0)
-        sent = [d for d in (PlannerDiag.decode(s.payload) for s in iter(diags.try_recv, None)) if d.enabled]
-        diags.undeclare()
-        beacon.close()
-        hub.close()
-        drone.close()
-    stamps = np.array([d.stamp_ns for d in sent])
-    out, planned = [], set()
-    for recv_ns, text in receipts:  # each receipt comes from the last rc sent before it
-        k = int(np.searchsorted(stamps, recv_ns, side="right")) - 1
-        if (
-            k >= 0
-            and recv_ns - sent[k].stamp_ns < 20e6
-            and sent[k].frame in published
-            and sent[k].frame not in planned  # once the feed stops, the planner ticks on in its held frame
-            and not sent[k].stale
-            and text == "rc " + " ".join(map(str, sent[k].rc))
-        ):
-            planned.add(sent[k].frame)
-            out.append((recv_ns - published[sent[k].frame]) / 1e6)
+        rig.proc.terminate()
+        rig.proc.wait(5)
+        sent = rig.sent()
+        rig.close()
     per_frame = 1e3 / max(1, len(published))
-    return out, (cpu1[0] - cpu0[0]) * per_frame, (cpu1[1] - cpu0[1]) * per_frame
+    return frame_latencies(receipts, sent, published), (cpu1[0] - cpu0[0]) * per_frame, (cpu1[1] - cpu0[1]) * per_frame
 
 
 def _stats(values: list[float]) -> dict[str, float | int]:

@@ -26,6 +26,13 @@ from fleet.messages import PlannerDiag
 log = logging.getLogger(__name__)
 
 
+def planner_command(drone: str, hub: str, certs_dir: str | Path | None, args: Sequence[str] = ()) -> list[str]:
+    """`python -m fleet.cli planner --drone DRONE --hub HUB [--certs DIR] ARGS…` (no --certs: the planner reads
+    $TELLO_FLEET_CERTS)."""
+    certs = () if certs_dir is None else ("--certs", str(certs_dir))
+    return [sys.executable, "-m", "fleet.cli", "planner", "--drone", drone, "--hub", hub, *certs, *args]
+
+
 class PlannerSupervisor:
     """The planners of `drones` (name -> its arguments after `--drone NAME --hub HUB`, e.g. --address, --rate),
     connected to the hub at `hub`; log_dir : where each one's stderr goes (planner-<name>.log), None for ours;
@@ -45,7 +52,7 @@ class PlannerSupervisor:
     ) -> None:
         self.drones = {name: tuple(args) for name, args in drones.items()}
         self.hub, self.log_dir = hub, log_dir
-        self.certs = () if certs_dir is None else ("--certs", str(certs_dir))
+        self.certs_dir = certs_dir
         self._clock = clock_ns
         self._on_diag = on_diag
         self._lock = threading.Lock()
@@ -97,7 +104,7 @@ class PlannerSupervisor:
                 timeout=WARM_TIMEOUT_S,
             )
         for name, args in self.drones.items():
-            cmd = [sys.executable, "-m", "fleet.cli", "planner", "--drone", name, "--hub", self.hub, *self.certs, *args]
+            cmd = planner_command(name, self.hub, self.certs_dir, args)
             err = None
             if self.log_dir is not None:
                 err = open(self.log_dir / f"planner-{name}.log", "wb")  # closed in close()

@@ -7,7 +7,6 @@ import math
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -23,7 +22,9 @@ from fleet.hub_beacon import Beacon, new_instance_id
 from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
 from fleet.modes import Mode
 from fleet.planner_core import ClockOffset, PlannerCore, observation
+from fleet.planner_rig import PlannerRig
 from fleet.rc import RcGains
+from fleet.supervisor import planner_command
 from fleet.turns import TurnDealer
 from planner.errors import InputError
 from planner.obstacles import Obstacles
@@ -99,38 +100,34 @@ class FakeFleet:
 
 @dataclass
 class Rig:
-    hub: zenoh.Session
+    """The planner on its rig (fleet.planner_rig) and the fake fleet feeding it."""
+
+    planner: PlannerRig
     fleet: FakeFleet
-    drone: socket.socket
-    proc: subprocess.Popen
-    diags: object
+
+    @property
+    def hub(self) -> zenoh.Session:
+        return self.planner.hub
+
+    @property
+    def drone(self) -> socket.socket:
+        return self.planner.drone
+
+    @property
+    def proc(self) -> subprocess.Popen:
+        return self.planner.proc
+
+    @property
+    def diags(self) -> object:
+        return self.planner.diags
 
     def collect(self, seconds: float) -> list[tuple[float, tuple[int, ...]]]:
-        """(arrival time, sticks) of every rc datagram within `seconds`."""
-        out = []
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            self.drone.settimeout(left)
-            try:
-                data = self.drone.recv(256)
-            except TimeoutError:
-                break
-            words = data.decode().split()
-            if words == ["battery?"]:  # the planner's link-delay probe (fleet.rc_sender)
-                continue
-            assert words[0] == "rc" and len(words) == 5, data
-            out.append((time.monotonic(), tuple(int(w) for w in words[1:])))
-        return out
+        """(arrival time [s], sticks) of every rc datagram within `seconds`."""
+        return [(t_ns / 1e9, rc) for t_ns, rc in self.planner.rc(seconds)]
 
     def settle(self, seconds: float = 0.4) -> None:
         self.collect(seconds)
-        while self.diags.try_recv() is not None:
-            pass
-
-
-def _alive(session: zenoh.Session) -> bool:
-    replies = list(session.liveliness().get(bus.key_alive(DRONE), timeout=1.0))
-    return any(r.ok is not None for r in replies)
+        self.planner.sent()
 
 
 def _wait(cond, seconds: float) -> bool:
@@ -142,57 +139,21 @@ def _wait(cond, seconds: float) -> bool:
     return cond()
 
 
-def _start_rig(yaw: float):
-    endpoint = bus.free_endpoint()
-    hub = bus.open_hub(endpoint)
-    drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    drone.bind(("127.0.0.1", 0))
-    fleet = FakeFleet(hub, yaw)
-    diags = hub.declare_subscriber(bus.key_diag(DRONE), zenoh.handlers.FifoChannel(4096))
-    hub_id = new_instance_id()
-    fleet.beacon = Beacon(hub, hub_id)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
-            "planner",
-            "--drone",
-            DRONE,
-            "--hub",
-            endpoint,
-            "--hub-id",
-            hub_id,
-            "--address",
-            f"127.0.0.1:{drone.getsockname()[1]}",
-            "--rate",
-            "20",
-            "--stale-ms",
-            "200",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    return Rig(hub, fleet, drone, proc, diags)
+def _start_rig(yaw: float) -> Rig:
+    planner = PlannerRig.start(DRONE, args=("--rate", "20", "--stale-ms", "200"), stderr=subprocess.PIPE)
+    return Rig(planner, FakeFleet(planner.hub, yaw))
 
 
 def _stop_rig(rig: Rig) -> None:
-    if rig.proc.poll() is None:
-        rig.proc.kill()
-    rig.proc.wait(5)
-    rig.proc.stderr.close()
-    rig.fleet.beacon.close()
     rig.fleet.close()
-    rig.diags.undeclare()
-    rig.hub.close()
-    rig.drone.close()
+    rig.planner.close()
 
 
 @pytest.fixture(scope="module")
 def rig():
     r = _start_rig(yaw=0.0)
     try:
-        assert _wait(lambda: _alive(r.hub), 10.0), "the planner's liveliness token never appeared"
+        assert _wait(lambda: r.planner.alive(), 10.0), "the planner's liveliness token never appeared"
         yield r
     finally:
         _stop_rig(r)
@@ -280,7 +241,7 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
     rig = _start_rig(yaw=math.pi / 2)
     watch = rig.hub.liveliness().declare_subscriber(bus.key_alive(DRONE), zenoh.handlers.FifoChannel(64), history=True)
     try:
-        assert _wait(lambda: _alive(rig.hub), 10.0)
+        assert _wait(lambda: rig.planner.alive(), 10.0)
         rig.fleet.mode = Mode.PLANNER
         rig.collect(0.5)
         got = rig.collect(0.5)
@@ -290,7 +251,7 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
         t0 = time.monotonic()
         rig.proc.send_signal(sig)
         code = rig.proc.wait(5)
-        assert _wait(lambda: not _alive(rig.hub), 3.0)
+        assert _wait(lambda: not rig.planner.alive(), 3.0)
         kinds: list[zenoh.SampleKind] = []  # the subscriber's DELETE may come a moment after the query says gone
         deadline = time.monotonic() + 3.0
         while (not kinds or kinds[-1] != zenoh.SampleKind.DELETE) and time.monotonic() < deadline:
@@ -314,10 +275,10 @@ def test_liveliness_appears_and_goes_with_the_process(sig):
 def test_hub_gone_the_planner_lands_its_drone_within_1s_and_exits():
     rig = _start_rig(yaw=0.0)
     try:
-        assert _wait(lambda: _alive(rig.hub), 10.0)
+        assert _wait(lambda: rig.planner.alive(), 10.0)
         rig.fleet.mode = Mode.PLANNER
         assert _wait(lambda: rig.collect(0.2) != [], 10.0), "no rc while the hub beats"
-        rig.fleet.beacon.close()  # the manager hangs: no more beats (the hub session itself stays up)
+        rig.planner.beacon.close()  # the manager hangs: no more beats (the hub session itself stays up)
         t0 = time.monotonic()
         words: list[tuple[float, bytes]] = []
         rig.drone.settimeout(0.1)
@@ -330,7 +291,7 @@ def test_hub_gone_the_planner_lands_its_drone_within_1s_and_exits():
         assert lands and lands[0] < 1.0 and len(lands) >= 5, words[-5:]
         assert not any(w.startswith(b"rc ") and w != b"rc 0 0 0 0" for t, w in words if t > lands[0])
         assert rig.proc.wait(5) == 3
-        rig.fleet.beacon = Beacon(rig.hub, new_instance_id())  # for _stop_rig
+        rig.planner.beacon = Beacon(rig.hub, new_instance_id())  # for _stop_rig
     finally:
         _stop_rig(rig)
 
@@ -338,11 +299,11 @@ def test_hub_gone_the_planner_lands_its_drone_within_1s_and_exits():
 def test_a_planner_never_serves_another_hub_instance():
     rig = _start_rig(yaw=0.0)
     try:
-        assert _wait(lambda: _alive(rig.hub), 10.0)
+        assert _wait(lambda: rig.planner.alive(), 10.0)
         rig.fleet.mode = Mode.PLANNER
         assert _wait(lambda: rig.collect(0.2) != [], 10.0), "no rc while the hub beats"
-        rig.fleet.beacon.close()
-        rig.fleet.beacon = Beacon(rig.hub, new_instance_id())  # a new manager on the same endpoint
+        rig.planner.beacon.close()
+        rig.planner.beacon = Beacon(rig.hub, new_instance_id())  # a new manager on the same endpoint
         time.sleep(1.0)  # its beat gone for 0.5 s: no rc since (what came before is drained here)
         rig.drone.setblocking(False)
         while True:
@@ -367,20 +328,7 @@ def test_a_planner_never_serves_another_hub_instance():
 
 def test_hub_missing_is_a_one_line_error():
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
-            "planner",
-            "--drone",
-            DRONE,
-            "--hub",
-            bus.free_endpoint(),
-            "--hub-id",
-            new_instance_id(),
-            "--address",
-            "127.0.0.1:9",
-        ],
+        planner_command(DRONE, bus.free_endpoint(), None, ("--hub-id", new_instance_id(), "--address", "127.0.0.1:9")),
         capture_output=True,
         text=True,
         timeout=30,
