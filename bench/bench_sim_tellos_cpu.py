@@ -12,10 +12,11 @@ import argparse
 import json
 import socket
 import subprocess
-import sys
 import time
 
 import psutil
+
+from fleet.dryrun import sim_command
 
 
 def cpu_seconds(p: psutil.Process) -> float:
@@ -36,22 +37,15 @@ def main() -> int:
     state.bind(("127.0.0.1", 0))
     client.bind(("127.0.0.1", 0))
     client.settimeout(10.0)
-    cmd = [
-        sys.executable,
-        "-m",
-        "fleet.cli",
-        "sim-tellos",
-        "--count",
-        str(args.drones),
-        "--base-port",
-        "0",
+    cmd = sim_command(
+        args.drones,
         "--state-port",
         str(state.getsockname()[1]),
         "--physics-hz",
         str(args.physics_hz),
         "--param",
         "takeoff_height=0.3",
-    ]
+    )
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None

@@ -153,29 +153,27 @@ def free_link_ports() -> tuple[int, int]:
             s.close()
 
 
+def sim_command(n: int, *args: str) -> list[str]:
+    """`python -m fleet.cli sim-tellos --count N` on ephemeral drone ports, with `args`."""
+    return [sys.executable, "-m", "fleet.cli", "sim-tellos", "--count", str(n), "--base-port", "0", *args]
+
+
 def start_sim(
     n: int, out: Path, faults: DryRunFaults, state_port: int
 ) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
     """Start `tello-fleet sim-tellos` (ephemeral drone ports, state to 127.0.0.1:state_port, fake mocap on a free
     port); its endpoints, mocap port and time origin (time.monotonic() [s] at simulator time 0)."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "fleet.cli",
-        "sim-tellos",
-        "--count",
-        str(n),
-        "--base-port",
+    cmd = sim_command(
+        n,
+        "--mocap-port",
         "0",
         "--state-port",
         str(state_port),
-        "--mocap-port",
-        "0",
         "--rc-log",
         str(out / RC_RECEIPTS),
         "--frame-log",
         str(out / MOCAP_FRAMES),
-    ]
+    )
     for spec in faults.sim:
         cmd += ["--fault", spec]
     for spec in faults.sim_params:

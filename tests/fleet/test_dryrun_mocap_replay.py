@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from fleet.dryrun import mission_of, spawned_dry_run
+from fleet.dryrun import mission_of, sim_command, spawned_dry_run
 from mocap import natnet
 from mocap.capture import read_capture
 
@@ -23,18 +23,7 @@ def record_simulator(path, n: int) -> None:
     log = path.with_suffix(".sim-tellos.log")
     with open(log, "wb") as err:
         sim = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "fleet.cli",
-                "sim-tellos",
-                "--count",
-                str(n),
-                "--base-port",
-                "0",
-                "--mocap-port",
-                "0",
-            ],
+            sim_command(n, "--mocap-port", "0"),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=err,
