@@ -130,6 +130,7 @@ class StatePublisher:
         self._params = filter_params
         n = len(drone_map)
         self._kf = CVState.empty(n)
+        cv_step(self._kf, 0.0, np.zeros((n, 3)), np.zeros(n, bool), filter_params)  # compiled now, not at frame 1
         self._pos = np.full((n, 3), np.nan)
         self._quat = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
         self._ids = np.arange(n)
@@ -192,10 +193,10 @@ class StatePublisher:
                 frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
             )
             payload = state.encode()
-            self._pub_swarm.put(payload)
-            if self._dealer is not None:
+            if self._dealer is not None:  # first: a planner plans on its turn the moment it arrives
                 for i in self._dealer.deal(float(frame.timestamp)):
                     self._pub_turn[i].put(payload)
+            self._pub_swarm.put(payload)
             for pub, payload in zip(self._pub_drone, state.drone_payloads(), strict=True):
                 pub.put(payload)
             self._published += 1

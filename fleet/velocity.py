@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from planner.errors import InputError
 
@@ -75,12 +76,90 @@ def cv_step(state: CVState, t: float, z: Array, valid: npt.NDArray[np.bool_], pa
     t     : frame timestamp [s, mocap clock], shared by all drones of the frame
     z     : (N, 3) measured positions [m, world]; rows where `valid` is False are ignored
     valid : (N,) bool, the body was tracked in this frame (non-finite rows are treated as untracked)
+
+    Compiled (numba, a loop over the drones: it runs on every mocap frame, on the frame → rc path);
+    cv_step_reference is the same filter in numpy.
     """
+    z, valid = _checked(state, z, valid)
+    out = CVState(state.t_last.copy(), state.position.copy(), state.velocity.copy(), state.cov.copy())
+    _cv_kernel(
+        float(t),
+        z,
+        valid,
+        out.t_last,
+        out.position,
+        out.velocity,
+        out.cov,
+        float(params.accel_psd),
+        float(params.sigma_pos_m) ** 2,
+        float(params.reset_after_s),
+        float(params.gate_m) ** 2,
+        float(params.sigma_v0) ** 2,
+    )
+    return out
+
+
+def _checked(state: CVState, z: Array, valid: npt.NDArray[np.bool_]) -> tuple[Array, npt.NDArray[np.bool_]]:
     n = state.t_last.shape[0]
-    z = np.asarray(z, dtype=np.float64)
+    z = np.ascontiguousarray(z, dtype=np.float64)
     if z.shape != (n, 3) or np.shape(valid) != (n,):
         raise InputError(f"cv_step: z must be ({n}, 3) and valid ({n},), got {z.shape} and {np.shape(valid)}")
-    valid = np.asarray(valid, dtype=bool) & np.isfinite(z).all(axis=1)
+    return z, np.ascontiguousarray(valid, dtype=bool)
+
+
+@njit(cache=True, nogil=True)
+def _cv_kernel(
+    t: float,
+    z: Array,
+    valid: npt.NDArray[np.bool_],
+    t_last: Array,
+    pos: Array,
+    vel: Array,
+    cov: Array,
+    q: float,
+    r: float,
+    reset_after_s: float,
+    gate2: float,
+    v0_var: float,
+) -> None:  # pragma: no cover - compiled; tests/fleet/test_state_velocity.py checks it against the reference
+    """cv_step on its arrays, in place: drone by drone, the reference's arithmetic in the same order."""
+    for i in range(z.shape[0]):
+        if not (valid[i] and np.isfinite(z[i, 0]) and np.isfinite(z[i, 1]) and np.isfinite(z[i, 2])):
+            continue  # held
+        dt = t - t_last[i]
+        fresh = not (dt >= 0 and dt <= reset_after_s)  # never seen (NaN), unseen too long, clock restarted
+        if not fresh and dt > 0:
+            h = dt
+            c00 = cov[i, 0, 0] + 2 * h * cov[i, 0, 1] + h * h * cov[i, 1, 1] + q * h**3 / 3
+            c01 = cov[i, 0, 1] + h * cov[i, 1, 1] + q * h * h / 2
+            c11 = cov[i, 1, 1] + q * h
+            gain = 1.0 / (c00 + r)
+            k0, k1 = c00 * gain, c01 * gain
+            jump = 0.0
+            for a in range(3):
+                p_pred = pos[i, a] + vel[i, a] * h
+                innov = z[i, a] - p_pred
+                jump += innov * innov
+                pos[i, a] = p_pred + k0 * innov
+                vel[i, a] = vel[i, a] + k1 * innov
+            cov[i, 0, 0] = (1 - k0) * c00
+            cov[i, 0, 1] = cov[i, 1, 0] = (1 - k0) * c01
+            cov[i, 1, 1] = c11 - k1 * c01
+            t_last[i] = t
+            fresh = jump > gate2  # a jump: re-initialise
+        if fresh:
+            for a in range(3):
+                pos[i, a], vel[i, a] = z[i, a], 0.0
+            cov[i, 0, 0], cov[i, 0, 1], cov[i, 1, 0], cov[i, 1, 1] = r, 0.0, 0.0, v0_var
+            t_last[i] = t
+
+
+def cv_step_reference(
+    state: CVState, t: float, z: Array, valid: npt.NDArray[np.bool_], params: VelocityFilterParams
+) -> CVState:
+    """cv_step in numpy, vectorised over the drones: the compiled filter's oracle."""
+    z, valid = _checked(state, z, valid)
+    valid = valid & np.isfinite(z).all(axis=1)
     dt = t - state.t_last  # NaN where uninitialised (comparisons with NaN are False, without a warning)
     fresh = valid & ~((dt >= 0) & (dt <= params.reset_after_s))  # never seen, unseen too long, clock restarted
     track = valid & (dt > 0) & ~fresh  # dt = 0 (a repeated frame) is no update

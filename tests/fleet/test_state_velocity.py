@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.velocity import CVState, VelocityFilterParams, cv_step
+from fleet.velocity import CVState, VelocityFilterParams, cv_step, cv_step_reference
 from planner.errors import InputError
 
 HZ, N, R, W = 120.0, 10, 1.0, 1.0  # 10 drones on a 1 m circle at 1 rad/s: |v| = 1 m/s, |a| = 1 m/s²
@@ -111,3 +111,34 @@ def test_bad_input_is_named():
         cv_step(CVState.empty(2), 0.0, np.zeros((3, 3)), np.ones(2, bool), VelocityFilterParams())
     with pytest.raises(InputError, match="accel_psd"):
         VelocityFilterParams(accel_psd=-1.0)
+
+
+def test_the_compiled_filter_is_the_numpy_reference():
+    """cv_step (numba) against cv_step_reference over 4000 frames with dropped and repeated frames, pauses past
+    reset_after_s, a clock going back, jumps past the gate and NaN rows: equal to rounding, the same NaNs."""
+    rng, params = np.random.default_rng(3), VelocityFilterParams()
+    fast, ref, t = CVState.empty(N), CVState.empty(N), 0.0
+    kinds = {"jump": 0, "pause": 0, "back": 0, "repeat": 0}
+    for k in range(4000):
+        u = rng.random()
+        if u < 0.01:
+            t, kinds["pause"] = t + 0.5, kinds["pause"] + 1
+        elif u < 0.015:
+            t, kinds["back"] = t - 0.1, kinds["back"] + 1
+        elif u < 0.03:
+            kinds["repeat"] += 1  # the same timestamp again: no update
+        else:
+            t += 1 / HZ
+        z = circle(k / HZ)[0] + rng.normal(0.0, 5e-4, (N, 3))
+        if rng.random() < 0.02:
+            z[rng.integers(N)] += 0.5
+            kinds["jump"] += 1
+        if rng.random() < 0.02:
+            z[rng.integers(N)] = np.nan
+        valid = rng.random(N) > 0.05
+        fast, ref = cv_step(fast, t, z, valid, params), cv_step_reference(ref, t, z, valid, params)
+        for name in ("t_last", "position", "velocity", "cov"):
+            a, b = getattr(fast, name), getattr(ref, name)
+            assert np.array_equal(np.isnan(a), np.isnan(b))
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert min(kinds.values()) >= 10, kinds  # every branch was taken, often
