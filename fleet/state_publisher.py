@@ -185,7 +185,6 @@ class StatePublisher:
             np.copyto(self._pos, z, where=valid[:, None])
             np.divide(quat, norm[:, None], out=self._quat, where=valid[:, None])
             self._seen |= valid
-            self._watchdog.frame(recv_ns, latency, valid)
             self._unknown.update(new_unknown)
             velocity = np.where(self._kf.initialised[:, None], self._kf.velocity, np.nan)
             yaw = axes.yaw(self._quat)
@@ -199,6 +198,7 @@ class StatePublisher:
             self._pub_swarm.put(payload)
             for pub, payload in zip(self._pub_drone, state.drone_payloads(), strict=True):
                 pub.put(payload)
+            self._watchdog.frame(recv_ns, latency, valid)  # after the puts: not on the frame → rc path
             self._published += 1
             if self._seen.all():
                 self._all_seen.set()
