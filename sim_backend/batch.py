@@ -12,8 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from planner.neighbours import observe
-from planner.types import Scene
+from planner.shapes import prepare
+from planner.types import Observation, Scene
+from sim_backend.batch_kernels import gather_neighbours
 from sim_backend.dynamics import DoubleIntegrator, VelocityTracking
 from sim_backend.methods import Method
 from sim_backend.scenarios import Scenario
@@ -62,12 +63,15 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
     sweeps = np.empty((steps, n), dtype=np.int64)
     phase_idx = np.empty(steps, dtype=np.int64)
     plan_s = np.empty(steps)
+    if method.name == "grf":  # the shapes' lookup tables, built once per shape (as a planner process does)
+        for phase in scenario.phases:
+            prepare(phase.shape, method.params.r_sen, method.params.r_a)
     start = time.perf_counter()
     for step in range(steps):
         t = step * dt
         region = scenario.region(t)
         goal, v_d = scenario.navigation(t, p, region, v_max)
-        obs = observe(p, v, u_last, v_d, goal, method.k)
+        obs = _observe(p, v, u_last, v_d, goal, method.k)
         t0 = time.perf_counter()
         res = method.plan(obs, Scene(scenario.obstacles, region, scenario.mean_shift))
         plan_s[step] = time.perf_counter() - t0
@@ -81,3 +85,12 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
     wall = time.perf_counter() - start
     t_axis = np.arange(1, steps + 1, dtype=np.float64) * dt
     return Trace(t_axis, out_p, out_v, out_u, out_vc, choice, sweeps, phase_idx, plan_s, wall)
+
+
+def _observe(p: Array, v: Array, u_last: Array, v_d: Array, goal: Array, k: int) -> Observation:
+    """planner.neighbours.observe of every robot (k-NN, nearest first), in one compiled call."""
+    n = len(p)
+    nbr_p, nbr_v, nbr_u = np.empty((n, k, 2)), np.empty((n, k, 2)), np.empty((n, k, 2))
+    valid = np.empty((n, k), dtype=bool)
+    gather_neighbours(p, v, u_last, nbr_p, nbr_v, nbr_u, valid)
+    return Observation(p, v, u_last, v_d, goal, nbr_p, nbr_v, nbr_u, valid)

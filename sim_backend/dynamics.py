@@ -50,19 +50,14 @@ class DoubleIntegrator:
         """`substeps` steps of dt/substeps, in closed form for the rows whose speed limit never acts.
 
         ‖v + s·u‖ is convex in s, so the limit is idle on every substep when it is idle on the first and the
-        last; those rows move as p + v·dt + ½u·dt², the others are stepped one substep at a time.
+        last; those rows move as p + v·dt + ½u·dt², the others are stepped one substep at a time (compiled:
+        sim_backend.batch_kernels).
         """
-        u = clip_norm(u, self.u_max)
-        h = dt / substeps
-        p_new, v_new = p + (v + (0.5 * dt) * u) * dt, v + u * dt
-        busy = np.flatnonzero((_sq_norm(v + u * h) > self.v_max**2) | (_sq_norm(v_new) > self.v_max**2))
-        if busy.size:
-            q, w, a = p[busy], v[busy], u[busy] * h
-            for _ in range(substeps):
-                w_next = clip_norm(w + a, self.v_max)
-                q = q + (w + w_next) * (0.5 * h)
-                w = w_next
-            p_new[busy], v_new[busy] = q, w
+        from sim_backend.batch_kernels import double_integrator_advance
+
+        p, v, u = _row_major(p), _row_major(v), _row_major(u)
+        p_new, v_new = np.empty_like(p), np.empty_like(v)
+        double_integrator_advance(p, v, u, dt, substeps, self.v_max, self.u_max, p_new, v_new)
         return p_new, v_new
 
 
@@ -86,26 +81,17 @@ class VelocityTracking:
 
         The lag's step shrinks geometrically (by d = e^{−h/τ}), so the limit is idle on every substep when it is
         idle on the first; then v_n = c + (v − c)dⁿ and the substeps' trapezoids sum to
-        p + h(n·c + (v − c)·½(1 + d)(1 − dⁿ)/(1 − d)), c the clipped command.
+        p + h(n·c + (v − c)·½(1 + d)(1 − dⁿ)/(1 − d)), c the clipped command (compiled: sim_backend.batch_kernels).
         """
-        c = clip_norm(v_cmd, self.v_max)
-        h = dt / substeps
-        d = math.exp(-h / self.tau)
-        e = v - c
-        d_n = d**substeps
-        p_new = p + h * (substeps * c + e * (0.5 * (1.0 + d) * (1.0 - d_n) / (1.0 - d)))
-        v_new = c + e * d_n
-        busy = np.flatnonzero(_sq_norm(e) * (1.0 - d) ** 2 > (self.a_max * h) ** 2)
-        if busy.size:
-            q, w, target = p[busy], v[busy], c[busy]
-            for _ in range(substeps):
-                w_next = w + clip_norm((target - w) * (1.0 - d), self.a_max * h)
-                q = q + (w + w_next) * (0.5 * h)
-                w = w_next
-            p_new[busy], v_new[busy] = q, w
+        from sim_backend.batch_kernels import velocity_tracking_advance
+
+        d = math.exp(-(dt / substeps) / self.tau)
+        p, v, c = _row_major(p), _row_major(v), _row_major(v_cmd)
+        p_new, v_new = np.empty_like(p), np.empty_like(v)
+        velocity_tracking_advance(p, v, c, dt, substeps, self.v_max, d, d**substeps, self.a_max, p_new, v_new)
         return p_new, v_new
 
 
-def _sq_norm(x: Array) -> Array:
-    """Squared Euclidean norm of each row of x (N, D) -> (N,)."""
-    return np.einsum("nd,nd->n", x, x)
+def _row_major(a: Array) -> Array:
+    """a as a float64 C-contiguous array, as the compiled steps take it (copied only if it is not)."""
+    return np.require(a, np.float64, "C")
