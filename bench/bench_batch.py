@@ -81,7 +81,7 @@ def main() -> None:
     args = ap.parse_args()
     from planner.kernel import warm
 
-    out: dict[str, object] = {"load_average": list(os.getloadavg()), "kernel_load_s": round(warm(), 3)}
+    out: dict[str, object] = {"load_average": list(os.getloadavg()), "kernel_load_s": round(warm(parallel=True), 3)}
     for kernel in ("numba", "numpy") if args.numpy else ("numba",):
         butterfly = run_one("butterfly", 50, args.duration, args.repeats if kernel == "numba" else 1, kernel)
         sweep = [

@@ -10,18 +10,23 @@ Exponentials are inlined polynomials (Cody–Waite range reduction, 2ⁿ from th
 calls, so LLVM vectorises the table loops (PyPI's llvmlite has no SVML, and libm's exp is scalar).
 Compiled code is cached on disk (numba's cache=True: __pycache__ beside this file, or NUMBA_CACHE_DIR); `warm()`
 compiles or loads it, `python -m planner.kernel` does so once before planners are spawned.
+`plan_kernel` plans in the calling thread (a planner process starts no worker threads); `plan_kernel_parallel`
+spreads the cliques over numba's threads (prange) for the batch simulator. numba's OpenMP layer spins its idle
+workers by default, which doubled the CPU time of a 50-robot step on a busy machine: OMP_WAIT_POLICY is PASSIVE
+unless set.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Literal, TypedDict, cast
 
 import numpy as np
 import numpy.typing as npt
 from llvmlite import ir
-from numba import njit, types
+from numba import njit, prange, types
 from numba.extending import intrinsic
 
 if TYPE_CHECKING:
@@ -41,6 +46,8 @@ class _JitOptions(TypedDict):
     error_model: Literal["python", "numpy"]
     fastmath: set[str]
 
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # read when numba first starts its threads
 
 _F64s = npt.NDArray[np.float64]
 _F32s = npt.NDArray[np.float32]
@@ -480,7 +487,9 @@ def _mean_shift(
 
 
 @njit(**_OPTS)
-def plan_kernel(
+def _plan_rows(
+    lo: int,
+    hi: int,
     p: _F64s,
     v: _F64s,
     u_last: _F64s,
@@ -513,7 +522,7 @@ def plan_kernel(
     out_terms: _F64s,
     out_qpeak: _F64s,
 ) -> None:
-    """Plan M cliques (see the module docstring); writes out_* (M, …). Shapes:
+    """Plan cliques lo..hi − 1 of the M (see the module docstring); writes their rows of out_*. Shapes:
 
     p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
     moving; par: see planner.plan._kernel_constants; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B)
@@ -583,7 +592,7 @@ def plan_kernel(
         np.zeros((1, c), dtype=np.float32),
     )
 
-    for r in range(m):
+    for r in range(lo, hi):
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
         for n in range(nodes):
             if n == 0:
@@ -794,6 +803,157 @@ def plan_kernel(
 
 
 @njit(**_OPTS)
+def plan_kernel(
+    p: _F64s,
+    v: _F64s,
+    u_last: _F64s,
+    v_d: _F64s,
+    nbr_p: _F64s,
+    nbr_v: _F64s,
+    nbr_u: _F64s,
+    nbr_valid: _Bools,
+    cand: _F64s,
+    cand_f: _F64s,
+    par: _F64s,
+    beta_q: _F64s,
+    beta_d: _F64s,
+    beta_seen: _Bools,
+    rg: _F64s,
+    ri: _Ints,
+    patches: _Bytes,
+    tab_inside: _Bools,
+    occupied: _Bytes,
+    byte_sums: _F64s,
+    near: _I32s,
+    index: _I32s,
+    ring: _I32s,
+    cells: _F64s,
+    out_u: _F64s,
+    out_vcmd: _F64s,
+    out_ustar: _F64s,
+    out_choice: _Ints,
+    out_sweeps: _Ints,
+    out_terms: _F64s,
+    out_qpeak: _F64s,
+) -> None:
+    """Plan all M cliques in this thread (`_plan_rows`; arguments as there): a planner process (M = 1) starts no
+    worker threads."""
+    _plan_rows(
+        0,
+        nbr_valid.shape[0],
+        p,
+        v,
+        u_last,
+        v_d,
+        nbr_p,
+        nbr_v,
+        nbr_u,
+        nbr_valid,
+        cand,
+        cand_f,
+        par,
+        beta_q,
+        beta_d,
+        beta_seen,
+        rg,
+        ri,
+        patches,
+        tab_inside,
+        occupied,
+        byte_sums,
+        near,
+        index,
+        ring,
+        cells,
+        out_u,
+        out_vcmd,
+        out_ustar,
+        out_choice,
+        out_sweeps,
+        out_terms,
+        out_qpeak,
+    )
+
+
+@njit(parallel=True, **_OPTS)
+def plan_kernel_parallel(
+    p: _F64s,
+    v: _F64s,
+    u_last: _F64s,
+    v_d: _F64s,
+    nbr_p: _F64s,
+    nbr_v: _F64s,
+    nbr_u: _F64s,
+    nbr_valid: _Bools,
+    cand: _F64s,
+    cand_f: _F64s,
+    par: _F64s,
+    beta_q: _F64s,
+    beta_d: _F64s,
+    beta_seen: _Bools,
+    rg: _F64s,
+    ri: _Ints,
+    patches: _Bytes,
+    tab_inside: _Bools,
+    occupied: _Bytes,
+    byte_sums: _F64s,
+    near: _I32s,
+    index: _I32s,
+    ring: _I32s,
+    cells: _F64s,
+    out_u: _F64s,
+    out_vcmd: _F64s,
+    out_ustar: _F64s,
+    out_choice: _Ints,
+    out_sweeps: _Ints,
+    out_terms: _F64s,
+    out_qpeak: _F64s,
+    blocks: int,
+) -> None:
+    """Plan all M cliques as `plan_kernel` does, in `blocks` contiguous blocks of cliques spread over numba's threads
+    (prange; blocks = the thread count, passed in: numba cannot cache a function that asks for it). Each clique is
+    independent and every block runs the same compiled `_plan_rows`: the results are bit-identical."""
+    m = nbr_valid.shape[0]
+    blocks = max(1, min(m, blocks))
+    for b in prange(blocks):
+        _plan_rows(
+            b * m // blocks,
+            (b + 1) * m // blocks,
+            p,
+            v,
+            u_last,
+            v_d,
+            nbr_p,
+            nbr_v,
+            nbr_u,
+            nbr_valid,
+            cand,
+            cand_f,
+            par,
+            beta_q,
+            beta_d,
+            beta_seen,
+            rg,
+            ri,
+            patches,
+            tab_inside,
+            occupied,
+            byte_sums,
+            near,
+            index,
+            ring,
+            cells,
+            out_u,
+            out_vcmd,
+            out_ustar,
+            out_choice,
+            out_sweeps,
+            out_terms,
+            out_qpeak,
+        )
+
+
+@njit(**_OPTS)
 def cover_counts(u_row: _F64s, u_col: _F64s, offsets: _Ints, index: _Ints, reach2: float) -> _F64s:
     """Per step, the number of shape cells within √reach2 cells of some robot (planner.metrics.coverage_rates):
     robots at fractional grid coordinates u_row, u_col (T, N); offsets (S, 2) the cell offsets to try around a
@@ -822,8 +982,10 @@ def cover_counts(u_row: _F64s, u_col: _F64s, offsets: _Ints, index: _Ints, reach
     return out
 
 
-def warm() -> float:
-    """Compile (first run) or load (cached) the kernel by planning one small clique; returns the seconds it took."""
+def warm(parallel: bool = False) -> float:
+    """Compile (first run) or load (cached) the kernel by planning one small clique, and with `parallel` its prange
+    twin as well (which starts numba's worker threads); returns the seconds it took."""
+    import dataclasses
     import time
 
     from planner.params import preset
@@ -844,7 +1006,13 @@ def warm() -> float:
         nbr_u=np.zeros((1, 1, 2)),
         nbr_valid=np.ones((1, 1), dtype=bool),
     )
-    plan(obs, Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1))), preset("real-cal"), kernel="numba")
+    scene = Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1)))
+    plan(obs, scene, preset("real-cal"), kernel="numba")
+    if parallel:
+        from planner.plan import PARALLEL_M
+
+        many = Observation(**{f.name: np.repeat(getattr(obs, f.name), PARALLEL_M, 0) for f in dataclasses.fields(obs)})
+        plan(many, scene, preset("real-cal"), kernel="numba")
     cover_counts(
         np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0
     )
@@ -852,4 +1020,4 @@ def warm() -> float:
 
 
 if __name__ == "__main__":
-    print(f"planner kernel ready in {warm():.1f} s")
+    print(f"planner kernel ready in {warm(parallel=True):.1f} s")

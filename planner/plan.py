@@ -474,17 +474,21 @@ def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
     return np.require(a, dtype, ("C", "W"))
 
 
+PARALLEL_M = 16  # cliques from which a call is spread over numba's threads (a planner process plans M = 1)
+
+
 def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
-    """plan() by planner.kernel.plan_kernel."""
-    from planner.kernel import plan_kernel
+    """plan() by planner.kernel.plan_kernel, or its prange twin plan_kernel_parallel for M ≥ PARALLEL_M."""
+    from planner import kernel
 
     cand, cand_f, par = _kernel_constants(params)
     m = obs.m
+    parallel = m >= PARALLEL_M
     f = _arg
     out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
     q_peak = np.empty(m)
-    plan_kernel(
+    args = (
         f(obs.p, dtype=float),
         f(obs.v, dtype=float),
         f(obs.u_last, dtype=float),
@@ -506,6 +510,12 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
         terms,
         q_peak,
     )
+    if parallel:
+        from numba import get_num_threads  # starts numba's worker threads
+
+        kernel.plan_kernel_parallel(*args, get_num_threads())
+    else:
+        kernel.plan_kernel(*args)
     return PlanResult(
         u=out_u,
         v_cmd=out_vcmd,
