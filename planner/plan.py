@@ -471,6 +471,9 @@ _NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dty
 def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
     """a as a C-contiguous, writable array of dtype (copied only if it is not): numba compiles one specialisation
     per array type, and a read-only or strided array is another type — a compile of tens of seconds."""
+    flags = a.flags
+    if flags.c_contiguous and flags.writeable and a.dtype == dtype:
+        return a  # the common case, without np.require's argument handling (a few µs, 11 arrays a step)
     return np.require(a, dtype, ("C", "W"))
 
 

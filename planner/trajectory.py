@@ -49,6 +49,7 @@ class Route:
     speed: float
     heading: float = 0.0
     _arc: Array = field(init=False, repr=False)
+    _columns: tuple[Array, Array] = field(init=False, repr=False)  # waypoints' x and y, contiguous (for np.interp)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.waypoints, dtype=float)
@@ -65,6 +66,10 @@ class Route:
             a.setflags(write=False)
         object.__setattr__(self, "waypoints", pts)
         object.__setattr__(self, "_arc", arc)
+        columns = tuple(np.ascontiguousarray(pts[:, k]) for k in range(2))
+        for a in columns:
+            a.setflags(write=False)
+        object.__setattr__(self, "_columns", columns)
 
     @property
     def length(self) -> float:
@@ -82,12 +87,12 @@ class Route:
 
     def pose(self, t: float) -> Pose:
         s = self.arc_at(t)
-        centre = np.array([np.interp(s, self._arc, self.waypoints[:, k]) for k in range(2)])
+        centre = np.array([np.interp(s, self._arc, column) for column in self._columns])
         if not 0.0 <= t < self.duration:
             return centre, float(self.heading), np.zeros(2)
         seg = min(int(np.searchsorted(self._arc, s, side="right")) - 1, len(self._arc) - 2)
         step = self.waypoints[seg + 1] - self.waypoints[seg]
-        return centre, float(self.heading), step / np.linalg.norm(step) * self.speed
+        return centre, float(self.heading), step / math.sqrt(step.dot(step)) * self.speed  # as np.linalg.norm
 
     def project(self, points: Array) -> tuple[Array, Array, Array]:
         """Nearest point of the path to each of points (P, 2): (closest (P, 2), unit tangent (P, 2), arc length (P,));
