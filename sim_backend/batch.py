@@ -63,9 +63,7 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
     sweeps = np.empty((steps, n), dtype=np.int64)
     phase_idx = np.empty(steps, dtype=np.int64)
     plan_s = np.empty(steps)
-    if method.name == "grf":  # the shapes' lookup tables, built once per shape (as a planner process does)
-        for phase in scenario.phases:
-            prepare(phase.shape, method.params.r_sen, method.params.r_a)
+    _warm(scenario, method, model, p, v)
     start = time.perf_counter()
     for step in range(steps):
         t = step * dt
@@ -94,3 +92,18 @@ def _observe(p: Array, v: Array, u_last: Array, v_d: Array, goal: Array, k: int)
     valid = np.empty((n, k), dtype=bool)
     gather_neighbours(p, v, u_last, nbr_p, nbr_v, nbr_u, valid)
     return Observation(p, v, u_last, v_d, goal, nbr_p, nbr_v, nbr_u, valid)
+
+
+def _warm(scenario: Scenario, method: Method, model: DoubleIntegrator | VelocityTracking, p: Array, v: Array) -> None:
+    """What a run needs before its clock starts: the shapes' lookup tables (built once per shape, as a planner
+    process does) and the compiled code loaded (numba loads a cached function on its first call): one plan of
+    the first step and one physics step, both pure, their results dropped."""
+    if method.name == "grf":
+        for phase in scenario.phases:
+            prepare(phase.shape, method.params.r_sen, method.params.r_a)
+    region = scenario.region(0.0)
+    goal, v_d = scenario.navigation(0.0, p, region, v_max_of(method))
+    res = method.plan(
+        _observe(p, v, np.zeros_like(p), v_d, goal, method.k), Scene(scenario.obstacles, region, scenario.mean_shift)
+    )
+    model.advance(p, v, res.u, res.v_cmd, scenario.dt, scenario.substeps)
