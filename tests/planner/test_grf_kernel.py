@@ -160,3 +160,23 @@ def test_one_compiled_specialisation_serves_every_scene():
     )
     plan(frozen, Scene(), preset("sim1"), kernel="numba")
     assert len(plan_kernel.signatures) == 1
+
+
+def test_parallel_kernel_equals_the_serial_one(monkeypatch):
+    """plan_kernel_parallel (prange over blocks of cliques, M ≥ PARALLEL_M) gives the serial kernel's bits."""
+    import planner.plan as plan_module
+    from planner.kernel import plan_kernel_parallel
+
+    cases = [(obs, scene) for _, obs, scene in recorded() if obs.m >= plan_module.PARALLEL_M]
+    assert len(cases) >= 5
+    for obs, scene in cases:
+        params = preset("sim2-cal")
+        monkeypatch.setattr(plan_module, "PARALLEL_M", 16)
+        par = plan(obs, scene, params, kernel="numba")
+        monkeypatch.setattr(plan_module, "PARALLEL_M", 10**9)
+        ser = plan(obs, scene, params, kernel="numba")
+        for name in ("u", "v_cmd", "u_star", "choice", "sweeps", "q_peak"):
+            assert np.array_equal(getattr(par, name), getattr(ser, name)), name
+        for name in TERMS:
+            assert np.array_equal(par.terms[name], ser.terms[name]), name
+    assert len(plan_kernel_parallel.signatures) == 1
