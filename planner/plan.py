@@ -471,20 +471,27 @@ _NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dty
 def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
     """a as a C-contiguous, writable array of dtype (copied only if it is not): numba compiles one specialisation
     per array type, and a read-only or strided array is another type — a compile of tens of seconds."""
+    flags = a.flags
+    if flags.c_contiguous and flags.writeable and a.dtype == dtype:
+        return a  # the common case, without np.require's argument handling (a few µs, 11 arrays a step)
     return np.require(a, dtype, ("C", "W"))
 
 
+PARALLEL_M = 16  # cliques from which a call is spread over numba's threads (a planner process plans M = 1)
+
+
 def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult:
-    """plan() by planner.kernel.plan_kernel."""
-    from planner.kernel import plan_kernel
+    """plan() by planner.kernel.plan_kernel, or its prange twin plan_kernel_parallel for M ≥ PARALLEL_M."""
+    from planner import kernel
 
     cand, cand_f, par = _kernel_constants(params)
     m = obs.m
+    parallel = m >= PARALLEL_M
     f = _arg
     out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
     q_peak = np.empty(m)
-    plan_kernel(
+    args = (
         f(obs.p, dtype=float),
         f(obs.v, dtype=float),
         f(obs.u_last, dtype=float),
@@ -506,6 +513,12 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
         terms,
         q_peak,
     )
+    if parallel:
+        from numba import get_num_threads  # starts numba's worker threads
+
+        kernel.plan_kernel_parallel(*args, get_num_threads())
+    else:
+        kernel.plan_kernel(*args)
     return PlanResult(
         u=out_u,
         v_cmd=out_vcmd,
