@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -154,16 +155,21 @@ def send_values(rec: rr.RecordingStream, entity: str, indexes: list[rr.TimeColum
     cols = []
     for name, values in columns.items():
         a = np.asarray(values)
-        if a.ndim == 1:
-            cols += list(rr.AnyValues.columns(drop_untyped_nones=True, **{name: a}))
-        else:
-            cols += list(
-                rr.AnyValues.columns(drop_untyped_nones=True, **{name: a.reshape(-1)}).partition(
-                    [int(np.prod(a.shape[1:]))] * len(a)
-                )
-            )
+        cols += any_rows(name, a.reshape(-1), [int(np.prod(a.shape[1:]))] * len(a))
     if cols:
         rec.send_columns(entity, indexes=indexes, columns=cols)
+
+
+def any_rows(name: str, flat: npt.ArrayLike, lengths: Sequence[int]) -> list[rr.ComponentColumn]:
+    """An untyped column whose rows are consecutive runs of `flat` of the given lengths.
+
+    Built as one Arrow list array: rerun's own partition of a numpy column wraps every element in a Python list
+    (0.5 ms for 900 bytes, in the manager's frame thread's way).
+    """
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    rows = pa.ListArray.from_arrays(pa.array(offsets), pa.array(np.asarray(flat)))
+    return list(rr.AnyValues.columns(drop_untyped_nones=True, **{name: rows}))
 
 
 def log_obstacle_arrays(rec: rr.RecordingStream, entity: str, obstacles: Obstacles) -> None:
