@@ -47,11 +47,21 @@ def order(v: Array, nbr_idx: npt.NDArray[np.int64], nbr_valid: npt.NDArray[np.bo
         )
     if len(v) == 0:
         return 0.0
-    speed = np.linalg.norm(v, axis=1)
-    unit = np.where(speed[:, None] > _STILL, v / np.maximum(speed, _STILL)[:, None], 0.0)
-    cos = np.einsum("nd,nkd->nk", unit, unit[np.where(valid, idx, 0)]) * valid
+    return float(orders(v[None], idx[None], valid[None])[0])
+
+
+def orders(v: Array, nbr_idx: npt.NDArray[np.int64], nbr_valid: npt.NDArray[np.bool_]) -> Array:
+    """order() at T steps at once (the same numbers): v (T, N, 2), nbr_idx and nbr_valid (T, N, k) → (T,)."""
+    steps, n, k = nbr_idx.shape
+    speed = np.linalg.norm(v, axis=2)
+    unit = np.where(speed[..., None] > _STILL, v / np.maximum(speed, _STILL)[..., None], 0.0).reshape(-1, 2)
+    rows = (np.where(nbr_valid, nbr_idx, 0) + n * np.arange(steps)[:, None, None]).reshape(-1, k)
+    valid = nbr_valid.reshape(-1, k)
+    cos = np.einsum("nd,nkd->nk", unit, unit[rows]) * valid
     count = valid.sum(axis=1)
-    return float(np.mean(np.where(count > 0, cos.sum(axis=1) / np.maximum(count, 1), 0.0)))
+    per_robot = np.where(count > 0, cos.sum(axis=1) / np.maximum(count, 1), 0.0).reshape(steps, n)
+    out: Array = np.mean(per_robot, axis=1)
+    return out
 
 
 def nearest_distances(p: Array) -> Array:
@@ -142,6 +152,32 @@ def entering_rate(p: Array, region: RegionView) -> float:
     return float(inside.mean()) if len(inside) else 0.0
 
 
+def region_rates(p: Array, regions: Sequence[RegionView], k_ro: float) -> tuple[Array, Array]:
+    """entering_rate and region_attraction_energy at T steps at once (the same numbers): robots p (T, N, 2), the
+    region of each step; ((T,), (T,)). The nearest cells of every outside robot come from one KD-tree query per
+    shape."""
+    steps = len(regions)
+    entering, energy = np.zeros(steps), np.zeros(steps)
+    if p.shape[1] == 0:
+        return entering, energy
+    outside: list[tuple[int, RegionView, Array]] = []  # (step, region, its outside robots)
+    for s, region in enumerate(regions):
+        inside = region.inside(p[s])
+        entering[s] = inside.mean()
+        if not inside.all():
+            outside.append((s, region, p[s][~inside]))
+    for shape in {id(r.shape): r.shape for _, r, _ in outside}.values():
+        mine = [(s, r, q) for s, r, q in outside if r.shape is shape]
+        local = np.concatenate([r.to_local(q) for _, r, q in mine])
+        _, idx = shape.tree.query(local)
+        start = 0
+        for s, r, q in mine:
+            nearest = r.to_world(shape.cells[idx[start : start + len(q)]])
+            start += len(q)
+            energy[s] = np.sum(k_ro * np.expm1(np.linalg.norm(q - nearest, axis=1)))
+    return entering, energy
+
+
 def distance_variance(p: Array, r_sense: float) -> float:
     """Sun's M3: Σ_i (d_i − mean d)² [m²] with d_i the nearest-neighbour distance, r_sense when none is within it."""
     d = np.minimum(nearest_distances(p), r_sense)
@@ -157,12 +193,7 @@ def polarisation(v: Array) -> float:
 
 def region_attraction_energy(p: Array, region: RegionView, k_ro: float) -> float:
     """Σ over robots outside the region of ψ_ro = k_ro(exp(‖p_i − p_target‖) − 1), p_target the nearest cell centre."""
-    p = _xy(p, "p")
-    out = ~region.inside(p)
-    if not out.any():
-        return 0.0
-    d = np.linalg.norm(p[out] - region.nearest_cell(p[out]), axis=1)
-    return float(np.sum(k_ro * np.expm1(d)))
+    return float(region_rates(_xy(p, "p")[None], [region], k_ro)[1][0])
 
 
 def _series(u: Array) -> Array:

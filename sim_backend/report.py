@@ -28,8 +28,8 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     """Per-step metric columns, each (T,): the paper's order and distance metrics, obstacle clearance,
     collisions (pairs in contact), Sun 2023's shape metrics (NaN without a shape) and planner cost.
 
-    The numbers of planner.metrics' per-step functions, computed with one KD-tree per step and the obstacle
-    and coverage metrics for all steps at once."""
+    The numbers of planner.metrics' per-step functions, computed for all steps at once: the neighbour metrics
+    from one KD-tree over every step (`_neighbours`), the shape metrics with one query per shape."""
     ref = grf_preset(scenario.grf_preset)
     steps, n = trace.p.shape[:2]
     cols: dict[str, Array] = {name: np.full(steps, np.nan) for name in COLUMNS}
@@ -44,37 +44,58 @@ def step_table(scenario: Scenario, trace: Trace, k: int = 3) -> dict[str, Array]
     cols["polarisation"] = np.where(
         total > 0, np.linalg.norm(trace.v.sum(axis=1), axis=-1) / np.where(total > 0, total, 1.0), 0.0
     )
-    r_pair = np.nextafter(scenario.r_coll, 0.0)
     variance = np.zeros(steps)
-    for s in range(steps):
-        p = trace.p[s]
-        tree = cKDTree(p)
-        idx, valid = knn(p, k, tree=tree)
-        cols["order"][s] = metrics.order(trace.v[s], idx, valid)
-        nearest = tree.query(p, k=2)[0][:, 1] if n >= 2 else np.full(n, np.inf)
-        if n:
-            cols["d_min"][s], cols["d_avg"][s], cols["d_max"][s] = nearest.min(), nearest.mean(), nearest.max()
-        cols["collisions"][s] = len(tree.query_pairs(r_pair)) if n >= 2 else 0
-        if scenario.phases and n:
+    if n:
+        nearest, idx, valid, cols["collisions"] = _neighbours(trace.p, k, np.nextafter(scenario.r_coll, 0.0))
+        cols["order"] = metrics.orders(trace.v, idx, valid)
+        cols["d_min"], cols["d_avg"], cols["d_max"] = nearest.min(axis=1), nearest.mean(axis=1), nearest.max(axis=1)
+        if scenario.phases:
             d = np.minimum(nearest, ref.r_sen)
-            variance[s] = float(np.sum((d - d.mean()) ** 2))
+            variance = np.sum((d - d.mean(axis=1, keepdims=True)) ** 2, axis=1)
+    else:
+        cols["order"], cols["collisions"] = np.zeros(steps), np.zeros(steps)
     if scenario.obstacles.count and n:
         clearance = scenario.obstacles.distance(trace.p.reshape(-1, 2)).reshape(steps, n)
         cols["obstacle_d"] = clearance.min(axis=1)
         cols["obstacle_contacts"] = np.count_nonzero(clearance < scenario.r_body, axis=1).astype(float)
     regions = [scenario.region(t - scenario.dt) for t in trace.t]
     for shape in {id(r.shape): r.shape for r in regions if r is not None}.values():
-        sel = np.array([r is not None and r.shape is shape for r in regions])
-        at = np.flatnonzero(sel)
-        posed = [r for r in regions if r is not None and r.shape is shape]  # regions[at]
+        at = np.array([s for s, r in enumerate(regions) if r is not None and r.shape is shape])
+        posed = [regions[s] for s in at.tolist()]
+        assert all(r is not None for r in posed)
         centres = np.array([r.centre for r in posed])
         headings = np.array([r.heading for r in posed])
         cols["distance_variance"][at] = variance[at]
         cols["coverage_rate"][at] = metrics.coverage_rates(trace.p[at], shape, centres, headings, ref.r_a)
-        for s, region in zip(at.tolist(), posed, strict=True):
-            cols["entering_rate"][s] = metrics.entering_rate(trace.p[s], region)
-            cols["region_energy"][s] = metrics.region_attraction_energy(trace.p[s], region, ref.k_ro)
+        cols["entering_rate"][at], cols["region_energy"][at] = metrics.region_rates(trace.p[at], posed, ref.k_ro)
     return cols
+
+
+def _neighbours(p: Array, k: int, r_pair: float) -> tuple[Array, npt.NDArray[np.int64], npt.NDArray[np.bool_], Array]:
+    """For robots p (T, N ≥ 1, 2): each one's nearest-neighbour distance (T, N) (inf when alone), its k nearest
+    others as knn() gives them (indices and valid mask, (T, N, k)) and per step the pairs closer than r_pair (T,).
+
+    One KD-tree over all steps, step s lifted to the plane z = s·L with L four times the span of every position:
+    a query bounded by L / 2 never reaches another step, and each distance is the planar one to the last bit."""
+    steps, n = p.shape[:2]
+    span = float(np.ptp(p.reshape(-1, 2), axis=0).max())
+    lift = float(np.ceil(4.0 * span + 4.0))
+    z = np.repeat(np.arange(steps) * lift, n)
+    tree = cKDTree(np.column_stack([p.reshape(-1, 2), z]))
+    want = max(k + 1, 2)
+    dist, idx = tree.query(tree.data, k=want, distance_upper_bound=lift / 2)
+    nearest = dist[:, 1].reshape(steps, n)
+    own = np.arange(steps * n)
+    if np.array_equal(idx[:, 0], own):  # every robot is its own nearest: its k nearest others follow
+        valid = np.isfinite(dist[:, 1 : k + 1])
+        nbr = np.where(valid, idx[:, 1 : k + 1] - (own - own % n)[:, None], 0).astype(np.int64)
+        nbr_idx, nbr_valid = nbr.reshape(steps, n, k), valid.reshape(steps, n, k)
+    else:  # coincident robots: knn()'s tie rules, step by step
+        pairs = [knn(q, k) for q in p]
+        nbr_idx, nbr_valid = np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+    close = tree.query_pairs(r_pair, output_type="ndarray")
+    contacts = np.bincount(close[:, 0] // n, minlength=steps).astype(float)
+    return nearest, nbr_idx, nbr_valid, contacts
 
 
 COLUMNS = (
