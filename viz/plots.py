@@ -11,12 +11,24 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
+from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from planner.obstacles import Obstacles
 
 Array = npt.NDArray[np.float64]
 METHOD_COLOURS = {"grf": "tab:blue", "olfati-saber": "tab:orange", "vasarhelyi": "tab:green"}
+
+
+def save(fig: Figure, path: Path) -> None:
+    """Lay the figure out tightly, write it and close it.
+
+    tight_layout leaves a placeholder layout engine on the figure, which makes savefig draw it twice (a dry run for
+    the engine, then the image); it has nothing left to do, so it goes before the one draw."""
+    fig.tight_layout()
+    fig.set_layout_engine(None)
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def draw_obstacles(ax: plt.Axes, obstacles: Obstacles) -> None:
@@ -60,9 +72,7 @@ def plot_trajectories(
     ax.set_ylabel("y [m]")
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def plot_series(
@@ -88,9 +98,7 @@ def plot_series(
     ax.grid(alpha=0.3)
     if len(series) > 1 or band is not None:
         ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def plot_bands(path: Path, t: Array, runs: Mapping[str, tuple[Array, Array]], ylabel: str, title: str = "") -> None:
@@ -105,9 +113,7 @@ def plot_bands(path: Path, t: Array, runs: Mapping[str, tuple[Array, Array]], yl
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def plot_phase_snapshots(path: Path, snapshots: Sequence[tuple[str, Array, Array, Array]], title: str = "") -> None:
@@ -129,6 +135,4 @@ def plot_phase_snapshots(path: Path, snapshots: Sequence[tuple[str, Array, Array
     for ax in list(axes.flat)[len(snapshots) :]:
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
