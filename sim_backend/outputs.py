@@ -1,69 +1,121 @@
-"""Write one batch run's outputs: summary.json, metrics.csv, PNG plots and a rerun recording."""
+"""Write one batch run's outputs: summary.json, metrics.csv, PNG plots and a rerun recording.
+
+The plots and the recording are drawn from plain arrays (plot_inputs, recording_inputs) so that a spawned
+`Writer` process can draw them while this one computes the metrics. This module imports numpy only: the
+Writer's process starts light and imports matplotlib and rerun while the run simulates.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sim_backend.batch import Trace
-from sim_backend.report import write_csv
-from sim_backend.scenarios import Scenario
+if TYPE_CHECKING:
+    from sim_backend.batch import Trace
+    from sim_backend.scenarios import Scenario
 
 
-class Plotter:
-    """A spawned process that draws the PNG plots (matplotlib) while this one simulates and writes the recording.
+class Writer:
+    """A spawned process that draws the PNG plots (matplotlib) and writes the recording (rerun), job by job in the
+    order submitted, while this one goes on.
 
-    Started early, it imports matplotlib while the simulation runs; `close()` waits for its plots. Should the
-    process not start or die (a caller's main module without the `__main__` guard spawning needs), the plots
-    are drawn here instead."""
+    Started first, it imports matplotlib and rerun while the run simulates. `close()` waits for every job and
+    re-raises the first error; `abort()` stops the process at once. Should the process not start or die (e.g. a
+    caller's main module without the `__main__` guard that spawning needs), close() runs the jobs here, in order."""
 
     def __init__(self) -> None:
         import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
 
-        self._jobs: list[tuple[Path, dict[str, Any], str]] = []
-        self._pending: list[Any] = []
+        self._jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
+        ctx = multiprocessing.get_context("spawn")
+        self._todo: Any = ctx.Queue()  # a feeder thread sends: submit() never waits for the process
+        self._done: Any = ctx.Queue()
+        self._proc: Any = ctx.Process(target=_serve, args=(self._todo, self._done), daemon=True, name="writer")
         try:
-            self._pool: Any = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            self._pending.append(self._pool.submit(_import_plots))
+            self._proc.start()
         except (OSError, RuntimeError):
-            self._pool = None
+            self._proc = None
 
-    def submit(self, out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> None:
-        self._jobs.append((out, plot_inputs(scenario, trace, table), title))
-        if self._pool is not None:
-            try:
-                self._pending.append(self._pool.submit(draw_plots, *self._jobs[-1]))
-            except RuntimeError:  # the pool is broken: close() draws here
-                self._pool = None
+    def submit(self, job: Callable[..., Any], *args: Any) -> None:
+        """Run job(*args) (a module-level function with picklable arguments) in the process."""
+        self._jobs.append((job, args))
+        if self._proc is not None:
+            self._todo.put((job, args))
 
-    def close(self) -> list[Path]:
-        """Wait for every plot (re-raising a plotting error) and stop the process; the paths written."""
-        from concurrent.futures.process import BrokenProcessPool
+    def close(self) -> None:
+        """Wait for every job (re-raising the first job's error) and stop the process."""
+        import queue
 
+        jobs = list(self._jobs)
         try:
-            if self._pool is not None:
-                try:
-                    return [path for job in self._pending for path in (job.result() or [])]
-                except (BrokenProcessPool, RuntimeError):
-                    pass
-            return [path for job in self._jobs for path in draw_plots(*job)]
+            if self._proc is not None:
+                self._todo.put(None)
+                for _ in jobs:
+                    while True:
+                        try:
+                            ok, error = self._done.get(timeout=0.2)
+                            break
+                        except queue.Empty:
+                            if not self._proc.is_alive():
+                                raise EOFError from None
+                    if not ok:
+                        raise error
+                self._proc.join(timeout=10.0)
+                return
+        except EOFError:  # the process died: do it all here
+            pass
         finally:
-            if self._pool is not None:
-                self._pool.shutdown()
+            self.abort()
+        for job, args in jobs:
+            job(*args)
+
+    def abort(self) -> None:
+        """Stop the process; the jobs not done are dropped."""
+        self._jobs.clear()
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.terminate()
+            self._proc.join()
+            self._proc = None
+        for q in (self._todo, self._done):
+            q.cancel_join_thread()
+            q.close()
 
 
-def _import_plots() -> list[Path]:
-    from viz import plots  # noqa: F401
+def _serve(todo: Any, done: Any) -> None:
+    """The Writer's process: import the writers, then run jobs until None."""
+    import pickle
 
-    return []
+    from viz import plots, rrd  # noqa: F401
+
+    while True:
+        try:
+            job = todo.get()
+            if job is None:
+                return
+            fn, args = job
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - handed to close(), which raises it
+            try:
+                pickle.dumps(exc)
+            except Exception:  # noqa: BLE001 - an error that cannot travel goes as its text
+                exc = RuntimeError(f"{type(exc).__name__}: {exc}")
+            done.put((False, exc))
+        else:
+            done.put((True, None))
 
 
 def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Everything the plots of a run show, as plain arrays (to send to a Plotter)."""
+    """Everything the plots of a run show, as plain arrays (to send to a Writer)."""
+    return {**map_inputs(scenario, trace), **series_inputs(scenario, table)}
+
+
+def map_inputs(scenario: Scenario, trace: Trace) -> dict[str, Any]:
+    """What draw_maps shows: the paths, obstacles, route and each shape phase's region and last seconds."""
     regions, snaps = [], []
     for i, phase in enumerate(scenario.phases):
         sel = np.flatnonzero(trace.phase == i)
@@ -82,8 +134,16 @@ def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) 
         "obstacles": scenario.obstacles,
         "regions": regions,
         "snaps": snaps,
-        "table": table,
         "route": None if scenario.route is None else np.asarray(scenario.route.waypoints, dtype=float),
+        "shaped": bool(scenario.phases),
+    }
+
+
+def series_inputs(scenario: Scenario, table: dict[str, np.ndarray]) -> dict[str, Any]:
+    """What draw_series shows: the metrics and their reference lines."""
+    return {
+        "table": table,
+        "has_obstacles": scenario.obstacles.count > 0,
         "shaped": bool(scenario.phases),
         "r_coll": scenario.r_coll,
         "r_body": scenario.r_body,
@@ -96,15 +156,31 @@ def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np
 
 def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
     """The PNG plots of plot_inputs(): trajectories, order, distances, and obstacle / shape ones if any."""
+    return draw_maps(out, inputs, title) + draw_series(out, inputs, title)
+
+
+def draw_maps(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
+    """The plots of map_inputs(): where the robots went (trajectories.png, shapes.png), which need no metrics."""
     from viz import plots
 
-    table, obstacles = inputs["table"], inputs["obstacles"]
-    paths = [out / name for name in ("trajectories.png", "order.png", "distance.png")]
-    plots.plot_trajectories(paths[0], inputs["p"], obstacles, inputs["regions"], inputs["route"], title)
+    paths = [out / "trajectories.png"]
+    plots.plot_trajectories(paths[0], inputs["p"], inputs["obstacles"], inputs["regions"], inputs["route"], title)
+    if inputs["shaped"]:
+        paths.append(out / "shapes.png")
+        plots.plot_phase_snapshots(paths[-1], inputs["snaps"], title)
+    return paths
+
+
+def draw_series(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
+    """The plots of series_inputs(): order, distances, and obstacle clearance / shape metrics if any."""
+    from viz import plots
+
+    table = inputs["table"]
+    paths = [out / "order.png", out / "distance.png"]
     t = table["t"]
-    plots.plot_series(paths[1], t, {"order": table["order"]}, "order", title, hline=0.9)
+    plots.plot_series(paths[0], t, {"order": table["order"]}, "order", title, hline=0.9)
     plots.plot_series(
-        paths[2],
+        paths[1],
         t,
         {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
         "nearest-neighbour distance [m]",
@@ -112,7 +188,7 @@ def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
         band=(table["d_min"], table["d_max"]),
         hline=inputs["r_coll"],
     )
-    if obstacles.count:
+    if inputs["has_obstacles"]:
         paths.append(out / "obstacle_distance.png")
         plots.plot_series(
             paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title, hline=inputs["r_body"]
@@ -122,8 +198,6 @@ def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
         plots.plot_series(
             paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title
         )
-        paths.append(out / "shapes.png")
-        plots.plot_phase_snapshots(paths[-1], inputs["snaps"], title)
         paths.append(out / "shape_rates.png")
         plots.plot_series(
             paths[-1],
@@ -145,38 +219,29 @@ def write_recording(
     method: Any,
     summary: dict[str, Any],
 ) -> None:
-    from viz import rrd as recording
-
-    rec = recording.open_recording(path, recording_id)
-    recording.log_obstacles(rec, scenario.obstacles)
-    recording.send_swarm(rec, trace.t, trace.p, trace.v)
-    last = -2
-    for s, idx in enumerate(trace.phase):
-        if idx != last and idx >= 0:
-            phase = scenario.phases[idx]
-            region = scenario.region(trace.t[s] - scenario.dt)
-            assert region is not None  # a time of phase idx
-            recording.log_region(rec, float(trace.t[s]), region.cells_world(), phase.label)
-        last = idx
-    metric_cols = {k: v for k, v in table.items() if k not in ("t", "phase") and not np.all(np.isnan(v))}
-    recording.send_metrics(rec, trace.t, metric_cols)
-    log_inputs(rec, scenario, trace, method, summary)
-    recording.close(rec)
+    draw_recording(path, recording_inputs(scenario, trace, table, recording_id, method, summary))
 
 
-def log_inputs(rec: Any, scenario: Scenario, trace: Trace, method: Any, summary: dict[str, Any]) -> None:
-    """The run's input log, so that `tello-fleet replay run.rrd --replan/--resim` can re-decide and re-fly it:
-    inputs/batch (scenario settings, method, parameters, this run's summary; static), inputs/start (p0, v0),
-    inputs/obstacles, inputs/phases/<i> (shape mask, times), and per control step inputs/steps: the states
-    planned on (p, v, u_last), v_d and goal, the region's pose (phase, centre, heading, velocity) and the
-    decision (u, v_cmd, choice) — float64 throughout."""
+def recording_inputs(
+    scenario: Scenario,
+    trace: Trace,
+    table: dict[str, np.ndarray],
+    recording_id: str,
+    method: Any,
+    summary: dict[str, Any],
+) -> dict[str, Any]:
+    """Everything run.rrd holds, as plain arrays and JSON (to send to a Writer): the swarm, each shape phase's
+    region as it starts, the metrics and the input log (log_inputs)."""
     import dataclasses
 
-    import rerun as rr
-
-    from viz import rrd
-
     n, steps = scenario.n, len(trace.t)
+    regions, last = [], -2
+    for s, idx in enumerate(trace.phase):
+        if idx != last and idx >= 0:
+            region = scenario.region(trace.t[s] - scenario.dt)
+            assert region is not None  # a time of phase idx
+            regions.append((float(trace.t[s]), region.cells_world(), scenario.phases[idx].label))
+        last = idx
     p_in = np.concatenate([scenario.p0[None].astype(float), trace.p[:-1]])
     v0 = np.zeros_like(scenario.p0, dtype=float) if scenario.v0 is None else scenario.v0.astype(float)
     v_in = np.concatenate([v0[None], trace.v[:-1]])
@@ -210,44 +275,75 @@ def log_inputs(rec: Any, scenario: Scenario, trace: Trace, method: Any, summary:
         "method": method.name,
         "k": method.k,
     }
-    rec.log(
-        "inputs/batch",
-        rr.AnyValues(settings=json.dumps(settings), params=json.dumps(params), summary=json.dumps(summary)),
-        static=True,
-    )
-    rec.log("inputs/start", rr.AnyValues(p0=scenario.p0.astype(float).reshape(-1), v0=v0.reshape(-1)), static=True)
-    rrd.log_obstacle_arrays(rec, "inputs/obstacles", scenario.obstacles)
-    for i, phase in enumerate(scenario.phases):
-        h, w = phase.shape.mask.shape
-        rec.log(
-            f"inputs/phases/{i}",
-            rr.AnyValues(
-                mask=np.packbits(phase.shape.mask, axis=None),
-                height=h,
-                width=w,
-                cell_size=float(phase.shape.cell_size),
-                label=phase.label,
-                t_start=float(phase.t_start),
-                t_end=float(phase.t_end),
-            ),
-            static=True,
-        )
-    index = [rr.TimeColumn("step", sequence=np.arange(steps))]
-    rrd.send_values(
-        rec,
-        "inputs/steps",
-        index,
-        t=trace.t - scenario.dt,
-        p=p_in,
-        v=v_in,
-        u_last=u_in,
-        v_d=v_d,
-        goal=goal,
-        region=pose,
-        u=trace.u,
-        v_cmd=trace.v_cmd,
-        choice=trace.choice,
-    )
+    phases = [
+        {
+            "mask": np.packbits(phase.shape.mask, axis=None),
+            "height": phase.shape.mask.shape[0],
+            "width": phase.shape.mask.shape[1],
+            "cell_size": float(phase.shape.cell_size),
+            "label": phase.label,
+            "t_start": float(phase.t_start),
+            "t_end": float(phase.t_end),
+        }
+        for phase in scenario.phases
+    ]
+    return {
+        "recording_id": recording_id,
+        "obstacles": scenario.obstacles,
+        "t": trace.t,
+        "p": trace.p,
+        "v": trace.v,
+        "regions": regions,
+        "metrics": {k: v for k, v in table.items() if k not in ("t", "phase") and not np.all(np.isnan(v))},
+        "batch": {"settings": json.dumps(settings), "params": json.dumps(params), "summary": json.dumps(summary)},
+        "start": {"p0": scenario.p0.astype(float).reshape(-1), "v0": v0.reshape(-1)},
+        "phases": phases,
+        "steps": {
+            "t": trace.t - scenario.dt,
+            "p": p_in,
+            "v": v_in,
+            "u_last": u_in,
+            "v_d": v_d,
+            "goal": goal,
+            "region": pose,
+            "u": trace.u,
+            "v_cmd": trace.v_cmd,
+            "choice": trace.choice,
+        },
+    }
+
+
+def draw_recording(path: Path, inputs: dict[str, Any]) -> None:
+    """run.rrd from recording_inputs(): the swarm, the regions, the metrics and the input log."""
+    from viz import rrd as recording
+
+    rec = recording.open_recording(path, inputs["recording_id"])
+    recording.log_obstacles(rec, inputs["obstacles"])
+    recording.send_swarm(rec, inputs["t"], inputs["p"], inputs["v"])
+    for t, cells, label in inputs["regions"]:
+        recording.log_region(rec, t, cells, label)
+    recording.send_metrics(rec, inputs["t"], inputs["metrics"])
+    log_inputs(rec, inputs)
+    recording.close(rec)
+
+
+def log_inputs(rec: Any, inputs: dict[str, Any]) -> None:
+    """The run's input log, so that `tello-fleet replay run.rrd --replan/--resim` can re-decide and re-fly it:
+    inputs/batch (scenario settings, method, parameters, this run's summary; static), inputs/start (p0, v0),
+    inputs/obstacles, inputs/phases/<i> (shape mask, times), and per control step inputs/steps: the states
+    planned on (p, v, u_last), v_d and goal, the region's pose (phase, centre, heading, velocity) and the
+    decision (u, v_cmd, choice) — float64 throughout."""
+    import rerun as rr
+
+    from viz import rrd
+
+    rec.log("inputs/batch", rr.AnyValues(**inputs["batch"]), static=True)
+    rec.log("inputs/start", rr.AnyValues(**inputs["start"]), static=True)
+    rrd.log_obstacle_arrays(rec, "inputs/obstacles", inputs["obstacles"])
+    for i, phase in enumerate(inputs["phases"]):
+        rec.log(f"inputs/phases/{i}", rr.AnyValues(**phase), static=True)
+    steps = len(inputs["steps"]["t"])
+    rrd.send_values(rec, "inputs/steps", [rr.TimeColumn("step", sequence=np.arange(steps))], **inputs["steps"])
 
 
 def write_run(
@@ -257,18 +353,52 @@ def write_run(
     table: dict[str, np.ndarray],
     summary: dict[str, Any],
     method: Any,
-    plotter: Plotter | None = None,
+    writer: Writer | None = None,
 ) -> None:
-    """summary.json, metrics.csv, the plots (by `plotter` while the recording is written, if given) and run.rrd
-    with the run's input log (method: the run's, for replay --replan / --resim)."""
+    """Every output of a run: write_maps and write_results (by `writer` if given, see there)."""
+    write_maps(out, scenario, trace, summary["method"], writer)
+    write_results(out, scenario, trace, table, summary, method, writer)
+
+
+def write_maps(out: Path, scenario: Scenario, trace: Trace, method_name: str, writer: Writer | None = None) -> None:
+    """trajectories.png and shapes.png, which need no metrics (by `writer` while this process computes them)."""
+    out.mkdir(parents=True, exist_ok=True)
+    inputs, title = map_inputs(scenario, trace), _title(scenario, method_name)
+    if writer is None:
+        draw_maps(out, inputs, title)
+    else:
+        writer.submit(draw_maps, out, inputs, title)
+
+
+def write_results(
+    out: Path,
+    scenario: Scenario,
+    trace: Trace,
+    table: dict[str, np.ndarray],
+    summary: dict[str, Any],
+    method: Any,
+    writer: Writer | None = None,
+) -> None:
+    """summary.json, metrics.csv, the metrics' plots and run.rrd with the run's input log (method: the run's, for
+    replay --replan / --resim); the plots and recording by `writer` if given, while this process writes the rest
+    (`writer.close()` waits for them)."""
+    from sim_backend.report import write_csv
+
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    title = f"{scenario.name} · {summary['method']} · seed {scenario.seed} · N={scenario.n}"
-    if plotter is None:
-        write_plots(out, scenario, trace, table, title)
-    else:
-        plotter.submit(out, scenario, trace, table, title)
-    write_csv(out / "metrics.csv", table)
-    write_recording(
-        out / "run.rrd", scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}", method, summary
+    series, title = series_inputs(scenario, table), _title(scenario, summary["method"])
+    if writer is not None:
+        writer.submit(draw_series, out, series, title)
+    rec = recording_inputs(
+        scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}", method, summary
     )
+    if writer is None:
+        draw_series(out, series, title)
+        draw_recording(out / "run.rrd", rec)
+    else:
+        writer.submit(draw_recording, out / "run.rrd", rec)
+    write_csv(out / "metrics.csv", table)
+
+
+def _title(scenario: Scenario, method_name: str) -> str:
+    return f"{scenario.name} · {method_name} · seed {scenario.seed} · N={scenario.n}"

@@ -62,15 +62,29 @@ def build_run(args: argparse.Namespace, method_name: str, seed: int, tuned: bool
 
 
 def simulate(scenario, method, desc: str, quiet: bool = False):
+    """Fly the run and measure it: (trace, step table, summary)."""
+    trace = fly(scenario, method, desc, quiet)
+    table, summary = measure(scenario, method, trace)
+    return trace, table, summary
+
+
+def fly(scenario, method, desc: str, quiet: bool = False):
+    """The batch simulator's trace, with a progress bar on stderr unless quiet."""
     from tqdm import tqdm
 
-    from sim_backend import batch, report
+    from sim_backend import batch
 
     steps = int(round(scenario.duration / scenario.dt))
     with tqdm(total=steps, desc=desc, unit="step", disable=quiet, file=sys.stderr, leave=False) as bar:
-        trace = batch.run(scenario, method, progress=lambda done: bar.update(done - bar.n))
+        return batch.run(scenario, method, progress=lambda done: bar.update(done - bar.n))
+
+
+def measure(scenario, method, trace):
+    """The run's step table (metrics.csv) and summary (summary.json)."""
+    from sim_backend import report
+
     table = report.step_table(scenario, trace, method.k)
-    return trace, table, report.summarise(scenario, method.name, trace, table)
+    return table, report.summarise(scenario, method.name, trace, table)
 
 
 def print_summary(summary: dict) -> None:
@@ -103,15 +117,19 @@ def print_summary(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim_backend.outputs import Plotter, write_run
+    from sim_backend import outputs
 
-    scenario, method = build_run(args, args.method, args.seed)
-    plotter = Plotter()  # imports matplotlib in another process while this one simulates
+    writer = outputs.Writer()  # imports matplotlib and rerun in another process while this one simulates
     try:
-        trace, table, summary = simulate(scenario, method, f"{scenario.name}/{method.name}")
-        write_run(args.out, scenario, trace, table, summary, method, plotter)
-    finally:
-        plotter.close()
+        scenario, method = build_run(args, args.method, args.seed)
+        trace = fly(scenario, method, f"{scenario.name}/{method.name}")
+        outputs.write_maps(args.out, scenario, trace, method.name, writer)  # drawn while the metrics are computed
+        table, summary = measure(scenario, method, trace)
+        outputs.write_results(args.out, scenario, trace, table, summary, method, writer)
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
     print_summary(summary)
     print(f"  wrote {args.out}/summary.json, metrics.csv, *.png, run.rrd")
     return 0
