@@ -20,93 +20,95 @@ if TYPE_CHECKING:
 
 
 class Writer:
-    """A spawned process that draws the PNG plots (matplotlib) and writes the recording (rerun), job by job in the
-    order submitted, while this one goes on.
+    """Spawned processes that draw the PNG plots (matplotlib) and write the recording (rerun) while this one goes
+    on: each takes the next job submitted when it is free.
 
-    Started first, it imports matplotlib and rerun while the run simulates. `close()` waits for every job and
-    re-raises the first error; `abort()` stops the process at once. Should the process not start or die (e.g. a
-    caller's main module without the `__main__` guard that spawning needs), close() runs the jobs here, in order."""
+    Started first, they import matplotlib and rerun while the run simulates (one process by default: on two shared
+    cores a second one cost more in its imports than it saved in drawing). `close()` waits for every job and
+    re-raises the first error; `abort()` stops the processes at once. Should a process not start or die (e.g. a
+    caller's main module without the `__main__` guard that spawning needs), close() does its jobs here, in order.
+    Jobs must not depend on each other's order (each writes its own files)."""
 
-    def __init__(self) -> None:
+    def __init__(self, processes: int = 1) -> None:
         import multiprocessing
 
         self._jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
         ctx = multiprocessing.get_context("spawn")
-        self._todo: Any = ctx.Queue()  # a feeder thread sends: submit() never waits for the process
+        self._todo: Any = ctx.Queue()  # a feeder thread sends: submit() never waits for a process
         self._done: Any = ctx.Queue()
-        self._proc: Any = ctx.Process(target=_serve, args=(self._todo, self._done), daemon=True, name="writer")
-        try:
-            self._proc.start()
-        except (OSError, RuntimeError):
-            self._proc = None
+        self._procs: list[Any] = []
+        for i in range(processes):
+            proc = ctx.Process(target=_serve, args=(self._todo, self._done), daemon=True, name=f"writer-{i}")
+            try:
+                proc.start()
+            except (OSError, RuntimeError):
+                break
+            self._procs.append(proc)
 
     def submit(self, job: Callable[..., Any], *args: Any) -> None:
-        """Run job(*args) (a module-level function with picklable arguments) in the process."""
+        """Run job(*args) (a module-level function with picklable arguments) in a process."""
+        if self._procs:
+            self._todo.put((len(self._jobs), job, args))
         self._jobs.append((job, args))
-        if self._proc is not None:
-            self._todo.put((job, args))
 
     def close(self) -> None:
-        """Wait for every job (re-raising the first job's error) and stop the process."""
+        """Wait for every job (re-raising the first job's error) and stop the processes."""
         import queue
 
         jobs = list(self._jobs)
+        results: dict[int, BaseException | None] = {}
         try:
-            if self._proc is not None:
+            for _ in self._procs:
                 self._todo.put(None)
-                for _ in jobs:
-                    while True:
-                        try:
-                            ok, error = self._done.get(timeout=0.2)
-                            break
-                        except queue.Empty:
-                            if not self._proc.is_alive():
-                                raise EOFError from None
-                    if not ok:
-                        raise error
-                self._proc.join(timeout=10.0)
-                return
-        except EOFError:  # the process died: do it all here
-            pass
+            while len(results) < len(jobs) and self._procs:
+                try:
+                    index, failure = self._done.get(timeout=0.2)
+                    results[index] = failure
+                except queue.Empty:
+                    if not any(proc.is_alive() for proc in self._procs):
+                        break  # a job whose process died never reports: done here below
+            for index in sorted(results):
+                if (error := results[index]) is not None:
+                    raise error
+            for proc in self._procs:
+                proc.join(timeout=10.0)
         finally:
             self.abort()
-        for job, args in jobs:
-            job(*args)
+        for index, (job, args) in enumerate(jobs):
+            if index not in results:
+                job(*args)
 
     def abort(self) -> None:
-        """Stop the process; the jobs not done are dropped."""
+        """Stop the processes; the jobs not done are dropped."""
         self._jobs.clear()
-        if self._proc is not None:
-            if self._proc.is_alive():
-                self._proc.terminate()
-            self._proc.join()
-            self._proc = None
+        for proc in self._procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+        self._procs.clear()
         for q in (self._todo, self._done):
             q.cancel_join_thread()
             q.close()
 
 
 def _serve(todo: Any, done: Any) -> None:
-    """The Writer's process: import the writers, then run jobs until None."""
+    """A Writer's process: import the writers, then run jobs until None."""
     import pickle
 
     from viz import plots, rrd  # noqa: F401
 
-    while True:
+    while (job := todo.get()) is not None:
+        index, fn, args = job
         try:
-            job = todo.get()
-            if job is None:
-                return
-            fn, args = job
             fn(*args)
         except Exception as exc:  # noqa: BLE001 - handed to close(), which raises it
             try:
                 pickle.dumps(exc)
             except Exception:  # noqa: BLE001 - an error that cannot travel goes as its text
                 exc = RuntimeError(f"{type(exc).__name__}: {exc}")
-            done.put((False, exc))
+            done.put((index, exc))
         else:
-            done.put((True, None))
+            done.put((index, None))
 
 
 def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -173,41 +175,53 @@ def draw_maps(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
 
 def draw_series(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
     """The plots of series_inputs(): order, distances, and obstacle clearance / shape metrics if any."""
+    plots = series_plots(out, inputs, title)
+    for path, args, kwargs in plots:
+        draw_series_plot(path, args, kwargs)
+    return [path for path, _, _ in plots]
+
+
+def draw_series_plot(path: Path, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+    """One plot of series_plots() (a job for a Writer)."""
     from viz import plots
 
+    plots.plot_series(path, *args, **kwargs)
+
+
+def series_plots(out: Path, inputs: dict[str, Any], title: str) -> list[tuple[Path, tuple[Any, ...], dict[str, Any]]]:
+    """The viz.plots.plot_series calls of draw_series: (path, arguments after the path, keyword arguments)."""
     table = inputs["table"]
-    paths = [out / "order.png", out / "distance.png"]
     t = table["t"]
-    plots.plot_series(paths[0], t, {"order": table["order"]}, "order", title, hline=0.9)
-    plots.plot_series(
-        paths[1],
-        t,
-        {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
-        "nearest-neighbour distance [m]",
-        title,
-        band=(table["d_min"], table["d_max"]),
-        hline=inputs["r_coll"],
-    )
+    plots: list[tuple[Path, tuple[Any, ...], dict[str, Any]]] = [
+        (out / "order.png", (t, {"order": table["order"]}, "order", title), {"hline": 0.9}),
+        (
+            out / "distance.png",
+            (
+                t,
+                {"d_min": table["d_min"], "d_avg": table["d_avg"], "d_max": table["d_max"]},
+                "nearest-neighbour distance [m]",
+                title,
+            ),
+            {"band": (table["d_min"], table["d_max"]), "hline": inputs["r_coll"]},
+        ),
+    ]
     if inputs["has_obstacles"]:
-        paths.append(out / "obstacle_distance.png")
-        plots.plot_series(
-            paths[-1], t, {"d_beta_min": table["obstacle_d"]}, "obstacle clearance [m]", title, hline=inputs["r_body"]
+        clearance = {"d_beta_min": table["obstacle_d"]}
+        plots.append(
+            (
+                out / "obstacle_distance.png",
+                (t, clearance, "obstacle clearance [m]", title),
+                {"hline": inputs["r_body"]},
+            )
         )
     if inputs["shaped"]:
-        paths.append(out / "region_energy.png")
-        plots.plot_series(
-            paths[-1], t, {"region_energy": table["region_energy"]}, "region-attraction energy Σψ_ro", title
-        )
-        paths.append(out / "shape_rates.png")
-        plots.plot_series(
-            paths[-1],
-            t,
-            {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]},
-            "rate",
-            title,
-            hline=0.9,
-        )
-    return paths
+        energy = {"region_energy": table["region_energy"]}
+        rates = {"entering_rate": table["entering_rate"], "coverage_rate": table["coverage_rate"]}
+        plots += [
+            (out / "region_energy.png", (t, energy, "region-attraction energy Σψ_ro", title), {}),
+            (out / "shape_rates.png", (t, rates, "rate", title), {"hline": 0.9}),
+        ]
+    return plots
 
 
 def write_recording(
@@ -388,7 +402,8 @@ def write_results(
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     series, title = series_inputs(scenario, table), _title(scenario, summary["method"])
     if writer is not None:
-        writer.submit(draw_series, out, series, title)
+        for path, args, kwargs in series_plots(out, series, title):
+            writer.submit(draw_series_plot, path, args, kwargs)
     rec = recording_inputs(
         scenario, trace, table, f"{scenario.name}-{summary['method']}-{scenario.seed}", method, summary
     )
