@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+
+# Before numpy loads: OpenBLAS's threads spin on every core as numpy and scipy load them (0.3 s of CPU a process on
+# this 2-core machine, taken from the simulator's writer process and the planners); the matrices here are tiny.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from common.errors import InputError
 
