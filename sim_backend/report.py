@@ -91,8 +91,8 @@ def _neighbours(p: Array, k: int, r_pair: float) -> tuple[Array, npt.NDArray[np.
         nbr = np.where(valid, idx[:, 1 : k + 1] - (own - own % n)[:, None], 0).astype(np.int64)
         nbr_idx, nbr_valid = nbr.reshape(steps, n, k), valid.reshape(steps, n, k)
     else:  # coincident robots: knn()'s tie rules, step by step
-        pairs = [knn(q, k) for q in p]
-        nbr_idx, nbr_valid = np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+        found = [knn(q, k) for q in p]
+        nbr_idx, nbr_valid = np.array([a for a, _ in found]), np.array([b for _, b in found])
     close = tree.query_pairs(r_pair, output_type="ndarray")
     contacts = np.bincount(close[:, 0] // n, minlength=steps).astype(float)
     return nearest, nbr_idx, nbr_valid, contacts
