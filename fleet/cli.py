@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import sys
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run a command; argv None: this process is the program (its arguments are sys.argv) and ends after it."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -57,6 +59,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"tello-fleet {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if argv is None:
+            # the interpreter's last collection would walk every object left (numba's types and compiled code,
+            # the run's arrays): 0.3-0.5 s after the numba kernel; frozen, they are left to the exit
+            gc.freeze()
 
 
 if __name__ == "__main__":
