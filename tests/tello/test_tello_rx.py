@@ -118,6 +118,7 @@ def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
     drone.bind(("127.0.0.1", 0))
     drone.settimeout(0.2)
     stop = threading.Event()
+    replies: list[threading.Timer] = []
 
     def answer() -> None:  # a drone 60 ms away each way: `battery?` answered after 120 ms, rc never
         while not stop.is_set():
@@ -126,7 +127,8 @@ def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
             except TimeoutError:
                 continue
             if data == b"battery?":
-                threading.Timer(0.12, drone.sendto, (b"87\r\n", addr)).start()
+                replies.append(threading.Timer(0.12, drone.sendto, (b"87\r\n", addr)))
+                replies[-1].start()
 
     t = threading.Thread(target=answer, daemon=True)
     t.start()
@@ -146,4 +148,7 @@ def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
         rc_sender.PROBE_S = old
         stop.set()
         t.join(1.0)
+        for reply in replies:  # none may send on the socket once it is closed
+            reply.cancel()
+            reply.join(1.0)
         drone.close()
