@@ -121,7 +121,8 @@ class StatePublisher:
         """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
         malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
         turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
-        (None: no turns); on_state(state, publish_ns): called with each SwarmState once it is published."""
+        (None: no turns); on_state(state, publish_ns): called with each SwarmState once it is published (its
+        arrays are the publisher's own until the next frame: copy what is kept)."""
         self.drone_map = drone_map
         self._names = dict(model_defs or {})
         self._body_to_drone = drone_map.resolve(self._names)
