@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from planner.neighbours import observe
 from planner.shapes import prepare
-from planner.types import Observation, Scene
-from sim_backend.batch_kernels import gather_neighbours
+from planner.types import Scene
 from sim_backend.dynamics import DoubleIntegrator, VelocityTracking
 from sim_backend.methods import Method
 from sim_backend.scenarios import Scenario
@@ -69,7 +69,7 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
         t = step * dt
         region = scenario.region(t)
         goal, v_d = scenario.navigation(t, p, region, v_max)
-        obs = _observe(p, v, u_last, v_d, goal, method.k)
+        obs = observe(p, v, u_last, v_d, goal, method.k)
         t0 = time.perf_counter()
         res = method.plan(obs, Scene(scenario.obstacles, region, scenario.mean_shift))
         plan_s[step] = time.perf_counter() - t0
@@ -85,15 +85,6 @@ def run(scenario: Scenario, method: Method, progress: Callable[[int], None] | No
     return Trace(t_axis, out_p, out_v, out_u, out_vc, choice, sweeps, phase_idx, plan_s, wall)
 
 
-def _observe(p: Array, v: Array, u_last: Array, v_d: Array, goal: Array, k: int) -> Observation:
-    """planner.neighbours.observe of every robot (k-NN, nearest first), in one compiled call."""
-    n = len(p)
-    nbr_p, nbr_v, nbr_u = np.empty((n, k, 2)), np.empty((n, k, 2)), np.empty((n, k, 2))
-    valid = np.empty((n, k), dtype=bool)
-    gather_neighbours(p, v, u_last, nbr_p, nbr_v, nbr_u, valid)
-    return Observation(p, v, u_last, v_d, goal, nbr_p, nbr_v, nbr_u, valid)
-
-
 def _warm(scenario: Scenario, method: Method, model: DoubleIntegrator | VelocityTracking, p: Array, v: Array) -> None:
     """What a run needs before its clock starts: the shapes' lookup tables (built once per shape, as a planner
     process does) and the compiled code loaded (numba loads a cached function on its first call): one plan of
@@ -104,6 +95,6 @@ def _warm(scenario: Scenario, method: Method, model: DoubleIntegrator | Velocity
     region = scenario.region(0.0)
     goal, v_d = scenario.navigation(0.0, p, region, v_max_of(method))
     res = method.plan(
-        _observe(p, v, np.zeros_like(p), v_d, goal, method.k), Scene(scenario.obstacles, region, scenario.mean_shift)
+        observe(p, v, np.zeros_like(p), v_d, goal, method.k), Scene(scenario.obstacles, region, scenario.mean_shift)
     )
     model.advance(p, v, res.u, res.v_cmd, scenario.dt, scenario.substeps)

@@ -1,9 +1,8 @@
-"""Compiled (numba) loops of the batch simulator's control step: the physics substeps and the k-NN observation.
+"""Compiled (numba) loops of the batch simulator's physics substeps.
 
-They compute what sim_backend.dynamics (`DoubleIntegrator.advance`, `VelocityTracking.advance`) and
-planner.neighbours.observe compute, row by row in one call instead of a dozen numpy calls: the physics with the
-same floating-point operations in the same order (no fastmath), the neighbours by exact squared distances, nearest
-first, ties to the lower index (a sweep along x, not a KD-tree). Cached on disk like planner.kernel (cache=True).
+They compute what sim_backend.dynamics (`DoubleIntegrator.advance`, `VelocityTracking.advance`) computes, row by
+row in one call instead of a dozen numpy calls, with the same floating-point operations in the same order (no
+fastmath). Cached on disk like planner.kernel (cache=True).
 """
 
 from __future__ import annotations
@@ -15,8 +14,6 @@ import numpy.typing as npt
 from numba import njit
 
 _F64s = npt.NDArray[np.float64]
-_Bools = npt.NDArray[np.bool_]
-_Ints = npt.NDArray[np.int64]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -89,56 +86,3 @@ def velocity_tracking_advance(
             out_p[i, 0] = p[i, 0] + h * (substeps * cx + ex * gain)
             out_p[i, 1] = p[i, 1] + h * (substeps * cy + ey * gain)
             out_v[i, 0], out_v[i, 1] = cx + ex * d_n, cy + ey * d_n
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _offer(d2: float, j: int, found: int, best_d: _F64s, best_j: _Ints) -> int:
-    """Insert candidate j at squared distance d2 into the sorted best lists (ties: the lower index first); returns
-    the new count."""
-    k = best_d.shape[0]
-    if found == k and (d2 > best_d[k - 1] or (d2 == best_d[k - 1] and j > best_j[k - 1])):
-        return found
-    at = found if found < k else k - 1
-    while at > 0 and (best_d[at - 1] > d2 or (best_d[at - 1] == d2 and best_j[at - 1] > j)):
-        best_d[at], best_j[at] = best_d[at - 1], best_j[at - 1]
-        at -= 1
-    best_d[at], best_j[at] = d2, j
-    return min(found + 1, k)
-
-
-@njit(cache=True, nogil=True)
-def gather_neighbours(
-    p: _F64s, v: _F64s, u_last: _F64s, nbr_p: _F64s, nbr_v: _F64s, nbr_u: _F64s, valid: _Bools
-) -> None:
-    """Each robot's k = valid.shape[1] nearest others (exact squared distances, nearest first, ties to the lower
-    index) and their p, v, u_last into nbr_* (N, k, 2); rows short of k others are padded with zeros, valid False.
-
-    The robots are sorted by x once; each one scans outwards in that order and stops where the x gap alone exceeds
-    its k-th distance so far.
-    """
-    n, k = valid.shape
-    order = np.argsort(p[:, 0], kind="mergesort")
-    xs = p[order, 0]
-    best_d = np.empty(k)
-    best_j = np.empty(k, dtype=np.int64)
-    for a in range(n):
-        i = order[a]
-        found = 0
-        for step in (1, -1):
-            b = a + step
-            while 0 <= b < n:
-                gap = xs[b] - xs[a]
-                if found == k and gap * gap > best_d[k - 1]:
-                    break
-                j = order[b]
-                dx, dy = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
-                found = _offer(dx * dx + dy * dy, j, found, best_d, best_j)
-                b += step
-        for s in range(k):
-            ok = s < found
-            valid[i, s] = ok
-            j = best_j[s] if ok else 0
-            for c in range(2):
-                nbr_p[i, s, c] = p[j, c] if ok else 0.0
-                nbr_v[i, s, c] = v[j, c] if ok else 0.0
-                nbr_u[i, s, c] = u_last[j, c] if ok else 0.0
