@@ -439,6 +439,19 @@ def _nearest_free(
     return best_x, best_y
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _stencil_sums(free: _Bytes, byte_sums: _F64s) -> tuple[float, float, float]:
+    """The stencil's weight sums over the free bits of a patch, byte by byte in order (compiled without reassoc: the
+    order of the sums the kernel has always taken when fellows are near; with none, it vectorises them instead)."""
+    w_sum = w_row = w_col = 0.0
+    for b in range(free.shape[0]):
+        at = 256 * b + np.int64(free[b])
+        w_sum += byte_sums[at, 0]
+        w_row += byte_sums[at, 1]
+        w_col += byte_sums[at, 2]
+    return w_sum, w_row, w_col
+
+
 @njit(**_OPTS)
 def _mean_shift(
     n: int,
@@ -455,9 +468,10 @@ def _mean_shift(
     occupied: _Bytes,
     byte_sums: _F64s,
     occ: _Ints,
+    free: _Bytes,
 ) -> tuple[float, float]:
     """RegionView._mean_shift for clique node n from the bit-packed stencil tables (byte_sums transposed,
-    (B·256, 3)); occ: scratch for the fellows' rows of `occupied`."""
+    (B·256, 3)); occ, free: scratch for the fellows' rows of `occupied` and the patch's free bits (B,)."""
     reach = ri[3]
     span = 2 * reach + 1
     n_bytes = patches.shape[1]
@@ -470,14 +484,20 @@ def _mean_shift(
             occ[count] = d_row * span + d_col
             count += 1
     w_sum = w_row = w_col = 0.0
-    for b in range(n_bytes):
-        taken = np.int64(0)
+    if count == 0:
+        for b in range(n_bytes):
+            at = 256 * b + np.int64(patches[patch, b])
+            w_sum += byte_sums[at, 0]
+            w_row += byte_sums[at, 1]
+            w_col += byte_sums[at, 2]
+    else:
+        for b in range(n_bytes):
+            free[b] = patches[patch, b]
         for f in range(count):
-            taken |= np.int64(occupied[occ[f], b])
-        at = 256 * b + (np.int64(patches[patch, b]) & ~taken)
-        w_sum += byte_sums[at, 0]
-        w_row += byte_sums[at, 1]
-        w_col += byte_sums[at, 2]
+            o = occ[f]
+            for b in range(n_bytes):
+                free[b] &= ~occupied[o, b]
+        w_sum, w_row, w_col = _stencil_sums(free, byte_sums)
     if not w_sum > 0.0:
         return px[n], py[n]
     gr = w_row / w_sum + rows[n] - rg[5]
@@ -575,6 +595,7 @@ def _plan_rows(
     unary = np.zeros((nodes, c), dtype=np.float32)
     rows, cols = np.empty(nodes, dtype=np.int64), np.empty(nodes, dtype=np.int64)
     occ = np.empty(nodes, dtype=np.int64)
+    free = np.empty(patches.shape[1], dtype=np.uint8)
     # Tables (C, k, C): [a, j − 1, b] for the robot's candidate a and neighbour j's b, also read as (C, k·C) rows;
     # the neighbours' Q, the new Q and energies as (k, C), also read flat (k·C,); the robot's as (1, C).
     psi_i, psi_j = np.zeros((c, k * c), dtype=np.float32), np.zeros((c, k * c), dtype=np.float32)
@@ -696,7 +717,7 @@ def _plan_rows(
                     tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, ring, cells)
                 elif mean_shift:
                     tx, ty = _mean_shift(
-                        n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ
+                        n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ, free
                     )
                 else:
                     continue
