@@ -441,8 +441,9 @@ def _nearest_free(
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _stencil_sums(free: _Bytes, byte_sums: _F64s) -> tuple[float, float, float]:
-    """The stencil's weight sums over the free bits of a patch, byte by byte in order (compiled without reassoc: the
-    order of the sums the kernel has always taken when fellows are near; with none, it vectorises them instead)."""
+    """The stencil's weight sums over the free bits of a patch (B,), byte by byte in order: compiled without reassoc,
+    so LLVM keeps that order (the traces are bit-identical to the inner loop over fellows this replaced; ψ_ri may
+    differ from it in the last bits)."""
     w_sum = w_row = w_col = 0.0
     for b in range(free.shape[0]):
         at = 256 * b + np.int64(free[b])
