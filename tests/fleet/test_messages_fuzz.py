@@ -3,6 +3,7 @@ project's InputError, in bounded time, and what is accepted holds the decoder's 
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 
@@ -134,24 +135,30 @@ def test_every_decoder_survives_mutated_payloads():
     accepted = dict.fromkeys(range(len(seeds)), 0)
     rejected = 0
     worst = spent = 0.0
-    for i in range(N_MUTATIONS):
-        k = i % len(seeds)
-        payload = _mutate(rng, seeds[k], seeds)
-        t = time.perf_counter()
-        try:
-            msg = m.decode(payload)
-        except InputError:
-            rejected += 1
-        else:  # anything else (ValueError, struct.error, IndexError, MemoryError…) fails the test here
-            accepted[k] += 1
-            _check_accepted(msg)
-        dt = time.perf_counter() - t
-        worst, spent = max(worst, dt), spent + dt
+    gc.disable()  # a full collection of a worker that loaded numba takes 0.3-0.4 s: collected between decodes
+    try:
+        for i in range(N_MUTATIONS):
+            k = i % len(seeds)
+            payload = _mutate(rng, seeds[k], seeds)
+            if i % 5000 == 0:
+                gc.collect()
+            t = time.thread_time()  # this thread's CPU: the decode's own work, not what the scheduler took away
+            try:
+                msg = m.decode(payload)
+            except InputError:
+                rejected += 1
+            else:  # anything else (ValueError, struct.error, IndexError, MemoryError…) fails the test here
+                accepted[k] += 1
+                _check_accepted(msg)
+            dt = time.thread_time() - t
+            worst, spent = max(worst, dt), spent + dt
+    finally:
+        gc.enable()
     assert rejected + sum(accepted.values()) == N_MUTATIONS
     # both outcomes happen for every type: the mutations reach past the header checks
     assert rejected > N_MUTATIONS // 4 and all(a > 100 for a in accepted.values()), (rejected, accepted)
-    # bounded: tens of µs each, a few seconds in all (≈ 5 s on a loaded shared 2-core machine, the decode and
-    # the checks of what was accepted), never a hang or a huge allocation on a forged count
+    # bounded: tens of µs each (≤ 0.6 ms seen), a few seconds in all (≈ 5 s on a loaded shared 2-core machine, the
+    # decode and the checks of what was accepted), never a hang or a huge allocation on a forged count
     assert worst < 0.25 and spent < 30.0, (worst, spent)
 
 
