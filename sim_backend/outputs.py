@@ -1,6 +1,6 @@
 """Write one batch run's outputs: summary.json, metrics.csv, PNG plots and a rerun recording.
 
-The plots and the recording are drawn from plain arrays (plot_inputs, recording_inputs) so that a spawned
+The plots and the recording are drawn from plain arrays (map_inputs, series_inputs, recording_inputs) so that a spawned
 `Writer` process can draw them while this one computes the metrics. This module imports numpy only: the
 Writer's process starts light and imports matplotlib and rerun while the run simulates.
 """
@@ -111,11 +111,6 @@ def _serve(todo: Any, done: Any) -> None:
             done.put((index, None))
 
 
-def plot_inputs(scenario: Scenario, trace: Trace, table: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Everything the plots of a run show, as plain arrays (to send to a Writer)."""
-    return {**map_inputs(scenario, trace), **series_inputs(scenario, table)}
-
-
 def map_inputs(scenario: Scenario, trace: Trace) -> dict[str, Any]:
     """What draw_maps shows: the paths, obstacles, route and each shape phase's region and last seconds."""
     regions, snaps = [], []
@@ -150,15 +145,6 @@ def series_inputs(scenario: Scenario, table: dict[str, np.ndarray]) -> dict[str,
         "r_coll": scenario.r_coll,
         "r_body": scenario.r_body,
     }
-
-
-def write_plots(out: Path, scenario: Scenario, trace: Trace, table: dict[str, np.ndarray], title: str) -> list[Path]:
-    return draw_plots(out, plot_inputs(scenario, trace, table), title)
-
-
-def draw_plots(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
-    """The PNG plots of plot_inputs(): trajectories, order, distances, and obstacle / shape ones if any."""
-    return draw_maps(out, inputs, title) + draw_series(out, inputs, title)
 
 
 def draw_maps(out: Path, inputs: dict[str, Any], title: str) -> list[Path]:
@@ -222,18 +208,6 @@ def series_plots(out: Path, inputs: dict[str, Any], title: str) -> list[tuple[Pa
             (out / "shape_rates.png", (t, rates, "rate", title), {"hline": 0.9}),
         ]
     return plots
-
-
-def write_recording(
-    path: Path,
-    scenario: Scenario,
-    trace: Trace,
-    table: dict[str, np.ndarray],
-    recording_id: str,
-    method: Any,
-    summary: dict[str, Any],
-) -> None:
-    draw_recording(path, recording_inputs(scenario, trace, table, recording_id, method, summary))
 
 
 def recording_inputs(
