@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 
 import pytest
 
-from fleet.dryrun import free_link_ports
+from fleet.dryrun import free_link_ports, sim_command
 
 SimTellos = tuple[subprocess.Popen, int, list[tuple[str, int]]]
 
@@ -22,20 +21,13 @@ def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
     drones tello1…N in order on stdout); leaving the block stops it with SIGINT and asserts exit code 0, an
     error in it kills the process."""
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fleet.cli",
-            "sim-tellos",
-            "--count",
-            str(count),
-            "--base-port",
-            "0",
+        sim_command(
+            count,
             "--mocap-port",
             "0",
             *(() if "--state-port" in extra else ("--state-port", str(free_link_ports()[1]))),  # not the host's 8890
             *extra,
-        ],
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
