@@ -232,19 +232,107 @@ def _predict(
     gain: _F32s,
     moving: _F32s,
 ) -> None:
-    """Node n's candidates at the horizon (planner.candidates.predict, speed clipped to v_max), branch-free."""
+    """Node n's candidates at the horizon (planner.candidates.predict, speed clipped to v_max), branch-free; in
+    loops of few arrays each, so that LLVM vectorises them (its run-time alias checks stop at a handful of arrays)."""
     for a in range(cand.shape[0]):
         wx, wy = vx + cand[a, 0] * t, vy + cand[a, 1] * t
         s = math.sqrt(wx * wx + wy * wy)
         f = v_max / s if s > v_max else 1.0
-        wx, wy = wx * f, wy * f
-        vpx[n, a], vpy[n, a] = wx, wy
-        ppx[n, a] = px + 0.5 * t * (vx + wx)
-        ppy[n, a] = py + 0.5 * t * (vy + wy)
+        vpx[n, a], vpy[n, a] = wx * f, wy * f
+    for a in range(cand.shape[0]):
+        ppx[n, a] = px + 0.5 * t * (vx + vpx[n, a])
+        ppy[n, a] = py + 0.5 * t * (vy + vpy[n, a])
+    for a in range(cand.shape[0]):
         x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
+    for a in range(cand.shape[0]):
+        wx, wy = vpx[n, a], vpy[n, a]
         speed = math.sqrt(wx * wx + wy * wy)
         gain[n, a] = _F32(speed * gain_scale)
         moving[n, a] = _F32(1.0) if speed > eps else _F32(0.0)
+
+
+@njit(**_OPTS)
+def _node_work(
+    n: int,
+    px: float,
+    py: float,
+    vx: float,
+    vy: float,
+    lx: float,
+    ly: float,
+    cand: _F64s,
+    cand_f: _F64s,
+    par: _F64s,
+    ppx: _F64s,
+    ppy: _F64s,
+    x32: _F32s,
+    y32: _F32s,
+    vpx: _F64s,
+    vpy: _F64s,
+    gain: _F32s,
+    moving: _F32s,
+    th: _F32s,
+    acc: _F64s,
+) -> None:
+    """Row n of what a node's candidates are whichever clique it is in: the predicted states (_predict), their
+    headings and ψ_acc (its turn term against the node's last input (lx, ly))."""
+    t, v_max, k_acc, k_d, eps = par[0], par[1], par[3], par[4], 1e-9
+    _predict(n, px, py, vx, vy, cand, t, v_max, t / par[10], eps, ppx, ppy, x32, y32, vpx, vpy, gain, moving)
+    _headings(vpx, vpy, th, n)
+    turn0 = math.atan2(ly, lx)
+    last_moving = 1.0 if math.sqrt(lx * lx + ly * ly) > eps else 0.0
+    for a in range(cand.shape[0]):
+        turn = abs(cand_f[1, a] - turn0)
+        turn = min(turn, 2.0 * _PI - turn) * (last_moving * cand_f[2, a])
+        acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
+
+
+@njit(inline="always", **_OPTS)
+def _copy_row(src: np.ndarray, q: int, dst: np.ndarray, n: int) -> None:
+    """dst[n] = src[q] (rows of two (·, C) arrays of one dtype)."""
+    for a in range(src.shape[1]):
+        dst[n, a] = src[q, a]
+
+
+@njit(**_OPTS)
+def _own_rows(
+    lo: int,
+    hi: int,
+    p: _F64s,
+    v: _F64s,
+    u_last: _F64s,
+    cand: _F64s,
+    cand_f: _F64s,
+    par: _F64s,
+    own64: _F64s,
+    own32: _F32s,
+) -> None:
+    """_node_work of robots lo..hi − 1 into their rows of own64 (5, M, C: ppx, ppy, vpx, vpy, ψ_acc) and own32
+    (5, M, C: x32, y32, gain, moving, heading): computed once per robot, and copied into every clique the robot is
+    a neighbour in (nbr_row)."""
+    for r in range(lo, hi):
+        _node_work(
+            r,
+            p[r, 0],
+            p[r, 1],
+            v[r, 0],
+            v[r, 1],
+            u_last[r, 0],
+            u_last[r, 1],
+            cand,
+            cand_f,
+            par,
+            own64[0],
+            own64[1],
+            own32[0],
+            own32[1],
+            own64[2],
+            own64[3],
+            own32[2],
+            own32[3],
+            own32[4],
+            own64[4],
+        )
 
 
 @njit(inline="always", **_OPTS)
@@ -410,6 +498,7 @@ def _nearest_free(
     near: _I32s,
     ring: _I32s,
     cells: _F64s,
+    index: _I32s,
 ) -> tuple[float, float]:
     """RegionView._nearest_free for clique node n (its fellows: the other valid nodes): the nearest free cell of
     k0's ring, else of the whole shape, else the nearest ring cell."""
@@ -428,15 +517,58 @@ def _nearest_free(
             free_d2, free_x, free_y = d2, x, y
     if free_d2 < np.inf:
         return free_x, free_y
-    for k in range(cells.shape[0]):  # the ring is all occupied: the whole shape, in Shape.cells order
-        x, y = _cell_world(k, cells, rg)
-        dx, dy = x - px[n], y - py[n]
-        d2 = dx * dx + dy * dy
-        if d2 < free_d2 and not _occupied(x, y, n, nodes, px, py, ok, r_occ):
-            free_d2, free_x, free_y = d2, x, y
-    if free_d2 < np.inf:
-        return free_x, free_y
-    return best_x, best_y
+    found, free_x, free_y = _nearest_free_anywhere(n, nodes, px, py, ok, rg, index, cells)
+    return (free_x, free_y) if found else (best_x, best_y)
+
+
+@njit(**_OPTS)
+def _nearest_free_anywhere(
+    n: int, nodes: int, px: _F64s, py: _F64s, ok: _Bools, rg: _F64s, index: _I32s, cells: _F64s
+) -> tuple[bool, float, float]:
+    """The free shape cell nearest to node n, of the lowest Shape.cells index among equally near ones (what a scan of
+    every cell in that order finds), and whether there is one. The grid's rows are visited outward from the node's
+    and each row only over the columns that can still beat the best so far: a cell of row r lies at least
+    |r − row|·l from the node (l the cell size), of column c at least |c − col|·l."""
+    h, w = index.shape
+    c, s, cell = rg[2], rg[3], rg[4]
+    dx0, dy0 = px[n] - rg[0], py[n] - rg[1]
+    big = 4.0 * 2.0**40
+    gr = min(max(dx0 * (s / cell) + dy0 * (-c / cell) + rg[5], -big), big)  # fractional grid row, column
+    gc = min(max(dx0 * (c / cell) + dy0 * (s / cell) + rg[6], -big), big)
+    slack = 1.0 + 1e-9  # the bounds come from another rounding of the same distances
+    best_d2, best_k, best_x, best_y = np.inf, np.int64(-1), 0.0, 0.0
+    up = np.int64(min(max(np.rint(gr), 0.0), h - 1.0))  # the next row to visit above and below
+    down = up - 1
+    up_open, down_open = True, True
+    while (up_open and up < h) or (down_open and down >= 0):
+        gap_up = abs(up - gr) * cell if up_open and up < h else np.inf
+        gap_down = abs(gr - down) * cell if down_open and down >= 0 else np.inf
+        take_up = gap_up <= gap_down
+        r, gap = (up, gap_up) if take_up else (down, gap_down)
+        room = best_d2 * slack - gap * gap
+        if room < 0.0:  # every farther row on this side is farther still
+            if take_up:
+                up_open = False
+            else:
+                down_open = False
+            continue
+        if take_up:
+            up += 1
+        else:
+            down -= 1
+        half = math.sqrt(room) / cell + 1.0 if room < np.inf else big
+        lo = np.int64(max(math.floor(gc - half), 0.0))
+        hi = np.int64(min(math.ceil(gc + half), w - 1.0))
+        for col in range(lo, hi + 1):
+            k = index[r, col]
+            if k < 0:
+                continue
+            x, y = _cell_world(k, cells, rg)
+            dx, dy = x - px[n], y - py[n]
+            d2 = dx * dx + dy * dy
+            if (d2 < best_d2 or (d2 == best_d2 and k < best_k)) and not _occupied(x, y, n, nodes, px, py, ok, rg[9]):
+                best_d2, best_k, best_x, best_y = d2, np.int64(k), x, y
+    return bool(best_k >= 0), best_x, best_y
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -542,18 +674,23 @@ def _plan_rows(
     out_sweeps: _Ints,
     out_terms: _F64s,
     out_qpeak: _F64s,
+    nbr_row: _Ints,
+    own64: _F64s,
+    own32: _F32s,
 ) -> None:
     """Plan cliques lo..hi − 1 of the M (see the module docstring); writes their rows of out_*. Shapes:
 
     p, v, u_last, v_d (M, 2); nbr_* (M, k, 2), nbr_valid (M, k); cand (C, 2); cand_f (3, C): acc_mag, heading,
     moving; par: see planner.plan._kernel_constants; beta_q (M, 1+k, B, 2), beta_d, beta_seen (M, 1+k, B)
     (B = 0 without obstacles); rg, ri: region pose and sizes (planner.plan._region_args, ri[0] = 0: no region); the
-    shape's tables; out_terms (8, M) in planner.plan.TERMS order; out_qpeak (M,) the chosen candidate's Q_i.
+    shape's tables; out_terms (8, M) in planner.plan.TERMS order; out_qpeak (M,) the chosen candidate's Q_i;
+    nbr_row (M, k): each neighbour's row among the M (−1: none), own64, own32: the M rows' _own_rows, copied for
+    the robot and for a neighbour whose row holds the same state (else computed here).
     """
     m, k = nbr_valid.shape
     c = cand.shape[0]
     nodes = k + 1
-    t, v_max, u_max, k_acc, k_d, k_vel, k_v = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    t, v_max, u_max, k_vel, k_v = par[0], par[1], par[2], par[5], par[6]
     k_a, r_a, k_align, k_l, tol, max_sweeps = par[7], par[8], par[9], par[10], par[11], np.int64(par[12])
     k_o, d_beta, h, k_ro, ro_lin, k_ri, alpha, t_p = (
         par[13],
@@ -565,7 +702,6 @@ def _plan_rows(
         par[19],
         par[20],
     )
-    eps = 1e-9
     has_region, mean_shift = ri[0] != 0, ri[1] != 0
     radius, pad_h, pad_w = ri[2], ri[5], ri[6]
     last_patch = tab_inside.shape[0] - 1
@@ -639,33 +775,46 @@ def _plan_rows(
                 continue
             s0 = math.sqrt(vx[n] * vx[n] + vy[n] * vy[n])
             reach[n] = 0.5 * t * (s0 + min(s0 + u_max * t, v_max))
-            _predict(
-                n,
-                px[n],
-                py[n],
-                vx[n],
-                vy[n],
-                cand,
-                t,
-                v_max,
-                gain_scale,
-                eps,
-                ppx,
-                ppy,
-                x32,
-                y32,
-                vpx,
-                vpy,
-                gain,
-                moving,
-            )
-            _headings(vpx, vpy, th, n)
-            turn0 = math.atan2(ly, lx)
-            last_moving = 1.0 if math.sqrt(lx * lx + ly * ly) > eps else 0.0
-            for a in range(c):
-                turn = abs(cand_f[1, a] - turn0)
-                turn = min(turn, 2.0 * _PI - turn) * (last_moving * cand_f[2, a])
-                acc[n, a] = cand_f[0, a] + k_acc * exp64(turn / k_d)
+            q = r if n == 0 else nbr_row[r, n - 1]
+            if n > 0 and q >= 0:  # a row of the M that holds this very state
+                q = q if q < m else -1
+            if n > 0 and q >= 0:
+                same = p[q, 0] == px[n] and p[q, 1] == py[n] and v[q, 0] == vx[n] and v[q, 1] == vy[n]
+                q = q if same and u_last[q, 0] == lx and u_last[q, 1] == ly else -1
+            if q >= 0:
+                _copy_row(own64[0], q, ppx, n)
+                _copy_row(own64[1], q, ppy, n)
+                _copy_row(own64[2], q, vpx, n)
+                _copy_row(own64[3], q, vpy, n)
+                _copy_row(own64[4], q, acc, n)
+                _copy_row(own32[0], q, x32, n)
+                _copy_row(own32[1], q, y32, n)
+                _copy_row(own32[2], q, gain, n)
+                _copy_row(own32[3], q, moving, n)
+                _copy_row(own32[4], q, th, n)
+            else:
+                _node_work(
+                    n,
+                    px[n],
+                    py[n],
+                    vx[n],
+                    vy[n],
+                    lx,
+                    ly,
+                    cand,
+                    cand_f,
+                    par,
+                    ppx,
+                    ppy,
+                    x32,
+                    y32,
+                    vpx,
+                    vpy,
+                    gain,
+                    moving,
+                    th,
+                    acc,
+                )
             for a in range(c):
                 dvx, dvy = vpx[n, a] - v_d[r, 0], vpy[n, a] - v_d[r, 1]
                 vel[n, a] = k_vel * expm1_64(math.sqrt(dvx * dvx + dvy * dvy) / k_v)
@@ -715,7 +864,7 @@ def _plan_rows(
                         0 <= rows[n] < index.shape[0] and 0 <= cols[n] < index.shape[1] and index[rows[n], cols[n]] >= 0
                     )
                 if not inside:
-                    tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, ring, cells)
+                    tx, ty = _nearest_free(n, nodes, rows[n], cols[n], px, py, ok, rg, ri, near, ring, cells, index)
                 elif mean_shift:
                     tx, ty = _mean_shift(
                         n, nodes, patch, rows, cols, px, py, ok, rg, ri, patches, occupied, byte_sums, occ, free
@@ -724,15 +873,16 @@ def _plan_rows(
                     continue
                 tx += rg[7]
                 ty += rg[8]
-                for a in range(c):
-                    dx, dy = ppx[n, a] - tx, ppy[n, a] - ty
-                    d = math.sqrt(dx * dx + dy * dy)
-                    if inside:
-                        r_in[n, a] = k_ri * expm1_64(d)
-                    elif d <= ro_lin:
-                        r_out[n, a] = k_ro * expm1_64(d)
-                    else:
-                        r_out[n, a] = k_ro * (exp_lin * (1.0 + d - ro_lin) - 1.0)
+                if inside:
+                    for a in range(c):
+                        dx, dy = ppx[n, a] - tx, ppy[n, a] - ty
+                        r_in[n, a] = k_ri * expm1_64(math.sqrt(dx * dx + dy * dy))
+                else:
+                    for a in range(c):
+                        dx, dy = ppx[n, a] - tx, ppy[n, a] - ty
+                        d = math.sqrt(dx * dx + dy * dy)
+                        lin = k_ro * (exp_lin * (1.0 + d - ro_lin) - 1.0)
+                        r_out[n, a] = k_ro * expm1_64(d) if d <= ro_lin else lin
         # unaries shifted to a 0 minimum, in the tables' precision
         for n in range(nodes):
             if not ok[n]:
@@ -857,9 +1007,13 @@ def plan_kernel(
     out_sweeps: _Ints,
     out_terms: _F64s,
     out_qpeak: _F64s,
+    nbr_row: _Ints,
 ) -> None:
     """Plan all M cliques in this thread (`_plan_rows`; arguments as there): a planner process (M = 1) starts no
     worker threads."""
+    m, c = nbr_valid.shape[0], cand.shape[0]
+    own64, own32 = np.empty((5, m, c)), np.empty((5, m, c), dtype=np.float32)
+    _own_rows(0, m, p, v, u_last, cand, cand_f, par, own64, own32)
     _plan_rows(
         0,
         nbr_valid.shape[0],
@@ -894,6 +1048,9 @@ def plan_kernel(
         out_sweeps,
         out_terms,
         out_qpeak,
+        nbr_row,
+        own64,
+        own32,
     )
 
 
@@ -930,13 +1087,17 @@ def plan_kernel_parallel(
     out_sweeps: _Ints,
     out_terms: _F64s,
     out_qpeak: _F64s,
+    nbr_row: _Ints,
     blocks: int,
 ) -> None:
     """Plan all M cliques as `plan_kernel` does, in `blocks` contiguous blocks of cliques spread over numba's threads
     (prange; blocks = the thread count, passed in: numba cannot cache a function that asks for it). Each clique is
     independent and every block runs the same compiled `_plan_rows`: the results are bit-identical."""
-    m = nbr_valid.shape[0]
+    m, c = nbr_valid.shape[0], cand.shape[0]
     blocks = max(1, min(m, blocks))
+    own64, own32 = np.empty((5, m, c)), np.empty((5, m, c), dtype=np.float32)
+    for b in prange(blocks):
+        _own_rows(b * m // blocks, (b + 1) * m // blocks, p, v, u_last, cand, cand_f, par, own64, own32)
     for b in prange(blocks):
         _plan_rows(
             b * m // blocks,
@@ -972,6 +1133,9 @@ def plan_kernel_parallel(
             out_sweeps,
             out_terms,
             out_qpeak,
+            nbr_row,
+            own64,
+            own32,
         )
 
 
@@ -1033,7 +1197,8 @@ def warm(parallel: bool = False) -> float:
     if parallel:
         from planner.plan import PARALLEL_M
 
-        many = Observation(**{f.name: np.repeat(getattr(obs, f.name), PARALLEL_M, 0) for f in dataclasses.fields(obs)})
+        arrays = {f.name: getattr(obs, f.name) for f in dataclasses.fields(obs) if getattr(obs, f.name) is not None}
+        many = Observation(**{name: np.repeat(a, PARALLEL_M, 0) for name, a in arrays.items()})
         plan(many, scene, preset("real-cal"), kernel="numba")
     cover_counts(
         np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0

@@ -22,9 +22,12 @@ def _query(tree: cKDTree, points: Array, rows: IntArray, k: int, exclude_self: b
         return np.zeros((len(points), k), dtype=np.int64), np.zeros((len(points), k), dtype=bool)
     dist, idx = tree.query(points, k=want)
     dist, idx = dist.reshape(len(points), want), idx.reshape(len(points), want)
+    if exclude_self and n >= want and len(points) and np.array_equal(idx[:, 0], rows) and np.isfinite(dist).all():
+        # the common case: k others for every row, and each row came back first
+        return np.ascontiguousarray(idx[:, 1:], dtype=np.int64), np.ones((len(points), k), dtype=bool)
     keep = np.isfinite(dist)
     if exclude_self and len(points) and (idx[:, 0] == rows).all() and keep[:, 0].all():
-        return np.where(keep[:, 1:], idx[:, 1:], 0).astype(np.int64), keep[:, 1:]  # each row came back first
+        return np.where(keep[:, 1:], idx[:, 1:], 0).astype(np.int64), np.ascontiguousarray(keep[:, 1:])
     if exclude_self:
         not_self = idx != rows[:, None]
         # Coincident points may push the row itself out of the answer: then drop the farthest instead.
@@ -92,9 +95,11 @@ def observe(
         idx, valid = _query(cKDTree(p), mine[0], sel, k, exclude_self=True)
     vd, gl = (_rows_of(a, n, name, sel) for a, name in ((v_d, "v_d"), (goal, "goal")))
     nbr = [a[idx] for a in (p, v, u_last)]  # (R, k, 2) each
-    if not valid.all():
+    every = valid.all()
+    if not every:
         for a in nbr:
             a[~valid] = 0.0
+    nbr_row = None if sel is not None else idx if every else np.where(valid, idx, -1)
     return Observation(
         p=mine[0],
         v=mine[1],
@@ -105,4 +110,5 @@ def observe(
         nbr_v=nbr[1],
         nbr_u=nbr[2],
         nbr_valid=valid,
+        nbr_row=nbr_row,
     )

@@ -512,6 +512,7 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
         sweeps,
         terms,
         q_peak,
+        np.full((m, obs.k), -1, dtype=np.int64) if obs.nbr_row is None else f(obs.nbr_row, dtype=np.int64),
     )
     if parallel:
         from numba import get_num_threads  # starts numba's worker threads

@@ -302,7 +302,7 @@ class RegionView:
     def __post_init__(self) -> None:
         for name in ("centre", "velocity"):
             value = np.array(getattr(self, name), dtype=float)
-            if value.shape != (2,) or not np.isfinite(value).all():
+            if value.shape != (2,) or not (math.isfinite(value[0]) and math.isfinite(value[1])):
                 raise InputError(f"RegionView.{name} must be a finite (2,) vector, got {getattr(self, name)!r}")
             value.setflags(write=False)
             object.__setattr__(self, name, value)

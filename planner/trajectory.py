@@ -6,6 +6,7 @@ translates with a fixed heading and stops at the end of its path. Before t = 0 i
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -49,7 +50,9 @@ class Route:
     speed: float
     heading: float = 0.0
     _arc: Array = field(init=False, repr=False)
-    _columns: tuple[Array, Array] = field(init=False, repr=False)  # waypoints' x and y, contiguous (for np.interp)
+    _arc_list: list[float] = field(init=False, repr=False)  # _arc as Python floats: pose() bisects them
+    _columns: tuple[list[float], list[float]] = field(init=False, repr=False)  # waypoints' x and y, Python floats
+    _velocity: dict[int, Array] = field(init=False, repr=False)  # each segment's velocity, once asked for
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.waypoints, dtype=float)
@@ -66,10 +69,9 @@ class Route:
             a.setflags(write=False)
         object.__setattr__(self, "waypoints", pts)
         object.__setattr__(self, "_arc", arc)
-        columns = tuple(np.ascontiguousarray(pts[:, k]) for k in range(2))
-        for a in columns:
-            a.setflags(write=False)
-        object.__setattr__(self, "_columns", columns)
+        object.__setattr__(self, "_arc_list", arc.tolist())
+        object.__setattr__(self, "_columns", (pts[:, 0].tolist(), pts[:, 1].tolist()))
+        object.__setattr__(self, "_velocity", {})
 
     @property
     def length(self) -> float:
@@ -87,12 +89,16 @@ class Route:
 
     def pose(self, t: float) -> Pose:
         s = self.arc_at(t)
-        centre = np.array([np.interp(s, self._arc, column) for column in self._columns])
+        arc = self._arc_list
+        j = bisect.bisect_right(arc, s) - 1  # arc[j] ≤ s < arc[j + 1], or the last point
+        centre = np.array([_interp(s, arc, column, j) for column in self._columns])
         if not 0.0 <= t < self.duration:
             return centre, float(self.heading), np.zeros(2)
-        seg = min(int(np.searchsorted(self._arc, s, side="right")) - 1, len(self._arc) - 2)
-        step = self.waypoints[seg + 1] - self.waypoints[seg]
-        return centre, float(self.heading), step / math.sqrt(step.dot(step)) * self.speed  # as np.linalg.norm
+        seg = min(j, len(arc) - 2)
+        if (velocity := self._velocity.get(seg)) is None:
+            step = self.waypoints[seg + 1] - self.waypoints[seg]
+            velocity = self._velocity[seg] = step / math.sqrt(step.dot(step)) * self.speed  # as np.linalg.norm
+        return centre, float(self.heading), velocity.copy()
 
     def project(self, points: Array) -> tuple[Array, Array, Array]:
         """Nearest point of the path to each of points (P, 2): (closest (P, 2), unit tangent (P, 2), arc length (P,));
@@ -110,6 +116,13 @@ class Route:
         rows = np.arange(len(pts))
         tangent = seg[best] / seg_len[best, None]
         return foot[rows, best], tangent, self._arc[best] + f[rows, best] * seg_len[best]
+
+
+def _interp(s: float, arc: list[float], values: list[float], j: int) -> float:
+    """np.interp(s, arc, values) for arc[j] ≤ s < arc[j + 1] (j = len − 1: the last value), with its arithmetic."""
+    if j >= len(arc) - 1 or arc[j] == s:
+        return values[min(j, len(arc) - 1)]
+    return (values[j + 1] - values[j]) / (arc[j + 1] - arc[j]) * (s - arc[j]) + values[j]
 
 
 def SCurve(start: npt.ArrayLike, end: npt.ArrayLike, speed: float, amplitude: float, heading: float = 0.0) -> Route:

@@ -27,6 +27,9 @@ class Observation:
                                        desired flocking velocity [m/s], navigation target (γ-agent) [m]
     nbr_p, nbr_v, nbr_u     : (M, k, 2) neighbours' position, velocity and last acceleration (zeros if unknown)
     nbr_valid               : (M, k) bool; False pads a robot that sees fewer than k neighbours
+    nbr_row                 : (M, k) int or None: which of the M rows each neighbour is (−1: none of them), when the
+                              neighbours are among the robots planned (the batch simulator); a hint that lets the
+                              compiled kernel predict each robot's candidates once, not once per clique it is in
     """
 
     p: Array
@@ -38,6 +41,7 @@ class Observation:
     nbr_v: Array
     nbr_u: Array
     nbr_valid: npt.NDArray[np.bool_]
+    nbr_row: npt.NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         m = self.p.shape[0]
@@ -50,6 +54,8 @@ class Observation:
         for name in ("nbr_p", "nbr_v", "nbr_u"):
             if getattr(self, name).shape != (m, k, 2):
                 raise ValueError(f"Observation.{name} must have shape ({m}, {k}, 2), got {getattr(self, name).shape}")
+        if self.nbr_row is not None and self.nbr_row.shape != (m, k):
+            raise ValueError(f"Observation.nbr_row must have shape ({m}, {k}), got {self.nbr_row.shape}")
 
     @property
     def m(self) -> int:

@@ -180,3 +180,94 @@ def test_parallel_kernel_equals_the_serial_one(monkeypatch):
         for name in TERMS:
             assert np.array_equal(par.terms[name], ser.terms[name]), name
     assert len(plan_kernel_parallel.signatures) == 1
+
+
+def _same_result(a, b) -> None:
+    for name in ("u", "v_cmd", "u_star", "choice", "sweeps", "q_peak"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for name in TERMS:
+        assert np.array_equal(a.terms[name], b.terms[name]), name
+
+
+def test_neighbour_rows_are_a_hint_that_changes_no_bit():
+    """observe() tells the kernel which row each neighbour is (nbr_row): its candidates are then predicted once per
+    robot, not once per clique. Without the hint, and with wrong ones (another robot's row, rows out of range), the
+    kernel computes them itself: the results are the same bits."""
+    cases = [(obs, scene) for _, obs, scene in recorded() if obs.nbr_row is not None]
+    assert len(cases) >= 20
+    rng = np.random.default_rng(7)
+    shared = 0
+    for obs, scene in cases[::3]:
+        params = preset("sim2-cal")
+        hinted = plan(obs, scene, params, kernel="numba")
+        _same_result(hinted, plan(dataclasses.replace(obs, nbr_row=None), scene, params, kernel="numba"))
+        wrong = np.where(
+            rng.random(obs.nbr_row.shape) < 0.5, rng.integers(-3, 2 * obs.m, obs.nbr_row.shape), obs.nbr_row
+        )
+        _same_result(hinted, plan(dataclasses.replace(obs, nbr_row=wrong), scene, params, kernel="numba"))
+        rows = obs.nbr_row[obs.nbr_valid]
+        assert np.array_equal(obs.p[rows], obs.nbr_p[obs.nbr_valid])
+        shared += rows.size
+    assert shared >= 1000
+
+
+def test_observe_names_neighbour_rows_only_for_the_whole_swarm():
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    z = np.zeros((3, 2))
+    obs = observe(p, z, z, np.zeros(2), np.zeros(2), 3)
+    assert obs.nbr_row.tolist() == [[1, 2, -1], [0, 2, -1], [0, 1, -1]]
+    assert obs.nbr_valid.tolist() == [[True, True, False]] * 3
+    assert observe(p, z, z, np.zeros(2), np.zeros(2), 2, rows=[1]).nbr_row is None
+    with pytest.raises(ValueError, match="nbr_row"):
+        dataclasses.replace(obs, nbr_row=np.zeros((3, 2), dtype=np.int64))
+
+
+def test_nearest_free_cell_past_the_ring_is_the_full_scans():
+    """Where a node's whole ring is occupied the kernel looks over the shape, row by row outward and only over the
+    columns that can still beat its best: it finds the cell a scan of every cell in Shape.cells order finds."""
+    from numba import njit
+
+    from planner import kernel
+    from planner.plan import _region_args
+
+    @njit(**{**kernel._OPTS, "cache": False})
+    def full_scan(n, nodes, px, py, ok, rg, cells):
+        best, bx, by, found = np.inf, 0.0, 0.0, False
+        for k in range(cells.shape[0]):
+            x, y = kernel._cell_world(k, cells, rg)
+            d2 = (x - px[n]) ** 2 + (y - py[n]) ** 2
+            if d2 < best and not kernel._occupied(x, y, n, nodes, px, py, ok, rg[9]):
+                best, bx, by, found = d2, x, y, True
+        return found, bx, by
+
+    rng = np.random.default_rng(11)
+    params = preset("sim2-cal")
+    shapes = [
+        Shape.butterfly(4.4, 9752),
+        Shape(np.ones((3, 5), dtype=bool), 0.1),
+        Shape(rng.random((40, 60)) > 0.5, 0.05),
+    ]
+    checked = found = 0
+    for shape in shapes:
+        for _ in range(400):
+            region = RegionView(shape, rng.normal(size=2), rng.uniform(-np.pi, np.pi))
+            rg, _, _, _, _, _, _, index, _, cells = _region_args(Scene(region=region), params)
+            rg = rg.copy()
+            rg[9] = rng.choice([0.05, 0.3, 1.0, 3.0])  # r_occ: from a few cells to most of the shape
+            world = region.cells_world()
+            span = shape.mask.shape[0] * shape.cell_size
+            pts = np.where(
+                rng.random((4, 1)) < 0.5,
+                world[rng.integers(len(world), size=4)] + rng.normal(size=(4, 2)) * 0.05,
+                region.centre + rng.normal(size=(4, 2)) * span,
+            )
+            ok = rng.random(4) < 0.8
+            ok[0] = True
+            px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+            want = full_scan(0, 4, px, py, ok, rg, cells)
+            got = kernel._nearest_free_anywhere(0, 4, px, py, ok, rg, index, cells)
+            assert got[0] == want[0]
+            np.testing.assert_allclose(got[1:], want[1:], rtol=0, atol=1e-12)
+            checked += 1
+            found += want[0]
+    assert checked == 1200 and 300 < found < 1200  # both outcomes: a free cell, and none

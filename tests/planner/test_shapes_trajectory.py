@@ -73,3 +73,29 @@ def test_static_holds_its_pose():
 def test_bad_trajectories_name_the_culprit(build, culprit):
     with pytest.raises(InputError, match=culprit):
         build()
+
+
+def test_route_pose_is_np_interp_bit_for_bit():
+    """pose() bisects the arc lengths as Python floats; the centre is what np.interp gives, to the last bit, at and
+    between the waypoints, before the start and past the end; the velocity is the segment's direction × speed."""
+    for route in (
+        SCurve((0.0, 0.0), (4.0, 1.0), 0.12, 0.8),
+        Route(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [3.0, 2.5]]), 0.3),
+    ):
+        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(route.waypoints, axis=0), axis=1))])
+        knots = arc / route.speed
+        times = np.concatenate([np.linspace(-1.0, route.duration + 1.0, 4001), knots, [route.duration]])
+        for t in times:
+            s = min(max(t, 0.0) * route.speed, route.length)
+            centre, heading, velocity = route.pose(float(t))
+            want = [np.interp(s, arc, route.waypoints[:, k]) for k in range(2)]
+            assert centre.tolist() == want, t
+            assert heading == route.heading
+            if 0.0 <= t < route.duration:
+                seg = min(int(np.searchsorted(arc, s, side="right")) - 1, len(arc) - 2)
+                step = route.waypoints[seg + 1] - route.waypoints[seg]
+                assert velocity.tolist() == (step / np.linalg.norm(step) * route.speed).tolist()
+            else:
+                assert velocity.tolist() == [0.0, 0.0]
+        velocity[0] = 99.0  # the returned velocity is the caller's
+        assert route.pose(0.5 * route.duration)[2][0] != 99.0
