@@ -63,6 +63,9 @@ _LN2_LO = 1.4286068203094172321e-6
 _PI = math.pi
 _OPTS: _JitOptions = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"reassoc", "contract"}}
 N_TERMS = 8  # planner.plan.TERMS order
+# Rows of a node's float32 candidate features (nodes, 5, C): what the ψ_inter tables read, in one array so that a
+# table loop reads one array (LLVM's run-time alias checks give up on loops over many).
+_X, _Y, _GAIN, _MOVING, _HEADING = 0, 1, 2, 3, 4
 
 
 @intrinsic
@@ -184,31 +187,23 @@ def _sin_quarter(x: np.float32) -> np.float32:
 
 
 @njit(inline="always", **_OPTS)
-def _headings(vx: _F64s, vy: _F64s, out: _F32s, n: int) -> None:
-    """out[n] = atan2(vy[n], vx[n]) as float32 (a branch-free loop that vectorises)."""
+def _headings(vx: _F64s, vy: _F64s, feat: _F32s, n: int) -> None:
+    """feat[n, _HEADING] = atan2(vy[n], vx[n]) as float32 (a branch-free loop that vectorises)."""
     for i in range(vx.shape[1]):
-        out[n, i] = _F32(atan2_64(vy[n, i], vx[n, i]))
+        feat[n, _HEADING, i] = _F32(atan2_64(vy[n, i], vx[n, i]))
 
 
 @njit(inline="always", **_OPTS)
 def _align_row(
-    th: _F32s,
-    gain: _F32s,
-    moving: _F32s,
-    j: int,
-    a: int,
-    psi_i: _F32s,
-    psi_j: _F32s,
-    two_pi: np.float32,
-    k_align: np.float32,
+    feat: _F32s, j: int, a: int, psi_i: _F32s, psi_j: _F32s, two_pi: np.float32, k_align: np.float32
 ) -> None:
     """Row a of the ψ_align tables of edge (0, j): psi_i = k_align·e^{g_0(a)Δθ}, psi_j = k_align·e^{g_j(b)Δθ}."""
-    t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
-    for b in range(th.shape[1]):
-        dt = abs(t0 - th[j, b])
-        dt = min(dt, two_pi - dt) * (m0 * moving[j, b])
+    t0, g0, m0 = feat[0, _HEADING, a], feat[0, _GAIN, a], feat[0, _MOVING, a]
+    for b in range(feat.shape[2]):
+        dt = abs(t0 - feat[j, _HEADING, b])
+        dt = min(dt, two_pi - dt) * (m0 * feat[j, _MOVING, b])
         psi_i[a, j - 1, b] = k_align * exp32(dt * g0)
-        psi_j[a, j - 1, b] = k_align * exp32(dt * gain[j, b])
+        psi_j[a, j - 1, b] = k_align * exp32(dt * feat[j, _GAIN, b])
 
 
 @njit(inline="always", **_OPTS)
@@ -225,12 +220,9 @@ def _predict(
     eps: float,
     ppx: _F64s,
     ppy: _F64s,
-    x32: _F32s,
-    y32: _F32s,
     vpx: _F64s,
     vpy: _F64s,
-    gain: _F32s,
-    moving: _F32s,
+    feat: _F32s,
 ) -> None:
     """Node n's candidates at the horizon (planner.candidates.predict, speed clipped to v_max), branch-free; in
     loops of few arrays each, so that LLVM vectorises them (its run-time alias checks stop at a handful of arrays)."""
@@ -243,12 +235,12 @@ def _predict(
         ppx[n, a] = px + 0.5 * t * (vx + vpx[n, a])
         ppy[n, a] = py + 0.5 * t * (vy + vpy[n, a])
     for a in range(cand.shape[0]):
-        x32[n, a], y32[n, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
+        feat[n, _X, a], feat[n, _Y, a] = _F32(ppx[n, a]), _F32(ppy[n, a])
     for a in range(cand.shape[0]):
         wx, wy = vpx[n, a], vpy[n, a]
         speed = math.sqrt(wx * wx + wy * wy)
-        gain[n, a] = _F32(speed * gain_scale)
-        moving[n, a] = _F32(1.0) if speed > eps else _F32(0.0)
+        feat[n, _GAIN, a] = _F32(speed * gain_scale)
+        feat[n, _MOVING, a] = _F32(1.0) if speed > eps else _F32(0.0)
 
 
 @njit(**_OPTS)
@@ -265,20 +257,16 @@ def _node_work(
     par: _F64s,
     ppx: _F64s,
     ppy: _F64s,
-    x32: _F32s,
-    y32: _F32s,
     vpx: _F64s,
     vpy: _F64s,
-    gain: _F32s,
-    moving: _F32s,
-    th: _F32s,
+    feat: _F32s,
     acc: _F64s,
 ) -> None:
     """Row n of what a node's candidates are whichever clique it is in: the predicted states (_predict), their
     headings and ψ_acc (its turn term against the node's last input (lx, ly))."""
     t, v_max, k_acc, k_d, eps = par[0], par[1], par[3], par[4], 1e-9
-    _predict(n, px, py, vx, vy, cand, t, v_max, t / par[10], eps, ppx, ppy, x32, y32, vpx, vpy, gain, moving)
-    _headings(vpx, vpy, th, n)
+    _predict(n, px, py, vx, vy, cand, t, v_max, t / par[10], eps, ppx, ppy, vpx, vpy, feat)
+    _headings(vpx, vpy, feat, n)
     turn0 = math.atan2(ly, lx)
     last_moving = 1.0 if math.sqrt(lx * lx + ly * ly) > eps else 0.0
     for a in range(cand.shape[0]):
@@ -308,7 +296,7 @@ def _own_rows(
     own32: _F32s,
 ) -> None:
     """_node_work of robots lo..hi − 1 into their rows of own64 (5, M, C: ppx, ppy, vpx, vpy, ψ_acc) and own32
-    (5, M, C: x32, y32, gain, moving, heading): computed once per robot, and copied into every clique the robot is
+    (M, 5, C: the features): computed once per robot, and copied into every clique the robot is
     a neighbour in (nbr_row)."""
     for r in range(lo, hi):
         _node_work(
@@ -324,13 +312,9 @@ def _own_rows(
             par,
             own64[0],
             own64[1],
-            own32[0],
-            own32[1],
             own64[2],
             own64[3],
-            own32[2],
-            own32[3],
-            own32[4],
+            own32,
             own64[4],
         )
 
@@ -349,48 +333,58 @@ def exp32_small(x: np.float32) -> np.float32:
 
 @njit(inline="always", **_OPTS)
 def _align_row_small(
-    th: _F32s,
-    gain: _F32s,
-    moving: _F32s,
+    feat: _F32s, j: int, a: int, psi_i: _F32s, psi_j: _F32s, two_pi: np.float32, k_align: np.float32
+) -> None:
+    """_align_row when every exponent is at most ln2/2 (π·v_max·t/k_l ≤ ln2/2, as in the presets)."""
+    t0, g0, m0 = feat[0, _HEADING, a], feat[0, _GAIN, a], feat[0, _MOVING, a]
+    for b in range(feat.shape[2]):
+        dt = abs(t0 - feat[j, _HEADING, b])
+        dt = min(dt, two_pi - dt) * (m0 * feat[j, _MOVING, b])
+        psi_i[a, j - 1, b] = k_align * exp32_small(dt * g0)
+        psi_j[a, j - 1, b] = k_align * exp32_small(dt * feat[j, _GAIN, b])
+
+
+@njit(inline="always", **_OPTS)
+def _psi_a(feat: _F32s, a: int, j: int, b: int, r_a: np.float32, k_a: np.float32, scale: np.float32) -> np.float32:
+    """ψ_a = k_a(1 − sin(π d / 2r_a)) of candidates a of node 0 and b of node j, d clipped to r_a (as the float32
+    reference)."""
+    dx, dy = feat[0, _X, a] - feat[j, _X, b], feat[0, _Y, a] - feat[j, _Y, b]
+    d = min(math.sqrt(dx * dx + dy * dy), r_a)
+    return k_a - k_a * _sin_quarter(d * scale)  # type: ignore[operator]  # mypy: float sqrt, min a protocol
+
+
+@njit(inline="always", **_OPTS)
+def _repulsion_row(
+    feat: _F32s, j: int, a: int, psi_i: _F32s, psi_j: _F32s, r_a: np.float32, k_a: np.float32, scale: np.float32
+) -> None:
+    """Row a of ψ_a of edge (0, j) added to the ψ_inter tables."""
+    for b in range(feat.shape[2]):
+        ra = _psi_a(feat, a, j, b, r_a, k_a, scale)
+        psi_i[a, j - 1, b] += ra
+        psi_j[a, j - 1, b] += ra
+
+
+@njit(inline="always", **_OPTS)
+def _pair_row_small(
+    feat: _F32s,
     j: int,
     a: int,
     psi_i: _F32s,
     psi_j: _F32s,
     two_pi: np.float32,
     k_align: np.float32,
-) -> None:
-    """_align_row when every exponent is at most ln2/2 (π·v_max·t/k_l ≤ ln2/2, as in the presets)."""
-    t0, g0, m0 = th[0, a], gain[0, a], moving[0, a]
-    for b in range(th.shape[1]):
-        dt = abs(t0 - th[j, b])
-        dt = min(dt, two_pi - dt) * (m0 * moving[j, b])
-        psi_i[a, j - 1, b] = k_align * exp32_small(dt * g0)
-        psi_j[a, j - 1, b] = k_align * exp32_small(dt * gain[j, b])
-
-
-@njit(inline="always", **_OPTS)
-def _repulsion_row(
-    x: _F32s,
-    y: _F32s,
-    j: int,
-    a: int,
-    rep: _F32s,
-    psi_i: _F32s,
-    psi_j: _F32s,
     r_a: np.float32,
     k_a: np.float32,
     scale: np.float32,
 ) -> None:
-    """Row a of ψ_a = k_a(1 − sin(π d / 2r_a)) of edge (0, j), d clipped to r_a (as the float32 reference), added
-    to the ψ_inter tables."""
-    x0, y0 = x[0, a], y[0, a]
-    for b in range(x.shape[1]):
-        dx, dy = x0 - x[j, b], y0 - y[j, b]
-        d = min(math.sqrt(dx * dx + dy * dy), r_a)
-        ra = k_a - k_a * _sin_quarter(d * scale)  # type: ignore[operator]  # mypy: float sqrt, min a protocol
-        rep[a, j - 1, b] = ra
-        psi_i[a, j - 1, b] += ra
-        psi_j[a, j - 1, b] += ra
+    """_align_row_small and _repulsion_row in one pass (the common case): each table entry stored once."""
+    t0, g0, m0 = feat[0, _HEADING, a], feat[0, _GAIN, a], feat[0, _MOVING, a]
+    for b in range(feat.shape[2]):
+        dt = abs(t0 - feat[j, _HEADING, b])
+        dt = min(dt, two_pi - dt) * (m0 * feat[j, _MOVING, b])
+        ra = _psi_a(feat, a, j, b, r_a, k_a, scale)
+        psi_i[a, j - 1, b] = k_align * exp32_small(dt * g0) + ra
+        psi_j[a, j - 1, b] = k_align * exp32_small(dt * feat[j, _GAIN, b]) + ra
 
 
 @njit(inline="always", **_OPTS)
@@ -718,11 +712,8 @@ def _plan_rows(
     ok = np.empty(nodes, dtype=np.bool_)
     reach = np.empty(nodes)
     ppx, ppy = np.empty((nodes, c)), np.empty((nodes, c))
-    x32, y32 = np.empty((nodes, c), dtype=np.float32), np.empty((nodes, c), dtype=np.float32)
-    th = np.empty((nodes, c), dtype=np.float32)
+    feat = np.empty((nodes, 5, c), dtype=np.float32)
     vpx, vpy = np.empty((nodes, c)), np.empty((nodes, c))
-    gain = np.empty((nodes, c), dtype=np.float32)
-    moving = np.empty((nodes, c), dtype=np.float32)
     acc = np.empty((nodes, c))
     vel = np.empty((nodes, c))
     obst = np.zeros((nodes, c))
@@ -736,8 +727,8 @@ def _plan_rows(
     # Tables (C, k, C): [a, j − 1, b] for the robot's candidate a and neighbour j's b, also read as (C, k·C) rows;
     # the neighbours' Q, the new Q and energies as (k, C), also read flat (k·C,); the robot's as (1, C).
     psi_i, psi_j = np.zeros((c, k * c), dtype=np.float32), np.zeros((c, k * c), dtype=np.float32)
-    rep = np.zeros((c, k * c), dtype=np.float32)
-    psi_i3, psi_j3, rep3 = psi_i.reshape(c, k, c), psi_j.reshape(c, k, c), rep.reshape(c, k, c)
+    psi_i3, psi_j3 = psi_i.reshape(c, k, c), psi_j.reshape(c, k, c)
+    rep = np.zeros((1, k * c), dtype=np.float32)  # the chosen candidate's ψ_a row, for its term
     qn, newn, en = (
         np.zeros(k * c, dtype=np.float32),
         np.zeros(k * c, dtype=np.float32),
@@ -787,11 +778,9 @@ def _plan_rows(
                 _copy_row(own64[2], q, vpx, n)
                 _copy_row(own64[3], q, vpy, n)
                 _copy_row(own64[4], q, acc, n)
-                _copy_row(own32[0], q, x32, n)
-                _copy_row(own32[1], q, y32, n)
-                _copy_row(own32[2], q, gain, n)
-                _copy_row(own32[3], q, moving, n)
-                _copy_row(own32[4], q, th, n)
+                for f in range(5):
+                    for a in range(c):
+                        feat[n, f, a] = own32[q, f, a]
             else:
                 _node_work(
                     n,
@@ -806,13 +795,9 @@ def _plan_rows(
                     par,
                     ppx,
                     ppy,
-                    x32,
-                    y32,
                     vpx,
                     vpy,
-                    gain,
-                    moving,
-                    th,
+                    feat,
                     acc,
                 )
             for a in range(c):
@@ -904,13 +889,17 @@ def _plan_rows(
         for j in range(1, nodes):
             if not ok[j]:
                 continue
+            if small_align and near_pair:
+                for a in range(c):
+                    _pair_row_small(feat, j, a, psi_i3, psi_j3, two_pi32, k_align32, r_a32, k_a32, reps32)
+                continue
             for a in range(c):
                 if small_align:
-                    _align_row_small(th, gain, moving, j, a, psi_i3, psi_j3, two_pi32, k_align32)
+                    _align_row_small(feat, j, a, psi_i3, psi_j3, two_pi32, k_align32)
                 else:
-                    _align_row(th, gain, moving, j, a, psi_i3, psi_j3, two_pi32, k_align32)
+                    _align_row(feat, j, a, psi_i3, psi_j3, two_pi32, k_align32)
                 if near_pair:
-                    _repulsion_row(x32, y32, j, a, rep3, psi_i3, psi_j3, r_a32, k_a32, reps32)
+                    _repulsion_row(feat, j, a, psi_i3, psi_j3, r_a32, k_a32, reps32)
         # 4. mean field over the star (planner.inference.mean_field), clique by clique
         w_i = _F32(w[0])
         sweeps = 0
@@ -953,7 +942,12 @@ def _plan_rows(
             if qi[0, a] > qi[0, best]:
                 best = a
         pair = _dot(psi_i, best, qn)
-        rep_e = _dot(rep, best, qn) if near_pair else _F32(0.0)
+        rep_e = _F32(0.0)
+        if near_pair:
+            for j in range(1, nodes):
+                for b in range(c):
+                    rep[0, (j - 1) * c + b] = _psi_a(feat, best, j, b, r_a32, k_a32, reps32) if ok[j] else _F32(0.0)
+            rep_e = _dot(rep, 0, qn)
         out_terms[0, r] = rep_e
         out_terms[1, r] = np.float64(pair) - np.float64(rep_e)
         out_terms[2, r] = obst[0, best]
@@ -1012,7 +1006,7 @@ def plan_kernel(
     """Plan all M cliques in this thread (`_plan_rows`; arguments as there): a planner process (M = 1) starts no
     worker threads."""
     m, c = nbr_valid.shape[0], cand.shape[0]
-    own64, own32 = np.empty((5, m, c)), np.empty((5, m, c), dtype=np.float32)
+    own64, own32 = np.empty((5, m, c)), np.empty((m, 5, c), dtype=np.float32)
     _own_rows(0, m, p, v, u_last, cand, cand_f, par, own64, own32)
     _plan_rows(
         0,
@@ -1095,7 +1089,7 @@ def plan_kernel_parallel(
     independent and every block runs the same compiled `_plan_rows`: the results are bit-identical."""
     m, c = nbr_valid.shape[0], cand.shape[0]
     blocks = max(1, min(m, blocks))
-    own64, own32 = np.empty((5, m, c)), np.empty((5, m, c), dtype=np.float32)
+    own64, own32 = np.empty((5, m, c)), np.empty((m, 5, c), dtype=np.float32)
     for b in prange(blocks):
         _own_rows(b * m // blocks, (b + 1) * m // blocks, p, v, u_last, cand, cand_f, par, own64, own32)
     for b in prange(blocks):

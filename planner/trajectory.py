@@ -76,7 +76,7 @@ class Route:
     @property
     def length(self) -> float:
         """Path length [m]."""
-        return float(self._arc[-1])
+        return self._arc_list[-1]
 
     @property
     def duration(self) -> float:
