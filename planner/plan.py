@@ -477,6 +477,13 @@ def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
     return np.require(a, dtype, ("C", "W"))
 
 
+@functools.lru_cache(maxsize=8)
+def _no_rows(m: int, k: int) -> npt.NDArray[np.int64]:
+    """An (m, k) nbr_row of −1 (no neighbour is a row of the observation: a planner process), made once; the kernel
+    only reads it (writable all the same: a read-only array is another numba type)."""
+    return np.full((m, k), -1, dtype=np.int64)
+
+
 PARALLEL_M = 16  # cliques from which a call is spread over numba's threads (a planner process plans M = 1)
 
 
@@ -512,7 +519,7 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
         sweeps,
         terms,
         q_peak,
-        np.full((m, obs.k), -1, dtype=np.int64) if obs.nbr_row is None else f(obs.nbr_row, dtype=np.int64),
+        _no_rows(m, obs.k) if obs.nbr_row is None else f(obs.nbr_row, dtype=np.int64),
     )
     if parallel:
         from numba import get_num_threads  # starts numba's worker threads
