@@ -529,6 +529,8 @@ def _nearest_free_anywhere(
     big = 4.0 * 2.0**40
     gr = min(max(dx0 * (s / cell) + dy0 * (-c / cell) + rg[5], -big), big)  # fractional grid row, column
     gc = min(max(dx0 * (c / cell) + dy0 * (s / cell) + rg[6], -big), big)
+    if not (math.isfinite(gr) and math.isfinite(gc)):
+        return False, 0.0, 0.0  # no position, no row to start from (a full scan finds no nearer cell either)
     slack = 1.0 + 1e-9  # the bounds come from another rounding of the same distances
     best_d2, best_k, best_x, best_y = np.inf, np.int64(-1), 0.0, 0.0
     up = np.int64(min(max(np.rint(gr), 0.0), h - 1.0))  # the next row to visit above and below

@@ -271,3 +271,5 @@ def test_nearest_free_cell_past_the_ring_is_the_full_scans():
             checked += 1
             found += want[0]
     assert checked == 1200 and 300 < found < 1200  # both outcomes: a free cell, and none
+    px[0] = np.nan  # no position: nothing found, and no row index made of it
+    assert kernel._nearest_free_anywhere(0, 4, px, py, ok, rg, index, cells) == (False, 0.0, 0.0)
