@@ -66,6 +66,7 @@ N_TERMS = 8  # planner.plan.TERMS order
 # Rows of a node's float32 candidate features (nodes, 5, C): what the ψ_inter tables read, in one array so that a
 # table loop reads one array (LLVM's run-time alias checks give up on loops over many).
 _X, _Y, _GAIN, _MOVING, _HEADING = 0, 1, 2, 3, 4
+_GRID_BIG = 4.0 * 2.0**40  # grid coordinates are clamped to ± this before they become integers
 
 
 @intrinsic
@@ -276,6 +277,23 @@ def _node_work(
 
 
 @njit(inline="always", **_OPTS)
+def _holds(
+    q: int, m: int, p: _F64s, v: _F64s, u_last: _F64s, px: float, py: float, vx: float, vy: float, lx: float, ly: float
+) -> bool:
+    """Whether q is one of the M rows and holds this very state (position, velocity, last input)."""
+    if q >= m:
+        return False
+    return bool(
+        p[q, 0] == px
+        and p[q, 1] == py
+        and v[q, 0] == vx
+        and v[q, 1] == vy
+        and u_last[q, 0] == lx
+        and u_last[q, 1] == ly
+    )
+
+
+@njit(inline="always", **_OPTS)
 def _copy_row(src: np.ndarray, q: int, dst: np.ndarray, n: int) -> None:
     """dst[n] = src[q] (rows of two (·, C) arrays of one dtype)."""
     for a in range(src.shape[1]):
@@ -447,16 +465,20 @@ def _softmin(e: _F32s, n: int, q: _F32s) -> None:
 
 
 @njit(inline="always", **_OPTS)
-def _cell(x: float, y: float, rg: _F64s) -> tuple[np.int64, np.int64]:
-    """Grid (row, col) of world point (x, y) in region rg (RegionView._cell)."""
+def _grid_at(x: float, y: float, rg: _F64s) -> tuple[float, float]:
+    """Fractional grid (row, col) of world point (x, y) in region rg, clamped to ±_GRID_BIG."""
     dx, dy = x - rg[0], y - rg[1]
     c, s, cell = rg[2], rg[3], rg[4]
     gr = dx * (s / cell) + dy * (-c / cell) + rg[5]
     gc = dx * (c / cell) + dy * (s / cell) + rg[6]
-    big = 4.0 * 2.0**40
-    gr = np.rint(min(max(gr, -big), big))
-    gc = np.rint(min(max(gc, -big), big))
-    return np.int64(gr), np.int64(gc)
+    return min(max(gr, -_GRID_BIG), _GRID_BIG), min(max(gc, -_GRID_BIG), _GRID_BIG)
+
+
+@njit(inline="always", **_OPTS)
+def _cell(x: float, y: float, rg: _F64s) -> tuple[np.int64, np.int64]:
+    """Grid (row, col) of world point (x, y) in region rg (RegionView._cell)."""
+    gr, gc = _grid_at(x, y, rg)
+    return np.int64(np.rint(gr)), np.int64(np.rint(gc))
 
 
 @njit(inline="always", **_OPTS)
@@ -524,11 +546,8 @@ def _nearest_free_anywhere(
     and each row only over the columns that can still beat the best so far: a cell of row r lies at least
     |r − row|·l from the node (l the cell size), of column c at least |c − col|·l."""
     h, w = index.shape
-    c, s, cell = rg[2], rg[3], rg[4]
-    dx0, dy0 = px[n] - rg[0], py[n] - rg[1]
-    big = 4.0 * 2.0**40
-    gr = min(max(dx0 * (s / cell) + dy0 * (-c / cell) + rg[5], -big), big)  # fractional grid row, column
-    gc = min(max(dx0 * (c / cell) + dy0 * (s / cell) + rg[6], -big), big)
+    cell = rg[4]
+    gr, gc = _grid_at(px[n], py[n], rg)
     if not (math.isfinite(gr) and math.isfinite(gc)):
         return False, 0.0, 0.0  # no position, no row to start from (a full scan finds no nearer cell either)
     slack = 1.0 + 1e-9  # the bounds come from another rounding of the same distances
@@ -552,7 +571,7 @@ def _nearest_free_anywhere(
             up += 1
         else:
             down -= 1
-        half = math.sqrt(room) / cell + 1.0 if room < np.inf else big
+        half = math.sqrt(room) / cell + 1.0 if room < np.inf else _GRID_BIG
         lo = np.int64(max(math.floor(gc - half), 0.0))
         hi = np.int64(min(math.ceil(gc + half), w - 1.0))
         for col in range(lo, hi + 1):
@@ -769,11 +788,8 @@ def _plan_rows(
             s0 = math.sqrt(vx[n] * vx[n] + vy[n] * vy[n])
             reach[n] = 0.5 * t * (s0 + min(s0 + u_max * t, v_max))
             q = r if n == 0 else nbr_row[r, n - 1]
-            if n > 0 and q >= 0:  # a row of the M that holds this very state
-                q = q if q < m else -1
-            if n > 0 and q >= 0:
-                same = p[q, 0] == px[n] and p[q, 1] == py[n] and v[q, 0] == vx[n] and v[q, 1] == vy[n]
-                q = q if same and u_last[q, 0] == lx and u_last[q, 1] == ly else -1
+            if n > 0 and q >= 0 and not _holds(q, m, p, v, u_last, px[n], py[n], vx[n], vy[n], lx, ly):
+                q = -1
             if q >= 0:
                 _copy_row(own64[0], q, ppx, n)
                 _copy_row(own64[1], q, ppy, n)

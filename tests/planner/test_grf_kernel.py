@@ -59,6 +59,14 @@ def compare(obs: Observation, scene: Scene, params) -> tuple[int, int, float]:
     return obs.m, int(np.count_nonzero(~same)), err
 
 
+def _same_result(a, b) -> None:
+    """Two PlanResults are the same bits."""
+    for name in ("u", "v_cmd", "u_star", "choice", "sweeps", "q_peak"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for name in TERMS:
+        assert np.array_equal(a.terms[name], b.terms[name]), name
+
+
 @pytest.mark.parametrize("preset_name", list(PRESETS))
 def test_kernel_matches_numpy_on_recorded_cliques(preset_name):
     params = preset(preset_name)
@@ -175,18 +183,8 @@ def test_parallel_kernel_equals_the_serial_one(monkeypatch):
         par = plan(obs, scene, params, kernel="numba")
         monkeypatch.setattr(plan_module, "PARALLEL_M", 10**9)
         ser = plan(obs, scene, params, kernel="numba")
-        for name in ("u", "v_cmd", "u_star", "choice", "sweeps", "q_peak"):
-            assert np.array_equal(getattr(par, name), getattr(ser, name)), name
-        for name in TERMS:
-            assert np.array_equal(par.terms[name], ser.terms[name]), name
+        _same_result(par, ser)
     assert len(plan_kernel_parallel.signatures) == 1
-
-
-def _same_result(a, b) -> None:
-    for name in ("u", "v_cmd", "u_star", "choice", "sweeps", "q_peak"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    for name in TERMS:
-        assert np.array_equal(a.terms[name], b.terms[name]), name
 
 
 def test_neighbour_rows_are_a_hint_that_changes_no_bit():
