@@ -4,6 +4,7 @@ planner's own terms; the view a lab reads (units, named modes, events); bad inpu
 
 from __future__ import annotations
 
+import copy
 import json
 import socket
 
@@ -77,11 +78,24 @@ def _tamper(src, dst, row, drone, delta):
     )
 
 
+def _decision_moves(rec, i, k, delta) -> bool:
+    """Whether drone i's tick k decides otherwise when its frame has drone i moved by `delta` (replanned alone)."""
+    d = rec.ticks[i][k][1]
+    moved = copy.copy(rec)
+    moved.p = rec.p.copy()
+    moved.p[rec.frame_row[d.frame], i] += delta
+    core = replan._core(moved, moved.setups[rec.names[i]])
+    return replan._same(replan.replan_tick(core, moved, d), d) is not None
+
+
 def test_a_tampered_frame_is_caught_and_named(flight, rec, tmp_path, capsys):
+    delta = np.array([0.6, -0.6, 0.0], np.float32)
     used: dict[int, list[tuple[int, int]]] = {}
     for i, ticks in enumerate(rec.ticks):
         for k, (_, d) in enumerate(ticks):
             used.setdefault(d.frame, []).append((i, k))
+    # a frame one tick alone planned on, late in the flight, where the move changes that tick's decision (a drone
+    # holding its place in the letter may keep its candidate and rc however far it is moved)
     i, k = next(
         v[0]
         for f, v in sorted(used.items())
@@ -89,10 +103,11 @@ def test_a_tampered_frame_is_caught_and_named(flight, rec, tmp_path, capsys):
         and not rec.ticks[v[0][0]][v[0][1]][1].stale
         and rec.ticks[v[0][0]][v[0][1]][1].choice >= 0
         and rec.ticks[v[0][0]][v[0][1]][0] > rec.ticks[v[0][0]][len(rec.ticks[v[0][0]]) // 2][0]
+        and _decision_moves(rec, *v[0], delta)
     )
     d = rec.ticks[i][k][1]
     bad = tmp_path / "tampered.rrd"
-    _tamper(flight[0], bad, rec.frame_row[d.frame], i, np.array([0.6, -0.6, 0.0], np.float32))
+    _tamper(flight[0], bad, rec.frame_row[d.frame], i, delta)
     v = replan.verify(replan.load_inputs(bad))
     assert v.identical == v.ticks - 1
     assert v.first_difference.startswith(f"{rec.names[i]} tick {d.seq} (frame {d.frame},"), v.first_difference
