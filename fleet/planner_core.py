@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fleet.messages import MissionState, PlannerDiag, ShapeDef, SwarmState
-from fleet.rc import RcGains, rc_command
+from fleet.rc import RcGains, rc_sticks
 from planner.errors import InputError
 from planner.navigation import follow_route
 from planner.obstacles import Obstacles
@@ -232,10 +232,9 @@ class PlannerCore:
         result = plan(obs, self._scene[3], self.params)
         compute_us = (time.perf_counter() - t0) * 1e6
         self.u_last = result.u[0].copy()
-        rc = rc_command(
-            result.v_cmd, np.array([swarm.position[me, 2]]), np.array([yaw]), mission.height, self.yaw_ref, self.gains
-        )[0]
-        return Tick(tuple(int(v) for v in rc), False, result, frame, age_ms, compute_us, own_yaw)  # type: ignore[arg-type]
+        vx, vy = result.v_cmd[0].tolist()
+        rc = rc_sticks(vx, vy, float(swarm.position[me, 2]), yaw, mission.height, self.yaw_ref, self.gains)
+        return Tick(rc, False, result, frame, age_ms, compute_us, own_yaw)
 
 
 def planned_observation(

@@ -8,8 +8,9 @@ c = +up = k_z·(z_ref − z), d = +clockwise = −k_yaw·wrap(ψ_ref − ψ). Th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import numpy.typing as npt
@@ -66,23 +67,37 @@ def rc_command(
     if z.shape != (m,) or yaw.shape != (m,):
         raise InputError(f"rc_command: z and yaw must have shape ({m},), got {z.shape} and {yaw.shape}")
     z_ref, yaw_ref = np.asarray(z_ref, float), np.asarray(yaw_ref, float)
-    c, s = np.cos(yaw), np.sin(yaw)
-    out = np.empty((m, 4))
-    out[:, 0] = -gains.k_v * (c * v_xy[:, 1] - s * v_xy[:, 0])  # a = −k_v·left
-    out[:, 1] = gains.k_v * (c * v_xy[:, 0] + s * v_xy[:, 1])  # b = k_v·forward
-    ab = out[:, :2]
-    peak = np.abs(ab).max(axis=1, keepdims=True)
-    ab *= np.minimum(1.0, gains.rc_max / np.maximum(peak, 1e-12))
-    yaw_err = (yaw_ref - yaw + np.pi) % (2 * np.pi) - np.pi
-    out[:, 2] = gains.k_z * (z_ref - z)
-    out[:, 3] = -gains.k_yaw * yaw_err
-    if not np.isfinite(out).all():  # any non-finite input makes a stick NaN or ±inf before the clamp below
-        bad = [
-            name
-            for name, arr in (("v_xy", v_xy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
-            if not np.isfinite(arr).all()
-        ]
-        raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")
-    cd = out[:, 2:]
-    np.minimum(np.maximum(cd, -gains.rc_max, out=cd), gains.rc_max, out=cd)
-    return np.rint(out, out=out).astype(np.int64)
+    if z_ref.shape not in ((), (m,)) or yaw_ref.shape not in ((), (m,)):
+        raise InputError(
+            f"rc_command: z_ref and yaw_ref must be scalars or ({m},), got {z_ref.shape} and {yaw_ref.shape}"
+        )
+    columns = (np.broadcast_to(a, (m,)).tolist() for a in (v_xy[:, 0], v_xy[:, 1], z, yaw, z_ref, yaw_ref))
+    sticks = [
+        rc_sticks(vx, vy, h, psi, h_ref, psi_ref, gains)
+        for vx, vy, h, psi, h_ref, psi_ref in zip(*columns, strict=True)
+    ]
+    return np.array(sticks, dtype=np.int64).reshape(m, 4)
+
+
+def rc_sticks(
+    vx: float, vy: float, z: float, yaw: float, z_ref: float, yaw_ref: float, gains: RcGains
+) -> tuple[int, int, int, int]:
+    """One drone's sticks a b c d (module docstring; rc_command's row), in Python floats: a planner sends one a
+    tick, and numpy's calls on (1, 4) arrays cost more than the arithmetic. InputError naming a non-finite input."""
+    if not all(map(math.isfinite, (vx, vy, z, yaw, z_ref, yaw_ref))):
+        _not_finite(("v_xy", vx, vy), ("z", z), ("yaw", yaw), ("z_ref", z_ref), ("yaw_ref", yaw_ref))
+    c, s = math.cos(yaw), math.sin(yaw)
+    a = -gains.k_v * (c * vy - s * vx)  # a = −k_v·left
+    b = gains.k_v * (c * vx + s * vy)  # b = k_v·forward
+    scale = min(1.0, gains.rc_max / max(abs(a), abs(b), 1e-12))
+    yaw_err = (yaw_ref - yaw + math.pi) % (2 * math.pi) - math.pi
+    up, turn = gains.k_z * (z_ref - z), -gains.k_yaw * yaw_err
+    if not all(map(math.isfinite, (a, b, up, turn))):
+        _not_finite(("sticks (inputs too large)", math.inf))
+    lim = gains.rc_max
+    return round(a * scale), round(b * scale), round(min(max(up, -lim), lim)), round(min(max(turn, -lim), lim))
+
+
+def _not_finite(*named: tuple[Any, ...]) -> NoReturn:
+    bad = [name for name, *values in named if not all(map(math.isfinite, values))]
+    raise InputError(f"rc_command: {' and '.join(bad)} {'is' if len(bad) == 1 else 'are'} not finite")

@@ -22,8 +22,8 @@ def _query(tree: cKDTree, points: Array, rows: IntArray, k: int, exclude_self: b
         return np.zeros((len(points), k), dtype=np.int64), np.zeros((len(points), k), dtype=bool)
     dist, idx = tree.query(points, k=want)
     dist, idx = dist.reshape(len(points), want), idx.reshape(len(points), want)
-    if exclude_self and n >= want and len(points) and np.array_equal(idx[:, 0], rows) and np.isfinite(dist).all():
-        # the common case: k others for every row, and each row came back first
+    if exclude_self and n >= want and len(points) and (idx[:, 0] == rows).all():
+        # the common case: k others for every row (a tree holds finite points only), and each row came back first
         return np.ascontiguousarray(idx[:, 1:], dtype=np.int64), np.ones((len(points), k), dtype=bool)
     keep = np.isfinite(dist)
     if exclude_self and len(points) and (idx[:, 0] == rows).all() and keep[:, 0].all():
@@ -44,7 +44,9 @@ def _rows_of(value: npt.ArrayLike, n: int, name: str, sel: IntArray | None = Non
     if arr.shape not in ((2,), (n, 2)):
         raise InputError(f"observe: {name} must have shape (2,) or ({n}, 2), got {arr.shape}")
     if arr.ndim == 1:
-        return np.broadcast_to(arr, (n if sel is None else len(sel), 2))
+        rows = np.empty((n if sel is None else len(sel), 2))  # not np.broadcast_to: slower, and the kernel copies it
+        rows[:] = arr
+        return rows
     return arr if sel is None else arr[sel]
 
 
@@ -94,7 +96,7 @@ def observe(
         mine = (p[sel], v[sel], u_last[sel])
         idx, valid = _query(cKDTree(p), mine[0], sel, k, exclude_self=True)
     vd, gl = (_rows_of(a, n, name, sel) for a, name in ((v_d, "v_d"), (goal, "goal")))
-    nbr = [a[idx] for a in (p, v, u_last)]  # (R, k, 2) each
+    nbr = [a.take(idx, axis=0) for a in (p, v, u_last)]  # (R, k, 2) each (take: a quarter of p[idx]'s time)
     every = valid.all()
     if not every:
         for a in nbr:

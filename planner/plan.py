@@ -28,7 +28,6 @@ PlanResult.terms holds, for the chosen candidate of each robot, the terms of its
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import threading
@@ -182,15 +181,16 @@ def advance(obs: Observation, delay_s: float, v_max: float = math.inf) -> Observ
         raise ValueError(f"advance: delay_s must be finite and ≥ 0, got {delay_s!r}")
     if delay_s == 0:
         return obs
-    p, v = predict(obs.p, obs.v, obs.u_last, delay_s, v_max)
-    nbr_p, nbr_v = predict(obs.nbr_p, obs.nbr_v, obs.nbr_u, delay_s, v_max)
-    return dataclasses.replace(
-        obs,
-        p=p,
-        v=v,
-        nbr_p=np.where(obs.nbr_valid[..., None], nbr_p, obs.nbr_p),
-        nbr_v=np.where(obs.nbr_valid[..., None], nbr_v, obs.nbr_v),
-    )
+    m = obs.m
+    both = [np.concatenate((own, nbr.reshape(-1, 2))) for own, nbr in ((obs.p, obs.nbr_p), (obs.v, obs.nbr_v))]
+    u = np.concatenate((obs.u_last, obs.nbr_u.reshape(-1, 2)))
+    p, v = predict(both[0], both[1], u, delay_s, v_max)  # the robots' rows, then their neighbours' (one call)
+    nbr_p, nbr_v = p[m:].reshape(obs.nbr_p.shape), v[m:].reshape(obs.nbr_v.shape)
+    if not obs.nbr_valid.all():  # a padded neighbour keeps its values
+        nbr_p, nbr_v = (
+            np.where(obs.nbr_valid[..., None], new, old) for new, old in ((nbr_p, obs.nbr_p), (nbr_v, obs.nbr_v))
+        )
+    return Observation(p[:m], v[:m], obs.u_last, obs.v_d, obs.goal, nbr_p, nbr_v, obs.nbr_u, obs.nbr_valid, obs.nbr_row)
 
 
 KERNELS = ("numba", "numpy")

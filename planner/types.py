@@ -45,10 +45,20 @@ class Observation:
 
     def __post_init__(self) -> None:
         m = self.p.shape[0]
+        k = self.nbr_valid.shape[1] if self.nbr_valid.ndim == 2 else -1
+        shapes = (self.p.shape, self.v.shape, self.u_last.shape, self.v_d.shape, self.goal.shape, self.nbr_valid.shape)
+        nbr = (self.nbr_p.shape, self.nbr_v.shape, self.nbr_u.shape)
+        if (
+            shapes != ((m, 2),) * 5 + ((m, k),)
+            or nbr != ((m, k, 2),) * 3
+            or (self.nbr_row is not None and self.nbr_row.shape != (m, k))
+        ):  # one compare on the common path (an Observation is built every step); below, which field is wrong
+            self._name_the_wrong_shape(m, k)
+
+    def _name_the_wrong_shape(self, m: int, k: int) -> None:
         for name in ("p", "v", "u_last", "v_d", "goal"):
             if getattr(self, name).shape != (m, 2):
                 raise ValueError(f"Observation.{name} must have shape ({m}, 2), got {getattr(self, name).shape}")
-        k = self.nbr_valid.shape[1] if self.nbr_valid.ndim == 2 else -1
         if self.nbr_valid.shape != (m, k):
             raise ValueError(f"Observation.nbr_valid must have shape ({m}, k), got {self.nbr_valid.shape}")
         for name in ("nbr_p", "nbr_v", "nbr_u"):

@@ -94,4 +94,6 @@ class VelocityTracking:
 
 def _row_major(a: Array) -> Array:
     """a as a float64 C-contiguous array, as the compiled steps take it (copied only if it is not)."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a  # the common case, without np.require's argument handling
     return np.require(a, np.float64, "C")

@@ -5,6 +5,7 @@ import pytest
 
 from planner.errors import InputError
 from planner.neighbours import knn, observe
+from planner.types import Observation
 
 
 def test_knn_on_a_line():
@@ -82,3 +83,21 @@ def test_observe_names_the_culprit(kwargs, culprit):
     args.update(kwargs)
     with pytest.raises(InputError, match=culprit):
         observe(**args)
+
+
+@pytest.mark.parametrize(
+    "field, bad, message",
+    [
+        ("v", np.zeros((2, 2)), r"Observation.v must have shape \(3, 2\), got \(2, 2\)"),
+        ("goal", np.zeros((3, 1)), r"Observation.goal must have shape \(3, 2\), got \(3, 1\)"),
+        ("nbr_valid", np.ones((3, 2, 1), bool), r"Observation.nbr_valid must have shape \(3, k\)"),
+        ("nbr_u", np.zeros((3, 2, 3)), r"Observation.nbr_u must have shape \(3, 2, 2\), got \(3, 2, 3\)"),
+        ("nbr_row", np.zeros((3, 1), np.int64), r"Observation.nbr_row must have shape \(3, 2\), got \(3, 1\)"),
+    ],
+)
+def test_observation_names_the_field_of_the_wrong_shape(field, bad, message):
+    obs = observe(np.arange(6.0).reshape(3, 2), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros(2), np.zeros(2), 2)
+    fields = {name: getattr(obs, name) for name in Observation.__dataclass_fields__}
+    assert Observation(**fields).m == 3 and obs.nbr_row is not None  # the fields as observe() built them pass
+    with pytest.raises(ValueError, match=message):
+        Observation(**{**fields, field: bad})
