@@ -15,7 +15,7 @@ mission's shape or route not received yet) → rc 0 0 0 0 is sent explicitly at 
 
 Delay: a command planned now takes effect when it reaches the drone, so every state (own and neighbours') is
 predicted ahead by the pose's age at plan time plus the radio's one-way delay (RcSender.one_way_s, measured by
-`battery?` round trips on the rc socket) before planning (planner.plan.advance).
+`battery?` round trips on the rc socket) before planning (`observation`'s delay_s).
 
 Route phases fly planner.navigation.follow_route on the mission's RouteDef at its t_route, the law of the
 batch simulator (sim_backend.scenarios). Every RouteDef of a tick is kept (the manager sends them all at 1 Hz).
@@ -36,7 +36,7 @@ from planner.errors import InputError
 from planner.navigation import follow_route
 from planner.obstacles import Obstacles
 from planner.params import GRFParams
-from planner.plan import TERMS, advance, plan
+from planner.plan import TERMS, plan
 from planner.shapes import RegionView, Shape, prepare
 from planner.trajectory import Route
 from planner.types import Observation, PlanResult, Scene
@@ -88,44 +88,72 @@ def observation(
     u_last: Array,
     v_max: float,
     route: Route | None = None,
+    delay_s: float = 0.0,
 ) -> Observation:
-    """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position.
+    """The Observation (M = 1) of record `me` of `swarm`: its k nearest other records by planar position, every
+    state predicted delay_s [s] ahead (eq. dynamics, planner.candidates.predict: the drone under u_last, each
+    neighbour under zero input — its own is unknown —, speeds clipped at v_max).
 
     u_last (2,) own last acceleration [m/s²]; neighbours' u are unknown (zeros); untracked records are kept
     at their last pose with zero velocity (a record with no position yet is no neighbour: nothing to keep clear
     of). v_d: mission.v_d, or with a mission.route_id planner.navigation's follow_route along `route` (that
-    route's, required then) at mission.t_route. Built with few numpy calls: it runs on the latency path.
+    route's, required then) at mission.t_route, from the pose as measured. Built in Python floats: it runs on the
+    latency path, where numpy's calls on (1, 2) arrays cost more than the arithmetic (tests: bit-identical to
+    predict).
     """
-    p_all = swarm.position[:, :2]
-    v_raw = swarm.velocity[:, :2]
-    v_all = np.where(swarm.tracking[:, None] & np.isfinite(v_raw), v_raw, 0.0)
-    p = p_all[me]
-    d2 = np.square(p_all - p).sum(axis=1)
-    d2[me] = np.nan  # sorts after every finite distance, with the unknown positions
-    order = np.argsort(d2, kind="stable")[:k]
-    nearest = order[np.isfinite(d2[order])]
-    n = nearest.size
-    nbr = np.zeros((3, 1, k, 2))  # positions, velocities, last inputs (unknown: zero)
-    nbr[0, 0, :n], nbr[1, 0, :n] = p_all[nearest], v_all[nearest]
-    valid = np.zeros((1, k), dtype=bool)
-    valid[0, :n] = True
+    if not (math.isfinite(delay_s) and delay_s >= 0):
+        raise ValueError(f"observation: delay_s must be finite and ≥ 0, got {delay_s!r}")
+    xy = swarm.position[:, :2].tolist()
+    px, py = xy[me]
+    d2 = [(x - px) * (x - px) + (y - py) * (y - py) for x, y in xy]
+    nearest = sorted((i for i, d in enumerate(d2) if i != me and math.isfinite(d)), key=d2.__getitem__)[:k]
+    vel, tracked = swarm.velocity[:, :2].tolist(), swarm.tracking.tolist()
+    states = [_state(xy[i], vel[i], tracked[i]) for i in (me, *nearest)]
+    ux, uy = np.asarray(u_last, dtype=float).tolist()
+    if delay_s > 0:
+        states = [_ahead(s, ux, uy, delay_s, v_max) for s in states[:1]] + [
+            _ahead(s, 0.0, 0.0, delay_s, v_max) for s in states[1:]
+        ]
+    n = len(nearest)
+    pad = [(0.0, 0.0, 0.0, 0.0)] * (k - n)
     v_d = np.array([mission.v_d], dtype=float)
     if mission.route_id:
         if route is None:
             raise InputError(f"mission route {mission.route_id} is needed for its v_d and was not given")
-        v_d = follow_route(route, mission.t_route, p[None], v_max).reshape(1, 2)
-    goal = np.array([mission.goal if all(map(math.isfinite, mission.goal)) else p], dtype=float)
+        v_d = follow_route(route, mission.t_route, np.array([[px, py]]), v_max).reshape(1, 2)
+    goal = mission.goal if all(map(math.isfinite, mission.goal)) else (px, py)
+    (x, y, vx, vy), nbr = states[0], states[1:] + pad
     return Observation(
-        p=p[None],
-        v=v_all[me : me + 1],
-        u_last=np.asarray(u_last, float).reshape(1, 2),
+        p=np.array([[x, y]]),
+        v=np.array([[vx, vy]]),
+        u_last=np.array([[ux, uy]]),
         v_d=v_d,
-        goal=goal,
-        nbr_p=nbr[0],
-        nbr_v=nbr[1],
-        nbr_u=nbr[2],
-        nbr_valid=valid,
+        goal=np.array([goal], dtype=float),
+        nbr_p=np.array([[s[:2] for s in nbr]], dtype=float).reshape(1, k, 2),
+        nbr_v=np.array([[s[2:] for s in nbr]], dtype=float).reshape(1, k, 2),
+        nbr_u=np.zeros((1, k, 2)),
+        nbr_valid=np.array([[True] * n + [False] * (k - n)], dtype=bool).reshape(1, k),
     )
+
+
+def _state(p: list[float], v: list[float], tracked: bool) -> tuple[float, float, float, float]:
+    """A record's (x, y, vx, vy) as a neighbour's: its velocity zero when untracked, each non-finite component zero."""
+    (x, y), (vx, vy) = p, v
+    return x, y, vx if tracked and math.isfinite(vx) else 0.0, vy if tracked and math.isfinite(vy) else 0.0
+
+
+def _ahead(
+    state: tuple[float, float, float, float], ux: float, uy: float, t: float, v_max: float
+) -> tuple[float, float, float, float]:
+    """(x, y, vx, vy) of one state after t [s] under input u (eq. dynamics): planner.candidates.predict's
+    arithmetic, in the same order — v' = v + u·t scaled to ‖v'‖ ≤ v_max, p' = p + ½t(v + v')."""
+    px, py, vx, vy = state
+    nx, ny = vx + ux * t, vy + uy * t
+    speed = math.sqrt(nx * nx + ny * ny)
+    if speed > v_max:
+        scale = v_max / speed
+        nx, ny = nx * scale, ny * scale
+    return px + 0.5 * t * (vx + nx), py + 0.5 * t * (vy + ny), nx, ny
 
 
 def scene(mission: MissionState, shape: Shape | None, obstacles: Obstacles) -> Scene:
@@ -249,9 +277,8 @@ def planned_observation(
     link_delay_s: float,
 ) -> Observation:
     """What a tick plans on: the observation of record `me`, predicted the pose age plus the radio's one-way delay
-    ahead (planner.plan.advance), to when the command takes effect."""
-    obs = observation(swarm, me, mission, k, u_last, v_max, route)
-    return advance(obs, max(0.0, age_ms) / 1e3 + link_delay_s, v_max)
+    ahead, to when the command takes effect."""
+    return observation(swarm, me, mission, k, u_last, v_max, route, max(0.0, age_ms) / 1e3 + link_delay_s)
 
 
 def _row(swarm: SwarmState, drone_id: int) -> int | None:

@@ -173,26 +173,6 @@ def _unary(cl: _Clique, obs: Observation, scene: Scene, const: _Constants, param
     )
 
 
-def advance(obs: Observation, delay_s: float, v_max: float = math.inf) -> Observation:
-    """obs as it will be delay_s [s] later, when a command planned now takes effect (eq. dynamics): each robot
-    under its last input u_last, each neighbour under its nbr_u (zero when unknown), speeds clipped at v_max.
-    The planner process passes the pose age plus the radio's one-way delay (fleet.planner_node)."""
-    if not (math.isfinite(delay_s) and delay_s >= 0):
-        raise ValueError(f"advance: delay_s must be finite and ≥ 0, got {delay_s!r}")
-    if delay_s == 0:
-        return obs
-    m = obs.m
-    both = [np.concatenate((own, nbr.reshape(-1, 2))) for own, nbr in ((obs.p, obs.nbr_p), (obs.v, obs.nbr_v))]
-    u = np.concatenate((obs.u_last, obs.nbr_u.reshape(-1, 2)))
-    p, v = predict(both[0], both[1], u, delay_s, v_max)  # the robots' rows, then their neighbours' (one call)
-    nbr_p, nbr_v = p[m:].reshape(obs.nbr_p.shape), v[m:].reshape(obs.nbr_v.shape)
-    if not obs.nbr_valid.all():  # a padded neighbour keeps its values
-        nbr_p, nbr_v = (
-            np.where(obs.nbr_valid[..., None], new, old) for new, old in ((nbr_p, obs.nbr_p), (nbr_v, obs.nbr_v))
-        )
-    return Observation(p[:m], v[:m], obs.u_last, obs.v_d, obs.goal, nbr_p, nbr_v, obs.nbr_u, obs.nbr_valid, obs.nbr_row)
-
-
 KERNELS = ("numba", "numpy")
 _DEFAULT = ["numba"]
 

@@ -26,6 +26,7 @@ from fleet.planner_rig import PlannerRig
 from fleet.rc import RcGains
 from fleet.supervisor import planner_command
 from fleet.turns import TurnDealer
+from planner.candidates import predict
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import preset
@@ -366,6 +367,41 @@ def test_observation_keeps_k_nearest_including_untracked_last_poses():
     assert obs.nbr_valid[0].tolist() == [True] * 3 + [False] * 3
     assert obs.nbr_p[0, :3].tolist() == [[0.5, 0.0], [-1.0, 0.0], [0.0, 2.0]]  # not the NaN one at (5, 0)
     assert obs.nbr_v[0, :3].tolist() == [[0.0, 0.0], [0.0, 0.0], [0.2, 0.2]] and np.isfinite(obs.nbr_v).all()
+
+
+def test_observation_predicts_own_and_neighbour_states_by_the_delay():
+    sw = _swarm((0.0, 0.0, 1.0), 0.0, [(1.0, 1.0, 1.0)])
+    vel = np.array([[0.2, 0.0, 0.0], [0.0, 0.1, 0.0]])
+    sw = SwarmState(sw.frame, 0, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw, vel, sw.tracking)
+    obs = observation(sw, 0, _mission(), 2, np.array([0.5, 0.0]), 0.5, delay_s=0.2)
+    assert obs.p[0].tolist() == pytest.approx([0.2 * 0.2 + 0.5 * 0.5 * 0.04, 0.0])  # p + v t + ½ u t²
+    assert obs.v[0].tolist() == pytest.approx([0.3, 0.0])
+    assert obs.nbr_valid.tolist() == [[True, False]]
+    assert np.allclose(obs.nbr_p[0], [[1.0, 1.02], [0.0, 0.0]])  # under zero input; the padding slot stays zero
+    assert np.array_equal(observation(sw, 0, _mission(), 2, np.array([0.5, 0.0]), 0.5).p, [[0.0, 0.0]])
+    with pytest.raises(ValueError, match="delay_s"):
+        observation(sw, 0, _mission(), 2, np.zeros(2), 0.5, delay_s=math.nan)
+
+
+def test_observation_prediction_is_planner_predict_bit_for_bit():
+    """observation() predicts in Python floats; planner.candidates.predict (eq. dynamics, numpy) is the law: the
+    same bits for 400 random states, over 100 of them clipped at v_max."""
+    rng = np.random.default_rng(7)
+    clipped = 0
+    for _ in range(100):
+        pos = np.c_[rng.uniform(-3, 3, (4, 2)), np.ones(4)]
+        vel = np.c_[rng.uniform(-0.6, 0.6, (4, 2)), np.zeros(4)]
+        sw = _swarm(tuple(pos[0]), 0.0, [tuple(p) for p in pos[1:]])
+        sw = SwarmState(sw.frame, 0, sw.publish_ns, sw.drone_id, sw.position, sw.quaternion, sw.yaw, vel, sw.tracking)
+        u, t = rng.uniform(-0.7, 0.7, 2), float(rng.uniform(0.0, 0.3))
+        obs = observation(sw, 0, _mission(), 3, u, 0.5, delay_s=t)
+        p_own, v_own = predict(pos[:1, :2], vel[:1, :2], u[None], t, 0.5)
+        assert np.array_equal(obs.p, p_own) and np.array_equal(obs.v, v_own)
+        order = np.argsort(np.square(pos[1:, :2] - pos[0, :2]).sum(axis=1), kind="stable") + 1
+        p_nbr, v_nbr = predict(pos[order, :2], vel[order, :2], np.zeros((3, 2)), t, 0.5)
+        assert np.array_equal(obs.nbr_p[0], p_nbr) and np.array_equal(obs.nbr_v[0], v_nbr)
+        clipped += int(np.isclose(np.hypot(*v_own.T), 0.5).sum() + np.isclose(np.hypot(*v_nbr.T), 0.5).sum())
+    assert clipped > 100
 
 
 def _route_mission(route_id: int, t_route: float, leader) -> MissionState:

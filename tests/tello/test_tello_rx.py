@@ -82,30 +82,6 @@ def test_out_dir_is_checked_before_take_off(tmp_path: Path) -> None:
         check_out_dir(tmp_path, 1e9)
 
 
-def test_advance_predicts_own_and_neighbour_states_by_the_delay() -> None:
-    from planner.plan import advance
-    from planner.types import Observation
-
-    obs = Observation(
-        p=np.zeros((1, 2)),
-        v=np.array([[0.2, 0.0]]),
-        u_last=np.array([[0.5, 0.0]]),
-        v_d=np.zeros((1, 2)),
-        goal=np.zeros((1, 2)),
-        nbr_p=np.ones((1, 2, 2)),
-        nbr_v=np.array([[[0.0, 0.1], [0.0, 0.1]]]),
-        nbr_u=np.zeros((1, 2, 2)),
-        nbr_valid=np.array([[True, False]]),
-    )
-    a = advance(obs, 0.2, v_max=0.5)
-    assert a.p[0].tolist() == pytest.approx([0.2 * 0.2 + 0.5 * 0.5 * 0.04, 0.0])  # p + v t + ½ u t²
-    assert a.v[0].tolist() == pytest.approx([0.3, 0.0])
-    assert np.allclose(a.nbr_p[0], [[1.0, 1.02], [1.0, 1.0]])  # a padding slot is left alone
-    assert advance(obs, 0.0) is obs
-    with pytest.raises(ValueError, match="delay_s"):
-        advance(obs, math.nan)
-
-
 def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
     import socket
     import threading
