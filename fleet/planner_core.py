@@ -111,9 +111,8 @@ def observation(
     states = [_state(xy[i], vel[i], tracked[i]) for i in (me, *nearest)]
     ux, uy = np.asarray(u_last, dtype=float).tolist()
     if delay_s > 0:
-        states = [_ahead(s, ux, uy, delay_s, v_max) for s in states[:1]] + [
-            _ahead(s, 0.0, 0.0, delay_s, v_max) for s in states[1:]
-        ]
+        own = _ahead(states[0], ux, uy, delay_s, v_max)
+        states = [own] + [_ahead(s, 0.0, 0.0, delay_s, v_max) for s in states[1:]]
     n = len(nearest)
     pad = [(0.0, 0.0, 0.0, 0.0)] * (k - n)
     v_d = np.array([mission.v_d], dtype=float)

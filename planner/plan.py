@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from common.arrays import compiled_arg
 from planner.candidates import candidate_inputs, clip_speed, predict
 from planner.energies import EPS, phi_beta, psi_o, psi_ri_at, psi_ro_at, w_o
 from planner.errors import InputError
@@ -384,7 +385,7 @@ def _kernel_constants(params: GRFParams) -> tuple[Array, Array, Array]:
     cand_f = np.ascontiguousarray(
         np.stack([const.acc_mag[:, 0], const.u_theta[:, 0], const.u_moving[:, 0]]), dtype=float
     )
-    return const.u.copy(), cand_f, par  # writable, as every kernel argument (_arg)
+    return const.u.copy(), cand_f, par  # writable, as every kernel argument (compiled_arg)
 
 
 def _region_args(scene: Scene, params: GRFParams) -> _RegionArgs:
@@ -425,7 +426,7 @@ def _region_tables(shape: Shape, r_sen: float, r_occ: float) -> tuple[tuple[np.n
     index = np.full((h, w), -1, dtype=np.int32)
     index[shape.mask] = np.arange(shape.n, dtype=np.int32)  # row-major, as Shape.cells
     tables = tuple(
-        _arg(a, a.dtype)
+        compiled_arg(a, a.dtype)
         for a in (st.patches, st.inside, st.occupied, st.byte_sums.T, nt.near, index, nt.ring, shape.cells)
     )
     return ri, tables  # type: ignore[return-value]
@@ -442,19 +443,14 @@ def _beta_args(obs: Observation, scene: Scene, params: GRFParams) -> tuple[Array
     b = q.shape[1]
     seen = seen.reshape(m, 1 + k, b)
     seen[:, 1:] &= obs.nbr_valid[:, :, None]
-    return _arg(q.reshape(m, 1 + k, b, 2), float), _arg(dist.reshape(m, 1 + k, b), float), _arg(seen, np.bool_)
+    return (
+        compiled_arg(q.reshape(m, 1 + k, b, 2), float),
+        compiled_arg(dist.reshape(m, 1 + k, b), float),
+        compiled_arg(seen, np.bool_),
+    )
 
 
 _NO_BETA = (np.zeros((1, 1, 0, 2)), np.zeros((1, 1, 0)), np.zeros((1, 1, 0), dtype=np.bool_))
-
-
-def _arg(a: np.ndarray, dtype: npt.DTypeLike) -> np.ndarray:
-    """a as a C-contiguous, writable array of dtype (copied only if it is not): numba compiles one specialisation
-    per array type, and a read-only or strided array is another type — a compile of tens of seconds."""
-    flags = a.flags
-    if flags.c_contiguous and flags.writeable and a.dtype == dtype:
-        return a  # the common case, without np.require's argument handling (a few µs, 11 arrays a step)
-    return np.require(a, dtype, ("C", "W"))
 
 
 @functools.lru_cache(maxsize=8)
@@ -474,7 +470,7 @@ def _plan_numba(obs: Observation, scene: Scene, params: GRFParams) -> PlanResult
     cand, cand_f, par = _kernel_constants(params)
     m = obs.m
     parallel = m >= PARALLEL_M
-    f = _arg
+    f = compiled_arg
     out_u, out_vcmd, out_ustar = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2))
     choice, sweeps, terms = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty((len(TERMS), m))
     q_peak = np.empty(m)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from common.arrays import compiled_arg
 from planner.limits import clip_norm
 
 Array = npt.NDArray[np.float64]
@@ -55,7 +56,8 @@ class DoubleIntegrator:
         """
         from sim_backend.batch_kernels import double_integrator_advance
 
-        p, v, u = _row_major(p), _row_major(v), _row_major(u)
+        f64 = np.float64
+        p, v, u = compiled_arg(p, f64), compiled_arg(v, f64), compiled_arg(u, f64)
         p_new, v_new = np.empty_like(p), np.empty_like(v)
         double_integrator_advance(p, v, u, dt, substeps, self.v_max, self.u_max, p_new, v_new)
         return p_new, v_new
@@ -86,14 +88,8 @@ class VelocityTracking:
         from sim_backend.batch_kernels import velocity_tracking_advance
 
         d = math.exp(-(dt / substeps) / self.tau)
-        p, v, c = _row_major(p), _row_major(v), _row_major(v_cmd)
+        f64 = np.float64
+        p, v, c = compiled_arg(p, f64), compiled_arg(v, f64), compiled_arg(v_cmd, f64)
         p_new, v_new = np.empty_like(p), np.empty_like(v)
         velocity_tracking_advance(p, v, c, dt, substeps, self.v_max, d, d**substeps, self.a_max, p_new, v_new)
         return p_new, v_new
-
-
-def _row_major(a: Array) -> Array:
-    """a as a float64 C-contiguous array, as the compiled steps take it (copied only if it is not)."""
-    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous:
-        return a  # the common case, without np.require's argument handling
-    return np.require(a, np.float64, "C")
