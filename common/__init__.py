@@ -1,1 +1,1 @@
-"""Small pure parsers every package of tello-fleet shares; it imports none of them."""
+"""Small pure helpers every package of tello-fleet shares (parsers, kernel arguments); it imports none of them."""

@@ -75,9 +75,10 @@ class ManagerOptions:
 
 @dataclass(frozen=True)
 class Snapshot:
-    """What the console shows (Manager.snapshot): the stage ('connecting', 'pre-flight', 'flying', 'down'), each
-    drone's mode, the latest health (None before the first), each planner's latest plan time [µs], the mission
-    time [s] (−1 before take-off) and step index, signals so far and failsafe events so far."""
+    """What the console shows (Manager.snapshot): the stage ('connecting', 'starting planners …', 'pre-flight',
+    'flying', 'down'), each drone's mode, the latest health (None before the first), each planner's latest plan
+    time [µs], the mission time [s] (−1 before take-off) and step index, signals so far and failsafe events so
+    far."""
 
     stage: str
     modes: dict[str, Mode]
@@ -340,6 +341,7 @@ class Manager:
                 certs_dir=cfg.zenoh.cert_dir,
             )
             _closing(stack, self.supervisor.close)
+            self.stage = "starting planners (a machine's first run compiles their kernel: ≈ 1 min)"
             self.supervisor.start()
             missing = self.supervisor.wait_alive(self.opt.planner_start_s)
             if missing:

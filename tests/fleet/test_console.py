@@ -155,6 +155,10 @@ def test_console_plain_lines_in_a_pipe(short_flight):
         stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
     )
     assert re.search(stamp + r"modes: TAKING_OFF ×3$", out, re.M)
+    # the stages in order (a pre-flight shorter than the console's sampling period is not printed)
+    stages = [re.search(stamp + re.escape(s), out, re.M) for s in ("connecting", "starting planners (")]
+    stages += [re.search(stamp + s + "$", out, re.M) for s in ("flying", "down")]
+    assert all(stages) and sorted(m.start() for m in stages) == [m.start() for m in stages], out
     assert re.search(stamp + r"modes: PLANNER ×3$", out, re.M)
     assert re.search(stamp + r"modes: LANDED ×3$", out, re.M)
     assert re.match(
