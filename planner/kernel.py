@@ -277,20 +277,17 @@ def _node_work(
 
 
 @njit(inline="always", **_OPTS)
+def _state_of(r: int, p: _F64s, v: _F64s, u_last: _F64s) -> tuple[float, float, float, float, float, float]:
+    """Row r's position, velocity and last input: (x, y, vx, vy, ux, uy)."""
+    return p[r, 0], p[r, 1], v[r, 0], v[r, 1], u_last[r, 0], u_last[r, 1]
+
+
+@njit(inline="always", **_OPTS)
 def _holds(
     q: int, m: int, p: _F64s, v: _F64s, u_last: _F64s, px: float, py: float, vx: float, vy: float, lx: float, ly: float
 ) -> bool:
     """Whether q is one of the M rows and holds this very state (position, velocity, last input)."""
-    if q >= m:
-        return False
-    return bool(
-        p[q, 0] == px
-        and p[q, 1] == py
-        and v[q, 0] == vx
-        and v[q, 1] == vy
-        and u_last[q, 0] == lx
-        and u_last[q, 1] == ly
-    )
+    return q < m and _state_of(q, p, v, u_last) == (px, py, vx, vy, lx, ly)
 
 
 @njit(inline="always", **_OPTS)
@@ -317,14 +314,15 @@ def _own_rows(
     (M, 5, C: the features): computed once per robot, and copied into every clique the robot is
     a neighbour in (nbr_row)."""
     for r in range(lo, hi):
+        x, y, vx, vy, ux, uy = _state_of(r, p, v, u_last)
         _node_work(
             r,
-            p[r, 0],
-            p[r, 1],
-            v[r, 0],
-            v[r, 1],
-            u_last[r, 0],
-            u_last[r, 1],
+            x,
+            y,
+            vx,
+            vy,
+            ux,
+            uy,
             cand,
             cand_f,
             par,
@@ -766,15 +764,8 @@ def _plan_rows(
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
         for n in range(nodes):
             if n == 0:
-                px[n], py[n], vx[n], vy[n], lx, ly, ok[n] = (
-                    p[r, 0],
-                    p[r, 1],
-                    v[r, 0],
-                    v[r, 1],
-                    u_last[r, 0],
-                    u_last[r, 1],
-                    True,
-                )
+                px[n], py[n], vx[n], vy[n], lx, ly = _state_of(r, p, v, u_last)
+                ok[n] = True
             else:
                 px[n], py[n], vx[n], vy[n] = (
                     nbr_p[r, n - 1, 0],
