@@ -13,8 +13,12 @@ SWITCH_INTERVAL_S = 0.0005
 
 
 def settle() -> None:
-    """Collect and freeze what start-up built (later collections do not scan it: a full one took 25-45 ms
-    mid-flight) and shorten the GIL's switch interval to SWITCH_INTERVAL_S."""
-    gc.collect()
+    """Freeze what start-up built (later collections do not scan it: a full one took 25-45 ms mid-flight) and
+    shorten the GIL's switch interval to SWITCH_INTERVAL_S.
+
+    No collection first: the manager settles as its drones take off, with mocap frames arriving, and a full
+    collection of its ≈ 190 000 start-up objects held the GIL 0.23 s (it freed none): the frames bunched up
+    behind it and the mocap rate watchdog fired (72 Hz, 145 Hz) at every take-off. A freeze only moves the
+    objects aside."""
     gc.freeze()
     sys.setswitchinterval(SWITCH_INTERVAL_S)

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from fleet import watchdog
 from planner import metrics
 from planner.neighbours import knn
 from planner.shapes import RegionView, Shape
@@ -147,7 +148,12 @@ def summarise(data: FlightData, table: Mapping[str, Array]) -> dict[str, Any]:
         "order_max": _nanmax(table["order"]),
         "shapes": shape_summary(data, table),
         "modes": {name: mode_sequence(data, i) for i, name in enumerate(data.names)},
-        "failsafe_events": [text for _, level, text in data.events if level in ("WARN", "ERROR", "CRITICAL")],
+        "failsafe_events": [
+            text
+            for _, level, text in data.events
+            if level in ("WARN", "ERROR", "CRITICAL") and not text.startswith(watchdog.TEXT_PREFIX)
+        ],
+        "mocap_watchdog_events": [text for _, _, text in data.events if text.startswith(watchdog.TEXT_PREFIX)],
     }
 
 

@@ -538,7 +538,9 @@ class Manager:
                     for a in actions:
                         self._act(n, a)
                 self._tick_hover_and_landings()
-                self._publisher.check()
+                for ev in self._publisher.check():  # into the recording: a flight's mocap health, as it was
+                    level = logging.WARNING if ev.active else logging.INFO
+                    self.flight_log.event(ev.stamp_ns, level, self._publisher.describe(ev))
                 if self.opt.on_tick is not None:
                     self.opt.on_tick(self, t_mission)
                 if now - last_flush >= 1.0:

@@ -29,7 +29,7 @@ from fleet import bus
 from fleet.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
 from fleet.turns import TurnDealer
 from fleet.velocity import CVState, VelocityFilterParams, cv_step
-from fleet.watchdog import MocapWatchdog, WatchdogConfig
+from fleet.watchdog import MocapWatchdog, WatchdogConfig, describe
 from mocap import axes
 from planner.errors import InputError
 
@@ -242,23 +242,14 @@ class StatePublisher:
         with self._lock:
             return PublisherStats(self._received, self._published, self._lost, tuple(sorted(self._unknown)))
 
+    def describe(self, ev: WatchdogEvent) -> str:
+        """An event as the line logged for it (fleet.watchdog.describe)."""
+        return describe(ev, self.drone_map.drones, self._names)
+
     def _emit(self, events: list[WatchdogEvent]) -> None:
         """Log each event and publish it on fleet/health/mocap/event."""
         for ev in events:
-            if ev.kind is WatchdogKind.UNKNOWN_BODY:
-                name = self._names.get(ev.subject, "unnamed")
-                log.warning("mocap: rigid body %d (%s) is not in the drone map: ignored", ev.subject, name)
-            else:
-                subject = f" {self.drone_map.drones[ev.subject]}" if ev.kind is WatchdogKind.BODY_AGE else ""
-                log.log(
-                    logging.WARNING if ev.active else logging.INFO,
-                    "mocap watchdog %s%s %s: %.4g (limit %.4g)",
-                    ev.kind.name,
-                    subject,
-                    "raised" if ev.active else "cleared",
-                    ev.value,
-                    ev.limit,
-                )
+            log.log(logging.WARNING if ev.active else logging.INFO, "%s", self.describe(ev))
             self._pub_event.put(ev.encode())
 
     def close(self) -> None:

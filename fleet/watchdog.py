@@ -9,6 +9,7 @@ check only once a whole window has passed since it (the pre-flight covers a moca
 from __future__ import annotations
 
 import collections
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +17,18 @@ import numpy.typing as npt
 
 from fleet.messages import WatchdogEvent, WatchdogKind
 from planner.errors import InputError
+
+TEXT_PREFIX = "mocap watchdog "  # how describe()'s line of a RATE, BODY_AGE or LATENCY event begins
+
+
+def describe(ev: WatchdogEvent, drones: Sequence[str], names: Mapping[int, str]) -> str:
+    """An event as the line logged and recorded for it, e.g. 'mocap watchdog RATE raised: 72 (limit 80)';
+    drones: drone names by id, names: rigid-body names by streaming id."""
+    if ev.kind is WatchdogKind.UNKNOWN_BODY:
+        return f"mocap: rigid body {ev.subject} ({names.get(ev.subject, 'unnamed')}) is not in the drone map: ignored"
+    subject = f" {drones[ev.subject]}" if ev.kind is WatchdogKind.BODY_AGE else ""
+    state = "raised" if ev.active else "cleared"
+    return f"{TEXT_PREFIX}{ev.kind.name}{subject} {state}: {ev.value:.4g} (limit {ev.limit:.4g})"
 
 
 @dataclass(frozen=True)

@@ -83,4 +83,9 @@ def test_mocap_stale_hovers_all_then_lands(tmp_path):
     text = "\n".join(s["failsafe_events"])
     assert text.count(": hover") == 4 and text.count("mocap stale for") >= 8
     assert s["mocap_frames_missed"] == s["mocap_frames_unsent"] == 480  # 4 s × 120 Hz never sent
+    # the recording holds the mocap watchdog's view of the pause: each body's age and the rate, raised then cleared
+    mocap = [e.split(":")[0] for e in s["mocap_watchdog_events"]]
+    for subject in ["RATE", *(f"BODY_AGE tello{k}" for k in range(1, 5))]:
+        raised, cleared = f"mocap watchdog {subject} raised", f"mocap watchdog {subject} cleared"
+        assert mocap.count(raised) == mocap.count(cleared) == 1 and mocap.index(raised) < mocap.index(cleared), mocap
     assert s["mocap_frames_sent"] == s["mocap_frames_received"]

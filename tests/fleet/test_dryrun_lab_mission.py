@@ -19,6 +19,9 @@ def test_full_lab_mission(tmp_path):
     for shape in s["shapes"]:
         assert shape["time_to_enter_s"] is not None and shape["time_to_enter_s"] < 25.0, shape
     assert s["failsafe_events"] == []
+    # nor a mocap watchdog: a full collection as the drones took off once held the manager 0.23 s, and the rate
+    # of the frames bunched behind it went out of its band (common.realtime.settle)
+    assert s["mocap_watchdog_events"] == []
     assert all(modes[-1] == "LANDED" for modes in s["modes"].values())
     # nothing lost: every frame the fake server sent while the manager listened was received, published,
     # delivered on the bus and logged
