@@ -1,5 +1,7 @@
 """NatNet packet captures: write what a client sent and received as pcapng, read the NatNet traffic of a pcap or
-pcapng file as tcpdump or Wireshark write it (dpkt does the file formats).
+pcapng file as tcpdump or Wireshark write it (dpkt does pcap and the protocol layers, python-pcapng reads pcapng:
+dpkt's pcapng reader takes every packet for one of the file's first interface, so a Wireshark capture on two
+interfaces, e.g. Ethernet and Npcap's loopback, lost the second's packets to the first's link type).
 
 Written captures hold each datagram as Ethernet/IPv4/UDP with its wall-clock time, so Wireshark and tcpdump read
 them. Reading takes Ethernet (VLAN too), raw IPv4, Linux cooked (SLL, SLL2) and BSD loopback link types and
@@ -16,9 +18,10 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import dpkt
+import pcapng
 
 from mocap import natnet
 from mocap.errors import MocapInputError
@@ -29,6 +32,7 @@ _SNAPLEN = 262144  # tcpdump's default: no datagram is cut
 _LINK_LOOP = (dpkt.pcap.DLT_NULL, dpkt.pcap.DLT_LOOP)
 _LINK_RAW = (dpkt.pcap.DLT_RAW, 14, 101)  # DLT_RAW differs between platforms; 101 is LINKTYPE_RAW
 _LINK_SLL2 = 276
+_PCAPNG_MAGIC = b"\x0a\x0d\x0d\x0a"  # a section header block opens every pcapng file
 
 
 class CaptureWriter:
@@ -161,16 +165,15 @@ def _udp_datagrams(path: Path) -> Iterator[Datagram]:
     except OSError as exc:
         raise MocapInputError(f"{path}: cannot read the capture: {exc.strerror}") from None
     with f:
-        try:
-            reader = dpkt.pcap.UniversalReader(f)
-        except (ValueError, dpkt.UnpackError, struct.error) as exc:
-            raise MocapInputError(f"{path}: not a pcap or pcapng capture ({exc})") from None
+        records = _records(path, f)
         fragments = _Fragments()
         n = 0
         try:
-            for n, (ts, buf) in enumerate(reader, 1):
+            for n, (ts, link, buf) in enumerate(records, 1):
                 try:
-                    ip = _ipv4(reader.datalink(), buf)
+                    ip = _ipv4(link, buf)
+                except MocapInputError as exc:  # a link type not read here
+                    raise MocapInputError(f"{path}: packet {n}: {exc}") from None
                 except dpkt.NeedData:
                     raise MocapInputError(
                         f"{path}: packet {n} is cut short ({len(buf)} bytes captured): a truncated "
@@ -195,9 +198,51 @@ def _udp_datagrams(path: Path) -> Iterator[Datagram]:
                     raise MocapInputError(f"{path}: packet {n}: UDP length {ulen} with {len(body)} bytes")
                 src, dst = (socket.inet_ntoa(ip.src), sport), (socket.inet_ntoa(ip.dst), dport)
                 yield Datagram(float(ts), src, dst, body[8:ulen])
-        except (dpkt.NeedData, dpkt.UnpackError, struct.error, ValueError) as exc:
+        except MocapInputError:
+            raise  # named already
+        except (dpkt.NeedData, dpkt.UnpackError, struct.error, ValueError, pcapng.exceptions.PcapngException) as exc:
             reason = str(exc) or type(exc).__name__
             raise MocapInputError(f"{path}: truncated or damaged after packet {n} ({reason})") from None
+
+
+def _records(path: Path, f: BinaryIO) -> Iterator[tuple[float, int, bytes]]:
+    """(time [s], link type, link-layer frame) of each packet of a pcap or pcapng file; MocapInputError now for
+    a file that is neither."""
+    magic = f.read(4)
+    f.seek(0)
+    if magic == _PCAPNG_MAGIC:
+        return _pcapng_records(f)
+    try:
+        reader = dpkt.pcap.Reader(f)
+    except (ValueError, dpkt.UnpackError, struct.error) as exc:
+        raise MocapInputError(f"{path}: not a pcap or pcapng capture ({exc})") from None
+    link = reader.datalink()
+    return ((ts, link, buf) for ts, buf in reader)
+
+
+def _pcapng_records(f: BinaryIO) -> Iterator[tuple[float, int, bytes]]:
+    """Packets of every section and interface, each with its interface's link type and time resolution. A simple
+    packet block carries no time: it takes the packet's before it (0 for a first)."""
+    t = 0.0
+    blocks = iter(pcapng.FileScanner(f))
+    while True:
+        try:
+            block: Any = next(blocks, None)
+            if block is None:
+                return
+            if not isinstance(block, pcapng.blocks.BasePacketBlock):
+                continue
+            iface = getattr(block, "interface_id", 0)  # a simple packet block's is the first
+            if iface not in block.section.interfaces:
+                raise ValueError(f"a packet of interface {iface}, which its section does not describe")
+            if not isinstance(block, pcapng.blocks.SimplePacket):
+                t = block.timestamp + block.interface.options.get("if_tsoffset", 0)
+            record = t, int(block.interface.link_type), bytes(block.packet_data)
+        except (ValueError, pcapng.exceptions.PcapngException):
+            raise
+        except Exception as exc:  # noqa: BLE001 -- python-pcapng's decoders fail in many ways on a damaged block
+            raise ValueError(f"a damaged block: {type(exc).__name__} {exc}") from None
+        yield record
 
 
 def _server_info(d: Datagram) -> natnet.ServerInfo | None:

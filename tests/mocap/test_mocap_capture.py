@@ -3,6 +3,7 @@ stamps, IPv4 fragments), the replay server answering from the capture at its tim
 
 from __future__ import annotations
 
+import random
 import socket
 import struct
 import subprocess
@@ -182,6 +183,43 @@ def test_mocap_record_writes_pcapng_that_replays(tmp_path):
     assert replayed == numbers
 
 
+def test_reads_a_wireshark_pcapng_of_two_interfaces_and_two_sections(tmp_path):
+    """Wireshark on two interfaces (Ethernet with nanosecond stamps, Npcap's loopback with microsecond ones: Motive
+    and a client on one PC), and a second section after it (`cat a.pcapng b.pcapng`), written by dpkt's writer."""
+    session = motive_session()
+    half = len(session) - N_FRAMES // 2
+    ns = dpkt.pcapng.PcapngOptionLE(code=dpkt.pcapng.PCAPNG_OPT_IF_TSRESOL, data=b"\x09")
+    end = dpkt.pcapng.PcapngOptionLE(code=dpkt.pcapng.PCAPNG_OPT_ENDOFOPT)
+    ether = dpkt.pcapng.InterfaceDescriptionBlockLE(linktype=dpkt.pcap.DLT_EN10MB, snaplen=65535, opts=[ns, end])
+    loop = dpkt.pcapng.InterfaceDescriptionBlockLE(linktype=dpkt.pcap.DLT_NULL, snaplen=65535)
+    path = tmp_path / "wireshark.pcapng"
+    with open(path, "wb") as f:
+        writer = dpkt.pcapng.Writer(f, idb=[ether, loop])
+        for n, (t, src, dst, data) in enumerate(session[:half]):
+            ip = _ipv4(src, dst, data, ident=n + 1)
+            if n % 2:  # the loopback: 4-byte address family, microseconds
+                frame, iface, stamp = bytes(dpkt.loopback.Loopback(family=socket.AF_INET, data=ip)), 1, round(t * 1e6)
+            else:
+                frame = bytes(dpkt.ethernet.Ethernet(type=dpkt.ethernet.ETH_TYPE_IP, data=ip))
+                iface, stamp = 0, round(t * 1e9)
+            epb = dpkt.pcapng.EnhancedPacketBlockLE(
+                iface_id=iface, ts_high=stamp >> 32, ts_low=stamp & 0xFFFFFFFF, caplen=len(frame), pkt_len=len(frame)
+            )
+            epb.pkt_data = frame
+            writer.writepkt(epb)
+        second = dpkt.pcapng.Writer(f, linktype=dpkt.pcap.DLT_EN10MB)  # a new section: its own interface 0
+        for n, (t, src, dst, data) in enumerate(session[half:], half):
+            second.writepkt(
+                bytes(dpkt.ethernet.Ethernet(type=dpkt.ethernet.ETH_TYPE_IP, data=_ipv4(src, dst, data, n))), ts=t
+            )
+    capture = read_capture(path)
+    assert capture.server == MOTIVE
+    assert [f.data for f in capture.frames] == [d for *_, d in session[-N_FRAMES:]]
+    times = [f.t for f in capture.frames]
+    assert times == pytest.approx([t for t, *_ in session[-N_FRAMES:]], abs=1.5e-6)
+    assert capture.responses()[b"FrameRate\0"] == pc.packet(3, pc.f32(120.0))
+
+
 class TimedReplay(ReplayNatNetServer):
     """Notes when each frame goes to the socket (the test's own receive times depend on its scheduling)."""
 
@@ -279,7 +317,41 @@ def test_bad_captures_are_refused_naming_file_and_reason(tmp_path):
     for name, reason in _bad_files(tmp_path):
         with pytest.raises(MocapInputError, match=reason) as info:
             read_capture(tmp_path / name)
-        assert str(tmp_path / name) in str(info.value) and "\n" not in str(info.value)
+        assert str(info.value).count(str(tmp_path / name)) == 1 and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["pcap", "pcapng"])
+def test_damaged_captures_are_read_or_refused_in_one_line(tmp_path, kind):
+    """A capture cut anywhere or with bytes flipped (seeded, 400 files): read, or one MocapInputError naming it."""
+    good = tmp_path / f"good.{kind}"
+    session = motive_session()
+    if kind == "pcap":
+        write_pcap(good, session, mtu=576)
+    else:
+        with open(good, "wb") as f:
+            writer = dpkt.pcapng.Writer(f, linktype=dpkt.pcap.DLT_EN10MB)
+            for n, (t, src, dst, data) in enumerate(session):
+                ip = _ipv4(src, dst, data, ident=n + 1)
+                writer.writepkt(bytes(dpkt.ethernet.Ethernet(type=dpkt.ethernet.ETH_TYPE_IP, data=ip)), ts=t)
+    data = good.read_bytes()
+    rng = random.Random(kind)
+    blobs = [data[: rng.randrange(len(data))] for _ in range(100)]
+    for _ in range(300):
+        blob = bytearray(data)
+        for _ in range(rng.randint(1, 8)):
+            blob[rng.randrange(len(blob))] = rng.randrange(256)
+        blobs.append(bytes(blob))
+    path, refused = tmp_path / f"damaged.{kind}", []
+    for blob in blobs:
+        path.write_bytes(blob)
+        try:
+            read_capture(path)
+        except MocapInputError as exc:
+            refused.append(len(blob) < len(data))
+            assert str(path) in str(exc) and "\n" not in str(exc)
+    # most cuts end inside a packet (refused); one between two records, or a fragmented datagram's last pieces
+    # lost, leaves whole packets before it (read). Flipped bytes in frames' payloads are read as they are.
+    assert refused.count(True) >= 80 and 0 < refused.count(False) < 300
 
 
 def test_fake_mocap_replay_of_a_bad_capture_is_one_line_and_exit_2(tmp_path):
