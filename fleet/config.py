@@ -40,6 +40,7 @@ from fleet.rc import RcGains
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import GRFParams, preset
+from planner.shapes import RegionView
 from planner.trajectory import Route, SCurve, Static
 
 VERSION = 1  # the `version` key of the file
@@ -196,6 +197,10 @@ class Geofence:
         return np.all((p >= np.array(self.lo[:d])) & (p <= np.array(self.hi[:d])), axis=1)
 
 
+MAX_ROOM_M = 100.0  # the longest side of an arena [m]: a larger one is a typo, and would switch the geofence off
+MAX_CEILING_M = 10.0
+
+
 @dataclass(frozen=True)
 class ArenaConfig:
     """The flyable room: x and y (min, max) [m], `ceiling` [m]; the geofence is the room shrunk by
@@ -212,7 +217,13 @@ class ArenaConfig:
             lo, hi = getattr(self, name)
             if not lo < hi:
                 raise FieldError(name, f"must be (min, max) with min < max, got {[lo, hi]}")
+            if hi - lo > MAX_ROOM_M:
+                raise FieldError(name, f"spans {hi - lo:g} m, more than a room's {MAX_ROOM_M:g} m, got {[lo, hi]}")
         _positive(self, "ceiling", "flight_height")
+        if self.ceiling > MAX_CEILING_M:
+            raise FieldError(
+                "ceiling", f"must be at most {MAX_CEILING_M:g} m (the geofence's top), got {self.ceiling!r}"
+            )
         if self.flight_height >= self.ceiling:
             raise FieldError("flight_height", f"{self.flight_height} m is not below the ceiling ({self.ceiling} m)")
         half = min(self.x[1] - self.x[0], self.y[1] - self.y[0]) / 2
@@ -227,6 +238,10 @@ class ArenaConfig:
         return Geofence((self.x[0] + m, self.y[0] + m, -math.inf), (self.x[1] - m, self.y[1] - m, self.ceiling))
 
 
+MAX_RATE_HZ = 60.0
+MAX_K = 16  # neighbours of a clique: its tables and sweeps cost grows with k
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """GRF planner: a planner.params preset with `overrides` (GRFParams field → value), the planning rate
@@ -239,8 +254,14 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         _positive(self, "rate_hz")
-        if self.k_neighbours < 0:
-            raise FieldError("k_neighbours", f"must be zero or more, got {self.k_neighbours}")
+        if self.rate_hz > MAX_RATE_HZ:
+            raise FieldError(
+                "rate_hz",
+                f"must be at most {MAX_RATE_HZ:g} Hz (a planner plans on every other frame of a 120 Hz mocap at "
+                f"most), got {self.rate_hz!r}",
+            )
+        if not 0 <= self.k_neighbours <= MAX_K:
+            raise FieldError("k_neighbours", f"must be within 0..{MAX_K}, got {self.k_neighbours}")
         try:
             base = preset(self.preset)
         except InputError as exc:
@@ -360,6 +381,15 @@ class LabConfig:
         for i, d in enumerate(self.drones):
             if not fence.contains(d.start)[0]:
                 raise FieldError(f"drones[{i}].start", f"{list(d.start)} is outside the geofence {_fence_text(fence)}")
+        if len(self.drones) > 1 and self.planner.k_neighbours == 0:
+            raise FieldError("planner.k_neighbours", f"is 0: none of the {len(self.drones)} drones would avoid another")
+        period, timeout = 1.0 / self.planner.rate_hz, self.failsafe.planner_timeout_s
+        if 2 * period > timeout:
+            raise FieldError(
+                "planner.rate_hz",
+                f"{self.planner.rate_hz:g} Hz plans every {period:.3g} s: fewer than two plans within "
+                f"failsafe.planner_timeout_s ({timeout:g} s), so a planner would be judged hung",
+            )
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -751,11 +781,20 @@ def _step(t: Mapping[str, Any], path: str, arena: ArenaConfig, base_dir: Path) -
         trajectory = _trajectory(
             t.get("trajectory"), _key(path, "trajectory"), t["centre"], math.radians(t.get("heading_deg", 0.0))
         )
-        _inside(
-            fence,
-            trajectory.waypoints if isinstance(trajectory, Route) else [t["centre"]],
-            _key(path, "trajectory" if isinstance(trajectory, Route) else "centre"),
-        )
+        centres = trajectory.waypoints if isinstance(trajectory, Route) else np.array([t["centre"]], dtype=float)
+        where = _key(path, "trajectory" if isinstance(trajectory, Route) else "centre")
+        _inside(fence, centres, where)
+        # every cell at every waypoint (the fence is a box: along the legs too), by the cells' extent at the heading
+        cells = RegionView(shape.shape, np.zeros(2), trajectory.pose(0.0)[1]).cells_world()
+        low, high = centres + cells.min(axis=0), centres + cells.max(axis=0)
+        out = np.flatnonzero(~(fence.contains(low) & fence.contains(high)))
+        if len(out):
+            i = out[0]
+            raise _Bad(
+                where,
+                f"the shape (size {shape.size:g} m) centred at {_xy(centres[i])} spans x {_span(low[i, 0], high[i, 0])}, "
+                f"y {_span(low[i, 1], high[i, 1])}: outside the geofence {_fence_text(fence)}",
+            )
         return Form(shape, trajectory, t["hold_s"], obstacles)
     except InputError as exc:
         raise _named(path, tuple(t), exc) from None
@@ -780,6 +819,15 @@ def _shape(t: Mapping[str, Any], path: str, base_dir: Path) -> ShapeSource:
             bad = _Bad(_key(path, "text" if text is not None else "image"), bad.reason)
         raise bad from None
     return source
+
+
+def _xy(point: npt.NDArray[np.float64]) -> list[float]:
+    """A point for a message, to four significant digits."""
+    return [float(f"{v:.4g}") for v in point]
+
+
+def _span(lo: float, hi: float) -> str:
+    return f"{lo:.4g}..{hi:.4g}"
 
 
 def _inside(fence: Geofence, points: npt.ArrayLike, key: str) -> None:
