@@ -40,7 +40,7 @@ from fleet.rc import RcGains
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import GRFParams, preset
-from planner.shapes import RegionView
+from planner.shapes import RegionView, check_stencil
 from planner.trajectory import Route, SCurve, Static
 
 VERSION = 1  # the `version` key of the file
@@ -381,6 +381,12 @@ class LabConfig:
         for i, d in enumerate(self.drones):
             if not fence.contains(d.start)[0]:
                 raise FieldError(f"drones[{i}].start", f"{list(d.start)} is outside the geofence {_fence_text(fence)}")
+        for i, step in enumerate(self.mission.steps):  # the planners' tables of each shape: built in flight
+            if isinstance(step, Form):
+                try:
+                    check_stencil(step.shape.shape, self.planner.params.r_sen)
+                except InputError as exc:
+                    raise FieldError(f"mission.steps[{i}].cell_size", str(exc)) from None
         if len(self.drones) > 1 and self.planner.k_neighbours == 0:
             raise FieldError("planner.k_neighbours", f"is 0: none of the {len(self.drones)} drones would avoid another")
         period, timeout = 1.0 / self.planner.rate_hz, self.failsafe.planner_timeout_s
@@ -790,10 +796,11 @@ def _step(t: Mapping[str, Any], path: str, arena: ArenaConfig, base_dir: Path) -
         out = np.flatnonzero(~(fence.contains(low) & fence.contains(high)))
         if len(out):
             i = out[0]
+            spans = f"x {_span(low[i, 0], high[i, 0])}, y {_span(low[i, 1], high[i, 1])}"
             raise _Bad(
                 where,
-                f"the shape (size {shape.size:g} m) centred at {_xy(centres[i])} spans x {_span(low[i, 0], high[i, 0])}, "
-                f"y {_span(low[i, 1], high[i, 1])}: outside the geofence {_fence_text(fence)}",
+                f"the shape (size {shape.size:g} m) centred at {_xy(centres[i])} spans {spans}: outside the "
+                f"geofence {_fence_text(fence)}",
             )
         return Form(shape, trajectory, t["hold_s"], obstacles)
     except InputError as exc:

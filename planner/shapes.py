@@ -31,6 +31,7 @@ Array = npt.NDArray[np.float64]
 Mask = npt.NDArray[np.bool_]
 
 _DEFAULT_RES = 100  # cells across the largest extent when neither `cells` nor `cell_size` is given
+_MAX_RES = 2000  # cells across at most (a typo in cell_size would otherwise render a bitmap of terabytes)
 _OVERSAMPLE = 4  # rendered pixels per cell (at least) before box-filtering down to the grid
 _MAX_RENDER_PX = 8192
 _MAX_TABLE_BYTES = 512 * 2**20
@@ -215,13 +216,18 @@ def _resolution(ink: Mask, size: float, cells: int | None, cell_size: float | No
     if cell_size is not None:
         if not (math.isfinite(cell_size) and 0 < cell_size <= size):
             raise InputError(f"{what}: cell_size must be in (0, size], got {cell_size!r}")
-        return max(1, round(size / cell_size))
-    if cells is not None:
+        res = max(1, round(size / cell_size))
+    elif cells is not None:
         if int(cells) != cells or cells < 1:
             raise InputError(f"{what}: cells must be a positive integer, got {cells!r}")
         fill = np.count_nonzero(ink) / max(ink.shape) ** 2
-        return max(1, round(math.sqrt(cells / fill)))
-    return _DEFAULT_RES
+        res = max(1, round(math.sqrt(cells / fill)))
+    else:
+        res = _DEFAULT_RES
+    if res > _MAX_RES:
+        asked = f"cell_size {cell_size!r}" if cell_size is not None else f"{cells!r} cells"
+        raise InputError(f"{what}: {res} cells across {size:g} m ({asked}), more than {_MAX_RES}")
+    return res
 
 
 def _rendered(
@@ -534,6 +540,33 @@ class _Stencil(NamedTuple):
     byte_base: npt.NDArray[np.intp]
 
 
+def _stencil_offsets(shape: Shape, r_sen: float) -> tuple[int, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The mean-shift stencil of a shape's cells: its radius R in cells and the (row, col) offsets within r_sen;
+    InputError naming r_sen and the cell size when its tables would pass _MAX_TABLE_BYTES."""
+    cell = shape.cell_size
+    radius = int(math.floor(r_sen / cell))
+    h, w = shape.mask.shape
+    too_large = InputError(
+        f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {cell:.3g} m: too large a stencil"
+    )
+    if (h + 2 * radius) * (w + 2 * radius) * radius * radius // 4 > _MAX_TABLE_BYTES:  # a bound below, cheap
+        raise too_large
+    span = np.arange(-radius, radius + 1)
+    d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
+    keep = np.hypot(d_row, d_col) * cell < r_sen
+    d_row, d_col = d_row[keep], d_col[keep]
+    if (h + 2 * radius) * (w + 2 * radius) * ((len(d_row) + 7) // 8) > _MAX_TABLE_BYTES:
+        raise too_large
+    return radius, d_row, d_col
+
+
+def check_stencil(shape: Shape, r_sen: float) -> None:
+    """InputError when the shape's mean-shift tables for r_sen would be too large (before they are built)."""
+    if not (math.isfinite(r_sen) and r_sen > 0):
+        raise InputError(f"mean shift r_sen must be a positive number of metres, got {r_sen!r}")
+    _stencil_offsets(shape, r_sen)
+
+
 @lru_cache(maxsize=16)
 def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     """Build the `_Stencil` of a shape once per (r_sen, r_occ)."""
@@ -542,19 +575,11 @@ def _stencil_tables(shape: Shape, r_sen: float, r_occ: float) -> _Stencil:
     if not (math.isfinite(r_occ) and r_occ >= 0):
         raise InputError(f"mean shift r_occ must be a non-negative number of metres, got {r_occ!r}")
     cell = shape.cell_size
-    radius = int(math.floor(r_sen / cell))
-    span = np.arange(-radius, radius + 1)
-    d_row, d_col = (a.ravel() for a in np.meshgrid(span, span, indexing="ij"))
-    keep = np.hypot(d_row, d_col) * cell < r_sen
-    d_row, d_col = d_row[keep], d_col[keep]
+    radius, d_row, d_col = _stencil_offsets(shape, r_sen)
     f = raised_cosine(np.hypot(d_row, d_col) * cell / r_sen)
     n_bytes = (len(f) + 7) // 8
     h, w = shape.mask.shape
     grid = (h + 2 * radius) * (w + 2 * radius)
-    if grid * n_bytes > _MAX_TABLE_BYTES:
-        raise InputError(
-            f"mean shift r_sen = {r_sen} m spans {2 * radius + 1} cells of {cell:.3g} m: too large a stencil"
-        )
     # patches: the cell at offset (dr, dc) of robot cell (a − R, b − R) is padded[a + R + dr, b + R + dc].
     padded = np.pad(shape.mask, 2 * radius)
     patches = np.zeros((grid + 1, n_bytes), dtype=np.uint8)

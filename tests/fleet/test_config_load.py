@@ -151,9 +151,20 @@ BAD = [
     (
         FORM_S,
         FORM_S.replace("centre = [1.8, 2.25]", "centre = [3.0, 2.25]"),
-        "mission.steps[1].centre: the shape (size 2.4 m) centred at [3.0, 2.25] spans x 2.133..3.789, y 1.079..3.455: outside",
+        "mission.steps[1].centre: the shape (size 2.4 m) centred at [3.0, 2.25] spans x 2.133..3.789, y 1.079..3.455: "
+        "outside",
     ),
     (FORM_S, FORM_S.replace("size = 2.4", "size = 1e308"), "mission.steps[1].centre: the shape (size 1e+308 m)"),
+    (
+        FORM_S,
+        FORM_S.replace("size = 2.4", "size = 2.4\ncell_size = 1e-6"),
+        "mission.steps[1].cell_size: shape text 'S': 2400000 cells across 2.4 m (cell_size 1e-06), more than 2000",
+    ),
+    (
+        FORM_S,
+        FORM_S.replace("size = 2.4", "size = 2.4\ncell_size = 0.006"),
+        "mission.steps[1].cell_size: mean shift r_sen = 0.5 m spans 167 cells of 0.006 m: too large a stencil",
+    ),
     (
         FORM_S,
         FORM_S + 'trajectory = { kind = "route", waypoints = [[1.8, 2.25], [3.2, 2.25]], speed = 0.2 }',

@@ -9,7 +9,7 @@ import pytest
 from PIL import Image, ImageDraw
 
 from planner.errors import InputError
-from planner.shapes import RegionView, Shape, region_at
+from planner.shapes import RegionView, Shape, check_stencil, region_at
 from planner.trajectory import Static
 
 
@@ -182,6 +182,10 @@ def test_region_at_poses_the_shape():
         (lambda tmp: Shape.from_text("S", -1.0), "size"),
         (lambda tmp: Shape.from_text("S", 1.0, cells=100, cell_size=0.1), "not both"),
         (lambda tmp: Shape.from_text("S", 1.0, cells=0), "cells"),
+        (lambda tmp: Shape.from_text("S", 1.0, cell_size=1e-6), r"1000000 cells across 1 m \(cell_size 1e-06\)"),
+        (lambda tmp: Shape.from_text("S", 1.0, cells=10**12), r"cells across 1 m \(1000000000000 cells\), more"),
+        (lambda tmp: check_stencil(Shape.from_text("S", 1.0, cell_size=0.002), 0.5), "too large a stencil"),
+        (lambda tmp: check_stencil(disc_shape(), 1e9), "too large a stencil"),
         (lambda tmp: Shape.from_image(tmp / "missing.png", 1.0), "missing.png"),
         (lambda tmp: Shape.from_image(tmp / "notes.txt", 1.0), "notes.txt"),
         (lambda tmp: Shape.from_image(tmp / "white.png", 1.0), "no dark pixels"),
