@@ -20,6 +20,8 @@ from typing import Any
 
 from planner.errors import InputError
 
+MAX_CANDIDATES = 400  # candidate inputs C of a plan (Table I: 25); its pair tables and sweeps cost grows as C²
+MAX_SWEEPS = 1000  # mean-field sweeps a plan may run (Table I: 10; one is ≈ 1 µs a clique at C = 25)
 _INT_FIELDS = frozenset({"n_a", "k_neighbours", "max_sweeps"})
 _POSITIVE = (
     "k_a",
@@ -106,12 +108,18 @@ class GRFParams:
             ("n_a", self.n_a >= 1, "must be at least 1"),
             ("delta_u", self.delta_u <= self.u_max + 1e-9, f"must not exceed u_max = {self.u_max}"),
             ("k_neighbours", self.k_neighbours >= 0, "must be non-negative"),
-            ("max_sweeps", self.max_sweeps >= 1, "must be at least 1"),
+            ("max_sweeps", 1 <= self.max_sweeps <= MAX_SWEEPS, f"must be within 1..{MAX_SWEEPS}"),
             ("t_eval", self.t_eval is None or self.t_eval > 0, "must be positive (or none for t_p)"),
         )
         for name, ok, why in checks:
             if not ok:
                 raise InputError(f"GRF parameter '{name}' {why}, got {getattr(self, name)!r}")
+        candidates = 1 + self.n_a * math.floor(self.u_max / self.delta_u + 1e-9)  # planner.candidates' count
+        if candidates > MAX_CANDIDATES:
+            raise InputError(
+                f"GRF parameters n_a = {self.n_a}, delta_u = {self.delta_u!r} and u_max = {self.u_max!r} give "
+                f"{candidates} candidate inputs, more than {MAX_CANDIDATES} (a clique's tables hold C × k·C pairs)"
+            )
 
     @property
     def horizon(self) -> float:

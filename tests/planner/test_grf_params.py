@@ -68,6 +68,7 @@ def test_unknown_preset_names_the_known_ones():
         ("t_p", float("nan")),
         ("delta_u", 1.0),
         ("max_sweeps", 0),
+        ("max_sweeps", 10**9),
         ("t_eval", -0.1),
         ("k_l", True),
         ("r_sen", "0.5"),
@@ -77,6 +78,13 @@ def test_unknown_preset_names_the_known_ones():
 def test_bad_values_name_the_field(field, value):
     with pytest.raises(InputError, match=f"'{field}'"):
         dataclasses.replace(preset("sim2"), **{field: value})
+
+
+@pytest.mark.parametrize(("changes", "count"), [({"delta_u": 1e-9}, 4199999995), ({"n_a": 100}, 401)])
+def test_too_many_candidates_are_refused_with_their_count(changes, count):
+    with pytest.raises(InputError, match=f"n_a = .* give {count} candidate inputs, more than 400"):
+        dataclasses.replace(preset("sim2"), **changes)
+    assert dataclasses.replace(preset("sim2"), n_a=99).n_a == 99  # 1 + 99·4 = 397 candidates: within it
 
 
 def test_overrides_parse_and_apply():
