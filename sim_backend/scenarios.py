@@ -14,6 +14,7 @@ A scenario is data: start states, obstacles, a navigation route and a sequence o
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -195,11 +196,28 @@ BUILDERS: dict[str, Callable[[int | None, int, float | None, str | None], Scenar
 def build(
     name: str, *, robots: int | None = None, seed: int = 0, duration: float | None = None, shape: str | None = None
 ) -> Scenario:
-    """Build a scenario by name; unknown names, non-positive counts or durations are InputErrors."""
+    """Build a scenario by name; unknown names, counts or durations out of range are InputErrors."""
     if name not in BUILDERS:
         raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIO_NAMES)}")
-    if robots is not None and robots <= 0:
-        raise InputError(f"--robots must be positive, got {robots}")
-    if duration is not None and not duration > 0:
-        raise InputError(f"--duration must be positive, got {duration}")
-    return BUILDERS[name](robots, seed, duration, shape)
+    if robots is not None and not 0 < robots <= MAX_ROBOTS:
+        raise InputError(f"--robots must be within 1..{MAX_ROBOTS}, got {robots}")
+    if duration is not None and not 0 < duration < math.inf:
+        raise InputError(f"--duration must be positive and finite, got {duration}")
+    if robots is not None and duration is not None and robots * round(duration / Scenario.dt) > MAX_ROBOT_STEPS:
+        raise _too_long(robots, duration)  # before a large swarm is placed
+    scenario = BUILDERS[name](robots, seed, duration, shape)
+    n = len(scenario.p0)
+    if n * round(scenario.duration / scenario.dt) > MAX_ROBOT_STEPS:
+        raise _too_long(n, scenario.duration)
+    return scenario
+
+
+MAX_ROBOTS = 10_000
+MAX_ROBOT_STEPS = 25_000_000  # robots × control steps of one run: its trace alone holds ≈ 80 bytes each (2 GB)
+
+
+def _too_long(robots: int, duration: float) -> InputError:
+    return InputError(
+        f"--robots {robots} for --duration {duration:g} s is more than {MAX_ROBOT_STEPS:,} robot-steps "
+        "(the run's trace alone holds ≈ 80 bytes each): fewer robots or a shorter run"
+    )
