@@ -15,7 +15,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from viz import rrd
-from viz.rrd import APP_ID, close, read_entities, rerun_cli, verify_rrd  # noqa: F401 - the flight API re-exports them
+from viz.rrd import APP_ID, close, flush, read_entities, rerun_cli, verify_rrd  # noqa: F401 - the flight API re-exports them
 
 Array = npt.NDArray[np.float64]
 FLIGHT_TIME = "flight_time"  # timeline of flights: seconds since the manager started [duration]

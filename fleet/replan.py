@@ -106,13 +106,10 @@ def parse_planner_args(argv: list[str]) -> PlannerSetup:
 
 # --- reading -----------------------------------------------------------------------------------------------------
 def _chunks(path: Path) -> dict[str, list[Any]]:
-    """Arrow record batches of every chunk, by entity path."""
-    from rerun.chunk import RrdReader
+    """Arrow record batches of every chunk, by entity path (a recording cut short: up to the cut)."""
+    from viz.rrd import read_chunks
 
-    out: dict[str, list[Any]] = {}
-    for chunk in RrdReader(str(path)).store().stream().to_chunks():
-        out.setdefault(str(chunk.entity_path), []).append(chunk.to_record_batch())
-    return out
+    return read_chunks(path, lambda chunk: chunk.to_record_batch())
 
 
 @overload

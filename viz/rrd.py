@@ -9,8 +9,11 @@ from __future__ import annotations
 import logging
 import os
 import subprocess
-from collections.abc import Mapping, Sequence
+import tempfile
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +27,7 @@ log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
 APP_ID = "tello_fleet"
+T = TypeVar("T")
 
 
 def blueprint() -> rrb.Blueprint:
@@ -108,6 +112,15 @@ def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]
         rec.log("events", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
 
+def flush(rec: rr.RecordingStream) -> None:
+    """Write what was logged so far to the sinks now (rerun's batcher would hold it up to its next tick); a viewer
+    stream that cannot take it is logged, the file gets it all the same."""
+    try:
+        rec.flush(timeout_sec=5.0)
+    except RuntimeError as exc:
+        log.warning("rerun: a sink could not be flushed: %s", exc)
+
+
 def close(rec: rr.RecordingStream) -> None:
     """Flush and close every sink; a viewer stream that cannot deliver (the viewer closed or never started, e.g.
     `--viewer` without a display) is logged and dropped, and the file sink still gets its end."""
@@ -119,21 +132,52 @@ def close(rec: rr.RecordingStream) -> None:
         rec.disconnect()
 
 
-def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
-    """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
+def read_chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
+    """Every chunk of a recording, each `convert`ed (e.g. to an Arrow record batch), grouped by entity path.
+
+    A file cut short (the process that wrote it was killed, the disk filled up) ends in part of a message, and
+    rerun's reader refuses all of it: then `rerun rrd merge` rewrites the whole messages before the cut into a
+    temporary file, which is read instead (logged as a warning)."""
+    try:
+        return _chunks(path, convert)
+    except RuntimeError as exc:
+        with tempfile.TemporaryDirectory(prefix="tello-fleet-rrd-") as tmp:
+            whole = Path(tmp) / "whole.rrd"
+            cmd = [rerun_cli(), "rrd", "merge", str(path), "-o", str(whole)]
+            merged = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            if merged.returncode != 0 or not whole.is_file():
+                raise exc from None
+            out = _chunks(whole, convert)
+        log.warning("%s is cut short (%s): read the whole messages before the cut", path, exc)
+        return out
+
+
+def _chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
     from rerun.chunk import RrdReader
 
-    out: dict[str, list[dict[str, list]]] = {}
-    for chunk in RrdReader(str(path)).store().stream().to_chunks():
-        batch = chunk.to_record_batch()
-        cols = {}
-        for name in batch.schema.names:
-            col = batch.column(name)
-            if str(col.type).startswith(("duration", "timestamp")):
-                col = col.cast("int64")
-            cols[name] = col.to_pylist()
-        out.setdefault(str(chunk.entity_path), []).append(cols)
+    with warnings.catch_warnings():  # a file without its footer (cut between two messages) reads all the same
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        chunks = RrdReader(str(path)).store().stream().to_chunks()
+    out: dict[str, list[T]] = {}
+    for chunk in chunks:
+        out.setdefault(str(chunk.entity_path), []).append(convert(chunk))
     return out
+
+
+def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
+    """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
+    return read_chunks(path, _columns)
+
+
+def _columns(chunk: Any) -> dict[str, list]:
+    batch = chunk.to_record_batch()
+    cols = {}
+    for name in batch.schema.names:
+        col = batch.column(name)
+        if str(col.type).startswith(("duration", "timestamp")):
+            col = col.cast("int64")
+        cols[name] = col.to_pylist()
+    return cols
 
 
 def rerun_cli() -> str:

@@ -56,6 +56,21 @@ def test_dry_run_replans_with_identical_rc_in_every_tick(flight, rec, capsys):
     assert f"identical rc in {v.ticks} (100.0 %)" in capsys.readouterr().out
 
 
+def test_a_recording_cut_short_replans_up_to_the_cut(flight, rec, tmp_path, capsys, caplog):
+    """The manager killed mid-flight leaves its recording ending in part of a message: --replan reads and replans
+    the ticks before the cut, all identical, and says the file was cut."""
+    data = flight[0].read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: len(data) * 3 // 5 + 5])
+    part = replan.load_inputs(cut)
+    assert 0 < part.tick_count < rec.tick_count
+    v = replan.verify(part)
+    assert v.first_difference is None and v.identical == v.ticks == part.tick_count
+    assert any("cut short" in r.getMessage() and str(cut) in r.getMessage() for r in caplog.records)
+    assert main(["replay", str(cut), "--replan"]) == 0
+    assert f"identical rc in {v.ticks} (100.0 %)" in capsys.readouterr().out
+
+
 def _tamper(src, dst, row, drone, delta):
     """A copy of the recording whose world/drones row `row` has drone `drone` moved by `delta` [m]."""
     n = len(replan.load_inputs(src).names)

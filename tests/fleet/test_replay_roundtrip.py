@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import viz.rrd
 from fleet.flight_log import FlightLog
 from fleet.flight_report import frame_table, summarise
 from fleet.messages import SwarmState
@@ -67,3 +68,27 @@ def test_replay_rejects_a_missing_or_foreign_file(tmp_path):
     (tmp_path / "junk.rrd").write_bytes(b"not a recording")
     with pytest.raises(InputError, match="junk.rrd"):
         load_flight(tmp_path / "junk.rrd")
+
+
+def test_a_recording_cut_short_reads_up_to_the_cut(tmp_path, caplog):
+    """A flight log whose writer was killed ends in part of a message: rerun's reader refuses the whole file, and
+    load_flight reads the whole messages before the cut (rewritten by `rerun rrd merge`), naming the file."""
+    names = ("a", "b")
+    log = FlightLog(tmp_path / "f.rrd", names, 0, "flight-test", r_cover=0.3)
+    for k in range(480):  # 4 s at 120 Hz, flushed once a second as in flight
+        p = np.array([[0.0, 0.0, 1.0], [0.0, 0.5, 1.0]]) + [k / 480, 0.0, 0.0]
+        log.on_swarm(_swarm(k, p, np.zeros((2, 3))), int(k * 1e9 / 120))
+        if k % 120 == 119:
+            log.flush()
+    live = log.data()
+    log.close()
+    data = (tmp_path / "f.rrd").read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: len(data) * 2 // 5 + 3])  # within the third second's batch
+    with pytest.raises(RuntimeError):
+        viz.rrd._chunks(cut, str)  # what rerun's reader makes of it
+    back = load_flight(cut)
+    assert back.names == names and 120 <= len(back.t_ns) < 480
+    np.testing.assert_array_equal(back.t_ns, live.t_ns[: len(back.t_ns)])
+    np.testing.assert_array_equal(back.p, live.p[: len(back.t_ns)])
+    assert any(str(cut) in r.getMessage() and "cut short" in r.getMessage() for r in caplog.records)
