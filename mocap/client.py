@@ -97,6 +97,7 @@ class NatNetClient:
         self._last_number: int | None = None
         self._counts: Counter[str] = Counter()
         self._malformed: Counter[str] = Counter()
+        self._foreign_hosts: set[str] = set()
         self._callback_failed = False
         self._info: natnet.ServerInfo | None = None
         self._version: natnet.Version | None = None
@@ -279,6 +280,9 @@ class NatNetClient:
                 except OSError:  # e.g. ICMP port-unreachable while the server is down
                     continue
                 recv_ns = time.monotonic_ns()
+                if source[0] != self._server[0]:  # NatNet has no authentication: at least only the server's host
+                    self._foreign(source)
+                    continue
                 if self._on_packet is not None:
                     self._on_packet(False, packet, source, sock.getsockname(), time.time_ns())
                 self._handle(packet, recv_ns)
@@ -312,6 +316,16 @@ class NatNetClient:
             with self._lock:
                 self._malformed[exc.kind] += 1
             log.debug("malformed packet: %s", exc)
+
+    def _foreign(self, source: tuple[str, int]) -> None:
+        """A datagram from another host than the server: counted (malformed kind foreign_source), the first of each
+        host logged (a forgery, or a `server` that is not the address Motive streams from)."""
+        with self._lock:
+            self._malformed["foreign_source"] += 1
+            first = source[0] not in self._foreign_hosts
+            self._foreign_hosts.add(source[0])
+        if first:
+            log.warning("NatNet: dropped a datagram from %s:%d, not the server %s", *source, self._server[0])
 
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:

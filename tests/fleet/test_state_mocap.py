@@ -10,6 +10,7 @@ import zenoh
 from fleet import bus
 from fleet.messages import MocapHealth, WatchdogKind, decode
 from fleet.state_publisher import DroneMap, StatePublisher
+from fleet.velocity import CVState, VelocityFilterParams, cv_step
 from mocap.client import NatNetClient
 from mocap.fake_server import FakeNatNetServer, Faults
 from mocap.sources import CircleSource
@@ -19,6 +20,9 @@ LOSS = (0.7, 1.0)  # tello2 untracked over this server-time window [s]
 
 
 def test_live_mocap_to_zenoh():
+    # the compiled velocity filter loaded first (0.3 s in a fresh process): the loss window is in server time, and
+    # a publisher started inside it never saw tello2 tracked, so no age of it could be raised
+    cv_step(CVState.empty(1), 0.0, np.zeros((1, 3)), np.zeros(1, bool), VelocityFilterParams())
     ep = bus.free_endpoint()
     faults = Faults(noise_std=0.0005, lose_tracking={2: LOSS}, seed=3)
     with FakeNatNetServer(
@@ -44,6 +48,7 @@ def test_live_mocap_to_zenoh():
                 malformed=lambda: sum(client.stats.malformed.values()),
             )
             client.start(sp.on_frame)
+            assert time.monotonic() - t_start < LOSS[0], "set-up ran into the loss window: nothing to test"
             assert sp.preflight(0.3) == ["ghost"]  # named in the config, never streamed
             events = []
             while time.monotonic() - t_start < LOSS[1] + 1.0:  # and a full 1 s rate window after the first frame

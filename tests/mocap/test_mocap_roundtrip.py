@@ -234,6 +234,27 @@ def test_client_counts_and_skips_every_malformed_packet():
     assert stats.malformed == {"truncated": 180, "bad_message_id": 60, "bad_count": 60}
 
 
+def test_frames_from_another_host_than_the_server_are_dropped_and_counted(caplog):
+    """Well-formed frames forged from 127.0.0.2 (the server is 127.0.0.1) never reach the consumer."""
+    with (
+        FakeNatNetServer(CircleSource(2), command_port=0, rate_hz=RATE) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger,
+    ):
+        forger.bind(("127.0.0.2", 0))
+        client, got = streaming(server)
+        with client:
+            got.until(lambda fs: len(fs) >= 3)
+            forged = natnet.encode_frame(natnet.FrameOfData(999_999, (natnet.RigidBody(1, (9.0, 9.0, 9.0)),)), (4, 1))
+            for _ in range(50):
+                forger.sendto(forged, client.local_address)
+            assert wait_until(lambda: client.stats.malformed.get("foreign_source") == 50)
+            count = len(got.snapshot())
+            got.until(lambda fs: len(fs) >= count + 10)  # the server's frames go on
+    assert all(f.frame_number != 999_999 for f, _ in got.snapshot())
+    warned = [r.getMessage() for r in caplog.records if "not the server" in r.getMessage()]
+    assert len(warned) == 1 and "127.0.0.2" in warned[0] and "127.0.0.1" in warned[0]
+
+
 def test_callback_errors_are_counted_and_streaming_goes_on():
     source = CircleSource(1)
 
