@@ -105,8 +105,9 @@ def parse_planner_args(argv: list[str]) -> PlannerSetup:
 
 
 # --- reading -----------------------------------------------------------------------------------------------------
-def _chunks(path: Path) -> dict[str, list[Any]]:
-    """Arrow record batches of every chunk, by entity path (a recording cut short: up to the cut)."""
+def _chunks(path: Path) -> tuple[dict[str, list[Any]], bool]:
+    """Arrow record batches of every chunk, by entity path, and whether the file was cut short (then up to the
+    cut)."""
     from viz.rrd import read_chunks
 
     return read_chunks(path, lambda chunk: chunk.to_record_batch())
@@ -158,7 +159,7 @@ def load_inputs(path: Path) -> Recording:
     if not path.is_file():
         raise InputError(f"{path}: no such recording")
     try:
-        ent = _chunks(path)
+        ent, cut = _chunks(path)
     except Exception as exc:  # noqa: BLE001 - rerun raises several kinds for a bad file
         raise InputError(f"{path}: cannot read it as a rerun recording ({str(exc).splitlines()[0][:120]})") from None
     if "/inputs/batch" in ent:
@@ -190,6 +191,16 @@ def load_inputs(path: Path) -> Recording:
     t_f, frame = _column(ent["/inputs/frames"], "frame", 1)
     _, vel = _column(ent["/inputs/frames"], "velocity", 2 * n)
     _, trk = _column(ent["/inputs/frames"], "tracking", n)
+    if cut:  # the columns were written in separate batches: they end at different frames
+        common = min(len(t_p), len(t_f))
+        t_p, pos, t_f, frame, vel, trk = (
+            t_p[:common],
+            pos[:common],
+            t_f[:common],
+            frame[:common],
+            vel[:common],
+            trk[:common],
+        )
     if not np.array_equal(t_p, t_f):
         raise InputError(
             f"{path}: world/drones and inputs/frames do not hold the same frames ({len(t_p)} and {len(t_f)})"
@@ -223,6 +234,15 @@ def load_inputs(path: Path) -> Recording:
     for name in names:
         t, payloads = _column(ent.get(f"/planner/{name}", []), "payload")
         ticks.append(list(zip(t.tolist(), _diags(path, name, payloads), strict=True)))
+    if cut:  # and the ticks after the last whole frame, mission or obstacle set
+        for i, drone in enumerate(ticks):
+            ticks[i] = [
+                (t, d)
+                for t, d in drone
+                if (not d.frame or d.frame in rows)
+                and (not d.mission_seq or d.mission_seq in missions)
+                and (not d.obstacles_crc or d.obstacles_crc in obstacles)
+            ]
     if not any(ticks):
         raise InputError(f"{path}: no planner ticks to replan (the planners never reported)")
     params = json.loads(_static(planners, "params")[0])

@@ -55,6 +55,8 @@ def load_flight(path: Path) -> FlightData:
     _, vel = _rows(ent, "/world/drones/velocity", "Arrows3D:vectors")
     p = np.array(pos, dtype=np.float32).reshape(-1, n, 3)
     v = np.array(vel, dtype=np.float32).reshape(-1, n, 3) if vel else np.zeros_like(p)
+    if len(v) < len(p):  # a recording cut short between a batch's positions and its velocities
+        t_ns, p = t_ns[: len(v)], p[: len(v)]
     m_ns, region = _rows(ent, "/mission/region", "Scalars:scalars")
     _, phase = _rows(ent, "/mission/phase", "Scalars:scalars")
     shapes, labels = {}, {}

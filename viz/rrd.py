@@ -132,14 +132,15 @@ def close(rec: rr.RecordingStream) -> None:
         rec.disconnect()
 
 
-def read_chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
-    """Every chunk of a recording, each `convert`ed (e.g. to an Arrow record batch), grouped by entity path.
+def read_chunks(path: Path, convert: Callable[[Any], T]) -> tuple[dict[str, list[T]], bool]:
+    """Every chunk of a recording, each `convert`ed (e.g. to an Arrow record batch), grouped by entity path; and
+    whether the file was cut short.
 
     A file cut short (the process that wrote it was killed, the disk filled up) ends in part of a message, and
     rerun's reader refuses all of it: then `rerun rrd merge` rewrites the whole messages before the cut into a
-    temporary file, which is read instead (logged as a warning)."""
+    temporary file, which is read instead (logged as a warning). Its entities may end at different times."""
     try:
-        return _chunks(path, convert)
+        return _chunks(path, convert), False
     except RuntimeError as exc:
         with tempfile.TemporaryDirectory(prefix="tello-fleet-rrd-") as tmp:
             whole = Path(tmp) / "whole.rrd"
@@ -149,7 +150,7 @@ def read_chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
                 raise exc from None
             out = _chunks(whole, convert)
         log.warning("%s is cut short (%s): read the whole messages before the cut", path, exc)
-        return out
+        return out, True
 
 
 def _chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
@@ -166,7 +167,7 @@ def _chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:
 
 def read_entities(path: Path) -> dict[str, list[dict[str, list]]]:
     """Every chunk of a recording as python lists per column, grouped by entity path (e.g. '/world/drones')."""
-    return read_chunks(path, _columns)
+    return read_chunks(path, _columns)[0]
 
 
 def _columns(chunk: Any) -> dict[str, list]:

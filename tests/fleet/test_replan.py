@@ -61,12 +61,14 @@ def test_a_recording_cut_short_replans_up_to_the_cut(flight, rec, tmp_path, caps
     the ticks before the cut, all identical, and says the file was cut."""
     data = flight[0].read_bytes()
     cut = tmp_path / "cut.rrd"
-    cut.write_bytes(data[: len(data) * 3 // 5 + 5])
-    part = replan.load_inputs(cut)
-    assert 0 < part.tick_count < rec.tick_count
-    v = replan.verify(part)
-    assert v.first_difference is None and v.identical == v.ticks == part.tick_count
-    assert any("cut short" in r.getMessage() and str(cut) in r.getMessage() for r in caplog.records)
+    for at in (len(data) * 9 // 20, len(data) * 3 // 5 + 5, len(data) * 3 // 4 + 11):  # in the columns and the ticks
+        cut.write_bytes(data[:at])
+        caplog.clear()
+        part = replan.load_inputs(cut)
+        assert 0 < part.tick_count < rec.tick_count, at
+        v = replan.verify(part)
+        assert v.first_difference is None and v.identical == v.ticks == part.tick_count, at
+        assert any("cut short" in r.getMessage() and str(cut) in r.getMessage() for r in caplog.records)
     assert main(["replay", str(cut), "--replan"]) == 0
     assert f"identical rc in {v.ticks} (100.0 %)" in capsys.readouterr().out
 

@@ -84,11 +84,19 @@ def test_a_recording_cut_short_reads_up_to_the_cut(tmp_path, caplog):
     log.close()
     data = (tmp_path / "f.rrd").read_bytes()
     cut = tmp_path / "cut.rrd"
-    cut.write_bytes(data[: len(data) * 2 // 5 + 3])  # within the third second's batch
-    with pytest.raises(RuntimeError):
-        viz.rrd._chunks(cut, str)  # what rerun's reader makes of it
-    back = load_flight(cut)
-    assert back.names == names and 120 <= len(back.t_ns) < 480
-    np.testing.assert_array_equal(back.t_ns, live.t_ns[: len(back.t_ns)])
-    np.testing.assert_array_equal(back.p, live.p[: len(back.t_ns)])
-    assert any(str(cut) in r.getMessage() and "cut short" in r.getMessage() for r in caplog.records)
+    lengths = set()
+    for at in range(len(data) * 3 // 10, len(data) * 7 // 10, len(data) // 40):  # 16 cuts, some between batches
+        cut.write_bytes(data[:at])
+        with pytest.raises(RuntimeError):
+            viz.rrd._chunks(cut, str)  # what rerun's reader makes of it
+        caplog.clear()
+        back = load_flight(cut)
+        k = len(back.t_ns)
+        lengths.add(k)
+        assert back.names == names and 120 <= k <= 480 and back.p.shape == back.v.shape == (k, 2, 3), at
+        np.testing.assert_array_equal(back.t_ns, live.t_ns[:k])
+        np.testing.assert_array_equal(back.p, live.p[:k])
+        np.testing.assert_array_equal(back.v, live.v[:k])
+        assert summarise(back, frame_table(back, 0.3))["frames_logged"] == k
+        assert any(str(cut) in r.getMessage() and "cut short" in r.getMessage() for r in caplog.records)
+    assert len(lengths) >= 2  # the cuts fell in different batches
