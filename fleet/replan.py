@@ -105,9 +105,13 @@ def parse_planner_args(argv: list[str]) -> PlannerSetup:
 
 
 # --- reading -----------------------------------------------------------------------------------------------------
-def _chunks(path: Path) -> tuple[dict[str, list[Any]], bool]:
-    """Arrow record batches of every chunk, by entity path, and whether the file was cut short (then up to the
-    cut)."""
+def _chunks(path: Path) -> dict[str, list[Any]]:
+    """Arrow record batches of every chunk, by entity path (a file cut short: up to the cut)."""
+    return _read(path)[0]
+
+
+def _read(path: Path) -> tuple[dict[str, list[Any]], bool]:
+    """_chunks, and whether the file was cut short."""
     from viz.rrd import read_chunks
 
     return read_chunks(path, lambda chunk: chunk.to_record_batch())
@@ -159,7 +163,7 @@ def load_inputs(path: Path) -> Recording:
     if not path.is_file():
         raise InputError(f"{path}: no such recording")
     try:
-        ent, cut = _chunks(path)
+        ent, cut = _read(path)
     except Exception as exc:  # noqa: BLE001 - rerun raises several kinds for a bad file
         raise InputError(f"{path}: cannot read it as a rerun recording ({str(exc).splitlines()[0][:120]})") from None
     if "/inputs/batch" in ent:
