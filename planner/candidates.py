@@ -14,6 +14,11 @@ import numpy.typing as npt
 Array = npt.NDArray[np.float64]
 
 
+def magnitude_steps(delta_u: float, u_max: float) -> int:
+    """How many magnitudes Δu, 2Δu, … ≤ u_max (+1e-9) a direction has: C = 1 + n_a·magnitude_steps."""
+    return int(math.floor(u_max / delta_u + 1e-9))
+
+
 @functools.lru_cache(maxsize=32)
 def candidate_inputs(n_a: int, delta_u: float, u_max: float) -> Array:
     """Candidate accelerations (C, 2): u = 0 first, then for k = 1..n_a the direction e_u(k·2π/n_a) =
@@ -21,7 +26,7 @@ def candidate_inputs(n_a: int, delta_u: float, u_max: float) -> Array:
 
     Read-only and cached: Table I (n_a = 6, Δu = 1/6, u_max = 0.7) gives 1 + 6·4 = 25 candidates.
     """
-    steps = int(math.floor(u_max / delta_u + 1e-9))
+    steps = magnitude_steps(delta_u, u_max)
     magnitudes = delta_u * np.arange(1, steps + 1)
     theta = 2.0 * np.pi * np.arange(1, n_a + 1) / n_a
     directions = np.stack([np.sin(theta), np.cos(theta)], axis=-1)

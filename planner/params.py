@@ -18,6 +18,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from planner.candidates import magnitude_steps
 from planner.errors import InputError
 
 MAX_CANDIDATES = 400  # candidate inputs C of a plan (Table I: 25); its pair tables and sweeps cost grows as C²
@@ -114,7 +115,7 @@ class GRFParams:
         for name, ok, why in checks:
             if not ok:
                 raise InputError(f"GRF parameter '{name}' {why}, got {getattr(self, name)!r}")
-        candidates = 1 + self.n_a * math.floor(self.u_max / self.delta_u + 1e-9)  # planner.candidates' count
+        candidates = 1 + self.n_a * magnitude_steps(self.delta_u, self.u_max)
         if candidates > MAX_CANDIDATES:
             raise InputError(
                 f"GRF parameters n_a = {self.n_a}, delta_u = {self.delta_u!r} and u_max = {self.u_max!r} give "
