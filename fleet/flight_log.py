@@ -62,7 +62,8 @@ class FlightLog:
         self._rec = recording.open_flight(self.path, recording_id, viewer, names)
         metrics.load_coverage_kernel()  # now, not in the first flush mid-flight
         recording.log_static_values(self._rec, "fleet", names=list(names), r_cover=float(r_cover))
-        recording.flush(self._rec)  # first in the file: a recording cut short by a crash is still a flight's
+        if not viewer:  # first in the file: a recording cut short by a crash is still a flight's (with a viewer
+            recording.flush(self._rec)  # stream, a flush waits for it, 5 s when none comes; the batcher's tick does)
         self._lock = threading.Lock()
         n = len(names)
         self._t: list[int] = []

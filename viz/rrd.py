@@ -112,22 +112,20 @@ def log_events(rec: rr.RecordingStream, events: Sequence[tuple[float, str, str]]
         rec.log("events", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
 
-def flush(rec: rr.RecordingStream) -> None:
+def flush(rec: rr.RecordingStream, timeout_s: float = 5.0) -> None:
     """Write what was logged so far to the sinks now (rerun's batcher would hold it up to its next tick); a viewer
-    stream that cannot take it is logged, the file gets it all the same."""
+    stream that cannot take it within timeout_s is logged and its data dropped, the file gets it all the same."""
     try:
-        rec.flush(timeout_sec=5.0)
+        rec.flush(timeout_sec=timeout_s)
     except RuntimeError as exc:
-        log.warning("rerun: a sink could not be flushed: %s", exc)
+        log.warning("rerun: a sink could not be flushed, its data is dropped (the file is kept): %s", exc)
 
 
 def close(rec: rr.RecordingStream) -> None:
     """Flush and close every sink; a viewer stream that cannot deliver (the viewer closed or never started, e.g.
     `--viewer` without a display) is logged and dropped, and the file sink still gets its end."""
     try:
-        rec.flush(timeout_sec=10.0)
-    except RuntimeError as exc:
-        log.warning("rerun: a sink could not be flushed, its data is dropped (the file is kept): %s", exc)
+        flush(rec, timeout_s=10.0)
     finally:
         rec.disconnect()
 
