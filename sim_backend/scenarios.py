@@ -110,14 +110,20 @@ def _grid_start(n: int, spacing: float, rows: int, origin: tuple[float, float]) 
 
 
 def random_starts(n: int, half_width: float, min_sep: float, rng: np.random.Generator, centre: Array) -> Array:
-    """n points uniform in a square of half-width `half_width`, no two closer than `min_sep` (rejection)."""
-    pts: list[Array] = []
+    """n points uniform in a square of half-width `half_width`, no two closer than `min_sep` (rejection).
+
+    Each draw is tested against every point placed so far in one array operation (np.hypot of the same
+    differences: the same decisions as a test point by point, O(n) in C per draw)."""
+    pts = np.empty((n, 2))
+    placed = 0
     for _ in range(200 * n):
         cand = centre + rng.uniform(-half_width, half_width, 2)
-        if all(np.hypot(*(cand - q)) >= min_sep for q in pts):
-            pts.append(cand)
-            if len(pts) == n:
-                return np.array(pts)
+        d = cand - pts[:placed]
+        if (np.hypot(d[:, 0], d[:, 1]) >= min_sep).all():
+            pts[placed] = cand
+            placed += 1
+            if placed == n:
+                return pts
     raise InputError(f"cannot place {n} robots {min_sep} m apart in a {2 * half_width:.1f} m square; use fewer robots")
 
 
