@@ -13,10 +13,12 @@ from sim_backend.scenarios import random_starts
 def _reference(n: int, half_width: float, min_sep: float, rng: np.random.Generator, centre: np.ndarray) -> np.ndarray:
     """Rejection sampling as written out point by point: each draw against each placed point in turn."""
     pts: list[np.ndarray] = []
-    while len(pts) < n:
+    for _ in range(200 * n):
         cand = centre + rng.uniform(-half_width, half_width, 2)
         if all(np.hypot(*(cand - q)) >= min_sep for q in pts):
             pts.append(cand)
+            if len(pts) == n:
+                break
     return np.array(pts)
 
 
