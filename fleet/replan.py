@@ -197,14 +197,7 @@ def load_inputs(path: Path) -> Recording:
     _, trk = _column(ent["/inputs/frames"], "tracking", n)
     if cut:  # the columns were written in separate batches: they end at different frames
         common = min(len(t_p), len(t_f))
-        t_p, pos, t_f, frame, vel, trk = (
-            t_p[:common],
-            pos[:common],
-            t_f[:common],
-            frame[:common],
-            vel[:common],
-            trk[:common],
-        )
+        t_p, pos, t_f, frame, vel, trk = (a[:common] for a in (t_p, pos, t_f, frame, vel, trk))
     if not np.array_equal(t_p, t_f):
         raise InputError(
             f"{path}: world/drones and inputs/frames do not hold the same frames ({len(t_p)} and {len(t_f)})"
