@@ -79,7 +79,7 @@ def main() -> None:
     ap.add_argument("--numpy", action="store_true", help="also run the numpy reference kernel")
     ap.add_argument("--no-command", action="store_true", help="skip timing the whole `tello-fleet sim butterfly`")
     args = ap.parse_args()
-    from planner.kernel import warm
+    from planner.warm import warm
 
     out: dict[str, object] = {"load_average": list(os.getloadavg()), "kernel_load_s": round(warm(parallel=True), 3)}
     for kernel in ("numba", "numpy") if args.numpy else ("numba",):

@@ -4,7 +4,7 @@ held --hold seconds) on this machine. Target (issue 5): p50 ≤ 3 ms, p99 ≤ 10
 The dry run runs in a spawned process (as its manager); this process listens on its hub for every planner's
 diagnostics — the mocap frame each rc was planned on, stamped when the rc went out. The simulator logs each
 frame's transmit stamp (taken as the fake server hands the encoded frame to its socket) and each rc it
-accepted, stamped on receipt (fleet.dryrun RC_RECEIPTS, MOCAP_FRAMES; one host, one monotonic clock).
+accepted, stamped on receipt (fleet.commands.dryrun.world RC_RECEIPTS, MOCAP_FRAMES; one host, one monotonic clock).
 Per drone, an rc receipt comes from the planner's last send before it (sends are ≥ 23 ms apart, loopback
 delivers in well under 1 ms), which must carry the same sticks; sends without a receipt count as dropped.
 (Matching a receipt to the earliest unmatched send with the same sticks instead paired a receipt with the send
@@ -44,8 +44,8 @@ def listen(hub: str, run: Future, cert_dir: Path) -> tuple[list[dict[str, Any]],
     enabled, compute_us) and every SwarmState's publish stamp by mocap frame."""
     import zenoh
 
-    from fleet import bus
-    from fleet.messages import PlannerDiag, SwarmState
+    from fleet.wire import bus
+    from fleet.wire.messages import PlannerDiag, SwarmState
     from planner.errors import InputError
 
     session = None
@@ -159,8 +159,8 @@ def main() -> None:
     ap.add_argument("--hold", type=float, default=20.0)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    from fleet import bus, certs
-    from fleet.dryrun import MOCAP_FRAMES, RC_RECEIPTS, dry_run, mission_of
+    from fleet.commands.dryrun.world import MOCAP_FRAMES, RC_RECEIPTS, dry_run, mission_of
+    from fleet.wire import bus, certs
 
     hub = bus.free_endpoint()
     load = os.getloadavg()[0]
@@ -182,7 +182,7 @@ def main() -> None:
         s = run.result()
         transmit = {f["frame"]: f["transmit_ns"] for f in _jsonl(Path(tmp) / MOCAP_FRAMES)}
         receipts = _jsonl(Path(tmp) / RC_RECEIPTS)
-    names = [f"tello{k}" for k in range(1, args.drones + 1)]  # fleet.config.dryrun_config's drone map
+    names = [f"tello{k}" for k in range(1, args.drones + 1)]  # fleet.hub.config.dryrun_config's drone map
     sends = [{**d, "drone": names[d["drone"]]} for d in diags if d["enabled"] and 0 <= d["drone"] < len(names)]
     res = s.get("resources", {})
     planners = {k: (round(v, 1) if v is not None else None) for k, v in res.get("planner_cpu_pct", {}).items()}

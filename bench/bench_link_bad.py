@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from fleet.dryrun import DryRunFaults, spawned_dry_run
+from fleet.commands.dryrun.world import DryRunFaults, spawned_dry_run
 
 
 def main() -> None:

@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fleet import bus
 from fleet.commands._options import positive_float, positive_int
+from fleet.wire import bus
 
 READY_TIMEOUT_S = 15.0
 
@@ -49,7 +49,7 @@ def serve(args: argparse.Namespace) -> int:
 
 def subscribe(args: argparse.Namespace) -> int:
     """Role 'subscriber': record (frame, publish_ns, receipt ns) of every SwarmState until stdin closes."""
-    from fleet.messages import SwarmState
+    from fleet.wire.messages import SwarmState
 
     rows: list[tuple[int, int, int]] = []
     session = bus.open_client(args.endpoint, timeout_s=READY_TIMEOUT_S)
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     """Role 'main': the measured pipeline; returns the JSON report."""
     import psutil
 
-    from fleet.state_publisher import DroneMap, StatePublisher
+    from fleet.hub.state_publisher import DroneMap, StatePublisher
     from mocap.client import NatNetClient
 
     endpoint, port = bus.free_endpoint(), _free_udp_port()

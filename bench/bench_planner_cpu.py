@@ -1,7 +1,7 @@
 """CPU and memory of each `tello-fleet planner` process with 10 drones forming a letter, at 20 Hz.
 
 This script is the hub and plays the manager: SwarmState of `--drones` drones at 120 Hz (a 0.5 m line jittered a
-little every frame so no two plans are alike) dealt to the planners at their rate (fleet.turns), a form-phase
+little every frame so no two plans are alike) dealt to the planners at their rate (fleet.hub.turns), a form-phase
 MissionState at 10 Hz over a letter S ShapeDef, obstacles and mode PLANNER for every drone.
 It starts one planner subprocess per drone (each sending rc to its own
 UDP socket here), waits until every one sends rc, then reads their CPU time and RSS with psutil over `--seconds`,
@@ -24,12 +24,12 @@ import numpy as np
 import psutil
 import zenoh
 
-from fleet import bus
-from fleet.bus import KEY_OBSTACLES, KEY_SHAPE
-from fleet.hub_beacon import Beacon, new_instance_id
-from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
-from fleet.modes import Mode
-from fleet.turns import TurnDealer
+from fleet.hub.turns import TurnDealer
+from fleet.wire import bus
+from fleet.wire.beacon import Beacon, new_instance_id
+from fleet.wire.bus import KEY_OBSTACLES, KEY_SHAPE
+from fleet.wire.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, ShapeDef, SwarmState
+from fleet.wire.modes import Mode
 from planner.obstacles import Obstacles
 from planner.shapes import Shape
 

@@ -1,5 +1,5 @@
 """Benchmark: a fresh state dealt to one planner → its rc at the drone, with a real hub in this process,
-`tello-fleet planner` as a subprocess at 20 Hz, frames every 6–12 ms (random) dealt by fleet.turns as the
+`tello-fleet planner` as a subprocess at 20 Hz, frames every 6–12 ms (random) dealt by fleet.hub.turns as the
 manager does, and a UDP socket standing in for the drone. Target: p50 < 3 ms, p90 < 6 ms.
 
 tests/fleet/test_planner_latency.py runs the same rig (measure()) for what is not a timing: the control rate
@@ -20,12 +20,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from fleet import bus
-from fleet.bus import KEY_OBSTACLES
-from fleet.messages import DroneMode, ObstacleSet
-from fleet.modes import Mode
-from fleet.planner_rig import PlannerRig, cruise, frame_latencies, pair_state
-from fleet.turns import TurnDealer
+from fleet.hub.planner_rig import PlannerRig, cruise, frame_latencies, pair_state
+from fleet.hub.turns import TurnDealer
+from fleet.wire import bus
+from fleet.wire.bus import KEY_OBSTACLES
+from fleet.wire.messages import DroneMode, ObstacleSet
+from fleet.wire.modes import Mode
 from planner.obstacles import Obstacles
 
 DRONE, ME = "lat1", 1

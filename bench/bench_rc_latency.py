@@ -56,7 +56,7 @@ def main() -> int:
     ap.add_argument("--physics-hz", type=float, default=200.0)
     args = ap.parse_args()
 
-    from fleet.rc_sender import RcSender
+    from fleet.node.rc_sender import RcSender
 
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()

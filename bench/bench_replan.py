@@ -33,12 +33,12 @@ def input_log_share(path: Path) -> dict[str, float]:
 
 
 def main() -> None:
-    from fleet import replan
+    from fleet.offline import replan
 
     if len(sys.argv) > 1:
         path, flight = Path(sys.argv[1]), {}
     else:
-        from fleet.dryrun import spawned_dry_run
+        from fleet.commands.dryrun.world import spawned_dry_run
 
         s: dict = {}
         for attempt in range(3):  # a loaded machine can lose a simulated take-off reply: fly again

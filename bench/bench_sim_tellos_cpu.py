@@ -16,7 +16,7 @@ import time
 
 import psutil
 
-from fleet.dryrun import sim_command
+from fleet.commands.dryrun.world import sim_command
 
 
 def cpu_seconds(p: psutil.Process) -> float:

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from fleet import bus, certs
-from fleet.messages import DroneMode, ObstacleSet
-from fleet.modes import Mode
-from fleet.planner_rig import PlannerRig, cruise, frame_latencies, pair_state
+from fleet.hub.planner_rig import PlannerRig, cruise, frame_latencies, pair_state
+from fleet.wire import bus, certs
+from fleet.wire.messages import DroneMode, ObstacleSet
+from fleet.wire.modes import Mode
 from planner.obstacles import Obstacles
 
 DRONE, ME = "tello1", 0

@@ -7,7 +7,7 @@ import sys
 
 # A thread that wakes (a mocap frame, a dealt state) waits for the GIL at most about this long per thread computing
 # ahead of it (CPython's default is 5 ms, half the old p99 target). With the GIL hogs of the sixth session gone
-# (fleet.flight_log, viz.rrd.any_rows) 0.5, 2 and 5 ms measured alike in the latency bench: this bounds the worst
+# (fleet.hub.flight_log, viz.rrd.any_rows) 0.5, 2 and 5 ms measured alike in the latency bench: this bounds the worst
 # case, it does not move the typical one.
 SWITCH_INTERVAL_S = 0.0005
 

@@ -8,8 +8,8 @@ loop of the coverage metric (planner.metrics.coverage_rates).
 
 Exponentials are inlined polynomials (Cody–Waite range reduction, 2ⁿ from the exponent bits): they contain no
 calls, so LLVM vectorises the table loops (PyPI's llvmlite has no SVML, and libm's exp is scalar).
-Compiled code is cached on disk (numba's cache=True: __pycache__ beside this file, or NUMBA_CACHE_DIR); `warm()`
-compiles or loads it, `python -m planner.kernel` does so once before planners are spawned.
+Compiled code is cached on disk (numba's cache=True: __pycache__ beside this file, or NUMBA_CACHE_DIR);
+`python -m planner.warm` compiles or loads it once before planners are spawned.
 `plan_kernel` plans in the calling thread (a planner process starts no worker threads); `plan_kernel_parallel`
 spreads the cliques over numba's threads (prange) for the batch simulator. numba's OpenMP layer spins its idle
 workers by default, which doubled the CPU time of a 50-robot step on a busy machine: OMP_WAIT_POLICY is PASSIVE
@@ -1169,45 +1169,3 @@ def cover_counts(u_row: _F64s, u_col: _F64s, offsets: _Ints, index: _Ints, reach
                     count += 1
         out[t] = count
     return out
-
-
-def warm(parallel: bool = False) -> float:
-    """Compile (first run) or load (cached) the kernel by planning one small clique, and with `parallel` its prange
-    twin as well (which starts numba's worker threads); returns the seconds it took."""
-    import dataclasses
-    import time
-
-    from planner.params import preset
-    from planner.plan import plan
-    from planner.shapes import RegionView, Shape
-    from planner.types import Observation, Scene
-
-    t0 = time.perf_counter()
-    z = np.zeros((1, 2))
-    obs = Observation(
-        p=z,
-        v=z,
-        u_last=z,
-        v_d=z,
-        goal=z,
-        nbr_p=np.ones((1, 1, 2)),
-        nbr_v=np.zeros((1, 1, 2)),
-        nbr_u=np.zeros((1, 1, 2)),
-        nbr_valid=np.ones((1, 1), dtype=bool),
-    )
-    scene = Scene(region=RegionView(Shape(np.ones((2, 2), dtype=bool), 0.1)))
-    plan(obs, scene, preset("real-cal"), kernel="numba")
-    if parallel:
-        from planner.plan import PARALLEL_M
-
-        arrays = {f.name: getattr(obs, f.name) for f in dataclasses.fields(obs) if getattr(obs, f.name) is not None}
-        many = Observation(**{name: np.repeat(a, PARALLEL_M, 0) for name, a in arrays.items()})
-        plan(many, scene, preset("real-cal"), kernel="numba")
-    cover_counts(
-        np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.int64), 1.0
-    )
-    return time.perf_counter() - t0
-
-
-if __name__ == "__main__":
-    print(f"planner kernel ready in {warm(parallel=True):.1f} s")

@@ -5,7 +5,7 @@ route s_dot = v_leader + k_nav·(s_leader − s), clipped to [0, 0.9 v_max], kee
 behind hurry, robots ahead wait; v_leader is the route's speed, 0 once the leader has reached the end, where the
 flock then gathers and stays); the lateral pull k_nav·(closest − p) is capped at lat_max, so that progress
 along the route dominates and a robot beside an obstacle slides past it instead of being pulled into it; v_d is
-capped at 0.9 v_max. The batch simulator (sim_backend.scenarios) and the planner process (fleet.planner_node)
+capped at 0.9 v_max. The batch simulator (sim_backend.scenarios) and the planner process (fleet.node.process)
 both fly this law. World frame, metres, seconds.
 """
 

@@ -2,15 +2,17 @@
 link is mutual TLS with the certificates of one throwaway lab CA made once per session.
 
 `lab_certs` (session, autouse) creates them in a temporary directory — the manager, the observer and the
-planners of TEST_DRONES — and points $TELLO_FLEET_CERTS at it, so fleet.bus sessions and the planner processes
+planners of TEST_DRONES — and points $TELLO_FLEET_CERTS at it, so fleet.wire.bus sessions and the planner processes
 the tests spawn (they inherit the environment) find them. A test with another drone name adds its planner
-certificate with `fleet.certs.issue(lab_certs, fleet.certs.planner_name(NAME))` before it opens its hub.
+certificate with `fleet.wire.certs.issue(lab_certs, fleet.wire.certs.planner_name(NAME))` before it opens its hub.
 """
 
 import contextlib
 import fcntl
 import multiprocessing
 import os
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -29,7 +31,7 @@ TEST_DRONES = (
 @pytest.fixture(scope="session", autouse=True)
 def lab_certs(tmp_path_factory):
     """The session's certificate directory (also $TELLO_FLEET_CERTS)."""
-    from fleet import bus, certs
+    from fleet.wire import bus, certs
 
     path = tmp_path_factory.mktemp("lab-certs") / "certs"
     certs.create(path, TEST_DRONES)
@@ -43,11 +45,12 @@ def lab_certs(tmp_path_factory):
 
 
 # pytest-xdist runs the suite on two workers (`-n 2`, pyproject.toml). What they must not do side by side is
-# held by file locks in the session's shared temporary directory:
-# - the host's Tello ports 8889/8890 (djitellopy, `fly`, `calibrate`): one module at a time (a dry run binds free
-#   ports instead, fleet.dryrun.free_link_ports, and tests/tello's sim-tellos sends its state to one);
-# - the CPU: every test shares it (two at a time, one a worker) but the 10-drone lab mission, which needs both
-#   cores and runs alone (it is also collected last).
+# held by file locks:
+# - the host's Tello ports 8889/8890 (djitellopy, `fly`, `calibrate`): one module at a time on the host, in a lock
+#   file of the system's temporary directory that every test session shares (a dry run binds free ports instead,
+#   fleet.commands.dryrun.world.free_link_ports, and tests/tello's sim-tellos sends its state to one);
+# - the CPU, in the session's shared temporary directory: every test shares it (two at a time, one a worker) but
+#   the 10-drone lab mission, which needs both cores and runs alone (it is also collected last).
 TELLO_PORTS = (
     "tests/fleet/test_fly_errors.py",
     "tests/tello/test_tello_calibrate.py",
@@ -85,8 +88,8 @@ def _take_turns(request, turn_lock):
     exclusively; the CPU shared, exclusively by the lab mission."""
     path = request.node.nodeid
     with contextlib.ExitStack() as stack:
-        if path.startswith(TELLO_PORTS):
-            stack.enter_context(turn_lock("tello-ports.lock", fcntl.LOCK_EX))
+        if path.startswith(TELLO_PORTS):  # the host's ports: every test session of this host takes its turn
+            stack.enter_context(_flock(Path(tempfile.gettempdir()) / "tello-fleet-tello-ports.lock", fcntl.LOCK_EX))
         stack.enter_context(turn_lock("cpu.lock", fcntl.LOCK_EX if path == ALONE else fcntl.LOCK_SH))
         yield
 

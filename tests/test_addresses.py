@@ -63,9 +63,9 @@ def test_ip_versions_multicast_loopback_and_ports():
 def test_every_caller_uses_the_one_parser():
     from fleet.commands._options import parse_address as planner_address
     from fleet.commands.calibrate import parse_address as calibrate_address
-    from fleet.config import FieldError, MocapConfig
-    from fleet.config import parse_address as config_address
-    from fleet.rc_sender import RcSender
+    from fleet.hub.config import FieldError, MocapConfig
+    from fleet.hub.config import parse_address as config_address
+    from fleet.node.rc_sender import RcSender
     from mocap.natnet import parse_ipv4 as natnet_ipv4
 
     # calibrate split IPv6 at its first colon and never range-checked the port

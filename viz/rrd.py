@@ -1,5 +1,5 @@
 """Rerun recordings of batch runs (sim_backend.outputs) and what every recording needs: closing a stream,
-reading a file back column by column, and the rerun CLI (`rrd verify`). Flights build on it in fleet.recording.
+reading a file back column by column, and the rerun CLI (`rrd verify`). Flights build on it in fleet.hub.recording.
 
 Time series are sent as whole columns (`send_columns`), static things (obstacles, styling) once.
 """

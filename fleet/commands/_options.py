@@ -1,18 +1,14 @@
 """Argument types shared by the subcommands: each rejects bad values with a message naming the option.
 
-parse_address and parse_gains read an option's value in a run function (or a replay's recorded arguments) and
+parse_address reads an option's value in a run function (or a replay's recorded arguments) and
 raise InputError (the CLI's one line and exit 2).
 """
 
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING
 
 from planner.errors import InputError
-
-if TYPE_CHECKING:
-    from fleet.rc import RcGains
 
 
 def _whole(text: str, minimum: int) -> int:
@@ -51,21 +47,3 @@ def parse_address(text: str, default_port: int = 8889) -> tuple[str, int]:
         return parse_address(text, default_port)
     except AddressError as exc:
         raise InputError(f"drone address {text!r} must look like HOST[:PORT]: {exc}") from None
-
-
-def parse_gains(items: list[str]) -> RcGains:
-    """['k_v=50', 'k_z=150', …] (or comma-joined) → RcGains; InputError naming an unknown or bad gain."""
-    from fleet.rc import RcGains
-
-    known = {"k_v": float, "k_z": float, "k_yaw": float, "rc_max": int}
-    values: dict[str, float | int] = {}
-    for item in (part for text in items for part in text.split(",") if part.strip()):
-        name, sep, raw = item.partition("=")
-        name = name.strip()
-        if not sep or name not in known:
-            raise InputError(f"rc gain {item!r} must be NAME=VALUE with NAME one of {', '.join(known)}")
-        try:
-            values[name] = known[name](raw)
-        except ValueError:
-            raise InputError(f"rc gain {name!r}: cannot read {raw!r} as a number") from None
-    return RcGains(**values)  # type: ignore[arg-type]

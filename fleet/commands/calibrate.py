@@ -1,7 +1,7 @@
 """`tello-fleet calibrate DRONE --config FILE`: rc → velocity step tests under mocap; writes [calibration.DRONE].
 
 The drone takes off through the drone link (djitellopy), the steps go out from an rc socket, poses come from
-NatNet (mocap.client), the gains and time constants are fitted (fleet.calibrate) and written into FILE as the
+NatNet (mocap.client), the gains and time constants are fitted (fleet.hub.calibrate) and written into FILE as the
 TOML table [calibration.DRONE], replacing a table of that name and keeping the rest of the file. The drone
 needs about 1.5 m of free space around it.
 
@@ -58,9 +58,9 @@ def fly_steps(address, read_pose, plan):
     """Take off, run the step tests, land; returns the step records."""
     import time
 
-    from fleet.calibrate import run_step_tests
-    from fleet.drone_link import DroneLink
-    from fleet.rc_sender import RcSender
+    from fleet.hub.calibrate import run_step_tests
+    from fleet.hub.drone_link import DroneLink
+    from fleet.node.rc_sender import RcSender
 
     with DroneLink([address]) as link, RcSender((address.host, address.port)) as rc:
         link.connect()
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from contextlib import ExitStack
 
-    from fleet.calibrate import (
+    from fleet.hub.calibrate import (
         CalibrationPlan,
         calibration_values,
         check_writable,
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         natnet_pose_reader,
         write_calibration,
     )
-    from fleet.drone_link import DroneAddress, DroneLinkError
+    from fleet.hub.drone_link import DroneAddress, DroneLinkError
     from mocap.client import NatNetClient
 
     plan = CalibrationPlan(
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
 def simulated_drone(args: argparse.Namespace) -> Iterator[tuple[object, int]]:
     """A simulated drone named DRONE on UDP and its fake NatNet server; yields (DroneAddress, command port)."""
     from fleet.commands.sim_tellos import tello_params
-    from fleet.drone_link import DroneAddress
+    from fleet.hub.drone_link import DroneAddress
     from mocap.fake_server import FakeNatNetServer, Faults
     from sim_backend.tello_sim import SimTellos, start_in_thread
     from sim_backend.world import World, line_start

@@ -1,4 +1,4 @@
-"""`tello-fleet certs DIR`: make the lab's CA and the certificates of every bus role in DIR (fleet.certs).
+"""`tello-fleet certs DIR`: make the lab's CA and the certificates of every bus role in DIR (fleet.wire.certs).
 
 The manager's (the hub's; its subjectAltName names localhost, 127.0.0.1, the config's hub host and every --host),
 the observer's, and one planner certificate per drone of --config and per --drone. A CA already in DIR is kept
@@ -36,12 +36,12 @@ def hub_host(endpoint: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fleet import certs
+    from fleet.wire import certs
     from planner.errors import InputError
 
     drones, hosts = list(args.drone), [*certs.DEFAULT_HOSTS, *args.host]
     if args.config:
-        from fleet.config import load
+        from fleet.hub.config import load
 
         cfg = load(args.config)
         drones = [*cfg.names, *drones]

@@ -27,9 +27,9 @@ def run(args: argparse.Namespace) -> int:
 
     import djitellopy  # noqa: F401 - it sets its logger to INFO on import
 
-    from fleet.config import load
-    from fleet.console import watch
-    from fleet.manager import Manager, ManagerOptions
+    from fleet.hub.config import load
+    from fleet.hub.console import watch
+    from fleet.hub.manager import Manager, ManagerOptions
 
     logging.basicConfig(level=logging.INFO, format="fly: %(levelname)s %(message)s")
     logging.getLogger("djitellopy").setLevel(logging.WARNING)
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     manager = Manager(cfg, ManagerOptions(Path(args.out), viewer=args.viewer))
     with watch(manager):
         result = manager.run()
-    from fleet.landing import summary_line
+    from fleet.hub.landing import summary_line
 
     left = summary_line(result.not_landed)
     print(f"fly: exit {result.code}, recording {result.rrd}" + (f"; {left}" if left else ""))

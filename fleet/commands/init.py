@@ -27,9 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from fleet import certs
     from fleet.commands.certs import hub_host
-    from fleet.config import example_text, loads
+    from fleet.hub.config import example_text, loads
+    from fleet.wire import certs
     from planner.errors import InputError
 
     path = Path(args.file)

@@ -6,7 +6,7 @@ every zenoh link is mutual TLS, and the hub lets it publish only its own diagnos
 Subscribes to the frames dealt to its drone, the mission, shapes, obstacles, routes and its drone's mode;
 plans at --rate for its own drone among its --k nearest others and sends rc while the mode is PLANNER;
 publishes PlannerDiag on fleet/diag/NAME and holds the liveliness token fleet/alive/NAME.
---hub-id is the hub instance this planner serves (the manager passes it; fleet.hub_beacon): without a fresh
+--hub-id is the hub instance this planner serves (the manager passes it; fleet.wire.beacon): without a fresh
 beat of that instance no rc goes out, and once it is gone for 0.8 s the planner lands its drone and exits 3.
 SIGINT or SIGTERM: rc 0 0 0 0, token undeclared, session closed, exit code 0.
 """
@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="NAME=VALUE[,…]",
-        help="rc gains k_v, k_z, k_yaw, rc_max (fleet.rc.RcGains)",
+        help="rc gains k_v, k_z, k_yaw, rc_max (fleet.node.rc.RcGains)",
     )
     p.set_defaults(run=run)
 
@@ -53,10 +53,11 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from fleet import bus
-    from fleet.commands._options import parse_address, parse_gains
-    from fleet.hub_beacon import check_instance_id
-    from fleet.planner_node import NodeConfig, PlannerNode
+    from fleet.commands._options import parse_address
+    from fleet.node.process import NodeConfig, PlannerNode
+    from fleet.node.rc import parse_gains
+    from fleet.wire import bus
+    from fleet.wire.beacon import check_instance_id
     from planner.params import parse_overrides, preset
     from planner.plan import set_default_kernel
 
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     )
     set_default_kernel(args.kernel)
     if args.kernel == "numba":
-        from planner.kernel import warm
+        from planner.warm import warm
 
         warm()  # load the compiled kernel (from its disk cache) before the first tick
     stop = threading.Event()

@@ -65,14 +65,14 @@ def run(args: argparse.Namespace) -> int:
         return _resim(path, args)
     if args.report is not None:
         return _report(path, Path(args.report))
-    from fleet.replay import open_viewer, serve_web
+    from fleet.offline.replay import open_viewer, serve_web
 
     return serve_web(path, args.port) if args.web else open_viewer(path)
 
 
 def _report(path, out) -> int:
-    from fleet.flight_report import write_report
-    from fleet.replay import load_flight
+    from fleet.hub.flight_report import write_report
+    from fleet.offline.replay import load_flight
 
     data = load_flight(path)
     summary = write_report(out, data, data.extra["r_cover"], {"source": str(path)})
@@ -86,8 +86,8 @@ def _report(path, out) -> int:
 def _replan(path, args: argparse.Namespace) -> int:
     import sys
 
-    from fleet import replan
-    from fleet.batch_replay import BatchRecording
+    from fleet.offline import replan
+    from fleet.offline.batch_replay import BatchRecording
 
     rec = replan.load_inputs(path)
     if isinstance(rec, BatchRecording):
@@ -113,7 +113,7 @@ def _replan(path, args: argparse.Namespace) -> int:
     if args.out:
         from pathlib import Path
 
-        from fleet.replan_view import write_comparison
+        from fleet.offline.replan_view import write_comparison
 
         write_comparison(Path(args.out), rec, div, summary, " ".join(args.param) or f"preset {args.preset}")
         print(f"replay --replan: comparison recording, plots and what_if.json → {args.out}")
@@ -123,7 +123,7 @@ def _replan(path, args: argparse.Namespace) -> int:
 def _replan_batch(rec, args: argparse.Namespace) -> int:
     import sys
 
-    from fleet import batch_replay
+    from fleet.offline import batch_replay
 
     if not (args.param or args.preset):
         v = batch_replay.verify(rec)
@@ -185,7 +185,7 @@ def _explain(path, args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from fleet import replan
+    from fleet.offline import replan
 
     rec = replan.load_inputs(path)
     if not isinstance(rec, replan.Recording):
@@ -255,6 +255,6 @@ def _explain(path, args: argparse.Namespace) -> int:
 
 
 def _resim(path, args: argparse.Namespace) -> int:
-    from fleet.resim import resim
+    from fleet.offline.resim import resim
 
     return resim(path, args)

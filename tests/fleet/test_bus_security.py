@@ -14,9 +14,9 @@ import time
 import pytest
 import zenoh
 
-from fleet import bus, certs
-from fleet.messages import DroneMode
-from fleet.modes import Mode
+from fleet.wire import bus, certs
+from fleet.wire.messages import DroneMode
+from fleet.wire.modes import Mode
 from planner.errors import InputError
 
 pytestmark = pytest.mark.timeout(120)
@@ -24,7 +24,7 @@ SETTLE_S = 0.4
 
 
 def _raw_client(endpoint: str, tls: dict | None, timeout_ms: int = 1000) -> zenoh.Config:
-    """A client config written by hand, as an outsider would (no fleet.bus checks)."""
+    """A client config written by hand, as an outsider would (no fleet.wire.bus checks)."""
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -69,7 +69,7 @@ def test_a_client_without_a_certificate_cannot_connect(hub, lab_certs):
         zenoh.open(_raw_client(hub.endpoint.replace("tls/", "tcp/"), None))
     with pytest.raises(zenoh.ZError):  # TLS, trusting the lab CA, but presenting no certificate
         zenoh.open(_raw_client(hub.endpoint, {"root_ca_certificate": str(lab_certs / "ca.pem")}))
-    with pytest.raises(InputError, match="no zenoh hub answered"):  # fleet.bus with no certificates at all
+    with pytest.raises(InputError, match="no zenoh hub answered"):  # fleet.wire.bus with no certificates at all
         os.environ.pop(bus.CERTS_ENV)
         try:
             bus.open_client(hub.endpoint.replace("tls/", "tcp/"), timeout_s=0.3)
@@ -264,7 +264,7 @@ def test_a_ca_certificate_with_an_unknown_name_gets_nothing(hub, lab_certs, tmp_
 
 
 def test_init_and_certs_commands_make_the_lab_certificates(tmp_path):
-    from fleet.config import load
+    from fleet.hub.config import load
 
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     run = subprocess.run(

@@ -9,7 +9,7 @@ import psutil
 import pytest
 import zenoh
 
-from fleet import bus
+from fleet.wire import bus
 from planner.errors import InputError
 
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from fleet.calibrate import update_calibration_text
 from fleet.cli import main
-from fleet.config import (
+from fleet.hub.calibrate import update_calibration_text
+from fleet.hub.config import (
     ArenaConfig,
     ConfigError,
     FailsafeConfig,
@@ -25,7 +25,7 @@ from fleet.config import (
     load,
     loads,
 )
-from fleet.rc import RcGains
+from fleet.node.rc import RcGains
 from planner.params import preset
 
 SIM = example_text(4, sim=True)

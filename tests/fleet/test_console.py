@@ -1,4 +1,4 @@
-"""The operator's console (fleet.console): the live view through a pseudo-terminal in a shortened dry run with an
+"""The operator's console (fleet.hub.console): the live view through a pseudo-terminal in a shortened dry run with an
 injected fault and a Ctrl-C typed at the terminal, and plain lines in a pipe (the session's short flight,
 tests/fleet/conftest.py); the rows, the mission line and Ctrl-C's banner from a scripted manager snapshot."""
 
@@ -22,13 +22,13 @@ from types import SimpleNamespace
 
 import pytest
 
-from fleet import failsafe
-from fleet.config import FailsafeConfig
-from fleet.console import _Watch, mission_line, watch
-from fleet.dryrun import mission_of
-from fleet.manager import Snapshot
-from fleet.modes import Mode
-from fleet.replay import load_flight
+from fleet.commands.dryrun.world import mission_of
+from fleet.hub import failsafe
+from fleet.hub.config import FailsafeConfig
+from fleet.hub.console import _Watch, mission_line, watch
+from fleet.hub.manager import Snapshot
+from fleet.offline.replay import load_flight
+from fleet.wire.modes import Mode
 
 ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b[()][0-9A-B]|\r")
 DRONES = [f"tello{k}" for k in range(1, 5)]

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.dryrun import DryRunFaults, mission_of
-from fleet.dryrun import spawned_dry_run as dry_run
+from fleet.commands.dryrun.world import DryRunFaults, mission_of
+from fleet.commands.dryrun.world import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 FAULT_AT = 18.0  # [s] simulator time
@@ -25,7 +25,7 @@ def _run(tmp_path, faults, hold_s=22.0, failsafe=None):
 
 
 def _final_heights_and_max_x(out, rrd):
-    from fleet.replay import load_flight
+    from fleet.offline.replay import load_flight
 
     data = load_flight(out / rrd)
     return (

@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from fleet.flight_report import write_report
-from fleet.recording import verify_rrd
-from fleet.replay import load_flight
+from fleet.hub.flight_report import write_report
+from fleet.hub.recording import verify_rrd
+from fleet.offline.replay import load_flight
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]

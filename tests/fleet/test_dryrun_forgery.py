@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from fleet import bus, certs
-from fleet.dryrun import dry_run, mission_of
-from fleet.messages import DroneMode, PlannerDiag, SwarmState
-from fleet.modes import Mode
+from fleet.commands.dryrun.world import dry_run, mission_of
+from fleet.wire import bus, certs
+from fleet.wire.messages import DroneMode, PlannerDiag, SwarmState
+from fleet.wire.modes import Mode
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 NORMAL = ["CONNECTED", "TAKING_OFF", "PLANNER", "LANDING", "LANDED"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from fleet.dryrun import spawned_dry_run
-from fleet.recording import verify_rrd
+from fleet.commands.dryrun.world import spawned_dry_run
+from fleet.hub.recording import verify_rrd
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 

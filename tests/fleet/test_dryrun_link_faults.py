@@ -17,8 +17,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from fleet.dryrun import DryRunFaults, free_link_ports, mission_of
-from fleet.dryrun import spawned_dry_run as dry_run
+from fleet.commands.dryrun.world import DryRunFaults, free_link_ports, mission_of
+from fleet.commands.dryrun.world import spawned_dry_run as dry_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(200)]
 N = 4

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from fleet.dryrun import mission_of, sim_command, spawned_dry_run
+from fleet.commands.dryrun.world import mission_of, sim_command, spawned_dry_run
 from mocap import natnet
 from mocap.capture import read_capture
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.dryrun import spawned_dry_run
-from fleet.mission import FollowRoute, Hold, Land, MissionPlan, TakeOff
-from fleet.replay import load_flight
+from fleet.commands.dryrun.world import spawned_dry_run
+from fleet.hub.mission import FollowRoute, Hold, Land, MissionPlan, TakeOff
+from fleet.offline.replay import load_flight
 from planner.obstacles import Obstacles
 from planner.trajectory import Route
 

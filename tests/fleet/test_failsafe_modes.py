@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from fleet.config import FailsafeConfig, Geofence
-from fleet.failsafe import DroneHealth, FleetHealth, format_table, preflight
-from fleet.modes import TRANSITIONS, Mode, TransitionError, transition
+from fleet.hub.config import FailsafeConfig, Geofence
+from fleet.hub.failsafe import DroneHealth, FleetHealth, format_table, preflight
+from fleet.wire.modes import TRANSITIONS, Mode, TransitionError, transition
 from planner.errors import InputError
 
 

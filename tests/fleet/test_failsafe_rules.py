@@ -8,9 +8,9 @@ from collections.abc import Callable
 
 import pytest
 
-from fleet.config import FailsafeConfig, Geofence
-from fleet.failsafe import Action, DroneHealth, FailsafeState, FleetHealth, decide
-from fleet.modes import Mode
+from fleet.hub.config import FailsafeConfig, Geofence
+from fleet.hub.failsafe import Action, DroneHealth, FailsafeState, FleetHealth, decide
+from fleet.wire.modes import Mode
 
 CFG = FailsafeConfig()  # pose/mocap stale 0.25 s, mocap land 3 s, planner 0.5 s, hover→land 2 s, link 1.5 s
 DT = 0.1

@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from fleet.messages import (
+from fleet.wire.messages import (
     DroneState,
     MocapHealth,
     SwarmState,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from fleet.messages import (
+from fleet.hub.mission import Hold, Land, TakeOff, step_kind
+from fleet.wire.messages import (
     PHASE_KINDS,
     DroneMode,
     MissionState,
@@ -17,8 +18,7 @@ from fleet.messages import (
     ShapeDef,
     decode,
 )
-from fleet.mission import Hold, Land, TakeOff, step_kind
-from fleet.modes import Mode
+from fleet.wire.modes import Mode
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.plan import TERMS

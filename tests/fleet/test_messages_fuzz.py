@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from fleet import messages as m
-from fleet.modes import Mode
+from fleet.wire import messages as m
+from fleet.wire.modes import Mode
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.shapes import Shape

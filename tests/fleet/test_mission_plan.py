@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from fleet.config import dryrun_config
-from fleet.mission import FollowRoute, Form, Hold, Land, MissionPlan, ShapeSource, TakeOff
+from fleet.hub.config import dryrun_config
+from fleet.hub.mission import FollowRoute, Form, Hold, Land, MissionPlan, ShapeSource, TakeOff
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.shapes import Shape

@@ -1,11 +1,11 @@
-"""The planner's pure core (fleet.planner_core) does no I/O: no sockets, zenoh, threads or clocks but perf_counter."""
+"""The planner's pure core (fleet.node.core) does no I/O: no sockets, zenoh, threads or clocks but perf_counter."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
-import fleet.planner_core
+import fleet.node.core
 
 SHELL_ONLY = {
     "socket",
@@ -14,15 +14,15 @@ SHELL_ONLY = {
     "select",
     "selectors",
     "subprocess",
-    "fleet.bus",
-    "fleet.rc_sender",
-    "fleet.hub_beacon",
-    "fleet.planner_node",
+    "fleet.wire.bus",
+    "fleet.node.rc_sender",
+    "fleet.wire.beacon",
+    "fleet.node.process",
 }
 
 
 def test_the_core_imports_no_io_and_reads_no_clock_but_perf_counter():
-    tree = ast.parse(Path(fleet.planner_core.__file__).read_text())
+    tree = ast.parse(Path(fleet.node.core.__file__).read_text())
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     assert not {m for m in imported if m.split(".")[0] in SHELL_ONLY or m in SHELL_ONLY}

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from fleet import bus
-from fleet.messages import DroneMode, MissionState, PlannerDiag, ShapeDef, SwarmState
-from fleet.modes import Mode
-from fleet.planner_node import NodeConfig, PlannerNode
+from fleet.node.process import NodeConfig, PlannerNode
+from fleet.wire import bus
+from fleet.wire.messages import DroneMode, MissionState, PlannerDiag, ShapeDef, SwarmState
+from fleet.wire.modes import Mode
 from planner.params import preset
 
 pytestmark = pytest.mark.timeout(60)
@@ -78,8 +78,8 @@ def test_a_failing_plan_sends_zero_sticks_and_is_counted(caplog, monkeypatch):
             def boom(*_args, **_kwargs):
                 raise ValueError("v_cmd must be finite")
 
-            monkeypatch.setattr("fleet.planner_core.plan", boom)
-            with caplog.at_level(logging.ERROR, logger="fleet.planner_node"):
+            monkeypatch.setattr("fleet.node.core.plan", boom)
+            with caplog.at_level(logging.ERROR, logger="fleet.node.process"):
                 ticks = []
                 for _ in range(3):
                     poison()

@@ -1,5 +1,5 @@
 """The planner plans on each frame dealt to it: bench/bench_planner_latency.py's rig (a real hub, `tello-fleet
-planner` as a subprocess at 20 Hz, frames every 6–12 ms dealt by fleet.turns, a UDP socket for the drone) keeps
+planner` as a subprocess at 20 Hz, frames every 6–12 ms dealt by fleet.hub.turns, a UDP socket for the drone) keeps
 the control rate with every rc planned on a published frame (its latency targets are the benchmark's); and the
 dealing itself."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.turns import TurnDealer
+from fleet.hub.turns import TurnDealer
 from planner.errors import InputError
 
 pytestmark = pytest.mark.timeout(60)

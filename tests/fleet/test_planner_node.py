@@ -15,17 +15,17 @@ import numpy as np
 import pytest
 import zenoh
 
-from fleet import bus
-from fleet.bus import KEY_OBSTACLES
-from fleet.commands._options import parse_address, parse_gains
-from fleet.hub_beacon import Beacon, new_instance_id
-from fleet.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
-from fleet.modes import Mode
-from fleet.planner_core import ClockOffset, PlannerCore, observation
-from fleet.planner_rig import PlannerRig
-from fleet.rc import RcGains
-from fleet.supervisor import planner_command
-from fleet.turns import TurnDealer
+from fleet.commands._options import parse_address
+from fleet.hub.planner_rig import PlannerRig
+from fleet.hub.supervisor import planner_command
+from fleet.hub.turns import TurnDealer
+from fleet.node.core import ClockOffset, PlannerCore, observation
+from fleet.node.rc import RcGains, parse_gains
+from fleet.wire import bus
+from fleet.wire.beacon import Beacon, new_instance_id
+from fleet.wire.bus import KEY_OBSTACLES
+from fleet.wire.messages import DroneMode, MissionState, ObstacleSet, PlannerDiag, RouteDef, ShapeDef, SwarmState
+from fleet.wire.modes import Mode
 from planner.candidates import predict
 from planner.errors import InputError
 from planner.obstacles import Obstacles
@@ -66,7 +66,7 @@ def _mission(v_d=(0.3, 0.0), height=1.0, shape_id=0, kind=2) -> MissionState:
 
 
 class FakeFleet:
-    """The manager's side: frames at 40 Hz dealt to the drone at 20 Hz (fleet.turns), mission, shape and obstacles
+    """The manager's side: frames at 40 Hz dealt to the drone at 20 Hz (fleet.hub.turns), mission, shape and obstacles
     at 10 Hz, the drone's mode at 10 Hz."""
 
     def __init__(self, session: zenoh.Session, yaw: float) -> None:
@@ -101,7 +101,7 @@ class FakeFleet:
 
 @dataclass
 class Rig:
-    """The planner on its rig (fleet.planner_rig) and the fake fleet feeding it."""
+    """The planner on its rig (fleet.hub.planner_rig) and the fake fleet feeding it."""
 
     planner: PlannerRig
     fleet: FakeFleet

@@ -7,10 +7,10 @@ import logging
 import numpy as np
 import pytest
 
-from fleet import recording
-from fleet.flight_log import FlightLog
-from fleet.messages import SwarmState
-from fleet.replay import load_flight
+from fleet.hub import recording
+from fleet.hub.flight_log import FlightLog
+from fleet.offline.replay import load_flight
+from fleet.wire.messages import SwarmState
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -35,7 +35,7 @@ def test_a_viewer_that_never_connects_costs_the_stream_not_the_file(tmp_path, mo
         )
         log.on_swarm(state, (k + 1) * 8_333_333)
     log.event(10**9, logging.WARNING, "test event")
-    with caplog.at_level(logging.WARNING, logger="fleet.recording"):
+    with caplog.at_level(logging.WARNING, logger="fleet.hub.recording"):
         log.close()  # must not raise although the gRPC sink never connected
     assert any("could not be flushed" in r.getMessage() for r in caplog.records)
     ok, text = recording.verify_rrd(path)

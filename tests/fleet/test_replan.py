@@ -13,10 +13,11 @@ import pytest
 import rerun as rr
 from rerun.chunk import LazyChunkStream, RrdReader
 
-from fleet import recording, replan
 from fleet.cli import main
-from fleet.modes import Mode
-from fleet.replay import VIEWER_PORT
+from fleet.hub import recording
+from fleet.offline import replan
+from fleet.offline.replay import VIEWER_PORT
+from fleet.wire.modes import Mode
 from planner.candidates import candidate_inputs
 from planner.plan import TERMS
 
@@ -245,7 +246,7 @@ def test_bad_input_is_one_line_and_exit_2(flight, rec, tmp_path, capsys):
     _one_line_error(capsys, ["replay", str(text), "--replan"], "notes.rrd")
     _one_line_error(capsys, ["replay", str(tmp_path / "missing.rrd"), "--replan"], "no such recording")
     old = tmp_path / "old.rrd"  # a recording without planner ticks (as written before they were logged)
-    from fleet.flight_log import FlightLog
+    from fleet.hub.flight_log import FlightLog
 
     log = FlightLog(old, ("a", "b"), 0, "old", r_cover=0.3)
     log.close()

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import viz.rrd
-from fleet.flight_log import FlightLog
-from fleet.flight_report import frame_table, summarise
-from fleet.messages import SwarmState
-from fleet.modes import Mode
-from fleet.recording import verify_rrd
-from fleet.replay import load_flight
+from fleet.hub.flight_log import FlightLog
+from fleet.hub.flight_report import frame_table, summarise
+from fleet.hub.recording import verify_rrd
+from fleet.offline.replay import load_flight
+from fleet.wire.messages import SwarmState
+from fleet.wire.modes import Mode
 from planner.errors import InputError
 from planner.shapes import Shape
 

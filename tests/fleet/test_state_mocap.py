@@ -7,10 +7,10 @@ import time
 import numpy as np
 import zenoh
 
-from fleet import bus
-from fleet.messages import MocapHealth, WatchdogKind, decode
-from fleet.state_publisher import DroneMap, StatePublisher
-from fleet.velocity import CVState, VelocityFilterParams, cv_step
+from fleet.hub.state_publisher import DroneMap, StatePublisher
+from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step
+from fleet.wire import bus
+from fleet.wire.messages import MocapHealth, WatchdogKind, decode
 from mocap.client import NatNetClient
 from mocap.fake_server import FakeNatNetServer, Faults
 from mocap.sources import CircleSource

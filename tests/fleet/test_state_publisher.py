@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from fleet import bus
-from fleet.messages import DroneState, MocapHealth, SwarmState, WatchdogKind, decode
-from fleet.state_publisher import DroneMap, StatePublisher
+from fleet.hub.state_publisher import DroneMap, StatePublisher
+from fleet.wire import bus
+from fleet.wire.messages import DroneState, MocapHealth, SwarmState, WatchdogKind, decode
 from planner.errors import InputError
 
 HZ = 120.0
@@ -74,7 +74,7 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
     sp = StatePublisher(pub_s, dm, model_defs=names, latency_s=lambda f: 0.004)
     yaw_b = 0.7
     q_b = (0.0, 0.0, np.sin(yaw_b / 2), np.cos(yaw_b / 2))
-    caplog.set_level(logging.INFO, logger="fleet.state_publisher")
+    caplog.set_level(logging.INFO, logger="fleet.hub.state_publisher")
     sent_ns = []
     for k in range(240):
         fn = k + 5 * (k >= 100)  # five mocap frames lost upstream

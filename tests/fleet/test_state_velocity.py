@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.velocity import CVState, VelocityFilterParams, cv_step, cv_step_reference
+from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step, cv_step_reference
 from planner.errors import InputError
 
 HZ, N, R, W = 120.0, 10, 1.0, 1.0  # 10 drones on a 1 m circle at 1 rad/s: |v| = 1 m/s, |a| = 1 m/s²

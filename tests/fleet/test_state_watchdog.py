@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.messages import WatchdogKind
-from fleet.watchdog import MocapWatchdog, WatchdogConfig
+from fleet.hub.watchdog import MocapWatchdog, WatchdogConfig
+from fleet.wire.messages import WatchdogKind
 from planner.errors import InputError
 
 MS = 1_000_000

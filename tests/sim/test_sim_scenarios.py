@@ -100,7 +100,7 @@ def test_second_s_entered_from_where_the_lab_missions_y_left_the_drones(kernel):
     from planner.shapes import Shape
     from planner.trajectory import Static
 
-    s = Shape.from_text("S", 2.4, cell_size=0.024)  # the lab mission's letter (fleet.dryrun.mission_of)
+    s = Shape.from_text("S", 2.4, cell_size=0.024)  # the lab mission's letter (fleet.commands.dryrun.world.mission_of)
     phase = scenarios.ShapePhase("S", s, Static(np.array([1.8, 2.25])), 0.0, 12.0)
     scenario = scenarios.Scenario(
         "lab-y-to-s", 0, np.array(LAB_END_OF_Y), 12.0, "velocity_tracking", Obstacles.empty(), None, (phase,), "real"

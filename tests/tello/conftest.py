@@ -9,7 +9,7 @@ from contextlib import AbstractContextManager, contextmanager
 
 import pytest
 
-from fleet.dryrun import free_link_ports, sim_command
+from fleet.commands.dryrun.world import free_link_ports, sim_command
 
 SimTellos = tuple[subprocess.Popen, int, list[tuple[str, int]]]
 

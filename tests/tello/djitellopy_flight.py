@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from fleet.drone_link import DroneAddress, DroneLink, DroneLinkError
-from fleet.rc_sender import RcSender
+from fleet.hub.drone_link import DroneAddress, DroneLink, DroneLinkError
+from fleet.node.rc_sender import RcSender
 from sim_backend.tello_model import Mode, TelloParams
 from sim_backend.tello_sim import SimTellos, start_in_thread
 from sim_backend.world import World, line_start

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.calibrate import (
+from fleet.hub.calibrate import (
     CalibrationPlan,
     calibration_values,
     fit_axes,
@@ -134,7 +134,7 @@ def test_tello_calibrate_toml_refuses_what_it_cannot_rewrite(text: str, drone: s
 def test_tello_calibrate_values_cover_the_axes_run() -> None:
     records = []
     t = np.arange(0, 2.0, 0.01)
-    from fleet.calibrate import AXES, StepRecord
+    from fleet.hub.calibrate import AXES, StepRecord
 
     for test in AXES["xy"]:
         rc = 40 * test.sign

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fleet.rc import RcGains, rc_command
+from fleet.node.rc import RcGains, rc_command
 from planner.errors import InputError
 from sim_backend.tello_model import TelloParams
 from sim_backend.world import World, line_start

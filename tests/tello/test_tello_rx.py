@@ -1,4 +1,4 @@
-"""The receive path (fleet.tello_rx) and the simulated radio (sim_backend.radio), pure parts; the out-dir check
+"""The receive path (fleet.hub.tello_rx) and the simulated radio (sim_backend.radio), pure parts; the out-dir check
 and the failsafe bounds (one-line errors naming the directory / key)."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.config import FailsafeConfig
-from fleet.out_dir import check_out_dir
-from fleet.tello_rx import check_state, plausible_reply
+from fleet.hub.config import FailsafeConfig
+from fleet.hub.out_dir import check_out_dir
+from fleet.hub.tello_rx import check_state, plausible_reply
 from planner.errors import InputError
 from sim_backend.radio import Link, parse_link, parse_spec
 from tello.sdk import StateReport
@@ -87,8 +87,8 @@ def test_rc_sender_measures_the_one_way_delay_with_battery_probes() -> None:
     import threading
     import time
 
-    from fleet import rc_sender
-    from fleet.rc_sender import RcSender
+    from fleet.node import rc_sender
+    from fleet.node.rc_sender import RcSender
 
     drone = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     drone.bind(("127.0.0.1", 0))

@@ -10,8 +10,8 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
-from fleet.drone_link import DroneAddress, DroneLink
-from fleet.rc_sender import RcSender
+from fleet.hub.drone_link import DroneAddress, DroneLink
+from fleet.node.rc_sender import RcSender
 from planner.errors import InputError
 from sim_backend.tello_model import Mode, TelloParams
 from sim_backend.tello_sim import Faults, SimTellos, parse_fault, start_in_thread
@@ -212,7 +212,7 @@ def test_link_error_survives_pickling_with_every_failure() -> None:
     """A dry run's link error crosses a process pool (bench, tests): it must unpickle with its failures."""
     import pickle
 
-    from fleet.drone_link import DroneLinkError
+    from fleet.hub.drone_link import DroneLinkError
 
     err = pickle.loads(pickle.dumps(DroneLinkError({"tello1": "tello1: no reply to 'command'", "tello2": "x"})))
     assert err.failures == {"tello1": "tello1: no reply to 'command'", "tello2": "x"}

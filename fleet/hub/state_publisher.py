@@ -1,0 +1,264 @@
+"""Mocap frames -> drone states on zenoh: map rigid bodies to drones, estimate velocity, publish, watch.
+
+Per mocap frame it publishes one SwarmState on fleet/swarm (every drone, one fixed record each), the same bytes
+on fleet/turn/<drone> for the drones whose planners plan on this frame (fleet.hub.turns: each at the control rate,
+read through a RingChannel), and one DroneState per drone on fleet/state/<drone> (for consumers of one drone:
+tools, tests). Both carry the same numbers: the raw mocap position and quaternion (held
+while untracked, NaN before the first sighting), yaw, the Kalman velocity of fleet.hub.velocity, the tracking
+flag, the capture time on this host's clock and the publish stamp.
+
+A rigid body not in the drone map is ignored and reported once (log + a WatchdogEvent). Watchdogs (rate,
+body age, latency) are evaluated by `check`, which the owner calls on a timer and which also publishes a
+MocapHealth. Threads: `on_frame` runs in the mocap client's receive thread, `check` and `preflight` in the
+caller's; a lock keeps them apart.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from fleet.hub.turns import TurnDealer
+from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step
+from fleet.hub.watchdog import MocapWatchdog, WatchdogConfig, describe
+from fleet.wire import bus
+from fleet.wire.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
+from mocap import axes
+from planner.errors import InputError
+
+log = logging.getLogger(__name__)
+
+BodyRef = str | int  # a rigid body by Motive name or by streaming id
+_UNSEEN = (np.nan,) * 7  # a drone's pose row while its body is not in the frame
+
+
+@dataclass(frozen=True)
+class DroneMap:
+    """Which rigid body is which drone: drone i is `drones[i]`, tracked as body `bodies[i]` (name or id)."""
+
+    drones: tuple[str, ...]
+    bodies: tuple[BodyRef, ...]
+
+    @classmethod
+    def from_pairs(cls, pairs: Iterable[tuple[str, BodyRef]]) -> DroneMap:
+        """From (drone name, body name or streaming id) pairs, in drone-id order; rejects duplicates."""
+        pairs = list(pairs)
+        if not pairs:
+            raise InputError("the drone map is empty: name at least one (drone, rigid body) pair")
+        drones: list[str] = []
+        bodies: list[BodyRef] = []
+        for drone, body in pairs:
+            bus.key_segment(drone)
+            if isinstance(body, bool) or not isinstance(body, (str, int)) or body == "":
+                raise InputError(f"drone {drone!r}: rigid body must be a name or a streaming id, got {body!r}")
+            if drone in drones:
+                raise InputError(f"drone {drone!r} appears twice in the drone map")
+            if body in bodies:
+                raise InputError(f"rigid body {body!r} is mapped to both {drones[bodies.index(body)]!r} and {drone!r}")
+            drones.append(drone)
+            bodies.append(body)
+        return cls(tuple(drones), tuple(bodies))
+
+    def __len__(self) -> int:
+        return len(self.drones)
+
+    def resolve(self, model_defs: Mapping[int, str]) -> dict[int, int]:
+        """Body streaming id -> drone index, naming bodies through `model_defs` (id -> name).
+
+        Bodies named but absent from `model_defs` are left out (the pre-flight reports them).
+        """
+        by_name: dict[str, int] = {}
+        for streaming_id, name in model_defs.items():
+            by_name.setdefault(name, streaming_id)
+        out: dict[int, int] = {}
+        for i, body in enumerate(self.bodies):
+            body_id = by_name.get(body) if isinstance(body, str) else body
+            if body_id is None:
+                continue
+            if body_id in out:
+                raise InputError(
+                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} "
+                    f"both resolve to rigid body id {body_id}"
+                )
+            out[body_id] = i
+        return out
+
+
+@dataclass(frozen=True)
+class PublisherStats:
+    """Totals since start: frames received from the client, published, lost (frame-number gaps)."""
+
+    frames_received: int
+    frames_published: int
+    frames_lost: int
+    unknown_bodies: tuple[int, ...]
+
+
+class StatePublisher:
+    """Feed it mocap frames (`on_frame` is a NatNetClient callback); it publishes drone states on `session`."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        drone_map: DroneMap,
+        *,
+        model_defs: Mapping[int, str] | None = None,
+        latency_s: Callable[[Any], float],
+        malformed: Callable[[], int] = lambda: 0,
+        filter_params: VelocityFilterParams = VelocityFilterParams(),  # noqa: B008 - frozen dataclass
+        watchdog: WatchdogConfig = WatchdogConfig(),  # noqa: B008 - frozen dataclass
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        turn_hz: float | None = None,
+        on_state: Callable[[SwarmState, int], None] | None = None,
+    ) -> None:
+        """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
+        malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
+        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
+        (None: no turns); on_state(state, publish_ns): called with each SwarmState once it is published (its
+        arrays are the publisher's own until the next frame: copy what is kept)."""
+        self.drone_map = drone_map
+        self._names = dict(model_defs or {})
+        self._body_to_drone = drone_map.resolve(self._names)
+        self._latency_s, self._malformed, self._clock = latency_s, malformed, clock_ns
+        self._on_state = on_state
+        self._params = filter_params
+        n = len(drone_map)
+        self._kf = CVState.empty(n)
+        cv_step(self._kf, 0.0, np.zeros((n, 3)), np.zeros(n, bool), filter_params)  # compiled now, not at frame 1
+        self._pos = np.full((n, 3), np.nan)
+        self._quat = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        self._ids = np.arange(n)
+        self._seen = np.zeros(n, dtype=bool)
+        self._all_seen = threading.Event()
+        self._watchdog = MocapWatchdog(n, watchdog)
+        self._lock = threading.Lock()
+        self._received = self._published = self._lost = 0
+        self._last_frame: int | None = None
+        self._unknown: set[int] = set()
+        opts: dict[str, Any] = dict(
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True
+        )
+        self._pub_swarm = session.declare_publisher(bus.KEY_SWARM, **opts)
+        self._pub_drone = [session.declare_publisher(bus.key_state(d), **opts) for d in drone_map.drones]
+        self._dealer = None if turn_hz is None else TurnDealer(n, turn_hz)
+        self._pub_turn = (
+            [session.declare_publisher(bus.key_turn(d), **opts) for d in drone_map.drones]
+            if turn_hz is not None
+            else []
+        )
+        self._pub_health = session.declare_publisher(bus.KEY_HEALTH_MOCAP)
+        self._pub_event = session.declare_publisher(
+            bus.KEY_WATCHDOG_MOCAP, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+    # --- client callback -------------------------------------------------------------------------------------
+    def on_frame(self, frame: Any, recv_ns: int) -> None:
+        """Map, filter and publish one mocap frame (FrameOfData) received at `recv_ns` [ns, monotonic]."""
+        poses = [_UNSEEN] * len(self.drone_map)  # (x, y, z, qx, qy, qz, qw) per drone, one array below
+        new_unknown = []
+        for rb in frame.rigid_bodies:
+            i = self._body_to_drone.get(rb.id)
+            if i is None:
+                if rb.id not in self._unknown:
+                    new_unknown.append(rb.id)
+            elif rb.tracking_valid:
+                poses[i] = (*rb.position, *rb.quaternion)
+        pose = np.array(poses, dtype=float)
+        z, quat = pose[:, :3], pose[:, 3:]
+        norm = np.sqrt(np.add.reduce(quat * quat, axis=1))
+        valid = np.isfinite(pose).all(axis=1) & (np.abs(norm - 1.0) < 0.1)  # a tracked body with a sane pose
+        latency = float(self._latency_s(frame))  # NaN without camera stamps: capture time = receipt
+        capture_ns = recv_ns - int(latency * 1e9) if np.isfinite(latency) else recv_ns
+
+        with self._lock:
+            self._received += 1
+            if self._last_frame is not None and frame.frame_number > self._last_frame + 1:
+                self._lost += frame.frame_number - self._last_frame - 1
+            self._last_frame = frame.frame_number
+            self._kf = cv_step(self._kf, float(frame.timestamp), z, valid, self._params)
+            np.copyto(self._pos, z, where=valid[:, None])
+            np.divide(quat, norm[:, None], out=self._quat, where=valid[:, None])
+            self._seen |= valid
+            self._unknown.update(new_unknown)
+            velocity = np.where(self._kf.initialised[:, None], self._kf.velocity, np.nan)
+            yaw = axes.yaw(self._quat)
+            state = SwarmState(
+                frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
+            )
+            payload = state.encode()
+            if self._dealer is not None:  # first: a planner plans on its turn the moment it arrives
+                for i in self._dealer.deal(float(frame.timestamp)):
+                    self._pub_turn[i].put(payload)
+            self._pub_swarm.put(payload)
+            for pub, payload in zip(self._pub_drone, state.drone_payloads(), strict=True):
+                pub.put(payload)
+            self._watchdog.frame(recv_ns, latency, valid)  # after the puts: not on the frame → rc path
+            self._published += 1
+            if self._seen.all():
+                self._all_seen.set()
+        if self._on_state is not None:
+            self._on_state(state, state.publish_ns)
+        self._emit(
+            [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
+        )
+
+    # --- caller side ---------------------------------------------------------------------------------------
+    def preflight(self, timeout: float) -> list[str]:
+        """Wait up to `timeout` [s] for every configured body to be tracked once; return those never seen."""
+        self._all_seen.wait(timeout)
+        with self._lock:
+            return [str(body) for body, seen in zip(self.drone_map.bodies, self._seen, strict=True) if not seen]
+
+    def check(self, now_ns: int | None = None) -> list[WatchdogEvent]:
+        """Evaluate the watchdogs, publish and log their events and a MocapHealth; return the events."""
+        now_ns = self._clock() if now_ns is None else now_ns
+        with self._lock:
+            readings, events = self._watchdog.evaluate(now_ns)
+            health = MocapHealth(
+                readings.rate_hz,
+                readings.latency_s,
+                float(np.max(readings.age_s)),
+                self._received,
+                self._published,
+                self._lost,
+                int(self._malformed()),
+                len(self._unknown),
+                now_ns,
+            )
+        self._emit(events)
+        self._pub_health.put(health.encode())
+        return events
+
+    @property
+    def stats(self) -> PublisherStats:
+        """Frame totals so far."""
+        with self._lock:
+            return PublisherStats(self._received, self._published, self._lost, tuple(sorted(self._unknown)))
+
+    def describe(self, ev: WatchdogEvent) -> str:
+        """An event as the line logged for it (fleet.hub.watchdog.describe)."""
+        return describe(ev, self.drone_map.drones, self._names)
+
+    def _emit(self, events: list[WatchdogEvent]) -> None:
+        """Log each event and publish it on fleet/health/mocap/event."""
+        for ev in events:
+            log.log(logging.WARNING if ev.active else logging.INFO, "%s", self.describe(ev))
+            self._pub_event.put(ev.encode())
+
+    def close(self) -> None:
+        """Undeclare the publishers (the session stays open: it belongs to the caller)."""
+        for pub in (self._pub_swarm, self._pub_health, self._pub_event, *self._pub_drone, *self._pub_turn):
+            pub.undeclare()
+
+    def __enter__(self) -> StatePublisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
