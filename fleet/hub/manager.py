@@ -41,9 +41,8 @@ import numpy as np
 from common import realtime
 from fleet.hub import failsafe
 from fleet.hub.config import LabConfig
-from fleet.hub.mission import FollowRoute, Form, Hold
 from fleet.wire import bus, certs
-from fleet.wire.messages import PHASE_KINDS, DroneMode, MissionState, ObstacleSet, RouteDef, ShapeDef, SwarmState
+from fleet.wire.messages import DroneMode, SwarmState
 from fleet.wire.modes import Mode, transition
 from planner.errors import InputError
 
@@ -51,7 +50,6 @@ log = logging.getLogger(__name__)
 
 TICK_HZ = 20.0
 PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
-SHAPE_EVERY = 5  # ticks between ShapeDefs: the current phase's and the next of the mission's, alternately
 RECORDING_LOW_MB = 20.0  # in flight, less free space than this on the output disk is an event
 NOT_LANDED = 4  # exit code: some drone not confirmed landed
 BEAT_STALE_S = 2.0  # in flight, the hub beats only while the loop ticked within this
@@ -104,6 +102,19 @@ class FlightResult:
     not_landed: dict[str, str] = field(default_factory=dict)  # drone -> why it is not confirmed landed
     events: list[str] = field(default_factory=list)  # warnings and errors of the flight (e.g. a recording failure)
     link: dict[str, Any] = field(default_factory=dict)  # per drone: datagrams accepted / dropped, max state age
+
+
+@dataclass
+class _Flight:
+    """The flight loop's state from tick to tick."""
+
+    takeoff: Future
+    failsafe: failsafe.FailsafeState = field(default_factory=failsafe.FailsafeState)
+    mission_t0: float | None = None  # monotonic [s] when the take-off was done
+    last_static: float = -math.inf  # monotonic [s] of the last 1 Hz publication
+    last_flush: float = -math.inf
+    seq: int = 0  # MissionState sequence number
+    landing_phase: bool = False  # the mission's land step has begun
 
 
 def planner_args(cfg: LabConfig, extra: tuple[str, ...] = ()) -> dict[str, list[str]]:
@@ -159,7 +170,6 @@ class Manager:
         self.frame_span: tuple[int, int] | None = None  # first and latest frame number handed in
         self.supervisor: Any = None
         self.mission_t0: float | None = None  # monotonic [s] when the take-off was done
-        self._logged_shapes: set[int] = set()
         self.link: Any = None
         # read by the console (snapshot, events_since); written by the manager's thread
         self.stage = "connecting"
@@ -180,10 +190,7 @@ class Manager:
         self.flight_log: Any = None  # fleet.hub.flight_log.FlightLog
         self._client: Any = None  # mocap.client.NatNetClient
         self._publisher: Any = None  # fleet.hub.state_publisher.StatePublisher
-        self._pub_mission: Any = None
-        self._pub_shape: Any = None
-        self._pub_obstacles: Any = None
-        self._pub_route: Any = None
+        self._feed: Any = None  # fleet.hub.mission_feed.MissionFeed
         self._pub_mode: dict[str, Any] = {}
         self._hover: dict[str, Any] = {}  # fleet.node.rc_sender.RcSender per drone
         self._pool: Any = None  # the flight's ThreadPoolExecutor (take-off, landings), made by _fly
@@ -240,121 +247,25 @@ class Manager:
     # --- the run -----------------------------------------------------------------------------------------------
     def run(self) -> FlightResult:
         """Fly the mission; returns a FlightResult (code 0: flown and landed, 3: pre-flight failed)."""
-        from fleet.hub.drone_link import DroneAddress, DroneLink
-        from fleet.hub.flight_log import FlightLog
-        from fleet.hub.state_publisher import DroneMap, StatePublisher
-        from fleet.hub.supervisor import PlannerSupervisor
-        from fleet.node.rc_sender import RcSender
-        from mocap.client import NatNetClient
-
         cfg = self.cfg
         self.t0_ns = time.monotonic_ns()
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-        from fleet.hub.drone_link import DroneLinkError
         from fleet.hub.out_dir import check_out_dir
 
         check_out_dir(self.opt.out_dir, cfg.failsafe.out_min_free_mb)
         result = FlightResult(self.opt.out_dir / f"flight-{stamp}.rrd")
         for name in self.names:  # the planners it starts present these: a bad one stops us here, in one line
             certs.identity(cfg.zenoh.cert_dir, certs.planner_name(name))
-        from fleet.wire.beacon import Beacon, new_instance_id
-
         stack = ExitStack()  # closed last thing in the finally below, in the reverse order of opening
         try:
             self._old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
             stack.callback(self._restore_signals)
-            hub = bus.open_hub(
-                cfg.zenoh.endpoint, lease_ms=cfg.zenoh.lease_ms, certs_dir=cfg.zenoh.cert_dir, drones=self.names
-            )
-            _closing(stack, hub.close)
-            self.hub_id = new_instance_id()
-            beacon = Beacon(hub, self.hub_id, self._beat_ok)
-            _closing(stack, beacon.close)
-            r_cover = cfg.planner.params.r_a
-            self.flight_log = FlightLog(
-                result.rrd, self.names, self.t0_ns, f"flight-{stamp}", r_cover=r_cover, viewer=self.opt.viewer
-            )
-            _closing(stack, self.flight_log.close)
-            self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
-            self.flight_log.planners(planner_args(cfg, self.opt.planner_args), dataclasses.asdict(cfg.planner.params))
-            self._pub_mission = hub.declare_publisher(bus.KEY_MISSION)
-            self._pub_shape = hub.declare_publisher(bus.KEY_SHAPE)
-            self._pub_obstacles = hub.declare_publisher(bus.KEY_OBSTACLES)
-            self._pub_route = hub.declare_publisher(bus.KEY_ROUTE)
-            self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
-
-            m = cfg.mocap
-            client = NatNetClient(
-                m.server,
-                local_ip=m.interface,
-                command_port=m.command_port,
-                data_port=m.data_port,
-                multicast_group=m.group,
-                up_axis=m.up_axis,
-            )
-            self._client = client
-            after_client = stack.enter_context(ExitStack())  # what the client feeds, closed once it stopped
-            _closing(stack, client.close)
-            try:
-                client.connect()
-            except (TimeoutError, OSError) as exc:
-                raise InputError(
-                    f"mocap: Motive at {m.server}:{m.command_port} did not answer: {exc or type(exc).__name__}"
-                ) from None
-            model_defs = client.model_definitions()
-            self._publisher = StatePublisher(
-                hub,
-                DroneMap.from_pairs((d.name, d.body) for d in cfg.drones),
-                model_defs=model_defs,
-                latency_s=client.latency_s,
-                malformed=lambda: sum(client.stats.malformed.values()),
-                turn_hz=cfg.planner.rate_hz,
-                on_state=self._on_state,
-            )
-            _closing(after_client, self._publisher.close)  # the client stops first
-            client.start(self._on_frame)
-
-            try:
-                self.link = DroneLink(
-                    [DroneAddress(d.name, d.host, d.port) for d in cfg.drones],
-                    give_up_s=cfg.failsafe.land_give_up_s,
-                    ports=self.opt.link_ports,
-                )
-            except DroneLinkError as exc:
-                raise InputError(f"drone link: {exc}") from None
-            _closing(stack, self.link.close)
-            self._hover = {d.name: RcSender((d.host, d.port)) for d in cfg.drones}
-            for sender in self._hover.values():
-                _closing(stack, sender.close)
-            try:
-                self.link.connect()
-            except DroneLinkError as exc:
-                raise InputError(f"connect: {exc}") from None
-            for n in self.names:
-                self._set_mode(n, Mode.CONNECTED)
-
-            self.supervisor = PlannerSupervisor(
-                hub,
-                planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
-                cfg.zenoh.endpoint,
-                log_dir=self.opt.out_dir,
-                on_diag=self._on_diag,
-                certs_dir=cfg.zenoh.cert_dir,
-            )
-            _closing(stack, self.supervisor.close)
-            self.stage = "starting planners (a machine's first run compiles their kernel: ≈ 1 min)"
-            self.supervisor.start()
-            missing = self.supervisor.wait_alive(self.opt.planner_start_s)
-            if missing:
-                log.error("planners not alive after %.0f s: %s", self.opt.planner_start_s, ", ".join(missing))
-
-            self.stage = "pre-flight"
-            result.preflight = self._preflight()
-            table = failsafe.format_table(result.preflight)
-            print(table, file=sys.stderr, flush=True)
-            verdict = table.splitlines()[-1]  # one entry: the verdict, then the table
-            self.flight_log.event(time.monotonic_ns(), logging.INFO, f"{verdict}\n{table}")
-            if not all(r.ok for r in result.preflight) or self.signals:
+            hub = self._open_hub(stack)
+            self._open_flight_log(stack, hub, result.rrd, f"flight-{stamp}")
+            self._start_mocap(stack, hub)
+            self._connect_drones(stack)
+            self._start_planners(stack, hub)
+            if not self._passes_preflight(result):
                 result.code = 3
                 return result
             realtime.settle()
@@ -366,29 +277,150 @@ class Manager:
             return result
         finally:
             self.stage = "down"
-            if self.link is not None:
-                result.link = {
-                    n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)}
-                    for n, c in self.link.rx_counts().items()
-                }
-            result.events += self.recording_events
             stack.close()
-            stats = self._publisher.stats if self._publisher is not None else None
-            if self._client is not None:
-                cs = self._client.stats
-                span = self.frame_span or (None, None)
-                result.counts = {
-                    "mocap_frames_received": self.frames_in,
-                    "mocap_frames_missed": cs.missed_frames,
-                    "mocap_first_frame": span[0],
-                    "mocap_last_frame": span[1],
-                    "states_published": stats.frames_published if stats else 0,
-                    "states_received": self.states_received,
-                }
-            result.resources = self.resources
-            if self.flight_log is not None:
-                result.data = self.flight_log.data()
-                result.counts["states_logged"] = len(result.data.t_ns)
+            self._collect(result)
+
+    def _open_hub(self, stack: ExitStack) -> Any:
+        """The zenoh hub (router mode, access control), its beat, and the mode publishers."""
+        from fleet.wire.beacon import Beacon, new_instance_id
+
+        z = self.cfg.zenoh
+        hub = bus.open_hub(z.endpoint, lease_ms=z.lease_ms, certs_dir=z.cert_dir, drones=self.names)
+        _closing(stack, hub.close)
+        self.hub_id = new_instance_id()
+        beacon = Beacon(hub, self.hub_id, self._beat_ok)
+        _closing(stack, beacon.close)
+        self._pub_mode = {n: hub.declare_publisher(bus.key_mode(n)) for n in self.names}
+        return hub
+
+    def _open_flight_log(self, stack: ExitStack, hub: Any, rrd: Path, recording_id: str) -> None:
+        """The flight recording (geofence, planner settings first) and the mission feed that logs into it."""
+        from fleet.hub.flight_log import FlightLog
+        from fleet.hub.mission_feed import MissionFeed
+
+        cfg = self.cfg
+        self.flight_log = FlightLog(
+            rrd, self.names, self.t0_ns, recording_id, r_cover=cfg.planner.params.r_a, viewer=self.opt.viewer
+        )
+        _closing(stack, self.flight_log.close)
+        self.flight_log.geofence(cfg.arena.geofence.lo, cfg.arena.geofence.hi)
+        self.flight_log.planners(planner_args(cfg, self.opt.planner_args), dataclasses.asdict(cfg.planner.params))
+        self._feed = MissionFeed(hub, cfg.mission, cfg.arena.flight_height, self.flight_log)
+
+    def _start_mocap(self, stack: ExitStack, hub: Any) -> None:
+        """Connect to Motive, read its model definitions, and stream its frames into drone states on the bus."""
+        from fleet.hub.state_publisher import DroneMap, StatePublisher
+        from mocap.client import NatNetClient
+
+        m = self.cfg.mocap
+        client = NatNetClient(
+            m.server,
+            local_ip=m.interface,
+            command_port=m.command_port,
+            data_port=m.data_port,
+            multicast_group=m.group,
+            up_axis=m.up_axis,
+        )
+        self._client = client
+        after_client = stack.enter_context(ExitStack())  # what the client feeds, closed once it stopped
+        _closing(stack, client.close)
+        try:
+            client.connect()
+        except (TimeoutError, OSError) as exc:
+            raise InputError(
+                f"mocap: Motive at {m.server}:{m.command_port} did not answer: {exc or type(exc).__name__}"
+            ) from None
+        self._publisher = StatePublisher(
+            hub,
+            DroneMap.from_pairs((d.name, d.body) for d in self.cfg.drones),
+            model_defs=client.model_definitions(),
+            latency_s=client.latency_s,
+            malformed=lambda: sum(client.stats.malformed.values()),
+            turn_hz=self.cfg.planner.rate_hz,
+            on_state=self._on_state,
+        )
+        _closing(after_client, self._publisher.close)  # the client stops first
+        client.start(self._on_frame)
+
+    def _connect_drones(self, stack: ExitStack) -> None:
+        """The drone link (djitellopy), the manager's own hover senders, and `command` to every drone."""
+        from fleet.hub.drone_link import DroneAddress, DroneLink, DroneLinkError
+        from fleet.node.rc_sender import RcSender
+
+        drones = self.cfg.drones
+        try:
+            self.link = DroneLink(
+                [DroneAddress(d.name, d.host, d.port) for d in drones],
+                give_up_s=self.cfg.failsafe.land_give_up_s,
+                ports=self.opt.link_ports,
+            )
+        except DroneLinkError as exc:
+            raise InputError(f"drone link: {exc}") from None
+        _closing(stack, self.link.close)
+        self._hover = {d.name: RcSender((d.host, d.port)) for d in drones}
+        for sender in self._hover.values():
+            _closing(stack, sender.close)
+        try:
+            self.link.connect()
+        except DroneLinkError as exc:
+            raise InputError(f"connect: {exc}") from None
+        for n in self.names:
+            self._set_mode(n, Mode.CONNECTED)
+
+    def _start_planners(self, stack: ExitStack, hub: Any) -> None:
+        """One planner process per drone (fleet.hub.supervisor), waited for until alive."""
+        from fleet.hub.supervisor import PlannerSupervisor
+
+        cfg = self.cfg
+        self.supervisor = PlannerSupervisor(
+            hub,
+            planner_args(cfg, (*self.opt.planner_args, "--hub-id", self.hub_id)),
+            cfg.zenoh.endpoint,
+            log_dir=self.opt.out_dir,
+            on_diag=self._on_diag,
+            certs_dir=cfg.zenoh.cert_dir,
+        )
+        _closing(stack, self.supervisor.close)
+        self.stage = "starting planners (a machine's first run compiles their kernel: ≈ 1 min)"
+        self.supervisor.start()
+        missing = self.supervisor.wait_alive(self.opt.planner_start_s)
+        if missing:
+            log.error("planners not alive after %.0f s: %s", self.opt.planner_start_s, ", ".join(missing))
+
+    def _passes_preflight(self, result: FlightResult) -> bool:
+        """The pre-flight table, printed and recorded; True when every check passed and no signal came."""
+        self.stage = "pre-flight"
+        result.preflight = self._preflight()
+        table = failsafe.format_table(result.preflight)
+        print(table, file=sys.stderr, flush=True)
+        verdict = table.splitlines()[-1]  # one entry: the verdict, then the table
+        self.flight_log.event(time.monotonic_ns(), logging.INFO, f"{verdict}\n{table}")
+        return all(r.ok for r in result.preflight) and not self.signals
+
+    def _collect(self, result: FlightResult) -> None:
+        """What the flight leaves in `result` once everything is closed: link and mocap counts, the recording's
+        data, the resources and the recording's own events."""
+        if self.link is not None:
+            result.link = {
+                n: {**c, "max_state_age_s": round(self._max_link_age[n], 3)} for n, c in self.link.rx_counts().items()
+            }
+        result.events += self.recording_events
+        stats = self._publisher.stats if self._publisher is not None else None
+        if self._client is not None:
+            cs = self._client.stats
+            span = self.frame_span or (None, None)
+            result.counts = {
+                "mocap_frames_received": self.frames_in,
+                "mocap_frames_missed": cs.missed_frames,
+                "mocap_first_frame": span[0],
+                "mocap_last_frame": span[1],
+                "states_published": stats.frames_published if stats else 0,
+                "states_received": self.states_received,
+            }
+        result.resources = self.resources
+        if self.flight_log is not None:
+            result.data = self.flight_log.data()
+            result.counts["states_logged"] = len(result.data.t_ns)
 
     def _restore_signals(self) -> None:
         for s, h in self._old_handlers.items():
@@ -480,87 +512,107 @@ class Manager:
 
     # --- flight ------------------------------------------------------------------------------------------------
     def _fly(self) -> None:
-        plan = self.cfg.mission
+        """Take off, then tick at TICK_HZ until every drone is down (or the mission's tail is over)."""
         self._pool = ThreadPoolExecutor(max_workers=len(self.names) + 1, thread_name_prefix="manager")
         self._landings = {}
-        state = failsafe.FailsafeState()
         self.stage = "flying"
         for n in self.names:
             self._set_mode(n, Mode.TAKING_OFF)
         self._took_off = True
-        takeoff = self._pool.submit(self.link.takeoff)
-        mission_t0: float | None = None
+        flight = _Flight(self._pool.submit(self.link.takeoff))
         self.mission_t0 = None
         period = 1.0 / TICK_HZ
         next_tick = time.monotonic()
-        last_static = last_flush = -math.inf
-        seq = 0
-        landing_phase = False
         try:
-            while True:
-                now = time.monotonic()
-                self._last_tick = now
-                for n in self.names:
-                    if mission_t0 is not None:
-                        self._max_link_age[n] = max(self._max_link_age[n], self.link.link_age(n))
-                if mission_t0 is None and takeoff.done():
-                    self._after_takeoff(takeoff)
-                    mission_t0 = self.mission_t0 = now
-                t_mission = -1.0 if mission_t0 is None else now - mission_t0
-                phase = plan.phase_at(min(t_mission, plan.duration + 1.0) if mission_t0 is not None else -1.0)
-                self.t_mission, self.step = t_mission, phase.index
-                if phase.kind == "land" and not landing_phase:
-                    landing_phase = True
-                    for n, mode in self.modes.items():
-                        if mode in (Mode.PLANNER, Mode.HOVER):
-                            self._set_mode(n, Mode.LANDING)
-                            self._act(n, failsafe.Action.LAND)
-                seq += 1
-                self._publish_mission(seq, t_mission, phase, now - last_static >= PUBLISH_STATIC_S)
-                if now - last_static >= PUBLISH_STATIC_S:
-                    last_static = now
-                    for n in self.names:
-                        self._set_mode(n, self.modes[n], force=True)
-                decision = failsafe.decide(
-                    now, self.modes, self._health(), self.cfg.failsafe, state, geofence=self.cfg.arena.geofence
-                )
-                state = decision.state
-                for event in decision.events:
-                    log.log(event.level, "%s%s", f"{event.drone}: " if event.drone else "", event.text)
-                    self.flight_log.event(
-                        time.monotonic_ns(), event.level, f"{event.drone}: {event.text}" if event.drone else event.text
-                    )
-                    with self._lock:
-                        self.events.append((now, event))
-                        self.event_count += 1
-                for n, mode in decision.modes.items():
-                    self._set_mode(n, mode)
-                for n, actions in decision.actions.items():
-                    for a in actions:
-                        self._act(n, a)
-                self._tick_hover_and_landings()
-                for ev in self._publisher.check():  # into the recording: a flight's mocap health, as it was
-                    level = logging.WARNING if ev.active else logging.INFO
-                    self.flight_log.event(ev.stamp_ns, level, self._publisher.describe(ev))
-                if self.opt.on_tick is not None:
-                    self.opt.on_tick(self, t_mission)
-                if now - last_flush >= 1.0:
-                    last_flush = now
-                    self._flush_recording()
-                if mission_t0 is not None and all(m in _DOWN for m in self.modes.values()) and not self._busy():
-                    break
-                if mission_t0 is not None and t_mission > plan.duration + self.opt.tail_s:
-                    log.error(
-                        "drones still up %.0f s after the mission: %s",
-                        self.opt.tail_s,
-                        {n: m.name for n, m in self.modes.items() if m not in _DOWN},
-                    )
-                    break
+            while not self._tick(flight, time.monotonic()):
                 next_tick += period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
         finally:
             self._pool.shutdown(wait=True)
             self.resources = self._resources()
+
+    def _tick(self, flight: _Flight, now: float) -> bool:
+        """One tick: the mission clock → publish the mission → failsafes decide → act → log; True when the flight
+        is over."""
+        self._last_tick = now
+        t_mission, phase = self._mission_clock(flight, now)
+        self._enter_landing_phase(flight, phase)
+        statics = now - flight.last_static >= PUBLISH_STATIC_S
+        flight.seq += 1
+        self._feed.publish(flight.seq, t_mission, phase, statics)
+        if statics:
+            flight.last_static = now
+            for n in self.names:
+                self._set_mode(n, self.modes[n], force=True)
+        self._apply_failsafes(flight, now)
+        self._tick_hover_and_landings()
+        for ev in self._publisher.check():  # into the recording: a flight's mocap health, as it was
+            level = logging.WARNING if ev.active else logging.INFO
+            self.flight_log.event(ev.stamp_ns, level, self._publisher.describe(ev))
+        if self.opt.on_tick is not None:
+            self.opt.on_tick(self, t_mission)
+        if now - flight.last_flush >= 1.0:
+            flight.last_flush = now
+            self._flush_recording()
+        return self._flight_over(flight, t_mission)
+
+    def _mission_clock(self, flight: _Flight, now: float) -> tuple[float, Any]:
+        """The mission time (−1 before the take-off is done) and its phase; the link ages seen in flight."""
+        if flight.mission_t0 is not None:
+            for n in self.names:
+                self._max_link_age[n] = max(self._max_link_age[n], self.link.link_age(n))
+        if flight.mission_t0 is None and flight.takeoff.done():
+            self._after_takeoff(flight.takeoff)
+            flight.mission_t0 = self.mission_t0 = now
+        plan = self.cfg.mission
+        t_mission = -1.0 if flight.mission_t0 is None else now - flight.mission_t0
+        phase = plan.phase_at(min(t_mission, plan.duration + 1.0) if flight.mission_t0 is not None else -1.0)
+        self.t_mission, self.step = t_mission, phase.index
+        return t_mission, phase
+
+    def _enter_landing_phase(self, flight: _Flight, phase: Any) -> None:
+        """At the mission's land step, every drone under planner control or hovering lands (once)."""
+        if phase.kind != "land" or flight.landing_phase:
+            return
+        flight.landing_phase = True
+        for n, mode in self.modes.items():
+            if mode in (Mode.PLANNER, Mode.HOVER):
+                self._set_mode(n, Mode.LANDING)
+                self._act(n, failsafe.Action.LAND)
+
+    def _apply_failsafes(self, flight: _Flight, now: float) -> None:
+        """The failsafe rules on the fleet's health: their events logged, their modes set, their actions done."""
+        decision = failsafe.decide(
+            now, self.modes, self._health(), self.cfg.failsafe, flight.failsafe, geofence=self.cfg.arena.geofence
+        )
+        flight.failsafe = decision.state
+        for event in decision.events:
+            text = f"{event.drone}: {event.text}" if event.drone else event.text
+            log.log(event.level, "%s", text)
+            self.flight_log.event(time.monotonic_ns(), event.level, text)
+            with self._lock:
+                self.events.append((now, event))
+                self.event_count += 1
+        for n, mode in decision.modes.items():
+            self._set_mode(n, mode)
+        for n, actions in decision.actions.items():
+            for a in actions:
+                self._act(n, a)
+
+    def _flight_over(self, flight: _Flight, t_mission: float) -> bool:
+        """Every drone down (and no landing pending), or the mission's tail over with some still up."""
+        if flight.mission_t0 is None:
+            return False
+        if all(m in _DOWN for m in self.modes.values()) and not self._busy():
+            return True
+        if t_mission > self.cfg.mission.duration + self.opt.tail_s:
+            log.error(
+                "drones still up %.0f s after the mission: %s",
+                self.opt.tail_s,
+                {n: m.name for n, m in self.modes.items() if m not in _DOWN},
+            )
+            return True
+        return False
 
     def _flush_recording(self) -> None:
         """Flush the flight log; a failure or the output disk running full is an event (once), never the end of
@@ -642,76 +694,3 @@ class Manager:
                         self._set_mode(n, Mode.LOST)  # its link is silent: fleet.hub.landing tries again at the end
                 elif self.modes[n] == Mode.LANDING:
                     self._set_mode(n, Mode.LANDED)
-
-    def _publish_mission(self, seq: int, t_mission: float, phase: Any, statics: bool) -> None:
-        """MissionState now; with `statics` the phase's ObstacleSet and every RouteDef too (ShapeDefs in turn)."""
-        region = phase.region
-        shape_id = self._shape_id(phase.index) if region is not None else 0
-        centre = tuple(region.centre) if region is not None else (math.nan, math.nan)
-        heading = region.heading if region is not None else 0.0
-        goal = tuple(phase.target) if phase.target is not None else (math.nan, math.nan)
-        vel = tuple(phase.velocity)
-        msg = MissionState(
-            seq,
-            t_mission,
-            phase.index if t_mission >= 0 else -1,
-            PHASE_KINDS.index(phase.kind),
-            shape_id,
-            centre if region is not None else (0.0, 0.0),
-            heading,
-            vel,
-            goal,
-            vel,
-            self.cfg.arena.flight_height,
-            region is not None,
-            0 if phase.route_step is None else phase.route_step + 1,
-            phase.t_route,
-        )  # id: 1 + step
-        payload = msg.encode()
-        self._pub_mission.put(payload)
-        now = time.monotonic_ns()
-        self.flight_log.mission(now, phase.index, shape_id, centre, heading)
-        if region is not None and shape_id not in self._logged_shapes:
-            self._logged_shapes.add(shape_id)
-            form = self._form_step(shape_id)
-            self.flight_log.shape(shape_id, region.shape, form.shape.text or str(form.shape.image))
-            self.flight_log.region_cells(now, region.cells_world(), self.cfg.arena.flight_height)
-        self.flight_log.published(now, msg, payload)
-        if statics:
-            obstacles = ObstacleSet.of(phase.obstacles)
-            self._put_logged(self._pub_obstacles, obstacles, now)
-            for i, step in enumerate(self.cfg.mission.steps):
-                if isinstance(step, FollowRoute):
-                    self._put_logged(self._pub_route, RouteDef.of(i + 1, step.route), now)
-        ids = self._mission_shapes()
-        if seq % SHAPE_EVERY == 0 and ids:  # the current shape and, in turn, every other one (planners keep the newest)
-            pick = (
-                shape_id if (seq // SHAPE_EVERY) % 2 == 0 and shape_id else ids[(seq // (2 * SHAPE_EVERY)) % len(ids)]
-            )
-            self._put_logged(self._pub_shape, ShapeDef.of(pick, self._form_shape(pick)), time.monotonic_ns())
-
-    def _put_logged(self, pub: Any, msg: Any, now_ns: int) -> None:
-        """Publish a planner input and log it (the flight log keeps each definition once)."""
-        payload = msg.encode()
-        pub.put(payload)
-        self.flight_log.published(now_ns, msg, payload)
-
-    def _mission_shapes(self) -> list[int]:
-        return [i + 1 for i, s in enumerate(self.cfg.mission.steps) if isinstance(s, Form)]
-
-    def _form_shape(self, shape_id: int) -> Any:
-        return self._form_step(shape_id).shape.shape
-
-    def _form_step(self, shape_id: int) -> Form:
-        """The Form step of a shape id (1 + its index in the mission's steps)."""
-        step = self.cfg.mission.steps[shape_id - 1]
-        assert isinstance(step, Form)  # shape ids number the Form steps only
-        return step
-
-    def _shape_id(self, index: int) -> int:
-        """The shape id of the region at step `index`: 1 + the index of the Form step it comes from."""
-        steps = self.cfg.mission.steps
-        j = index
-        while j > 0 and isinstance(steps[j], Hold):
-            j -= 1
-        return j + 1
