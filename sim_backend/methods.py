@@ -1,16 +1,18 @@
-"""Flocking methods by name, all behind one call shape: (Observation, Scene) -> PlanResult."""
+"""Flocking methods by name, all behind one call shape: (Observation, Scene) -> PlanResult.
+
+`METHODS` maps each name to its factory (a `MethodFactory`): GRF (planner.plan, its presets in planner.params)
+and the two baselines (planner.baselines, each a module with PRESETS and plan).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any
+from typing import Any, Protocol
 
 from planner.errors import InputError
 from planner.types import Observation, PlanResult, Scene
-
-METHOD_NAMES = ("grf", "olfati-saber", "vasarhelyi")
 
 
 @dataclass(frozen=True)
@@ -21,6 +23,55 @@ class Method:
     params: Any
     k: int
     plan: Callable[[Observation, Scene], PlanResult]
+
+
+class MethodFactory(Protocol):
+    """Builds a method from a preset name (None: the method's default), NAME=VALUE overrides, the neighbour count
+    of the baselines and the GRF kernel's name; unknown names are InputErrors."""
+
+    def __call__(self, preset: str | None, overrides: Mapping[str, str], k: int, kernel: str) -> Method: ...
+
+
+def _grf(preset: str | None, overrides: Mapping[str, str], k: int, kernel: str) -> Method:
+    """GRF: `k` comes from its parameters (k_neighbours), not from the caller."""
+    from planner.params import preset as grf_preset
+    from planner.plan import plan
+
+    params = grf_preset(preset or "sim2-cal").with_overrides(overrides)
+    return Method("grf", params, params.k_neighbours, lambda obs, scene: plan(obs, scene, params, kernel))
+
+
+def _baseline(name: str, load: Callable[[], ModuleType]) -> MethodFactory:
+    """A baseline module's factory: its PRESETS by name ('default' unless given) and its plan."""
+
+    def make(preset: str | None, overrides: Mapping[str, str], k: int, kernel: str) -> Method:
+        module = load()
+        if preset is not None and preset not in module.PRESETS:
+            raise InputError(f"unknown {name} preset {preset!r}; known: {', '.join(module.PRESETS)}")
+        params = module.PRESETS[preset or "default"].with_overrides(overrides)
+        return Method(name, params, k, lambda obs, scene: module.plan(obs, scene, params))
+
+    return make
+
+
+def _olfati_saber() -> ModuleType:
+    from planner.baselines import olfati_saber
+
+    return olfati_saber
+
+
+def _vasarhelyi() -> ModuleType:
+    from planner.baselines import vasarhelyi
+
+    return vasarhelyi
+
+
+METHODS: dict[str, MethodFactory] = {
+    "grf": _grf,
+    "olfati-saber": _baseline("olfati-saber", _olfati_saber),
+    "vasarhelyi": _baseline("vasarhelyi", _vasarhelyi),
+}
+METHOD_NAMES = tuple(METHODS)
 
 
 def parse_assignments(items: Sequence[str]) -> dict[str, str]:
@@ -37,23 +88,9 @@ def parse_assignments(items: Sequence[str]) -> dict[str, str]:
 def make_method(
     name: str, preset: str | None = None, overrides: Mapping[str, str] | None = None, k: int = 3, kernel: str = "numba"
 ) -> Method:
-    """Build a method by name with a named preset and NAME=VALUE overrides (unknown names are errors); kernel:
-    the GRF implementation (planner.plan.KERNELS)."""
-    overrides = dict(overrides or {})
-    if name == "grf":
-        from planner.params import preset as grf_preset
-        from planner.plan import plan
-
-        params = grf_preset(preset or "sim2-cal").with_overrides(overrides)
-        return Method(name, params, params.k_neighbours, lambda obs, scene: plan(obs, scene, params, kernel))
-    module: ModuleType  # planner.baselines.olfati_saber or .vasarhelyi: PRESETS and plan alike
-    if name == "olfati-saber":
-        from planner.baselines import olfati_saber as module
-    elif name == "vasarhelyi":
-        from planner.baselines import vasarhelyi as module
-    else:
-        raise InputError(f"unknown method {name!r}; known: {', '.join(METHOD_NAMES)}")
-    if preset is not None and preset not in module.PRESETS:
-        raise InputError(f"unknown {name} preset {preset!r}; known: {', '.join(module.PRESETS)}")
-    base_params = module.PRESETS[preset or "default"].with_overrides(overrides)
-    return Method(name, base_params, k, lambda obs, scene: module.plan(obs, scene, base_params))
+    """Build a method by name (METHODS) with a named preset and NAME=VALUE overrides (unknown names are errors);
+    kernel: the GRF implementation (planner.plan.KERNELS)."""
+    factory = METHODS.get(name)
+    if factory is None:
+        raise InputError(f"unknown method {name!r}; known: {', '.join(METHODS)}")
+    return factory(preset, dict(overrides or {}), k, kernel)
