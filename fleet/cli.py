@@ -19,6 +19,7 @@ from common.errors import InputError
 COMMANDS: dict[str, str] = {
     "sim": "fleet.commands.sim",
     "compare": "fleet.commands.compare",
+    "sweep": "fleet.commands.sweep",
     "fake-mocap": "fleet.commands.fake_mocap",
     "mocap-record": "fleet.commands.mocap_record",
     "sim-tellos": "fleet.commands.sim_tellos",

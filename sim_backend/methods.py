@@ -9,10 +9,13 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from planner.errors import InputError
 from planner.types import Observation, PlanResult, Scene
+
+if TYPE_CHECKING:
+    from sim_backend.scenarios import Scenario
 
 
 @dataclass(frozen=True)
@@ -94,3 +97,17 @@ def make_method(
     if factory is None:
         raise InputError(f"unknown method {name!r}; known: {', '.join(METHODS)}")
     return factory(preset, dict(overrides or {}), k, kernel)
+
+
+def for_scenario(
+    name: str,
+    scenario: Scenario,
+    preset: str | None = None,
+    overrides: Mapping[str, str] | None = None,
+    kernel: str = "numba",
+) -> Method:
+    """make_method as a scenario flies it: GRF's preset defaults to the calibrated reading of the scenario's Table I
+    column (`sim2-cal` for butterfly)."""
+    if name == "grf" and preset is None:
+        preset = f"{scenario.grf_preset}-cal"
+    return make_method(name, preset, overrides, kernel=kernel)

@@ -55,10 +55,7 @@ def build_run(args: argparse.Namespace, method_name: str, seed: int, tuned: bool
         scenario = replace(scenario, mean_shift=False)
     overrides = methods.parse_assignments(args.param) if tuned else {}
     preset = args.preset if tuned else None
-    if method_name == "grf" and preset is None:
-        preset = f"{scenario.grf_preset}-cal"
-    method = methods.make_method(method_name, preset, overrides, kernel=args.kernel)
-    return scenario, method
+    return scenario, methods.for_scenario(method_name, scenario, preset, overrides, kernel=args.kernel)
 
 
 def simulate(scenario, method, desc: str, quiet: bool = False):
