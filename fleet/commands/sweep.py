@@ -16,8 +16,6 @@ METHODS = ("grf", "olfati-saber", "vasarhelyi")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from fleet.offline.sweep.report import OBJECTIVES
-
     p = sub.add_parser("sweep", help="batch runs over a parameter grid on Dask, and their report", description=__doc__)
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", help="passage | butterfly | letters")
     p.add_argument("--out", type=Path, help="the sweep's directory (rows and report)")
@@ -40,7 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask cluster's scheduler")
     p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: one a core)")
     p.add_argument(
-        "--objective", default="balanced", choices=sorted(OBJECTIVES), help="what the report's best setting is best at"
+        "--objective",
+        default="balanced",
+        help="what the report's best setting is best at: balanced, coverage, entering, separation, smooth, fast",
     )
     p.add_argument("--yes", action="store_true", help="start a sweep of more than 10 000 runs")
     p.set_defaults(run=run)
@@ -85,8 +85,11 @@ def plan_of(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from fleet.offline.sweep import report
+    from fleet.offline.sweep.study import OBJECTIVES
     from planner.errors import InputError
 
+    if args.objective not in OBJECTIVES:
+        raise InputError(f"--objective {args.objective!r}: known: {', '.join(OBJECTIVES)}")
     if args.report is not None:
         if args.scenario is not None or args.param:
             raise InputError("--report DIR redraws a report: it takes no SCENARIO or --param")

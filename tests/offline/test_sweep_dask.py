@@ -17,6 +17,8 @@ import pyarrow.parquet as pq
 import pytest
 import sweeping
 
+from fleet import cli
+from fleet.offline.sweep import study
 from fleet.offline.sweep.store import CSV, PARQUET, Store, read_rows
 
 
@@ -81,15 +83,14 @@ def test_a_cluster_of_dask_workers_gives_the_local_rows(local_sweep, tmp_path):
     assert not local_workers & {r["worker"] for r in read_rows(tmp_path / "cluster")}
 
 
-def test_the_report_is_redrawn_from_the_rows_alone(local_sweep, tmp_path):
+def test_the_report_is_redrawn_from_the_rows_alone(local_sweep, tmp_path, capsys):
     out = tmp_path / "copy"
     shutil.copytree(local_sweep.out, out)
     report = (out / "report" / "report.md").read_text()
     shutil.rmtree(out / "report")
-    done = sweeping.cli(["sweep", "--report", str(out)])
-    assert done.returncode == 0, done.stderr
+    assert cli.main(["sweep", "--report", str(out)]) == 0
     assert (out / "report" / "report.md").read_text() == report
-    assert "20 runs, 4 settings (5 seeds each); axes: k_a, t_eval" in done.stdout
+    assert "20 runs, 4 settings (5 seeds each); axes: k_a, t_eval" in capsys.readouterr().out
     for name in (
         "param_k_a.png",
         "param_t_eval.png",
@@ -103,15 +104,15 @@ def test_the_report_is_redrawn_from_the_rows_alone(local_sweep, tmp_path):
     assert len(rows) == 5 and f"| 20 | {_cell(entering)} | {_cell(coverage)} |" in report
     (out / PARQUET).unlink()
     shutil.rmtree(out / "report")
-    assert sweeping.cli(["sweep", "--report", str(out)]).returncode == 0
+    assert cli.main(["sweep", "--report", str(out)]) == 0
     assert (out / "report" / "report.md").read_text() == report  # from runs.csv alone
-    best = sweeping.cli(["sweep", "--report", str(out), "--objective", "separation"])
     rows = read_rows(out)
     top = max(
         {(r["k_a"], r["t_eval"]) for r in rows},
         key=lambda kt: np.mean([r["d_min"] for r in rows if (r["k_a"], r["t_eval"]) == kt]),
     )
-    assert f"best by separation (largest d_min (mean over seeds)): k_a={top[0]:.4g}, t_eval={top[1]:.4g}" in best.stdout
+    chosen = study.best(study.study(rows), "separation")
+    assert chosen is not None and (chosen.rows[0]["k_a"], chosen.rows[0]["t_eval"]) == top
 
 
 def _cell(values: list[float]) -> str:

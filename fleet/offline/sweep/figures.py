@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.offline.sweep.report import Study, objective_points, pareto
+from fleet.offline.sweep.study import Study, objective_points, pareto
 from fleet.offline.sweep.task import SERIES
 from viz.plots import plot_bands, plt, save
 
