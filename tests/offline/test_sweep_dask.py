@@ -21,6 +21,8 @@ from fleet import cli
 from fleet.offline.sweep import study
 from fleet.offline.sweep.store import CSV, PARQUET, Store, read_rows
 
+pytestmark = pytest.mark.slow  # each test starts Dask clusters and sweeps in processes of their own (≈ 40 s in all)
+
 
 def test_a_local_sweep_writes_one_row_per_run(local_sweep):
     assert f"20 runs, 0 already in {local_sweep.out}, 20 to run on {os.cpu_count()} local worker processes" in (
@@ -119,7 +121,6 @@ def _cell(values: list[float]) -> str:
     return f"{np.mean(values):.3g} ± {np.std(values):.2g}"
 
 
-@pytest.mark.slow
 def test_ctrl_c_keeps_every_finished_row(tmp_path):
     out = tmp_path / "interrupted"
     args = [*sweeping.SWEEP[:5], "8", *sweeping.SWEEP[6:], "--out", str(out)]  # 32 runs
