@@ -117,7 +117,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     import psutil
 
     from fleet.hub.state_publisher import DroneMap, StatePublisher
-    from mocap.client import NatNetClient
+    from mocap.frame_source import SourceSpec
+    from mocap.natnet_source import NatNetSource
 
     endpoint, port = bus.free_endpoint(), _free_udp_port()
     out = Path(tempfile.mkdtemp(prefix="bench_mocap_e2e_")) / "sub.npy"
@@ -132,24 +133,19 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         hub = bus.open_hub(endpoint)
         pub_session = bus.open_client(endpoint)
         _wait_ready(subscriber, "subscriber")
-        client = NatNetClient("127.0.0.1", local_ip="127.0.0.1", command_port=port)
-        client.connect(timeout=5.0)
-        names = client.model_definitions(timeout=5.0)
+        source = NatNetSource(SourceSpec(command_port=port))
+        client = source.client
+        source.connect(timeout=5.0)
+        names = source.bodies()
         drone_map = DroneMap.from_pairs([(f"d{i}", name) for i, name in enumerate(sorted(names.values()))])
-        sp = StatePublisher(
-            pub_session,
-            drone_map,
-            model_defs=names,
-            latency_s=client.latency_s,
-            malformed=lambda: sum(client.stats.malformed.values()),
-        )
+        sp = StatePublisher(pub_session, drone_map, malformed=lambda: source.stats.malformed)
         time.sleep(0.3)  # let the subscriber's declaration reach the publisher's session
         running = threading.Event()
         running.set()
 
         def on_frame(frame, recv_ns: int) -> None:
             if running.is_set():
-                sp.on_frame(frame, recv_ns)
+                sp.on_frame(source.frame(frame), recv_ns)
                 sent.append((frame.frame_number, frame.transmit_timestamp, recv_ns))
 
         cpu0, t0 = psutil.Process().cpu_times(), time.monotonic()

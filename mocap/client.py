@@ -4,10 +4,12 @@ Unicast (multicast_group None): frames arrive on the command socket that sent NA
 NAT_KEEPALIVE every `keepalive_s` so the server keeps streaming. Multicast: a data socket bound to
 (multicast_group, data_port) joins the group on the interface of `local_ip`. One receive thread, started by
 connect() and joined by close(), reads both sockets; requests wait for their replies from it, and start()
-attaches the frame callback. Malformed packets are counted by kind and skipped, frames carrying bytes beyond
-their end-of-data tag (a newer server's extension) are read and counted. A server of an unknown minor version is
-read with the nearest known layout (one warning names it); an unknown major is refused. `on_packet` (optional)
-hears of every datagram sent and received, raw, for recording (mocap.capture).
+attaches the frame callback. A frame whose params say "tracked models changed" makes the client ask for the
+model definitions again (without blocking its thread; `models()` says a re-read is pending until they come), and
+it re-reads them every MODELS_REFRESH_S anyway. Malformed packets are counted by kind and skipped, frames carrying
+bytes beyond their end-of-data tag (a newer server's extension) are read and counted. A server of an unknown minor
+version is read with the nearest known layout (one warning names it); an unknown major is refused. `on_packet`
+(optional) hears of every datagram sent and received, raw, for recording (mocap.capture).
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ Callback = Callable[[natnet.FrameOfData, int], None]
 # client sent, False for what it received.
 PacketHook = Callable[[bool, bytes, tuple[str, int], tuple[str, int], int], None]
 _RESEND_S = 0.5  # a request is sent again after this long without a reply
+MODELS_CHANGED = 0x02  # frame params bit: the tracked models changed (re-read the model definitions)
+MODELS_RETRY_S = 0.2  # a re-read of the model definitions is asked again after this long without the reply
+MODELS_REFRESH_S = 2.0  # the model definitions are re-read this often anyway (a frame with the bit may be lost)
 RECV_BUFFER_BYTES = 0x100000  # SO_RCVBUF of the NatNet sockets: ≈ 3 s of 120 Hz frames if the reader is starved
 
 
@@ -50,6 +55,8 @@ class ClientStats:
     ignored: int = 0
     callback_errors: int = 0
     extended_frames: int = 0  # frames with bytes beyond the end-of-data tag, read all the same
+    models_changed: int = 0  # frames whose params said the tracked models changed
+    model_reads: int = 0  # model definitions read (at connect, announced changes, the periodic re-read)
 
 
 @dataclass
@@ -101,6 +108,9 @@ class NatNetClient:
         self._callback_failed = False
         self._info: natnet.ServerInfo | None = None
         self._version: natnet.Version | None = None
+        self._models: dict[int, str] = {}  # rigid body id -> name, the latest model definitions
+        self._models_pending = False  # a frame said the models changed; their definitions are not in yet
+        self._models_asked = -math.inf  # monotonic [s] of the last NAT_REQUEST_MODELDEF sent without waiting
         self._command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._data: socket.socket | None = None
         try:
@@ -171,7 +181,21 @@ class NatNetClient:
         """NAT_REQUEST_MODELDEF -> {rigid body id: name}."""
         self._require_connected()
         reply, _ = self._request(natnet.encode_packet(natnet.NAT_REQUEST_MODELDEF), natnet.NAT_MODELDEF, timeout)
-        return {b.id: b.name for b in cast(tuple[natnet.RigidBodyDescription, ...], reply)}
+        return self._set_models(cast(tuple[natnet.RigidBodyDescription, ...], reply))
+
+    def models(self) -> tuple[dict[int, str], bool]:
+        """The latest model definitions read ({rigid body id: name}) and whether a re-read announced by the
+        stream is still pending (then names may be stale)."""
+        with self._lock:
+            return dict(self._models), self._models_pending
+
+    def _set_models(self, bodies: tuple[natnet.RigidBodyDescription, ...]) -> dict[int, str]:
+        models = {b.id: b.name for b in bodies}
+        with self._lock:
+            self._models, self._models_pending = models, False
+            self._models_asked = time.monotonic()  # the periodic re-read counts from the latest read
+            self._counts["model_reads"] += 1
+        return dict(models)
 
     def echo(self, timeout: float = 1.0) -> tuple[int, int, int]:
         """NAT_ECHOREQUEST round trip: (sent, server clock [ticks], received); sent and received are monotonic ns."""
@@ -304,7 +328,11 @@ class NatNetClient:
             with self._lock:
                 pending = self._pending.get(message_id)
             if pending is None:
-                self._count("ignored")
+                if message_id == natnet.NAT_MODELDEF and self._version is not None:  # a re-read we asked for
+                    descriptions = natnet.decode_payload(message_id, payload, self._version)
+                    self._set_models(cast(tuple[natnet.RigidBodyDescription, ...], descriptions))
+                else:
+                    self._count("ignored")
                 return
             if message_id in (natnet.NAT_RESPONSE, natnet.NAT_UNRECOGNIZED_REQUEST):
                 pending.value = payload if message_id == natnet.NAT_RESPONSE else None
@@ -316,6 +344,22 @@ class NatNetClient:
             with self._lock:
                 self._malformed[exc.kind] += 1
             log.debug("malformed packet: %s", exc)
+
+    def _watch_models(self, frame: natnet.FrameOfData) -> None:
+        """Ask for the model definitions again when the frame says they changed (and again every MODELS_RETRY_S
+        until they come), and every MODELS_REFRESH_S anyway; never waits for the reply."""
+        now = time.monotonic()
+        changed = bool(frame.params & MODELS_CHANGED)
+        with self._lock:
+            if changed:
+                self._counts["models_changed"] += 1
+                self._models_pending = True
+            pending = self._models_pending
+            due = now - self._models_asked >= (MODELS_RETRY_S if pending else MODELS_REFRESH_S)
+            if due:
+                self._models_asked = now
+        if due:
+            self._send(natnet.encode_packet(natnet.NAT_REQUEST_MODELDEF))
 
     def _foreign(self, source: tuple[str, int]) -> None:
         """A datagram from another host than the server: counted (malformed kind foreign_source), the first of each
@@ -333,6 +377,7 @@ class NatNetClient:
 
     def _on_frame(self, frame: natnet.FrameOfData, recv_ns: int) -> None:
         frame = frame_to_world(frame, self._up_axis)
+        self._watch_models(frame)
         with self._lock:
             last = self._last_number
             if last is not None and frame.frame_number > last + 1:

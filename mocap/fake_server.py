@@ -48,6 +48,8 @@ MOTIVE_VERSIONS = {
 MARKER_OFFSETS = np.array([[0.06, 0.0, 0.02], [-0.04, 0.05, 0.02], [-0.04, -0.05, 0.02], [0.0, 0.03, 0.04]])
 MARKER_SIZE = 0.014  # [m]
 _RESYNC_S = 0.25  # behind schedule by more than this (a stalled process): skip the lost frame numbers
+MODELS_CHANGED = 0x02  # frame params bit 1: the tracked models changed
+MODELS_CHANGED_S = 0.1  # how long after a model change the frames carry that bit [s]
 
 
 class PoseSource(Protocol):
@@ -65,15 +67,29 @@ class PoseSource(Protocol):
 
 
 @dataclass(frozen=True)
+class ModelChange:
+    """What a Motive user does to the rigid bodies while streaming, at t [s]: `ids` renumbers bodies (source id
+    -> the streaming id from now on: two ids exchanged are a swap, a new one a re-created body) and `names`
+    renames them (source id -> name). Later changes apply on top of earlier ones."""
+
+    t: float
+    ids: Mapping[int, int] = field(default_factory=dict)
+    names: Mapping[int, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Faults:
     """Injected faults: Gaussian position noise [m] per axis, the probability a frame is dropped, bodies losing
-    tracking over [t0, t1) [s], a stream pause over [t0, t1) [s] (frame numbers run on), the RNG seed."""
+    tracking over [t0, t1) [s], a stream pause over [t0, t1) [s] (frame numbers run on), the RNG seed, and
+    changes of the rigid bodies (`ModelChange`, as Motive streams them: the frames of the next
+    MODELS_CHANGED_S carry the "tracked models changed" bit and NAT_MODELDEF answers the new definitions)."""
 
     noise_std: float = 0.0
     drop_rate: float = 0.0
     lose_tracking: Mapping[int, tuple[float, float]] = field(default_factory=dict)
     pause: tuple[float, float] | None = None
     seed: int = 0
+    model_changes: tuple[ModelChange, ...] = ()
 
     def __post_init__(self) -> None:
         if not (self.noise_std >= 0 and math.isfinite(self.noise_std)):
@@ -84,6 +100,9 @@ class Faults:
         for name, (t0, t1) in windows + ([("pause", self.pause)] if self.pause else []):
             if not t0 < t1:
                 raise MocapInputError(f"Faults.{name} must be a window (t0, t1) with t0 < t1, got ({t0}, {t1})")
+        for k, change in enumerate(self.model_changes):
+            if not (change.t >= 0 and math.isfinite(change.t)):
+                raise MocapInputError(f"Faults.model_changes[{k}].t must be a time ≥ 0 s, got {change.t}")
 
 
 def _inside(window: tuple[float, float] | None, t: float) -> bool:
@@ -129,6 +148,9 @@ class FakeNatNetServer(NatNetServer):
         self._k: int | None = None  # the number of the next frame, set when the thread starts
         self._on_frame = on_frame
         self._rng = np.random.default_rng(faults.seed)
+        self._stream_ids = {i: i for i, _ in self._bodies}  # source id -> streaming id, as changed by faults
+        self._changes = sorted(faults.model_changes, key=lambda c: c.t)
+        self._changed_at = -math.inf  # t [s] of the latest model change applied
         super().__init__(
             host=host,
             command_port=command_port,
@@ -138,11 +160,7 @@ class FakeNatNetServer(NatNetServer):
             client_timeout_s=client_timeout_s,
         )
         try:
-            descriptions = [
-                natnet.RigidBodyDescription(i, name, markers=tuple(map(tuple, MARKER_OFFSETS.tolist())))
-                for i, name in self._bodies
-            ]
-            self._modeldef = natnet.encode_modeldef(descriptions, version)
+            self._modeldef = self._encode_modeldef()
             self._server_info = natnet.encode_server_info(self.server_info)
             self._unrecognized = natnet.encode_unrecognized(self.server_info)
             self._responses = {
@@ -180,6 +198,27 @@ class FakeNatNetServer(NatNetServer):
     def _answer(self, payload: bytes, command: str) -> bytes:
         return self._responses.get(command, self._unrecognized)
 
+    def _encode_modeldef(self) -> bytes:
+        """NAT_MODELDEF of the bodies as they stand: their streaming ids and names."""
+        markers = tuple(map(tuple, MARKER_OFFSETS.tolist()))
+        descriptions = [
+            natnet.RigidBodyDescription(self._stream_ids[i], self._names[i], markers=markers) for i, _ in self._bodies
+        ]
+        return natnet.encode_modeldef(descriptions, self.version)
+
+    def _apply_model_changes(self, t: float) -> None:
+        """Apply the model changes due by t (the definitions answered from now on are the new ones)."""
+        while self._changes and self._changes[0].t <= t:
+            change = self._changes.pop(0)
+            self._stream_ids.update({int(k): int(v) for k, v in change.ids.items() if k in self._stream_ids})
+            self._names.update({int(k): str(v) for k, v in change.names.items() if k in self._names})
+            ids = list(self._stream_ids.values())
+            if len(set(ids)) != len(ids):
+                raise MocapInputError(f"model change at t = {change.t:g} s leaves two bodies with one id: {ids}")
+            self._modeldef = self._encode_modeldef()
+            self._changed_at = change.t
+            log.info("models changed at t = %.3f s: ids %s, names %s", t, self._stream_ids, self._names)
+
     def _prepare(self) -> None:
         _check_sample(self._source.sample(0.0))
 
@@ -202,6 +241,7 @@ class FakeNatNetServer(NatNetServer):
         t = k / self.rate_hz
         f = self.faults
         mid_exposure = time.monotonic_ns()
+        self._apply_model_changes(t)
         ids, p, q, tracked = _check_sample(self._source.sample(t))
         if f.noise_std > 0:
             p = p + self._rng.normal(0.0, f.noise_std, p.shape)
@@ -210,7 +250,8 @@ class FakeNatNetServer(NatNetServer):
         dropped = f.drop_rate > 0 and self._rng.random() < f.drop_rate
         if dropped or _inside(f.pause, t):
             return
-        packet = self._packet(k, t, ids, p, q, tracked, mid_exposure)
+        params = MODELS_CHANGED if t - self._changed_at < MODELS_CHANGED_S else 0
+        packet = self._packet(k, t, ids, p, q, tracked, mid_exposure, params)
         targets, sock = self._targets()
         transmit = time.monotonic_ns()  # stamped as the frame goes out, after its encoding
         natnet.stamp_transmit(packet, self.version, transmit)
@@ -227,6 +268,7 @@ class FakeNatNetServer(NatNetServer):
         q: npt.NDArray[np.float64],
         tracked: npt.NDArray[np.bool_],
         mid_exposure: int,
+        params: int = 0,
     ) -> bytearray:
         """Encode one frame: poses in the streaming frame, untracked bodies at zero without markers (its transmit
         stamp is written when it is sent)."""
@@ -236,16 +278,17 @@ class FakeNatNetServer(NatNetServer):
         p[~tracked], q[~tracked] = 0.0, (0.0, 0.0, 0.0, 1.0)
         error = self.faults.noise_std
         bodies, marker_sets, labeled = [], [], []
-        for i, pi, qi, mi, ok in zip(
+        for source_id, pi, qi, mi, ok in zip(
             ids.tolist(), p.tolist(), q.tolist(), markers.tolist(), tracked.tolist(), strict=True
         ):
+            i = self._stream_ids.get(source_id, source_id)
             bodies.append(natnet.RigidBody(i, tuple(pi), tuple(qi), error, ok))
             points = tuple(map(tuple, mi)) if ok else ()
-            marker_sets.append((self._names.get(i, str(i)), points))
+            marker_sets.append((self._names.get(source_id, str(i)), points))
             labeled += [(((i & 0x7FFF) << 16) | (k + 1), m, MARKER_SIZE, 0x04, error) for k, m in enumerate(points)]
         marker_sets.append(("all", tuple(m for _, points in marker_sets for m in points)))
         extras = natnet.FrameExtras(tuple(marker_sets), labeled_markers=tuple(labeled))
-        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, time.monotonic_ns())
+        frame = natnet.FrameOfData(frame_number, tuple(bodies), t, mid_exposure, time.monotonic_ns(), params=params)
         return bytearray(natnet.encode_frame(frame, self.version, extras))
 
 

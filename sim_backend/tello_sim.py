@@ -55,7 +55,7 @@ _TIMESPEC = struct.Struct("qq")
 
 
 HOSTILE_KINDS = ("non-ascii", "truncated", "out-of-range", "oversized", "empty", "stray-reply")
-MOCAP = "mocap"  # the fault target naming the fake NatNet stream, not a drone
+MOCAP = "mocap"  # the fault target naming the fake Motive stream, not a drone
 
 
 def _window(after: float | None, duration: float, what: str) -> tuple[float, float] | None:

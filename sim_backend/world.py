@@ -1,7 +1,7 @@
 """The shared simulated world: N Tellos' true state, stepped at a fixed physics rate, and a mocap `PoseSource`.
 
 Time is passed in (`step_to(t)`, seconds on the caller's clock), so a real-time server and a test with a
-simulated clock share this code. One thread writes (steps and commands); readers (`sample`, the fake NatNet
+simulated clock share this code. One thread writes (steps and commands); readers (`sample`, the fake Motive
 server's thread) see whole states because each step publishes a new immutable `TelloState`.
 """
 
@@ -105,7 +105,7 @@ class World:
         state = self._state
         return state.p[i].copy(), float(state.yaw[i])
 
-    # --- PoseSource (read by the fake NatNet server) ---
+    # --- PoseSource (read by the fake Motive server) ---
     def bodies(self) -> list[tuple[int, str]]:
         """Mocap rigid bodies: (streaming id, name), one per drone."""
         return [(int(i), name) for i, name in zip(self._ids, self.names, strict=True)]

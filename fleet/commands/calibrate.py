@@ -1,14 +1,15 @@
 """`tello-fleet calibrate DRONE --config FILE`: rc → velocity step tests under mocap; writes [calibration.DRONE].
 
 The drone takes off through the drone link (djitellopy), the steps go out from an rc socket, poses come from
-NatNet (mocap.client), the gains and time constants are fitted (fleet.hub.calibrate) and written into FILE as the
+the mocap (mocap.kinds: Motive over NatNet by default, or --mocap-kind libmotioncapture --mocap-system vicon, …),
+the gains and time constants are fitted (fleet.hub.calibrate) and written into FILE as the
 TOML table [calibration.DRONE], replacing a table of that name and keeping the rest of the file. The drone
 needs about 1.5 m of free space around it.
 
-A real drone: --address IP[:PORT] and the Motive server (--mocap-server, --multicast, --local-ip); the rigid
+A real drone: --address IP[:PORT] and the mocap server (--mocap-server, --multicast, --local-ip); the rigid
 body is the one named DRONE unless --body gives its id. --sim calibrates a simulated drone run in this process
-(its values set with --param, e.g. gain_xy=0.8), its poses streamed by the fake NatNet server with 0.5 mm
-noise and read back by the NatNet client: a dry run of the whole path.
+(its values set with --param, e.g. gain_xy=0.8), its poses streamed by the fake Motive server with 0.5 mm
+noise and read back by the mocap client: a dry run of the whole path.
 """
 
 from __future__ import annotations
@@ -34,10 +35,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--amplitude", type=positive_int, default=40, help="step size in rc units (default 40)")
     p.add_argument("--duration", type=positive_float, default=2.5, help="seconds each step is held")
     p.add_argument("--settle", type=positive_float, default=1.5, help="seconds of rc 0 before each step")
-    p.add_argument("--mocap-server", default="127.0.0.1", help="Motive's IP (real drone)")
+    p.add_argument("--mocap-kind", choices=("natnet", "libmotioncapture"), default="natnet", help="the mocap reader")
+    p.add_argument("--mocap-system", default="optitrack", help="libmotioncapture's backend (vicon, qualisys, …)")
+    p.add_argument("--mocap-server", default="127.0.0.1", help="the mocap host's IP (real drone)")
     p.add_argument("--multicast", default=None, metavar="GROUP", help="Motive's multicast group (default unicast)")
     p.add_argument("--local-ip", default="127.0.0.1", help="this host's IP on the mocap network")
-    p.add_argument("--up-axis", choices=("y", "z"), default="y", help="Motive's streamed up axis")
+    p.add_argument("--up-axis", choices=("y", "z"), default="y", help="the streamed up axis (Motive's default: y)")
     p.add_argument("--body", type=positive_int, default=None, help="rigid body id (default: the one named DRONE)")
     add_tello_param_option(p)
     p.set_defaults(run=run)
@@ -74,22 +77,23 @@ def fly_steps(address, read_pose, plan):
     return records
 
 
-def body_id(client, drone: str, given: int | None) -> int:
+def body_of(source, drone: str, given: int | None) -> str | int:
+    """The rigid body to read: --body's id, else the one named DRONE; InputError naming what the mocap has."""
     from planner.errors import InputError
 
-    bodies = client.model_definitions()
+    bodies = source.bodies()
     if given is not None:
         if given not in bodies:
             raise InputError(f"--body {given}: the mocap streams no such rigid body (have {bodies})")
         return given
-    ids = [i for i, name in bodies.items() if name == drone]
-    if not ids:
+    if drone not in bodies.values():
         raise InputError(f"no rigid body named {drone!r} in the mocap stream (have {bodies}); give --body")
-    return ids[0]
+    return drone
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
+    import time
     from contextlib import ExitStack
 
     from fleet.hub.calibrate import (
@@ -97,11 +101,12 @@ def run(args: argparse.Namespace) -> int:
         calibration_values,
         check_writable,
         fit_axes,
-        natnet_pose_reader,
+        frame_pose_reader,
         write_calibration,
     )
     from fleet.hub.drone_link import DroneAddress, DroneLinkError
-    from mocap.client import NatNetClient
+    from mocap.frame_source import SourceSpec
+    from mocap.kinds import open_source
 
     plan = CalibrationPlan(
         axes=tuple(a.strip() for a in args.axes.split(",") if a.strip()),
@@ -113,23 +118,25 @@ def run(args: argparse.Namespace) -> int:
     with ExitStack() as stack:
         if args.sim:
             address, mocap = stack.enter_context(simulated_drone(args))
-            client = stack.enter_context(NatNetClient("127.0.0.1", command_port=mocap))  # both Y-up, Motive's default
+            spec = SourceSpec(command_port=mocap)  # both Y-up, Motive's default
         else:
             address = DroneAddress(args.drone, *parse_address(args.address))
-            client = stack.enter_context(
-                NatNetClient(
-                    args.mocap_server,
-                    local_ip=args.local_ip,
-                    multicast_group=args.multicast,
-                    up_axis=args.up_axis,
-                )
+            spec = SourceSpec(
+                args.mocap_kind,
+                args.mocap_server,
+                args.local_ip,
+                multicast_group=args.multicast,
+                up_axis=args.up_axis,
+                system=args.mocap_system,
             )
-        try:
-            client.connect()
-        except TimeoutError:
-            print(f"tello-fleet calibrate: error: no NatNet reply from {args.mocap_server}", file=sys.stderr)
-            return 1
-        reader = natnet_pose_reader(client, body_id(client, args.drone, args.body))
+        source = open_source(spec)
+        stack.callback(source.close)
+        source.connect()  # MocapInputError naming the mocap when it does not answer
+        source.start(lambda frame, recv_ns: None)  # latest() is all the step tests read
+        deadline = time.monotonic() + 2.0  # a source that names bodies as it sees them (libmotioncapture)
+        while source.latest() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        reader = frame_pose_reader(source, body_of(source, args.drone, args.body))
         try:
             records = fly_steps(address, reader, plan)
         except DroneLinkError as exc:
@@ -150,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
 
 @contextmanager
 def simulated_drone(args: argparse.Namespace) -> Iterator[tuple[object, int]]:
-    """A simulated drone named DRONE on UDP and its fake NatNet server; yields (DroneAddress, command port)."""
+    """A simulated drone named DRONE on UDP and its fake Motive server; yields (DroneAddress, command port)."""
     from fleet.commands.sim_tellos import tello_params
     from fleet.hub.drone_link import DroneAddress
     from mocap.fake_server import FakeNatNetServer, Faults

@@ -3,7 +3,7 @@
 Prints `NAME HOST:PORT` per drone once all listen, then serves SDK 2.0 commands and 10 Hz state to
 --host-ip:--state-port. Drone k (1-based) is named tello<k>, listens on 127.0.0.<k+1>:<base-port + k − 1>
 (base port 0: ephemeral ports) and starts on the floor at (0, (k − 1)·spacing, 0) facing +x.
-With --mocap-port the drones' true poses are also streamed by the fake NatNet server (unicast, 120 Hz, Motive's
+With --mocap-port the drones' true poses are also streamed by the fake Motive server (unicast, 120 Hz, Motive's
 default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigid bodies 1..N named tello<k>.
 --fault NAME:KEY=VALUE[,…] injects faults, times in simulator seconds (0 = when the drones started; printed on
 stderr on the monotonic clock): a drone's datagram loss, silence, battery, drift (sim_backend.tello_sim.Faults)
@@ -101,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--mocap-port",
         type=nonnegative_int,
         default=None,
-        help="also serve the true poses over NatNet on this command port (0: any free port)",
+        help="also serve the true poses as Motive does on this command port (0: any free port)",
     )
     p.add_argument("--rc-log", type=Path, metavar="FILE", help="JSON lines: every rc datagram received, stamped")
     p.add_argument(
@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
                     on_frame=on_frame,
                 )
             )
-            print(f"sim-tellos: fake NatNet on {mocap.host}:{mocap.command_port}", file=sys.stderr, flush=True)
+            print(f"sim-tellos: fake Motive on {mocap.host}:{mocap.command_port}", file=sys.stderr, flush=True)
         print(
             f"sim-tellos: simulator time 0 at monotonic {time.monotonic() - sim.now():.6f} s",
             file=sys.stderr,

@@ -170,17 +170,17 @@ def pose_reader(source: object, body_id: int, clock: Callable[[], float]) -> Pos
     return read
 
 
-def natnet_pose_reader(client: object, body_id: int, max_age_s: float = 0.1) -> PoseReader:
-    """A `PoseReader` over a connected `mocap.client.NatNetClient`'s latest frame (world frame); None when the
-    body is missing or untracked or the frame is older than max_age_s."""
+def frame_pose_reader(source: object, body: str | int, max_age_s: float = 0.1) -> PoseReader:
+    """A `PoseReader` over a started `mocap.frame_source.FrameSource`'s latest frame (world frame): the body of
+    that name (or id); None when it is missing or untracked or the frame is older than max_age_s."""
 
     def read() -> tuple[Array, float] | None:
-        latest = client.latest()  # type: ignore[attr-defined]
+        latest = source.latest()  # type: ignore[attr-defined]
         if latest is None or (time.monotonic_ns() - latest[1]) * 1e-9 > max_age_s:
             return None
-        for body in latest[0].rigid_bodies:
-            if body.id == body_id and body.tracking_valid:
-                return np.array(body.position, dtype=float), float(axes.yaw(body.quaternion))
+        for b in latest[0].bodies:
+            if (b.name == body if isinstance(body, str) else b.id == body) and b.tracked:
+                return np.array(b.position, dtype=float), float(axes.yaw(b.quaternion))
         return None
 
     return read

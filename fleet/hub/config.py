@@ -37,6 +37,8 @@ from common.addresses import AddressError, parse_ipv4, parse_port
 from common.addresses import parse_address as parse_address_text
 from fleet.hub.mission import FollowRoute, Form, Hold, Land, MissionPlan, ShapeSource, Step, TakeOff
 from fleet.node.rc import RcGains
+from mocap.frame_source import SourceSpec
+from mocap.kinds import KINDS, check
 from planner.errors import InputError
 from planner.obstacles import Obstacles
 from planner.params import GRFParams, preset
@@ -126,9 +128,18 @@ class DroneConfig:
 
 @dataclass(frozen=True)
 class MocapConfig:
-    """The NatNet server (Motive) and how to receive from it: unicast, or multicast to `multicast_group`, on
-    the local `interface` address; `up_axis` is Motive's streamed up axis ('y' by default, or 'z')."""
+    """The motion-capture system and how to reach it (mocap.kinds opens it).
 
+    kind      : 'natnet' (OptiTrack Motive through this package's NatNet client) or 'libmotioncapture' (the
+                motioncapture package: `system` names its backend — optitrack, vicon, qualisys, vrpn, …)
+    server    : the mocap host; interface: this computer's address on the mocap network
+    transport, multicast_group, data_port : NatNet's unicast, or multicast to the group (Motive's Transmission Type)
+    command_port : NatNet's command port (libmotioncapture's optitrack: port_command)
+    up_axis   : the streamed up axis, 'y' (Motive's default) or 'z' (Vicon, Qualisys, Motive set to Z up)
+    options   : more libmotioncapture settings, strings passed on as they are (e.g. qualisys port = "22222")
+    """
+
+    kind: str = "natnet"
     server: str = "127.0.0.1"
     interface: str = "127.0.0.1"
     transport: str = "unicast"
@@ -136,8 +147,12 @@ class MocapConfig:
     command_port: int = 1510
     data_port: int = 1511
     up_axis: str = "y"
+    system: str = "optitrack"
+    options: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise FieldError("kind", f"must be one of {', '.join(map(repr, KINDS))}, got {self.kind!r}")
         _ipv4("server", self.server)
         _ipv4("interface", self.interface)
         if self.transport not in ("unicast", "multicast"):
@@ -147,11 +162,29 @@ class MocapConfig:
         _port("data_port", self.data_port)
         if self.up_axis not in ("y", "z"):
             raise FieldError("up_axis", f"must be 'y' or 'z', got {self.up_axis!r}")
+        try:  # the kind's own check: a backend the installed package lacks
+            check(self.spec())
+        except InputError as exc:
+            raise FieldError("system" if self.kind == "libmotioncapture" else "kind", str(exc)) from None
 
     @property
     def group(self) -> str | None:
-        """The multicast group to join, None for unicast (NatNetClient's multicast_group)."""
+        """The multicast group to join, None for unicast."""
         return self.multicast_group if self.transport == "multicast" else None
+
+    def spec(self) -> SourceSpec:
+        """What mocap.kinds.open_source opens."""
+        return SourceSpec(
+            self.kind,
+            self.server,
+            self.interface,
+            self.command_port,
+            self.data_port,
+            self.group,
+            self.up_axis,
+            self.system,
+            dict(self.options),
+        )
 
 
 @dataclass(frozen=True)

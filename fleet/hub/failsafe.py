@@ -14,6 +14,8 @@ Rules, for each drone, the first that applies wins:
    b. battery at or below battery_critical → land;
    c. mocap stream stale (no frame for more than mocap_stale_s) → hover; land once it has been stale for
       mocap_land_after_s; if it comes back first, the drones it stopped resume PLANNER;
+   c'. its identity in doubt (the body feeding it was renumbered, renamed or jumped: fleet.hub.watchdog
+      IdentityWatch) → hover; once confirmed again within hover_then_land_s it resumes PLANNER, else it lands;
    d. its body lost (untracked for more than pose_stale_s) → hover, land hover_then_land_s later;
    e. under planner control and its planner dead (no liveliness) or hung (no command for more than
       planner_timeout_s) → hover, land hover_then_land_s later.
@@ -61,6 +63,7 @@ class DroneHealth:
     planner_age_s : since its planner last sent a command
     link_age_s    : since the drone last answered or sent a state packet
     battery_pct   : last reported battery [%] (NaN: unknown)
+    identity_doubt: why the mocap's body for it may not be it ('' when it is trusted)
     """
 
     position: tuple[float, float, float] = (math.nan, math.nan, math.nan)
@@ -70,6 +73,7 @@ class DroneHealth:
     planner_age_s: float = 0.0
     link_age_s: float = 0.0
     battery_pct: float = math.nan
+    identity_doubt: str = ""
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,8 @@ class FleetHealth:
 
 @dataclass(frozen=True)
 class Hover:
-    """A failsafe hover of one drone: since [s], why ('mocap', 'body', 'planner', 'held'), when it lands [s]."""
+    """A failsafe hover of one drone: since [s], why ('mocap', 'identity', 'body', 'planner', 'held'), when it
+    lands [s]."""
 
     since: float
     reason: str
@@ -233,6 +238,9 @@ def _airborne(
                 logging.WARNING,
                 Hover(now, "mocap", math.inf),
             )
+    identity = _identity(now, mode, h, cfg, hover)
+    if identity is not None:
+        return identity
     problem = _problem(mode if mode != Mode.HOVER else Mode.PLANNER, h, cfg)
     later = f"land in {cfg.hover_then_land_s:g} s"
     if mode != Mode.HOVER:
@@ -246,14 +254,15 @@ def _airborne(
             logging.WARNING,
             Hover(now, reason, now + cfg.hover_then_land_s),
         )
-    if hover is not None and hover.reason == "mocap" and not stale:
+    if hover is not None and hover.reason in ("mocap", "identity") and not stale:
         if problem is None:
-            return Mode.PLANNER, (), "mocap back: resume", logging.INFO, None
+            back = "mocap back" if hover.reason == "mocap" else "identity confirmed"
+            return Mode.PLANNER, (), f"{back}: resume", logging.INFO, None
         reason, text = problem
         return (
             Mode.HOVER,
             (),
-            f"mocap back but {text}: {later}",
+            f"{'mocap back' if hover.reason == 'mocap' else 'identity confirmed'} but {text}: {later}",
             logging.WARNING,
             Hover(now, reason, now + cfg.hover_then_land_s),
         )
@@ -261,6 +270,25 @@ def _airborne(
         hover = Hover(now, "held", now + cfg.hover_then_land_s)
     if now >= hover.land_at:
         return *land, f"hovered {now - hover.since:.1f} s ({hover.reason}): land", logging.WARNING, None
+    return Mode.HOVER, (), None, 0, hover
+
+
+def _identity(now: float, mode: Mode, h: DroneHealth, cfg: FailsafeConfig, hover: Hover | None) -> _Outcome | None:
+    """Rule 3c': a drone whose identity is in doubt hovers until it is confirmed, for hover_then_land_s at most."""
+    if not h.identity_doubt:
+        return None
+    if mode != Mode.HOVER or hover is None or hover.reason != "identity":
+        text = f"identity in doubt ({h.identity_doubt}): hover until confirmed, land in {cfg.hover_then_land_s:g} s"
+        acts = (Action.HOVER,) if mode != Mode.HOVER else ()
+        return Mode.HOVER, acts, text, logging.WARNING, Hover(now, "identity", now + cfg.hover_then_land_s)
+    if now >= hover.land_at:
+        return (
+            Mode.LANDING,
+            (Action.LAND,),
+            f"identity not confirmed in {now - hover.since:.1f} s: land",
+            logging.ERROR,
+            None,
+        )
     return Mode.HOVER, (), None, 0, hover
 
 

@@ -188,7 +188,7 @@ class Manager:
         self.t0_ns = 0  # monotonic [ns] at the start of run()
         self._old_handlers: dict[int, Any] = {}  # SIGINT / SIGTERM handlers before run(), restored after
         self.flight_log: Any = None  # fleet.hub.flight_log.FlightLog
-        self._client: Any = None  # mocap.client.NatNetClient
+        self._source: Any = None  # mocap.frame_source.FrameSource
         self._publisher: Any = None  # fleet.hub.state_publisher.StatePublisher
         self._feed: Any = None  # fleet.hub.mission_feed.MissionFeed
         self._pub_mode: dict[str, Any] = {}
@@ -226,7 +226,7 @@ class Manager:
     def _on_frame(self, frame: Any, recv_ns: int) -> None:
         self.frames_in += 1
         span = self.frame_span
-        self.frame_span = (frame.frame_number if span is None else span[0], frame.frame_number)
+        self.frame_span = (frame.number if span is None else span[0], frame.number)
         with self._lock:
             self._last_frame_ns = recv_ns
             self._frame_ns.append(recv_ns)
@@ -308,39 +308,25 @@ class Manager:
         self._feed = MissionFeed(hub, cfg.mission, cfg.arena.flight_height, self.flight_log)
 
     def _start_mocap(self, stack: ExitStack, hub: Any) -> None:
-        """Connect to Motive, read its model definitions, and stream its frames into drone states on the bus."""
+        """Connect to the mocap system (mocap.kinds, by `[mocap] kind`) and stream its frames into drone states on
+        the bus."""
         from fleet.hub.state_publisher import DroneMap, StatePublisher
-        from mocap.client import NatNetClient
+        from mocap.kinds import open_source
 
-        m = self.cfg.mocap
-        client = NatNetClient(
-            m.server,
-            local_ip=m.interface,
-            command_port=m.command_port,
-            data_port=m.data_port,
-            multicast_group=m.group,
-            up_axis=m.up_axis,
-        )
-        self._client = client
-        after_client = stack.enter_context(ExitStack())  # what the client feeds, closed once it stopped
-        _closing(stack, client.close)
-        try:
-            client.connect()
-        except (TimeoutError, OSError) as exc:
-            raise InputError(
-                f"mocap: Motive at {m.server}:{m.command_port} did not answer: {exc or type(exc).__name__}"
-            ) from None
+        source = open_source(self.cfg.mocap.spec())
+        self._source = source
+        after_source = stack.enter_context(ExitStack())  # what the source feeds, closed once it stopped
+        _closing(stack, source.close)
+        source.connect()  # MocapInputError naming the system when it does not answer
         self._publisher = StatePublisher(
             hub,
             DroneMap.from_pairs((d.name, d.body) for d in self.cfg.drones),
-            model_defs=client.model_definitions(),
-            latency_s=client.latency_s,
-            malformed=lambda: sum(client.stats.malformed.values()),
+            malformed=lambda: source.stats.malformed,
             turn_hz=self.cfg.planner.rate_hz,
             on_state=self._on_state,
         )
-        _closing(after_client, self._publisher.close)  # the client stops first
-        client.start(self._on_frame)
+        _closing(after_source, self._publisher.close)  # the source stops first
+        source.start(self._on_frame)
 
     def _connect_drones(self, stack: ExitStack) -> None:
         """The drone link (djitellopy), the manager's own hover senders, and `command` to every drone."""
@@ -406,12 +392,11 @@ class Manager:
             }
         result.events += self.recording_events
         stats = self._publisher.stats if self._publisher is not None else None
-        if self._client is not None:
-            cs = self._client.stats
+        if self._source is not None:
             span = self.frame_span or (None, None)
             result.counts = {
                 "mocap_frames_received": self.frames_in,
-                "mocap_frames_missed": cs.missed_frames,
+                "mocap_frames_missed": self._source.stats.missed,
                 "mocap_first_frame": span[0],
                 "mocap_last_frame": span[1],
                 "states_published": stats.frames_published if stats else 0,
@@ -454,6 +439,7 @@ class Manager:
             pos, tracked, seen, last = self._pos.copy(), self._tracked.copy(), self._seen_ns.copy(), self._last_frame_ns
         drones = {}
         status = self.link.status()
+        doubts = self._publisher.identity_doubts()
         for i, name in enumerate(self.names):
             bat = status[name].battery
             drones[name] = failsafe.DroneHealth(
@@ -464,6 +450,7 @@ class Manager:
                 planner_age_s=self.supervisor.command_age_s(name),
                 link_age_s=self.link.link_age(name),
                 battery_pct=math.nan if bat is None else float(bat),
+                identity_doubt=doubts.get(name, ""),
             )
         mocap_age = (now - last) / 1e9 if last >= 0 else math.inf
         self.health = failsafe.FleetHealth(drones, mocap_age, self.signals)

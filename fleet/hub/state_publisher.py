@@ -1,4 +1,5 @@
-"""Mocap frames -> drone states on zenoh: map rigid bodies to drones, estimate velocity, publish, watch.
+"""Mocap frames (mocap.frame_source.Frame, from any FrameSource) -> drone states on zenoh: map rigid bodies to
+drones, confirm each drone's identity, estimate velocity, publish, watch.
 
 Per mocap frame it publishes one SwarmState on fleet/swarm (every drone, one fixed record each), the same bytes
 on fleet/turn/<drone> for the drones whose planners plan on this frame (fleet.hub.turns: each at the control rate,
@@ -7,9 +8,13 @@ tools, tests). Both carry the same numbers: the raw mocap position and quaternio
 while untracked, NaN before the first sighting), yaw, the Kalman velocity of fleet.hub.velocity, the tracking
 flag, the capture time on this host's clock and the publish stamp.
 
-A rigid body not in the drone map is ignored and reported once (log + a WatchdogEvent). Watchdogs (rate,
-body age, latency) are evaluated by `check`, which the owner calls on a timer and which also publishes a
-MocapHealth. Threads: `on_frame` runs in the mocap client's receive thread, `check` and `preflight` in the
+Bodies map to drones by the names the source gives them in each frame (or by id, for drones configured with a
+streaming id), so the map follows a renamed or renumbered body frame by frame. Each drone's identity is judged
+(fleet.hub.watchdog.IdentityWatch): while the body feeding a drone changed or jumped, and until it is confirmed
+again, that drone is published untracked (its last trusted pose held) and `identity_doubts()` names it — the
+manager hovers it. A rigid body not in the drone map is ignored and reported once (log + a WatchdogEvent).
+Watchdogs (rate, body age, latency) are evaluated by `check`, which the owner calls on a timer and which also
+publishes a MocapHealth. Threads: `on_frame` runs in the mocap source's thread, `check` and `preflight` in the
 caller's; a lock keeps them apart.
 """
 
@@ -18,7 +23,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,10 +32,11 @@ import zenoh
 
 from fleet.hub.turns import TurnDealer
 from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step
-from fleet.hub.watchdog import MocapWatchdog, WatchdogConfig, describe
+from fleet.hub.watchdog import BodyKey, IdentityConfig, IdentityWatch, MocapWatchdog, WatchdogConfig, describe
 from fleet.wire import bus
 from fleet.wire.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
 from mocap import axes
+from mocap.frame_source import Frame
 from planner.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -69,26 +75,11 @@ class DroneMap:
     def __len__(self) -> int:
         return len(self.drones)
 
-    def resolve(self, model_defs: Mapping[int, str]) -> dict[int, int]:
-        """Body streaming id -> drone index, naming bodies through `model_defs` (id -> name).
-
-        Bodies named but absent from `model_defs` are left out (the pre-flight reports them).
-        """
-        by_name: dict[str, int] = {}
-        for streaming_id, name in model_defs.items():
-            by_name.setdefault(name, streaming_id)
-        out: dict[int, int] = {}
-        for i, body in enumerate(self.bodies):
-            body_id = by_name.get(body) if isinstance(body, str) else body
-            if body_id is None:
-                continue
-            if body_id in out:
-                raise InputError(
-                    f"drones {self.drones[out[body_id]]!r} and {self.drones[i]!r} "
-                    f"both resolve to rigid body id {body_id}"
-                )
-            out[body_id] = i
-        return out
+    def index(self) -> tuple[dict[str, int], dict[int, int]]:
+        """(body name -> drone index, body id -> drone index), for the bodies named by name and by id."""
+        by_name = {b: i for i, b in enumerate(self.bodies) if isinstance(b, str)}
+        by_id = {b: i for i, b in enumerate(self.bodies) if isinstance(b, int)}
+        return by_name, by_id
 
 
 @dataclass(frozen=True)
@@ -102,31 +93,29 @@ class PublisherStats:
 
 
 class StatePublisher:
-    """Feed it mocap frames (`on_frame` is a NatNetClient callback); it publishes drone states on `session`."""
+    """Feed it mocap frames (`on_frame` is a FrameSource callback); it publishes drone states on `session`."""
 
     def __init__(
         self,
         session: zenoh.Session,
         drone_map: DroneMap,
         *,
-        model_defs: Mapping[int, str] | None = None,
-        latency_s: Callable[[Any], float],
         malformed: Callable[[], int] = lambda: 0,
         filter_params: VelocityFilterParams = VelocityFilterParams(),  # noqa: B008 - frozen dataclass
         watchdog: WatchdogConfig = WatchdogConfig(),  # noqa: B008 - frozen dataclass
+        identity: IdentityConfig = IdentityConfig(),  # noqa: B008 - frozen dataclass
         clock_ns: Callable[[], int] = time.monotonic_ns,
         turn_hz: float | None = None,
         on_state: Callable[[SwarmState, int], None] | None = None,
     ) -> None:
-        """latency_s(frame): mid-exposure -> transmit latency of a frame [s] (NatNetClient.latency_s);
-        malformed(): packets the client skipped so far; model_defs: body id -> name, needed for names;
-        turn_hz: the planners' control rate, at which frames are dealt to them on fleet/turn/<drone>
-        (None: no turns); on_state(state, publish_ns): called with each SwarmState once it is published (its
-        arrays are the publisher's own until the next frame: copy what is kept)."""
+        """malformed(): packets the source skipped so far; turn_hz: the planners' control rate, at which frames
+        are dealt to them on fleet/turn/<drone> (None: no turns); identity: when a drone's body is trusted to be
+        it (fleet.hub.watchdog.IdentityWatch); on_state(state, publish_ns): called with each SwarmState once it
+        is published (its arrays are the publisher's own until the next frame: copy what is kept)."""
         self.drone_map = drone_map
-        self._names = dict(model_defs or {})
-        self._body_to_drone = drone_map.resolve(self._names)
-        self._latency_s, self._malformed, self._clock = latency_s, malformed, clock_ns
+        self._names: dict[int, str] = {}  # body id -> name, of the bodies seen (for messages)
+        self._by_name, self._by_id = drone_map.index()
+        self._malformed, self._clock = malformed, clock_ns
         self._on_state = on_state
         self._params = filter_params
         n = len(drone_map)
@@ -138,6 +127,9 @@ class StatePublisher:
         self._seen = np.zeros(n, dtype=bool)
         self._all_seen = threading.Event()
         self._watchdog = MocapWatchdog(n, watchdog)
+        self._identity = IdentityWatch(drone_map.drones, identity)
+        self._identity_text: dict[tuple[int, bool, int], str] = {}  # (drone, raised, stamp) -> why, until check()
+        self._identity_events: list[WatchdogEvent] = []  # raised in on_frame, handed to the next check()
         self._lock = threading.Lock()
         self._received = self._published = self._lost = 0
         self._last_frame: int | None = None
@@ -159,29 +151,38 @@ class StatePublisher:
         )
 
     # --- client callback -------------------------------------------------------------------------------------
-    def on_frame(self, frame: Any, recv_ns: int) -> None:
-        """Map, filter and publish one mocap frame (FrameOfData) received at `recv_ns` [ns, monotonic]."""
-        poses = [_UNSEEN] * len(self.drone_map)  # (x, y, z, qx, qy, qz, qw) per drone, one array below
+    def on_frame(self, frame: Frame, recv_ns: int) -> None:
+        """Map, judge, filter and publish one mocap frame received at `recv_ns` [ns, monotonic]."""
+        n = len(self.drone_map)
+        poses = [_UNSEEN] * n  # (x, y, z, qx, qy, qz, qw) per drone, one array below
+        keys: list[BodyKey | None] = [None] * n
         new_unknown = []
-        for rb in frame.rigid_bodies:
-            i = self._body_to_drone.get(rb.id)
+        for rb in frame.bodies:
+            i = self._by_name.get(rb.name) if rb.name else None
+            if i is None:
+                i = self._by_id.get(rb.id)
             if i is None:
                 if rb.id not in self._unknown:
                     new_unknown.append(rb.id)
-            elif rb.tracking_valid:
+                    self._names[rb.id] = rb.name
+                continue
+            keys[i] = (rb.id, rb.name)
+            if rb.tracked:
                 poses[i] = (*rb.position, *rb.quaternion)
         pose = np.array(poses, dtype=float)
         z, quat = pose[:, :3], pose[:, 3:]
         norm = np.sqrt(np.add.reduce(quat * quat, axis=1))
-        valid = np.isfinite(pose).all(axis=1) & (np.abs(norm - 1.0) < 0.1)  # a tracked body with a sane pose
-        latency = float(self._latency_s(frame))  # NaN without camera stamps: capture time = receipt
+        sane = np.isfinite(pose).all(axis=1) & (np.abs(norm - 1.0) < 0.1)  # a tracked body with a sane pose
+        latency = float(frame.latency_s)  # NaN without camera stamps: capture time = receipt
         capture_ns = recv_ns - int(latency * 1e9) if np.isfinite(latency) else recv_ns
 
         with self._lock:
             self._received += 1
-            if self._last_frame is not None and frame.frame_number > self._last_frame + 1:
-                self._lost += frame.frame_number - self._last_frame - 1
-            self._last_frame = frame.frame_number
+            if self._last_frame is not None and frame.number > self._last_frame + 1:
+                self._lost += frame.number - self._last_frame - 1
+            self._last_frame = frame.number
+            trusted, changes = self._identity.judge(recv_ns, keys, z, sane, frame.models_pending)
+            valid = sane & trusted
             self._kf = cv_step(self._kf, float(frame.timestamp), z, valid, self._params)
             np.copyto(self._pos, z, where=valid[:, None])
             np.divide(quat, norm[:, None], out=self._quat, where=valid[:, None])
@@ -190,7 +191,7 @@ class StatePublisher:
             velocity = np.where(self._kf.initialised[:, None], self._kf.velocity, np.nan)
             yaw = axes.yaw(self._quat)
             state = SwarmState(
-                frame.frame_number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
+                frame.number, capture_ns, self._clock(), self._ids, self._pos, self._quat, yaw, velocity, valid
             )
             payload = state.encode()
             if self._dealer is not None:  # first: a planner plans on its turn the moment it arrives
@@ -205,9 +206,19 @@ class StatePublisher:
                 self._all_seen.set()
         if self._on_state is not None:
             self._on_state(state, state.publish_ns)
-        self._emit(
-            [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
-        )
+        events = [WatchdogEvent(WatchdogKind.UNKNOWN_BODY, True, body_id, 0.0, 0.0, recv_ns) for body_id in new_unknown]
+        for i, raised, text, distance in changes:
+            self._identity_text[(i, raised, recv_ns)] = text
+            events.append(WatchdogEvent(WatchdogKind.IDENTITY, raised, i, distance, 0.0, recv_ns))
+        self._emit(events)
+        if changes:
+            with self._lock:
+                self._identity_events.extend(e for e in events if e.kind is WatchdogKind.IDENTITY)
+
+    def identity_doubts(self) -> dict[str, str]:
+        """Drone name -> why its identity is in doubt, for the drones in doubt now (they are published untracked)."""
+        with self._lock:
+            return {self.drone_map.drones[i]: text for i, text in self._identity.doubts().items()}
 
     # --- caller side ---------------------------------------------------------------------------------------
     def preflight(self, timeout: float) -> list[str]:
@@ -232,9 +243,10 @@ class StatePublisher:
                 len(self._unknown),
                 now_ns,
             )
+            identity, self._identity_events = self._identity_events, []
         self._emit(events)
         self._pub_health.put(health.encode())
-        return events
+        return identity + events
 
     @property
     def stats(self) -> PublisherStats:
@@ -243,7 +255,10 @@ class StatePublisher:
             return PublisherStats(self._received, self._published, self._lost, tuple(sorted(self._unknown)))
 
     def describe(self, ev: WatchdogEvent) -> str:
-        """An event as the line logged for it (fleet.hub.watchdog.describe)."""
+        """An event as the line logged for it (fleet.hub.watchdog.describe; an identity event with its reason)."""
+        text = self._identity_text.get((ev.subject, ev.active, ev.stamp_ns))
+        if ev.kind is WatchdogKind.IDENTITY and text is not None:
+            return f"mocap identity {self.drone_map.drones[ev.subject]} {'in doubt' if ev.active else 'ok'}: {text}"
         return describe(ev, self.drone_map.drones, self._names)
 
     def _emit(self, events: list[WatchdogEvent]) -> None:

@@ -279,6 +279,8 @@ class WatchdogKind(enum.IntEnum):
     BODY_AGE = 2  # a configured body unseen for too long; subject = drone id, value = age [s]
     LATENCY = 3  # mocap latency (mid-exposure -> transmit) above the limit; value = median [s]
     UNKNOWN_BODY = 4  # a rigid body not in the drone map (reported once); subject = body id
+    IDENTITY = 5  # a drone's body may not be that drone (renumbered, renamed, jumped); subject = drone id,
+    # value = the jump [m] (0 when the body changed), limit = 0
 
 
 @register(2)
@@ -286,7 +288,7 @@ class WatchdogKind(enum.IntEnum):
 class WatchdogEvent(FixedMessage):
     """A watchdog condition raised (active=True) or cleared, on fleet/health/mocap/event.
 
-    subject : drone id (BODY_AGE), rigid-body id (UNKNOWN_BODY), else -1
+    subject : drone id (BODY_AGE, IDENTITY), rigid-body id (UNKNOWN_BODY), else -1
     value, limit : the measured value and the bound it broke, in the kind's unit (Hz or s; 0 if none)
     stamp_ns : when the condition was evaluated [ns, monotonic]
     """

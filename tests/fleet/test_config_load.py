@@ -106,7 +106,13 @@ BAD = [
     ("version = 1", "version = 2", "version: this tello-fleet reads version 1, got 2"),
     ("[mocap]", "[mocapp]\n[mocap]", "mocapp: unknown key; known: version, drones, mocap"),
     ('up_axis = "y"', 'up_axis = "x"', "mocap.up_axis: must be 'y' or 'z', got 'x'"),
-    ('up_axis = "y"', 'up_axis = "y"\nserverr = "1.2.3.4"', "mocap.serverr: unknown key; known: server, interface"),
+    (
+        'up_axis = "y"',
+        'up_axis = "y"\nserverr = "1.2.3.4"',
+        "mocap.serverr: unknown key; known: kind, server, interface",
+    ),
+    ('kind = "natnet"', 'kind = "vicon"', "mocap.kind: must be one of 'natnet', 'libmotioncapture', got 'vicon'"),
+    ("options = {}", "options = { port = 22222 }", "mocap.options.port: must be a string, got an integer (22222)"),
     (
         'multicast_group = "239.255.42.99"',
         'multicast_group = "10.0.0.1"',
@@ -387,3 +393,15 @@ def test_init_writes_an_example_that_loads(tmp_path, capsys):
     cfg = load(path)
     assert len(cfg.drones) == 10 and cfg.drones[9].host == "192.168.1.110" and cfg.drones[9].port == 8889
     assert math.isclose(cfg.mission.duration, 100.0)
+
+
+def test_a_mocap_backend_the_installed_package_lacks_is_refused_naming_it():
+    text = SIM.replace('kind = "natnet"', 'kind = "libmotioncapture"', 1).replace(
+        'system = "optitrack"', 'system = "nokov"'
+    )
+    assert error_of(text) == (
+        "lab.toml: mocap.system: 'nokov' is not a backend of the installed motioncapture 1.1 "
+        "(it has: mock, optitrack, qualisys, vicon, vrpn)"
+    )
+    ok = loads(SIM.replace('kind = "natnet"', 'kind = "libmotioncapture"', 1), "lab.toml")
+    assert (ok.mocap.kind, ok.mocap.system) == ("libmotioncapture", "optitrack")

@@ -131,7 +131,7 @@ def _heights(out: Path):
     """A NatNet client on the fake mocap: the latest height of every body."""
     from mocap.client import NatNetClient
 
-    port = int(re.search(r"fake NatNet on [\d.]+:(\d+)", (out / "sim-tellos.log").read_text()).group(1))
+    port = int(re.search(r"fake Motive on [\d.]+:(\d+)", (out / "sim-tellos.log").read_text()).group(1))
     latest: dict = {}
     client = NatNetClient("127.0.0.1", command_port=port, up_axis="y")
     client.connect()

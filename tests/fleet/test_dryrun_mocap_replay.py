@@ -31,7 +31,7 @@ def record_simulator(path, n: int) -> None:
     try:
         port, deadline = None, time.monotonic() + 30
         while port is None and time.monotonic() < deadline and sim.poll() is None:
-            m = re.search(r"fake NatNet on [\d.]+:(\d+)", log.read_text())
+            m = re.search(r"fake Motive on [\d.]+:(\d+)", log.read_text())
             port = m and int(m.group(1))
             time.sleep(0.05)
         assert port, "sim-tellos did not start its fake mocap"

@@ -1,4 +1,4 @@
-"""StatePublisher fed by the real NatNet client from the real fake server (noise, a tracking loss, an extra body)."""
+"""StatePublisher fed by the NatNet frame source from the real fake server (noise, a tracking loss, an extra body)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from fleet.hub.state_publisher import DroneMap, StatePublisher
 from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step
 from fleet.wire import bus
 from fleet.wire.messages import MocapHealth, WatchdogKind, decode
-from mocap.client import NatNetClient
 from mocap.fake_server import FakeNatNetServer, Faults
+from mocap.frame_source import SourceSpec
+from mocap.natnet_source import NatNetSource
 from mocap.sources import CircleSource
 
 SPEED, RADIUS, HEIGHT = 0.5, 1.0, 1.0
@@ -31,22 +32,15 @@ def test_live_mocap_to_zenoh():
         t_start = time.monotonic()
         hub = bus.open_hub(ep)
         pub_s, sub_s = bus.open_client(ep), bus.open_client(ep)
-        client = NatNetClient("127.0.0.1", local_ip="127.0.0.1", command_port=srv.command_port)
+        client = NatNetSource(SourceSpec(command_port=srv.command_port))
         try:
             swarm = sub_s.declare_subscriber(bus.KEY_SWARM, zenoh.handlers.FifoChannel(4096))
             health = sub_s.declare_subscriber(bus.KEY_HEALTH_MOCAP, zenoh.handlers.RingChannel(1))
             on_bus = sub_s.declare_subscriber(bus.KEY_WATCHDOG_MOCAP, zenoh.handlers.FifoChannel(64))
             client.connect(timeout=2.0)
-            names = client.model_definitions(timeout=2.0)
-            assert names == {1: "tello1", 2: "tello2", 3: "tello3"}
+            assert client.bodies() == {1: "tello1", 2: "tello2", 3: "tello3"}
             dm = DroneMap.from_pairs([("a", "tello1"), ("b", "tello2"), ("g", "ghost")])
-            sp = StatePublisher(
-                pub_s,
-                dm,
-                model_defs=names,
-                latency_s=client.latency_s,
-                malformed=lambda: sum(client.stats.malformed.values()),
-            )
+            sp = StatePublisher(pub_s, dm, malformed=lambda: client.stats.malformed)
             client.start(sp.on_frame)
             assert time.monotonic() - t_start < LOSS[0], "set-up ran into the loss window: nothing to test"
             assert sp.preflight(0.3) == ["ghost"]  # named in the config, never streamed

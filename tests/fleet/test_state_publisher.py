@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import time
-from types import SimpleNamespace as NS
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ import zenoh
 from fleet.hub.state_publisher import DroneMap, StatePublisher
 from fleet.wire import bus
 from fleet.wire.messages import DroneState, MocapHealth, SwarmState, WatchdogKind, decode
+from mocap.frame_source import Body, Frame
 from planner.errors import InputError
 
 HZ = 120.0
@@ -21,7 +21,7 @@ HZ = 120.0
 def test_drone_map_checks_and_resolves():
     dm = DroneMap.from_pairs([("t0", "cf_a"), ("t1", 12), ("t2", "ghost")])
     assert dm.drones == ("t0", "t1", "t2") and len(dm) == 3
-    assert dm.resolve({3: "cf_a", 12: "whatever", 4: "other"}) == {3: 0, 12: 1}
+    assert dm.index() == ({"cf_a": 0, "ghost": 2}, {12: 1})
     for pairs, culprit in [
         ([], "empty"),
         ([("t0", "a"), ("t0", "b")], "'t0' appears twice"),
@@ -32,8 +32,6 @@ def test_drone_map_checks_and_resolves():
     ]:
         with pytest.raises(InputError, match=culprit):
             DroneMap.from_pairs(pairs)
-    with pytest.raises(InputError, match="'a' and 'b' both resolve to rigid body id 5"):
-        DroneMap.from_pairs([("a", "x"), ("b", 5)]).resolve({5: "x"})
 
 
 @pytest.fixture()
@@ -46,12 +44,9 @@ def sessions():
         s.close()
 
 
-def frame(k: int, bodies) -> NS:
-    return NS(
-        frame_number=k,
-        timestamp=k / HZ,
-        rigid_bodies=tuple(NS(id=i, position=p, quaternion=q, tracking_valid=v) for i, p, q, v in bodies),
-    )
+def frame(k: int, bodies, names=None, latency_s=0.0) -> Frame:
+    names = names or {}
+    return Frame(k, tuple(Body(i, names.get(i, ""), p, q, v) for i, p, q, v in bodies), k / HZ, latency_s=latency_s)
 
 
 def drain(ch, want: int, timeout: float = 3.0) -> list:
@@ -71,7 +66,7 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
     time.sleep(0.1)
     dm = DroneMap.from_pairs([("a", "body_a"), ("b", 7), ("never", "ghost")])
     names = {3: "body_a", 7: "b7", 99: "stranger"}
-    sp = StatePublisher(pub_s, dm, model_defs=names, latency_s=lambda f: 0.004)
+    sp = StatePublisher(pub_s, dm)
     yaw_b = 0.7
     q_b = (0.0, 0.0, np.sin(yaw_b / 2), np.cos(yaw_b / 2))
     caplog.set_level(logging.INFO, logger="fleet.hub.state_publisher")
@@ -89,6 +84,8 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
                     (7, (1.0, -0.25 * t, 1.5) if b_tracked else (0.0, 0.0, 0.0), q_b, b_tracked),
                     (99, (9.0, 9.0, 9.0), (0, 0, 0, 1), True),
                 ],
+                names,
+                latency_s=0.004,
             ),
             sent_ns[-1],
         )
@@ -135,7 +132,7 @@ def test_publishes_mapped_filtered_states(sessions, caplog):
 def test_preflight_waits_for_every_body(sessions):
     pub_s, _ = sessions
     dm = DroneMap.from_pairs([("a", 1), ("b", 2)])
-    with StatePublisher(pub_s, dm, latency_s=lambda f: 0.0) as sp:
+    with StatePublisher(pub_s, dm) as sp:
         sp.on_frame(frame(0, [(1, (0, 0, 1), (0, 0, 0, 1), True), (2, (0, 0, 0), (0, 0, 0, 1), False)]), 1)
         t0 = time.monotonic()
         assert sp.preflight(0.2) == ["2"]  # an untracked body does not count as seen
@@ -154,9 +151,7 @@ def test_frames_are_dealt_to_each_planner_at_its_rate(sessions):
     turns = sub_s.declare_subscriber(bus.key_all("turn"), zenoh.handlers.FifoChannel(1024))
     time.sleep(0.1)
     names = ("a", "b", "c", "d")
-    sp = StatePublisher(
-        pub_s, DroneMap.from_pairs((n, i) for i, n in enumerate(names)), latency_s=lambda f: 0.0, turn_hz=20.0
-    )
+    sp = StatePublisher(pub_s, DroneMap.from_pairs((n, i) for i, n in enumerate(names)), turn_hz=20.0)
     for k in range(240):  # 2 s at 120 Hz
         sp.on_frame(frame(k, [(i, (float(i), 0.0, 1.0), (0, 0, 0, 1), True) for i in range(4)]), time.monotonic_ns())
         time.sleep(0.001)
@@ -176,3 +171,38 @@ def test_frames_are_dealt_to_each_planner_at_its_rate(sessions):
     for n in names:  # the first frame to all (no frame interval yet), then every 6th: 20 Hz of 120
         assert dealt[n][0] == 0 and set(np.diff(dealt[n][1:])) == {6} and 39 <= len(dealt[n]) - 1 <= 40, dealt[n]
     assert len({dealt[n][1] for n in names}) == 4  # four drones on four different frames of the six
+
+
+def test_libmotioncapture_mock_drives_the_frame_path(sessions):
+    """libmotioncapture's mock backend (its worker process) -> StatePublisher -> SwarmState on zenoh."""
+    pytest.importorskip("motioncapture")
+    from mocap.frame_source import SourceSpec
+    from mocap.kinds import open_source
+
+    pub_s, sub_s = sessions
+    swarm = sub_s.declare_subscriber(bus.KEY_SWARM, zenoh.handlers.FifoChannel(1024))
+    time.sleep(0.1)
+    spec = SourceSpec(
+        kind="libmotioncapture",
+        system="mock",
+        up_axis="z",
+        options={"rigid_bodies": "tello2(1,2,1,0.9238795,0,0,0.3826834);tello1(0.5,0,1.2,1,0,0,0)", "frequency": "100"},
+    )
+    source = open_source(spec)
+    source.connect(5.0)
+    sp = StatePublisher(pub_s, DroneMap.from_pairs([("tello1", "tello1"), ("tello2", "tello2"), ("g", "ghost")]))
+    try:
+        source.start(sp.on_frame)
+        assert sp.preflight(5.0) == ["ghost"]
+        time.sleep(0.5)
+    finally:
+        source.close()
+        sp.close()
+    got = drain(swarm, sp.stats.frames_published)
+    assert len(got) == sp.stats.frames_published >= 40 and sp.stats.frames_lost == 0
+    last = got[-1]
+    np.testing.assert_allclose(last.position[:2], [[0.5, 0.0, 1.2], [1.0, 2.0, 1.0]], atol=1e-6)
+    np.testing.assert_array_equal(last.tracking, [True, True, False])
+    assert last.yaw[1] == pytest.approx(np.pi / 4, abs=1e-6) and last.yaw[0] == pytest.approx(0.0)
+    np.testing.assert_allclose(last.velocity[:2], 0.0, atol=1e-3)  # static bodies
+    assert [m.frame for m in got] == sorted(m.frame for m in got)

@@ -35,7 +35,7 @@ def _running_sim_tellos(count: int, *extra: str) -> Iterator[SimTellos]:
     try:
         assert proc.stderr is not None and proc.stdout is not None
         line = proc.stderr.readline()
-        assert line.startswith("sim-tellos: fake NatNet on 127.0.0.1:"), line
+        assert line.startswith("sim-tellos: fake Motive on 127.0.0.1:"), line
         port = int(line.rsplit(":", 1)[1])
         lines = [proc.stdout.readline().split() for _ in range(count)]
         assert [name for name, _ in lines] == [f"tello{i}" for i in range(1, count + 1)]

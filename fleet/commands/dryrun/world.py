@@ -2,7 +2,7 @@
 manager, N planner processes — real processes and sockets, loopback only — then DIR/summary.json, the .rrd
 (checked with `rerun rrd verify`) and plots.
 
-Ground truth for collisions and rates: the fake NatNet server streams the simulated world's true poses at
+Ground truth for collisions and rates: the fake Motive server streams the simulated world's true poses at
 120 Hz, and the manager logs every frame it receives, so the recording's poses are the truth (frames the
 manager never received are counted as missed).
 
@@ -56,7 +56,7 @@ SIM_START_S = 20.0
 # A planner's first plan with a new shape builds its mean-shift stencil (≈ 0.2 s of CPU); ten of them at once
 # on two cores stall ≈ 0.8 s, beyond the lab default of 0.5 s, so dry runs allow this much.
 DRYRUN_FAILSAFE = {"planner_timeout_s": 1.5}  # sim-tellos prints its endpoints within this
-_MOCAP_RE = re.compile(r"fake NatNet on ([\d.]+):(\d+)")
+_MOCAP_RE = re.compile(r"fake Motive on ([\d.]+):(\d+)")
 _T0_RE = re.compile(r"simulator time 0 at monotonic ([\d.]+) s")
 _REPLAY_RE = re.compile(r"\((\d+) frames .* command_port=(\d+)")
 RC_RECEIPTS = "rc-receipts.jsonl"  # sim-tellos --rc-log, in the dry run's directory
@@ -247,7 +247,7 @@ def stop_sim(proc: subprocess.Popen) -> int | None:
 
 
 def server_frame_counts(frame_log: Path, first: int | None, last: int | None) -> dict[str, int]:
-    """What the fake NatNet server says it sent (its frame log): the frames from the first to the last one the
+    """What the fake Motive server says it sent (its frame log): the frames from the first to the last one the
     manager received (all of which must have arrived), the frame numbers in that span it never sent (a stream
     pause, or a starved simulator that skipped ahead to keep its 120 Hz schedule: the manager counts them as
     missed, though nothing was lost on its side) and the frames sent before it listened or after it closed."""
