@@ -142,13 +142,18 @@ def read_chunks(path: Path, convert: Callable[[Any], T]) -> tuple[dict[str, list
     except RuntimeError as exc:
         with tempfile.TemporaryDirectory(prefix="tello-fleet-rrd-") as tmp:
             whole = Path(tmp) / "whole.rrd"
-            cmd = [rerun_cli(), "rrd", "merge", str(path), "-o", str(whole)]
-            merged = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-            if merged.returncode != 0 or not whole.is_file():
+            if not rewrite_whole(path, whole):
                 raise exc from None
             out = _chunks(whole, convert)
         log.warning("%s is cut short (%s): read the whole messages before the cut", path, exc)
         return out, True
+
+
+def rewrite_whole(path: Path, whole: Path) -> bool:
+    """`rerun rrd merge PATH -o WHOLE`: the whole messages of a file cut short, in a new file; whether it worked."""
+    cmd = [rerun_cli(), "rrd", "merge", str(path), "-o", str(whole)]
+    merged = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return merged.returncode == 0 and whole.is_file()
 
 
 def _chunks(path: Path, convert: Callable[[Any], T]) -> dict[str, list[T]]:

@@ -1,7 +1,11 @@
 """`tello-fleet replay FILE.rrd`: look at a flight recording, or ask it questions.
 
   (no option)              open it in the rerun viewer (needs a display and a free viewer port 9876)
-  --web [--port P]         serve rerun's web viewer for a browser on the lab network (http://HOST:P)
+  --web [--port P] [--data-port G] [--bind ADDR]
+                           serve the recording to a browser: the URL printed opens the flight (viewer on HTTP P,
+                           default 9090, its data on gRPC G, default any free port; 0: any free port) on ADDR
+                           (default 127.0.0.1, this machine only; 0.0.0.0: the lab network). SIGTERM, SIGHUP or
+                           Ctrl-C stop it and everything it started
   --report DIR             recompute the flight's metrics and plots from the recording alone: DIR/summary.json, PNGs
   --replan                 re-decide every planner tick offline: identical rc in every tick, or the first that differs
   --replan --param K=V … / --preset NAME
@@ -41,7 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drone", default=None, help="with --at: the drone whose tick to explain")
     p.add_argument("--at", type=float, default=None, metavar="T", help="with --drone: flight time [s] of the tick")
     p.add_argument("--web", action="store_true", help="serve the web viewer instead of opening a window")
-    p.add_argument("--port", type=int, default=9090, help="the web viewer's HTTP port (default 9090)")
+    p.add_argument("--port", type=int, help="with --web: the viewer's HTTP port (default 9090; 0: any free)")
+    p.add_argument("--data-port", type=int, metavar="G", help="with --web: the data's gRPC port (default: any free)")
+    p.add_argument(
+        "--bind",
+        metavar="ADDR",
+        help="with --web: the address to listen on (default 127.0.0.1; 0.0.0.0: every interface, the lab network)",
+    )
     p.set_defaults(run=run)
 
 
@@ -57,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--param and --preset apply to --replan, --resim or --drone/--at")
     if args.out and not (args.replan or args.resim):
         raise InputError("--out applies to --replan or --resim (use --report DIR for the flight's own report)")
+    web = {"port": args.port, "data_port": args.data_port, "bind": args.bind}
+    if not args.web and any(v is not None for v in web.values()):
+        raise InputError("--port, --data-port and --bind apply to --web")
     if args.drone is not None:
         return _explain(path, args)
     if args.replan:
@@ -67,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         return _report(path, Path(args.report))
     from fleet.offline.replay import open_viewer, serve_web
 
-    return serve_web(path, args.port) if args.web else open_viewer(path)
+    return serve_web(path, **{k: v for k, v in web.items() if v is not None}) if args.web else open_viewer(path)
 
 
 def _report(path, out) -> int:

@@ -148,36 +148,10 @@ def open_viewer(path: Path) -> int:
     return 0
 
 
-def serve_web(path: Path, port: int) -> int:
-    """Serve rerun's web viewer with the recording on every interface at HTTP `port` (blocks until Ctrl-C)."""
-    import socket
+def serve_web(path: Path, port: int = 9090, data_port: int = 0, bind: str = "127.0.0.1") -> int:
+    """Serve the recording to browsers (fleet.offline.web_view) at `bind`: the viewer on HTTP `port`, its data on
+    gRPC `data_port` (0: any free port); blocks until SIGTERM, SIGHUP or Ctrl-C, and leaves nothing running."""
+    from fleet.offline import web_view
 
     _check_file(path)
-    for p in (port, VIEWER_PORT + 1):
-        if _port_busy(p):
-            raise InputError(f"port {p} is busy: pick another with --port, or use --report DIR")
-    from fleet.hub.recording import rerun_cli
-
-    host = socket.gethostname()
-    print(
-        f"replay: serving {path} at http://{host}:{port} (this machine: http://127.0.0.1:{port}); Ctrl-C stops",
-        flush=True,
-    )
-    cmd = [
-        rerun_cli(),
-        "--web-viewer",
-        "--bind",
-        "0.0.0.0",
-        "--web-viewer-port",
-        str(port),
-        "--port",
-        str(VIEWER_PORT + 1),
-        str(path),
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        return 0 if proc.wait() in (0, -2, 130) else 2
-    except KeyboardInterrupt:
-        proc.terminate()
-        proc.wait(5)
-        return 0
+    return web_view.serve(path, web_view.choose(bind, port, data_port))
