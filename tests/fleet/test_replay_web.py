@@ -160,31 +160,30 @@ def test_a_killed_replay_leaves_nothing_running(recording):
     _assert_nothing_left(served)
 
 
-def _one_line_error(capsys, argv, *needles):
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for needle in needles:
-        assert needle in err, err
-
-
 def test_bad_web_options_are_one_line(recording, capsys):
-    f = str(recording)
+    f, missing, junk = str(recording), str(recording.with_name("missing.rrd")), recording.with_name("junk.rrd")
+    junk.write_bytes(b"RRF2" + bytes(60))
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = str(busy.getsockname()[1])
-        _one_line_error(capsys, ["replay", f, "--web", "--port", port], f"port {port}", "busy", "0: any free")
-        _one_line_error(capsys, ["replay", f, "--web", "--port", "0", "--data-port", port], f"port {port}", "busy")
-    _one_line_error(capsys, ["replay", f, "--web", "--port", "70000"], "--port 70000")
-    _one_line_error(capsys, ["replay", f, "--web", "--port", "5000", "--data-port", "5000"], "both 5000")
-    _one_line_error(capsys, ["replay", f, "--web", "--bind", "lab"], "--bind 'lab'", "not an IP address")
-    _one_line_error(capsys, ["replay", f, "--web", "--bind", "203.0.113.7"], "203.0.113.7", "not an address of this")
-    _one_line_error(capsys, ["replay", f, "--port", "9090"], "apply to --web")
-    _one_line_error(capsys, ["replay", str(recording.with_name("missing.rrd")), "--web"], "no such recording")
-    junk = recording.with_name("junk.rrd")
-    junk.write_bytes(b"RRF2" + bytes(60))
-    _one_line_error(capsys, ["replay", str(junk), "--web", "--port", "0"], "junk.rrd", "cannot read it")
+        cases = [
+            (["--web", "--port", port], f"port {port} on 127.0.0.1 is busy", "0: any free"),
+            (["--web", "--port", "0", "--data-port", port], f"port {port} on 127.0.0.1 is busy"),
+            (["--web", "--port", "70000"], "--port 70000: not a TCP port"),
+            (["--web", "--port", "5000", "--data-port", "5000"], "both 5000"),
+            (["--web", "--bind", "lab"], "--bind 'lab': not an IP address"),
+            (["--web", "--bind", "203.0.113.7"], "--bind 203.0.113.7: not an address of this machine"),
+            (["--port", "9090"], "apply to --web"),
+        ]
+        for options, *needles in cases:
+            assert main(["replay", f, *options]) == 2, options
+            (err,) = capsys.readouterr().err.strip().splitlines()
+            assert all(n in err for n in needles), err
+    for bad, needle in ((missing, "missing.rrd: no such recording"), (str(junk), "junk.rrd: cannot read it")):
+        assert main(["replay", bad, "--web", "--port", "0"]) == 2
+        (err,) = capsys.readouterr().err.strip().splitlines()
+        assert needle in err, err
 
 
 def test_a_recording_cut_short_is_served_up_to_the_cut(recording, tmp_path):
