@@ -1,10 +1,12 @@
 """The operator's console of `fly` and `dryrun`: the fleet at a glance while the manager flies.
 
 `watch(manager)` is a context manager around `Manager.run()`. On a terminal it draws a live rich view —
-one row per drone (mode, battery, link age, tracked, planner alive and plan time, position), the mission
-step, shape and time left, elapsed against expected, the failsafe events newest on top, and what Ctrl-C
-does now. Elsewhere (a pipe, CI) it prints plain lines instead: the stage, each mission step, the census of
-modes when it changes, every failsafe event. It only reads `Manager.snapshot()` and `Manager.events_since()`.
+the mission step, shape and time left, elapsed against expected, what Ctrl-C does now, the failsafe events
+newest on top, and one row per drone (mode, battery, link age, tracked, planner alive and plan time,
+position). The events always fit: when the terminal is too short for every drone, the drones that need a look
+(not under planner control, untracked, planner dead, battery low) come first and one line counts the rest.
+Elsewhere (a pipe, CI) it prints plain lines instead: the stage, each mission step, the census of modes when it
+changes, every failsafe event. It only reads `Manager.snapshot()` and `Manager.events_since()`.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from fleet.hub.mission import Form, MissionPlan, step_kind
 
 REFRESH_HZ = 4.0
 EVENTS_SHOWN = 8  # rows of the events panel
+TABLE_FRAME = 4  # lines of the drone table besides its rows: the header, its rule, a blank, the caption
 LANDING_S = 6.0  # expected: from the landing step's start until every drone is down
 
 
@@ -106,7 +109,9 @@ class _Watch:
         return f"elapsed {elapsed:.0f} s of ≈ {expected:.0f} s"
 
     # --- terminal ----------------------------------------------------------------------------------------------
-    def render(self) -> Group:
+    def render(self, console: Console | None = None) -> Group:
+        """The live view; on `console` (None: unlimited height) the drone table gets the lines the head, the
+        banner and the events panel leave."""
         snap, _ = self.poll()
         head = Text(f"tello-fleet · {snap.stage} · ", style="bold")
         head.append(mission_line(self.plan, snap))
@@ -115,17 +120,42 @@ class _Watch:
         warn = signal_line(snap.signals)
         if warn:
             parts.append(Text(warn, style="bold white on red"))
-        parts.append(self.table(snap))
         events = Text("\n".join(self.recent) if self.recent else "(none)")
         parts.append(Panel(events, title="failsafe events, newest first", title_align="left"))
+        rows = None
+        if console is not None:
+            used = sum(len(console.render_lines(part, console.options, pad=False)) for part in parts)
+            rows = max(1, console.size.height - used - TABLE_FRAME)
+        parts.append(self.table(snap, rows))
         return Group(*parts)
 
-    def table(self, snap: Any) -> Table:
+    def table(self, snap: Any, rows: int | None = None) -> Table:
+        """One row per drone; with `rows` fewer than the drones, rows − 1 of them, those that need a look first,
+        and a caption that counts the rest by mode."""
         t = Table(box=box.SIMPLE_HEAD, expand=False, pad_edge=False)
         for col in ("drone", "mode", "battery", "link", "mocap", "planner", "plan", "position [m]"):
             t.add_column(col, justify="right" if col in ("battery", "link", "plan") else "left", no_wrap=True)
         health = snap.health.drones if snap.health is not None else {}
-        for name, mode in snap.modes.items():
+        names = list(snap.modes)
+        if rows is not None and rows < len(names):
+            names.sort(key=lambda n: not self._needs_look(snap.modes[n], health.get(n)))  # stable: keeps the order
+            names, rest = names[: max(0, rows - 1)], names[max(0, rows - 1) :]
+            census = Counter(snap.modes[n].name for n in rest)
+            t.caption = f"… {len(rest)} more: " + ", ".join(f"{m} ×{k}" for m, k in sorted(census.items()))
+            t.caption_justify = "left"
+        self._rows(t, snap, health, names)
+        return t
+
+    def _needs_look(self, mode: Any, h: Any) -> bool:
+        """Not under planner control (in flight), untracked, planner dead or battery near critical."""
+        flying = self.takeoff_done_at is not None
+        if (flying and mode.name != "PLANNER") or mode.name in ("HOVER", "LOST", "EMERGENCY"):
+            return True
+        return h is not None and (not h.tracked or not h.planner_alive or h.battery_pct <= self.fs.battery_critical + 5)
+
+    def _rows(self, t: Table, snap: Any, health: Any, names: list[str]) -> None:
+        for name in names:
+            mode = snap.modes[name]
             h = health.get(name)
             if h is None:
                 t.add_row(name, mode.name, "—", "—", "—", "—", "—", "—")
@@ -155,7 +185,6 @@ class _Watch:
                 "—" if plan is None else f"{plan / 1000:.1f} ms",
                 "—" if not all(map(math.isfinite, pos)) else f"{pos[0]:5.2f} {pos[1]:5.2f} {pos[2]:5.2f}",
             )
-        return t
 
     # --- plain lines -------------------------------------------------------------------------------------------
     def lines(self, stop: threading.Event) -> None:
@@ -208,7 +237,7 @@ def watch(
     console = Console(file=out)
     with Live(
         console=console,
-        get_renderable=w.render,
+        get_renderable=lambda: w.render(console),
         refresh_per_second=REFRESH_HZ,
         redirect_stdout=True,
         redirect_stderr=True,

@@ -194,13 +194,19 @@ def write_plots(out: Path, data: FlightData, table: Mapping[str, Array]) -> list
     return paths
 
 
-def write_report(out: Path, data: FlightData, r_cover: float, extra: Mapping[str, Any] = {}) -> dict[str, Any]:
-    """Compute the table and summary, write DIR/summary.json (summary merged with `extra`) and the plots."""
+def write_report(
+    out: Path, data: FlightData | None, r_cover: float, extra: Mapping[str, Any] = {}, *, plots: bool = True
+) -> dict[str, Any]:
+    """Compute the table and summary, write DIR/summary.json (summary merged with `extra`) and the plots. A flight
+    without a recorded frame (None, or none logged) leaves `extra` alone in summary.json."""
     out.mkdir(parents=True, exist_ok=True)
-    table = frame_table(data, r_cover)
-    summary = {**summarise(data, table), **extra}
+    summary = dict(extra)
+    if data is not None and len(data.t_ns):
+        table = frame_table(data, r_cover)
+        summary = {**summarise(data, table), **extra}
+        if plots:
+            write_plots(out, data, table)
     (out / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2) + "\n")
-    write_plots(out, data, table)
     return summary
 
 

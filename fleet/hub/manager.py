@@ -15,7 +15,9 @@ drone drifting. Link age is the age of the drone's latest valid state packet (fl
 The manager beats on fleet/hub/<instance> (fleet.wire.beacon) while its loop ticks; its planners serve only that
 instance and land their drones themselves when the beat stops. At the end every drone not confirmed on the
 ground by its state is landed again (fleet.hub.landing) until it is, or its link has been silent land_give_up_s;
-those left are named in `FlightResult.not_landed` and the exit code is NOT_LANDED.
+those left are named in `FlightResult.not_landed`. The run's outcome and exit code (fleet.hub.outcome) say whether
+the mission was completed, refused, aborted (`FlightResult.aborts`: by whom, why), interrupted, ended with a
+collision or with a drone not landed.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import numpy as np
 from common import realtime
 from fleet.hub import failsafe
 from fleet.hub.config import LabConfig
+from fleet.hub.outcome import Abort, Outcome, outcome
 from fleet.wire import bus, certs
 from fleet.wire.messages import DroneMode, SwarmState
 from fleet.wire.modes import Mode, transition
@@ -51,9 +54,10 @@ log = logging.getLogger(__name__)
 TICK_HZ = 20.0
 PUBLISH_STATIC_S = 1.0  # ObstacleSet and every mode re-sent this often
 RECORDING_LOW_MB = 20.0  # in flight, less free space than this on the output disk is an event
-NOT_LANDED = 4  # exit code: some drone not confirmed landed
 BEAT_STALE_S = 2.0  # in flight, the hub beats only while the loop ticked within this
 _DOWN = frozenset({Mode.LANDED, Mode.CONNECTED, Mode.DISCONNECTED, Mode.EMERGENCY, Mode.LOST})
+_FLYING = frozenset({Mode.TAKING_OFF, Mode.PLANNER, Mode.HOVER})
+_EARLY_END = frozenset({Mode.LANDING, Mode.EMERGENCY, Mode.LOST})  # from _FLYING: a drone's flight ends
 
 
 @dataclass(frozen=True)
@@ -91,10 +95,14 @@ class Snapshot:
 
 @dataclass
 class FlightResult:
-    """What a run leaves: its recording, the exit code, counters end to end and the pre-flight table."""
+    """What a run leaves: its recording, the outcome and its exit code, who ended the flight early and why (aborts),
+    the collision pairs seen by the mocap, counters end to end and the pre-flight table."""
 
     rrd: Path
-    code: int = 0
+    outcome: Outcome = Outcome.COMPLETED
+    aborts: list[Abort] = field(default_factory=list)
+    collisions: list[tuple[str, str]] = field(default_factory=list)
+    refusal: str = ""  # why the flight was refused before take-off (the pre-flight's verdict line)
     preflight: list[failsafe.CheckResult] = field(default_factory=list)
     counts: dict[str, int | None] = field(default_factory=dict)
     data: Any = None  # fleet.hub.flight_report.FlightData
@@ -102,6 +110,21 @@ class FlightResult:
     not_landed: dict[str, str] = field(default_factory=dict)  # drone -> why it is not confirmed landed
     events: list[str] = field(default_factory=list)  # warnings and errors of the flight (e.g. a recording failure)
     link: dict[str, Any] = field(default_factory=dict)  # per drone: datagrams accepted / dropped, max state age
+
+    @property
+    def code(self) -> int:
+        """The exit code of `fly` and `dryrun` (fleet.hub.outcome.EXIT_CODES)."""
+        return self.outcome.code
+
+    def outcome_fields(self) -> dict[str, Any]:
+        """The outcome as summary.json has it: outcome, exit_code, aborts (who, why, when), not_landed."""
+        return {
+            "outcome": self.outcome.label,
+            "exit_code": self.code,
+            "aborts": [dataclasses.asdict(a) for a in self.aborts],
+            "refusal": self.refusal,
+            "not_landed": self.not_landed,
+        }
 
 
 @dataclass
@@ -196,6 +219,8 @@ class Manager:
         self._pool: Any = None  # the flight's ThreadPoolExecutor (take-off, landings), made by _fly
         self._landings: dict[str, Future] = {}
         self.resources: dict[str, Any] = {}  # CPU and memory at the end of the flight (_resources)
+        self.aborts: list[Abort] = []  # who ended a drone's flight before the mission did (_abort)
+        self._left_planner: dict[str, str] = {}  # drone -> why it left planner control for a hover
 
     # --- the console's read-only view --------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
@@ -266,19 +291,18 @@ class Manager:
             self._connect_drones(stack)
             self._start_planners(stack, hub)
             if not self._passes_preflight(result):
-                result.code = 3
                 return result
             realtime.settle()
             try:
                 self._fly()
             finally:
                 result.not_landed = self._land_the_rest()
-            result.code = NOT_LANDED if result.not_landed else 0 if self.signals == 0 else 130
             return result
         finally:
             self.stage = "down"
             stack.close()
             self._collect(result)
+            self._conclude(result)
 
     def _open_hub(self, stack: ExitStack) -> Any:
         """The zenoh hub (router mode, access control), its beat, and the mode publishers."""
@@ -381,7 +405,10 @@ class Manager:
         print(table, file=sys.stderr, flush=True)
         verdict = table.splitlines()[-1]  # one entry: the verdict, then the table
         self.flight_log.event(time.monotonic_ns(), logging.INFO, f"{verdict}\n{table}")
-        return all(r.ok for r in result.preflight) and not self.signals
+        passed = all(r.ok for r in result.preflight) and not self.signals
+        if not passed:
+            result.refusal = verdict if self.signals == 0 else "interrupted before take-off"
+        return passed
 
     def _collect(self, result: FlightResult) -> None:
         """What the flight leaves in `result` once everything is closed: link and mocap counts, the recording's
@@ -406,6 +433,37 @@ class Manager:
         if self.flight_log is not None:
             result.data = self.flight_log.data()
             result.counts["states_logged"] = len(result.data.t_ns)
+
+    def _conclude(self, result: FlightResult) -> None:
+        """The outcome of the run (fleet.hub.outcome), from what _collect gathered."""
+        from fleet.hub.flight_report import collision_pairs
+
+        if result.data is not None and len(result.data.t_ns):
+            result.collisions = collision_pairs(result.data)
+        result.aborts = list(self.aborts)
+        result.outcome = outcome(
+            refused=not self._took_off,
+            not_landed=list(result.not_landed),
+            collisions=len(result.collisions),
+            interrupted=self.signals > 0,
+            aborts=result.aborts,
+        )
+
+    def _abort(self, by: str, drone: str | None, why: str) -> None:
+        """Record that `by` ended `drone`'s flight (None: every drone's) before the mission did (once a drone)."""
+        if drone is not None and any(a.drone == drone for a in self.aborts):
+            return
+        self.aborts.append(Abort(by, drone, why, self.t_mission))
+
+    def _event(self, level: int, drone: str | None, text: str, now: float | None = None) -> None:
+        """A line for the log, the recording and the console."""
+        event = failsafe.Event(level, drone, text)
+        line = f"{drone}: {text}" if drone else text
+        log.log(level, "%s", line)
+        self.flight_log.event(time.monotonic_ns(), level, line)
+        with self._lock:
+            self.events.append((time.monotonic() if now is None else now, event))
+            self.event_count += 1
 
     def _restore_signals(self) -> None:
         for s, h in self._old_handlers.items():
@@ -572,15 +630,20 @@ class Manager:
         decision = failsafe.decide(
             now, self.modes, self._health(), self.cfg.failsafe, flight.failsafe, geofence=self.cfg.arena.geofence
         )
+        by = "operator" if decision.state.signals > flight.failsafe.signals else "failsafe"
         flight.failsafe = decision.state
+        why: dict[str, str] = {}
         for event in decision.events:
-            text = f"{event.drone}: {event.text}" if event.drone else event.text
-            log.log(event.level, "%s", text)
-            self.flight_log.event(time.monotonic_ns(), event.level, text)
-            with self._lock:
-                self.events.append((now, event))
-                self.event_count += 1
+            self._event(event.level, event.drone, event.text, now)
+            if event.drone is not None:
+                why[event.drone] = event.text
         for n, mode in decision.modes.items():
+            if mode in _EARLY_END and self.modes[n] in _FLYING and not flight.landing_phase:
+                self._abort(by, n, self._left_planner.get(n, why.get(n, mode.name)))
+            if self.modes[n] in (Mode.PLANNER, Mode.TAKING_OFF) and mode == Mode.HOVER:
+                self._left_planner[n] = why.get(n, "hover")
+            elif mode == Mode.PLANNER:
+                self._left_planner.pop(n, None)
             self._set_mode(n, mode)
         for n, actions in decision.actions.items():
             for a in actions:
@@ -593,11 +656,10 @@ class Manager:
         if all(m in _DOWN for m in self.modes.values()) and not self._busy():
             return True
         if t_mission > self.cfg.mission.duration + self.opt.tail_s:
-            log.error(
-                "drones still up %.0f s after the mission: %s",
-                self.opt.tail_s,
-                {n: m.name for n, m in self.modes.items() if m not in _DOWN},
-            )
+            up = {n: m.name for n, m in self.modes.items() if m not in _DOWN}
+            self._event(logging.ERROR, None, f"drones still up {self.opt.tail_s:.0f} s after the mission: {up}")
+            for n in up:
+                self._abort("manager", n, f"still up {self.opt.tail_s:.0f} s after the mission")
             return True
         return False
 
@@ -659,7 +721,8 @@ class Manager:
             if self.modes[n] != Mode.TAKING_OFF:
                 continue
             if n in failed:
-                log.error("%s: take-off failed: %s", n, failed[n])
+                self._event(logging.ERROR, n, f"take-off failed: {failed[n]}")
+                self._abort("manager", n, f"take-off failed: {failed[n]}")
                 self._set_mode(n, Mode.LANDING)
                 self._act(n, failsafe.Action.LAND)
             else:

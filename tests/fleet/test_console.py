@@ -112,7 +112,9 @@ def test_console_live_in_a_terminal_shows_every_drone_the_failsafe_and_ctrl_c(tm
     code, raw = _run_in_pty([*DRYRUN, "--out", str(tmp_path)], 160, press=("HOVER → LANDING", b"\x03"))
     text = ANSI.sub("", raw)
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert code == 1 and s["exit_code"] == 130, text[-3000:]  # interrupted: landed, not finished
+    assert code == s["exit_code"] == 130 and s["outcome"] == "interrupted", text[-3000:]  # landed, not finished
+    by = {a["drone"]: a["by"] for a in s["aborts"]}
+    assert by.pop("tello2") == "failsafe" and set(by.values()) == {"operator"}, s["aborts"]
     assert "\x1b[" in raw  # drawn with cursor movement and colour, not printed line by line
     rows = {m.group(1): m for m in ROW.finditer(text)}
     assert sorted(rows) == DRONES, text[-3000:]
@@ -304,3 +306,35 @@ def test_dryrun_planner_faults_are_checked_before_anything_starts(args, message,
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_console_keeps_the_newest_events_in_sight_at_any_fleet_size():
+    """30 drones on a 40-line terminal: the whole view fits in 40 lines, the events panel shows all of its newest
+    events, the drones that need a look are rows, the rest are counted."""
+    from rich.console import Console
+
+    names = [f"tello{k}" for k in range(1, 31)]
+    m = _FakeManager()
+    modes = dict.fromkeys(names, Mode.PLANNER) | {"tello17": Mode.HOVER, "tello29": Mode.LANDING}
+    health = {n: _health(80.0, tracked=n != "tello23") for n in names}
+    m.snap = Snapshot("flying", modes, failsafe.FleetHealth(health), {}, 12.0, 2, 0, 0)
+    w = _Watch(m, io.StringIO(), expected_s=40.0)
+    for k in range(12):
+        m.fire(f"tello{k + 1}", f"event number {k}")
+    buf = io.StringIO()
+    console = Console(file=buf, width=150, height=40, color_system=None)
+    console.print(w.render(console))
+    text = buf.getvalue()
+    assert len(text.splitlines()) <= 40, text
+    shown = [k for k in range(12) if re.search(rf"event number {k}\b", text)]
+    assert shown == list(range(4, 12)), text  # the newest EVENTS_SHOWN = 8
+    rows = re.findall(r"^\s*(tello\d+)\s+(PLANNER|HOVER|LANDING)", text, re.M)
+    assert [r[0] for r in rows[:3]] == ["tello17", "tello23", "tello29"], rows  # the ones to look at first
+    counted = re.search(r"… (\d+) more: PLANNER ×(\d+)", text)
+    assert counted and int(counted.group(1)) == 30 - len(rows) == int(counted.group(2)), text
+    assert len(rows) >= 20
+    # a tall terminal shows every drone and no count
+    buf = io.StringIO()
+    tall = Console(file=buf, width=150, height=60, color_system=None)
+    tall.print(w.render(tall))
+    assert len(re.findall(r"^\s*tello\d+\s", buf.getvalue(), re.M)) == 30 and "more:" not in buf.getvalue()

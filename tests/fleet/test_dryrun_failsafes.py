@@ -49,6 +49,11 @@ def test_body_lost_planner_dead_planner_hung(tmp_path):
     # a SIGSTOPped planner loses its liveliness token after ≈ 0.75 × its lease, before the dry run's
     # planner_timeout_s (1.5 s) would call it silent: either way it is the planner rule
     assert "tello3: PLANNER → HOVER: planner" in text
+    # the mission was cut short for three drones: aborted (exit 5), each named with the rule that ended its flight
+    assert s["outcome"] == "aborted" and s["exit_code"] == 5
+    aborts = {a["drone"]: a for a in s["aborts"]}
+    assert sorted(aborts) == ["tello1", "tello2", "tello3"] and {a["by"] for a in aborts.values()} == {"failsafe"}
+    assert "body untracked" in aborts["tello1"]["why"] and "planner dead" in aborts["tello2"]["why"]
     heights, _ = _final_heights_and_max_x(tmp_path, s["rrd"])
     # tello1's body stays untracked, so mocap holds its last airborne pose; its LANDED comes from the drone's
     # 'ok' to 'land', which the simulated Tello sends at touchdown

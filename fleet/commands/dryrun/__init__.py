@@ -3,9 +3,12 @@
 Simulated Tellos and the fake mocap (`tello-fleet sim-tellos`), this process as the fleet manager and one
 planner process per drone fly the mission: `lab` is the lab's default (from a 0.5 m line: S, Y, S, U, 25 s
 each), LETTERS (e.g. `S` or `SYSU`) forms those letters, holding each --hold seconds. Ends with
-DIR/summary.json, DIR/flight-<time>.rrd (checked with `rerun rrd verify`) and plots; exit code 0 when the
-flight landed without a collision, 1 otherwise. Ctrl-C lands every drone (twice: emergency). Faults: --fault
-(the simulated world's, in simulator seconds), --kill-planner / --stop-planner (in mission seconds).
+DIR/summary.json, DIR/flight-<time>.rrd (checked with `rerun rrd verify`) and plots. Ctrl-C lands every drone
+(twice: emergency). Faults: --fault (the simulated world's, in simulator seconds), --kill-planner /
+--stop-planner (in mission seconds).
+
+The exit code (also summary.json's exit_code, with its outcome and aborts: who ended which drone's flight early
+and why):
 """
 
 from __future__ import annotations
@@ -17,8 +20,13 @@ from fleet.commands._options import positive_float, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from fleet.hub.outcome import exit_code_table
+
     p = sub.add_parser(
-        "dryrun", help="fly the mission with simulated drones (all processes, loopback)", description=__doc__
+        "dryrun",
+        help="fly the mission with simulated drones (all processes, loopback)",
+        description=__doc__ + exit_code_table(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--drones", type=positive_int, default=10, help="number of drones (default 10)")
     p.add_argument("--mission", default="lab", help="'lab' (S, Y, S, U) or the letters to form (default lab)")
@@ -101,6 +109,16 @@ def summary_line(summary: dict, out: str) -> str:
     )
 
 
+def outcome_line(summary: dict) -> str:
+    """The outcome, exit code and aborts of summary.json in one line (fleet.hub.outcome.report_line)."""
+    from fleet.hub.outcome import Abort, report_line
+
+    aborts = [Abort(**a) for a in summary.get("aborts") or []]
+    return report_line(
+        str(summary.get("outcome")), int(summary.get("exit_code", -1)), aborts, summary.get("refusal", "")
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
@@ -144,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration),
     )
     print(summary_line(summary, args.out))
+    print(f"dryrun: {outcome_line(summary)}")
     if summary.get("not_landed"):
         print(f"dryrun: {not_landed_line(summary['not_landed'])}")
-    return 0 if summary.get("exit_code") == 0 and summary.get("collisions") == 0 else 1
+    return int(summary["exit_code"])

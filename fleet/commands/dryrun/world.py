@@ -325,7 +325,7 @@ def dry_run(
         )
     )
     extra = {
-        "exit_code": result.code,
+        **result.outcome_fields(),
         "wall_s": wall,
         "sim_exit_code": sim_code,
         "rrd": result.rrd.name,
@@ -336,15 +336,11 @@ def dry_run(
         "mission_s": cfg.mission.duration,
         "resources": result.resources,
         "sim_mission_start_s": None if manager.mission_t0 is None else manager.mission_t0 - sim_t0,
-        "not_landed": result.not_landed,
         "link": result.link,
         "events": result.events,
     }
     if mocap_replay is not None:
         extra.update(mocap_replay=str(mocap_replay), mocap_replay_frames=replay_frames, replay_exit_code=replay_code)
-    if result.data is None or not len(result.data.t_ns):
-        (out / "summary.json").write_text(json.dumps(extra, indent=2) + "\n")
-        return extra
     return write_report(out, result.data, cfg.planner.params.r_a, extra)
 
 
