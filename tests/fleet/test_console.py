@@ -152,7 +152,8 @@ def test_console_plain_lines_in_a_pipe(short_flight):
     assert "\x1b[" not in out  # no terminal codes in a pipe
     lines = out.splitlines()
     stamp = r"^\s*\d+\.\d s  "
-    assert all(re.match(stamp, ln) for ln in lines[:-1]), out
+    assert all(re.match(stamp, ln) for ln in lines[:-2]), out
+    assert lines[-1] == "dryrun: completed, exit 0", out
     assert re.search(
         stamp + r"step 2 of 3: form S, 10 s left · mission 0 of 10 s · elapsed \d+ s of ≈ \d+ s", out, re.M
     )
@@ -164,7 +165,7 @@ def test_console_plain_lines_in_a_pipe(short_flight):
     assert re.search(stamp + r"modes: PLANNER ×3$", out, re.M)
     assert re.search(stamp + r"modes: LANDED ×3$", out, re.M)
     assert re.match(
-        r"dryrun: 3 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-1]
+        r"dryrun: 3 drones, \d+ s, collisions 0, d_min \d\.\d{3} m, entering S \d\.\d\d, rrd verified True", lines[-2]
     )
 
 
