@@ -444,9 +444,13 @@ def _clip2(x: float, y: float, limit: float) -> tuple[float, float]:
 
 
 @njit(inline="always", **_OPTS)
-def _softmin(e: _F32s, n: int, q: _F32s) -> None:
-    """q[n] ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e, q (·, C) float32.
+def _softmin(e: _F32s, n: int) -> None:
+    """e[n] ← Q ∝ exp(−e[n]), normalised, exponents floored at −80 (planner.inference.softmin); e (·, C) float32.
 
+    In place: the loop that sums the exponentials stores into the row it reads, so LLVM vectorises it without a
+    run-time alias check. Into another array, the check's outcome would depend on where the allocator placed the
+    two (a store within 256 bytes after the load takes the scalar loop), and the scalar sum rounds differently
+    from the vector one: the result would depend on the heap and the thread.
     The helpers take whole arrays and row indices: a view made per row would cost two atomic reference-count
     updates, and a computed flat index a wrap-around check per element (which stops vectorisation)."""
     c = e.shape[1]
@@ -456,10 +460,10 @@ def _softmin(e: _F32s, n: int, q: _F32s) -> None:
     total = _F32(0.0)
     for a in range(c):
         v = exp32(max(mn - e[n, a], _F32(-80.0)))
-        q[n, a] = v
+        e[n, a] = v
         total += v
     for a in range(c):
-        q[n, a] = q[n, a] / total
+        e[n, a] = e[n, a] / total
 
 
 @njit(inline="always", **_OPTS)
@@ -748,17 +752,9 @@ def _plan_rows(
     psi_i, psi_j = np.zeros((c, k * c), dtype=np.float32), np.zeros((c, k * c), dtype=np.float32)
     psi_i3, psi_j3 = psi_i.reshape(c, k, c), psi_j.reshape(c, k, c)
     rep = np.zeros((1, k * c), dtype=np.float32)  # the chosen candidate's ψ_a row, for its term
-    qn, newn, en = (
-        np.zeros(k * c, dtype=np.float32),
-        np.zeros(k * c, dtype=np.float32),
-        np.zeros(k * c, dtype=np.float32),
-    )
-    qn2, newn2, en2 = qn.reshape(k, c), newn.reshape(k, c), en.reshape(k, c)
-    qi, newi, ei = (
-        np.zeros((1, c), dtype=np.float32),
-        np.zeros((1, c), dtype=np.float32),
-        np.zeros((1, c), dtype=np.float32),
-    )
+    qn, en = np.zeros(k * c, dtype=np.float32), np.zeros(k * c, dtype=np.float32)
+    qn2, en2 = qn.reshape(k, c), en.reshape(k, c)
+    qi, ei = np.zeros((1, c), dtype=np.float32), np.zeros((1, c), dtype=np.float32)
 
     for r in range(lo, hi):
         # 1. clique nodes and their candidates' predicted states (eq. dynamics, speed clipped to v_max)
@@ -897,6 +893,10 @@ def _plan_rows(
                     near_pair = True
         for j in range(1, nodes):
             if not ok[j]:
+                for a in range(c):  # read as 0·table by the sweeps: zeros, not the previous clique's table
+                    for b in range(c):
+                        psi_i3[a, j - 1, b] = _F32(0.0)
+                        psi_j3[a, j - 1, b] = _F32(0.0)
                 continue
             if small_align and near_pair:
                 for a in range(c):
@@ -915,34 +915,37 @@ def _plan_rows(
         for j in range(k):
             for b in range(c):
                 qn2[j, b] = _F32(1.0) / _F32(c) if ok[j + 1] else _F32(0.0)
-                newn2[j, b] = qn2[j, b]  # a padded neighbour's Q stays 0
         if active:
             for a in range(c):
                 qi[0, a] = _F32(1.0 / c)
         else:
-            _softmin(unary, 0, qi)
+            for a in range(c):
+                qi[0, a] = unary[0, a]
+            _softmin(qi, 0)
         while active and sweeps < max_sweeps:
             for a in range(c):
                 ei[0, a] = _dot(psi_i, a, qn) * w_i + unary[0, a]
-            _softmin(ei, 0, newi)
+            _softmin(ei, 0)
             change = _F32(0.0)
             for a in range(c):
-                change = max(change, abs(newi[0, a] - qi[0, a]))
-                qi[0, a] = newi[0, a]
+                change = max(change, abs(ei[0, a] - qi[0, a]))
+                qi[0, a] = ei[0, a]
             for x in range(k * c):
                 en[x] = _F32(0.0)
             for a in range(c):
                 _axpy(qi[0, a], psi_j, a, en)
             for j in range(k):
                 if not ok[j + 1]:
+                    for b in range(c):
+                        en2[j, b] = _F32(0.0)  # a padded neighbour's Q stays 0
                     continue
                 w_j = _F32(w[j + 1])
                 for b in range(c):
                     en2[j, b] = en2[j, b] * w_j + unary[j + 1, b]
-                _softmin(en2, j, newn2)
+                _softmin(en2, j)
             for x in range(k * c):
-                change = max(change, abs(newn[x] - qn[x]))
-                qn[x] = newn[x]
+                change = max(change, abs(en[x] - qn[x]))
+                qn[x] = en[x]
             sweeps += 1
             active = change >= tol32
         # 5. MAP, terms, filter and limits

@@ -10,6 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -185,6 +191,113 @@ def test_parallel_kernel_equals_the_serial_one(monkeypatch):
         ser = plan(obs, scene, params, kernel="numba")
         _same_result(par, ser)
     assert len(plan_kernel_parallel.signatures) == 1
+
+
+def test_a_clique_gives_the_same_bits_in_any_thread_and_heap(monkeypatch):
+    """The serial kernel run in other threads, after allocations of several sizes that move its scratch arrays about
+    in that thread's heap, gives the main thread's bits. (LLVM guards a loop that stores into one array while it
+    reads another by a run-time check of their distance; a loop whose sum is reassociated rounds otherwise in its
+    vector and its scalar version, so such a loop must not depend on where the allocator put its arrays.)"""
+    import planner.plan as plan_module
+
+    monkeypatch.setattr(plan_module, "PARALLEL_M", 10**9)
+    cases = [(obs, scene) for _, obs, scene in recorded() if obs.m >= 16][:4]
+    params = preset("sim2-cal")
+    want = [plan(obs, scene, params, kernel="numba") for obs, scene in cases]
+    calls, failures = [0], []
+
+    def planner_thread(pad: int) -> None:
+        held = []
+        for _ in range(12):
+            held.append(np.empty(pad, dtype=np.uint8))  # the thread's heap, shifted
+            del held[:-3]
+            for (obs, scene), ref in zip(cases, want, strict=True):
+                try:
+                    _same_result(plan(obs, scene, params, kernel="numba"), ref)
+                except AssertionError as exc:
+                    failures.append((pad, str(exc)))
+                calls[0] += 1
+
+    for pad in (0, 16, 100, 1000, 3000, 9000, 30000):
+        worker = threading.Thread(target=planner_thread, args=(pad,))
+        worker.start()
+        worker.join()
+    assert calls[0] == 7 * 12 * len(cases) and not failures, failures[:3]
+
+
+# The child of test_every_thread_count_gives_the_serial_bits_on_busy_cores: plans the recorded cliques and flies
+# a short butterfly with 1, 2 and 4 numba threads, each against the serial kernel, and prints what differed.
+_THREADS_CHILD = """
+import json, sys, time
+import numba
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+import test_grf_kernel as t
+import planner.plan as plan_module
+from planner.params import preset
+from sim_backend import batch, methods, scenarios
+
+def fly():
+    sc = scenarios.build("butterfly", robots=50, seed=1, duration=6.0)
+    tr = batch.run(sc, methods.make_method("grf", "sim2-cal"))
+    return tr.p, tr.v, tr.u, tr.v_cmd, tr.choice, tr.sweeps
+
+cases = [(obs, scene) for _, obs, scene in t.recorded() if obs.m >= 16]
+params = preset("sim2-cal")
+plan_module.PARALLEL_M = 10**9
+serial = [plan_module.plan(obs, scene, params, kernel="numba") for obs, scene in cases]
+serial_flight = fly()
+plan_module.PARALLEL_M = 16
+out = {}
+for threads in (1, 2, 4):
+    numba.set_num_threads(threads)
+    calls = differ = 0
+    end = time.monotonic() + float(sys.argv[2])
+    while calls < 2 * len(cases) or (calls < 50 * len(cases) and time.monotonic() < end):
+        for (obs, scene), ref in zip(cases, serial):
+            try:
+                t._same_result(plan_module.plan(obs, scene, params, kernel="numba"), ref)
+            except AssertionError:
+                differ += 1
+            calls += 1
+    flight = fly()
+    out[threads] = {
+        "threads": numba.get_num_threads(),
+        "calls": calls,
+        "differ": differ,
+        "flight_same": all(np.array_equal(a, b) for a, b in zip(flight, serial_flight)),
+    }
+print(json.dumps(out))
+"""
+
+
+def test_every_thread_count_gives_the_serial_bits_on_busy_cores():
+    """With a busy process on every core (each ends by itself within a minute), the parallel kernel at 1, 2 and 4
+    threads gives the serial kernel's bits on every recorded clique, and a 50-robot butterfly flown at each thread
+    count has the serial flight's trace."""
+    cores = len(os.sched_getaffinity(0))
+    spin = "import time\nend = time.monotonic() + 60\nwhile time.monotonic() < end:\n    pass\n"
+    busy = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(cores)]
+    try:
+        child = subprocess.run(
+            [sys.executable, "-c", _THREADS_CHILD, str(Path(__file__).parent), "2"],
+            env={**os.environ, "NUMBA_NUM_THREADS": "4"},
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+        still_busy = [p.poll() is None for p in busy]
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert child.returncode == 0, child.stderr[-2000:]
+    assert all(still_busy), "the cores were not kept busy for the whole comparison"
+    result = json.loads(child.stdout.strip().splitlines()[-1])
+    for threads in ("1", "2", "4"):
+        got = result[threads]
+        assert got["threads"] == int(threads) and got["calls"] >= 20, got
+        assert got["differ"] == 0 and got["flight_same"], result
 
 
 def test_neighbour_rows_are_a_hint_that_changes_no_bit():
