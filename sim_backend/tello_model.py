@@ -7,8 +7,10 @@ Motion model (what a Tello's own velocity loop looks like from outside): the sti
 command through a gain (velocity at full stick), tracked through a first-order lag τ with an acceleration limit
 (`sim_backend.dynamics.first_order_lag_step`), separately for the planar, vertical and yaw channels. The lag is
 applied to world-frame vectors after rotating the command by ψ; since the lag and the norm limit are
-rotation-invariant this is the same as applying them in the body frame. The drone keeps executing its last rc
-until new rc, `stop`, `land`, an emergency or the command timeout (15 s without any command → auto-land).
+rotation-invariant this is the same as applying them in the body frame. A dead time per channel (delay_xy,
+delay_z, delay_yaw) holds back what new sticks do (the `World` keeps them until they act). The drone keeps
+executing its last rc until new rc, `stop`, `land`, an emergency or the command timeout (15 s without any
+command → auto-land).
 Move commands (up/down/left/right/forward/back, cw/ccw, go x y z speed with x forward, y left) fly a position
 loop to a body-frame target at the `speed` setting and answer when there; `flip` is accepted, not simulated.
 `emergency` cuts the motors: the drone falls freely to the floor.
@@ -17,13 +19,16 @@ Default values, from what is public about Tellos: gain_xy 1.0 m/s and gain_z 0.6
 djitellopy wrapper's estimate), gain_yaw 1.55 rad/s (jeguzzi/drone_arena, calibrated with sticks), τ_xy 0.5 s
 (tello_gazebo's velocity loop kp = 2), a_max_xy = g·tan 9° ≈ 1.55 m/s² (the slow mode's 9° tilt), takeoff to
 0.9 m (real Tellos hover at ≈ 0.8–1 m), ≈ 13 min of flight on a full battery. No measured Tello step response
-is public: calibrate (`tello-fleet calibrate`) and set the measured values.
+is public: calibrate (`tello-fleet calibrate`) and set the measured values. No dead time by default.
+
+Airframes differ: `Response` holds each drone's gains, τ and dead times (the names `calibrate` writes, from
+tello.response) for a fleet whose drones do not all answer alike; without it every drone flies `TelloParams`'.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -32,6 +37,7 @@ import numpy.typing as npt
 from planner.errors import InputError
 from planner.limits import clip_norm
 from sim_backend.dynamics import first_order_lag_step
+from tello import response
 from tello.sdk import Command, StateReport
 
 Array = npt.NDArray[np.float64]
@@ -69,6 +75,9 @@ class TelloParams:
     tau_xy: float = 0.5  # planar velocity lag [s]
     tau_z: float = 0.3  # vertical velocity lag [s]
     tau_yaw: float = 0.2  # yaw-rate lag [s]
+    delay_xy: float = 0.0  # dead time before new planar sticks act [s]
+    delay_z: float = 0.0  # … vertical …
+    delay_yaw: float = 0.0  # … yaw
     a_max_xy: float = 1.55  # planar acceleration limit [m/s²]
     a_max_z: float = 2.0  # vertical acceleration limit [m/s²]
     a_max_yaw: float = 3.14  # yaw acceleration limit [rad/s²]
@@ -90,6 +99,10 @@ class TelloParams:
         for name in ("tau_xy", "tau_z", "tau_yaw", "command_timeout", "takeoff_height", "climb_speed", "land_speed"):
             if getattr(self, name) <= 0:
                 raise InputError(f"TelloParams.{name} must be positive, got {getattr(self, name)!r}")
+        for name in response.KEYS:
+            reason = response.problem(name, getattr(self, name))
+            if reason is not None:
+                raise InputError(f"TelloParams.{name} {reason}")
 
     def with_overrides(self, overrides: Mapping[str, str | float]) -> TelloParams:
         """A copy with NAME=VALUE overrides (values as text or numbers); an unknown name is an error naming it."""
@@ -103,6 +116,32 @@ class TelloParams:
             except ValueError:
                 raise InputError(f"Tello parameter {name!r} must be a number, got {value!r}") from None
         return replace(self, **changed)
+
+
+@dataclass(frozen=True)
+class Response:
+    """Each drone's answer to its sticks, for N unlike airframes: gain [m/s or rad/s at full stick], τ [s] and dead
+    time [s] per channel (tello.response.KEYS), each an (N,) array; the rest of TelloParams is shared."""
+
+    gain_xy: Array
+    tau_xy: Array
+    delay_xy: Array
+    gain_z: Array
+    tau_z: Array
+    delay_z: Array
+    gain_yaw: Array
+    tau_yaw: Array
+    delay_yaw: Array
+
+    @classmethod
+    def of(cls, params: Sequence[TelloParams]) -> Response:
+        """The response of drones flying params[i] each."""
+        return cls(**{k: np.array([getattr(p, k) for p in params], dtype=float) for k in response.KEYS})
+
+    @property
+    def delays(self) -> Array:
+        """(N, 3) dead times [s] of the planar, vertical and yaw sticks."""
+        return np.column_stack([self.delay_xy, self.delay_z, self.delay_yaw])
 
 
 @dataclass(frozen=True)
@@ -176,23 +215,25 @@ def wrap_angle(x: Array) -> Array:
     return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
 
 
-def body_command(state: TelloState, params: TelloParams) -> tuple[Array, Array, Array]:
-    """The velocity each autopilot asks for: planar (N, 2) world [m/s], vertical (N,) [m/s], ψ̇ (N,) [rad/s]."""
+def body_command(state: TelloState, params: TelloParams, each: Response | None = None) -> tuple[Array, Array, Array]:
+    """The velocity each autopilot asks for: planar (N, 2) world [m/s], vertical (N,) [m/s], ψ̇ (N,) [rad/s];
+    gains and τ are each drone's own (`each`) or params'."""
     mode, rc = state.mode, state.rc.astype(float) / 100.0
+    g: TelloParams | Response = params if each is None else each
     c, s = np.cos(state.yaw), np.sin(state.yaw)
-    fwd, left = params.gain_xy * rc[:, 1], -params.gain_xy * rc[:, 0]
+    fwd, left = g.gain_xy * rc[:, 1], -g.gain_xy * rc[:, 0]
     xy = np.stack([c * fwd - s * left, s * fwd + c * left], axis=1)
-    z = params.gain_z * rc[:, 2]
-    r = -params.gain_yaw * rc[:, 3]
+    z = g.gain_z * rc[:, 2]
+    r = -g.gain_yaw * rc[:, 3]
     moving = (mode == _FLYING) & ~np.isnan(state.target[:, 0])
     if moving.any():  # move commands: P loop on the error left once the lag has coasted (p + τ·v), no overshoot
-        tau = np.array([params.tau_xy, params.tau_xy, params.tau_z])
+        tau = np.stack(np.broadcast_arrays(g.tau_xy, g.tau_xy, g.tau_z), axis=-1)
         err = np.where(moving[:, None], state.target[:, :3] - state.p - tau * state.v, 0.0)
         v_goto = clip_norm(params.move_gain * err, state.speed)
         xy = np.where(moving[:, None], v_goto[:, :2], xy)
         z = np.where(moving, v_goto[:, 2], z)
-        yaw_err = wrap_angle(np.nan_to_num(state.target[:, 3]) - state.yaw - params.tau_yaw * state.yaw_rate)
-        r = np.where(moving, np.clip(params.move_gain * yaw_err, -params.gain_yaw, params.gain_yaw), r)
+        yaw_err = wrap_angle(np.nan_to_num(state.target[:, 3]) - state.yaw - g.tau_yaw * state.yaw_rate)
+        r = np.where(moving, np.clip(params.move_gain * yaw_err, -g.gain_yaw, g.gain_yaw), r)
     hold = mode != _FLYING  # takeoff, landing and the ground: no stick
     xy = np.where(hold[:, None], 0.0, xy)
     r = np.where(hold, 0.0, r)
@@ -200,10 +241,18 @@ def body_command(state: TelloState, params: TelloParams) -> tuple[Array, Array, 
     return xy, z, r
 
 
-def step(state: TelloState, params: TelloParams, dt: float, t: float, drift: Array | None = None) -> TelloState:
+def step(
+    state: TelloState,
+    params: TelloParams,
+    dt: float,
+    t: float,
+    drift: Array | None = None,
+    each: Response | None = None,
+) -> TelloState:
     """Advance all drones by dt [s] to time t [s]: autopilot, velocity lag, integration, mode changes, battery.
     drift (N, 3) [m/s, world]: moves every drone off the floor on top of its own velocity (wind, a biased velocity
-    estimate); the drone does not know it (v and the state report leave it out), mocap sees it."""
+    estimate); the drone does not know it (v and the state report leave it out), mocap sees it. each: every
+    drone's own gains and τ (None: params'); the sticks in `state.rc` are those acting now (dead time: World)."""
     mode = state.mode.copy()
     airborne = (mode == _TAKEOFF) | (mode == _FLYING)
     give_up = airborne & ((t - state.last_cmd > params.command_timeout) | (state.battery <= params.battery_land))
@@ -212,10 +261,11 @@ def step(state: TelloState, params: TelloParams, dt: float, t: float, drift: Arr
     target = np.where(give_up[:, None], np.nan, state.target)
     state = replace(state, mode=mode, rc=rc, target=target)
 
-    xy_cmd, z_cmd, r_cmd = body_command(state, params)
-    v_xy = first_order_lag_step(state.v[:, :2], xy_cmd, dt, params.tau_xy, params.a_max_xy)
-    v_z = first_order_lag_step(state.v[:, 2:], z_cmd[:, None], dt, params.tau_z, params.a_max_z)[:, 0]
-    r = first_order_lag_step(state.yaw_rate[:, None], r_cmd[:, None], dt, params.tau_yaw, params.a_max_yaw)[:, 0]
+    g: TelloParams | Response = params if each is None else each
+    xy_cmd, z_cmd, r_cmd = body_command(state, params, each)
+    v_xy = first_order_lag_step(state.v[:, :2], xy_cmd, dt, g.tau_xy, params.a_max_xy)
+    v_z = first_order_lag_step(state.v[:, 2:], z_cmd[:, None], dt, g.tau_z, params.a_max_z)[:, 0]
+    r = first_order_lag_step(state.yaw_rate[:, None], r_cmd[:, None], dt, g.tau_yaw, params.a_max_yaw)[:, 0]
     v = np.column_stack([v_xy, v_z])
     falling = mode == _FALLING
     v = np.where(falling[:, None], state.v - np.array([0.0, 0.0, G * dt]), v)
@@ -234,7 +284,7 @@ def step(state: TelloState, params: TelloParams, dt: float, t: float, drift: Arr
     mode[touchdown] = _LANDED
     v[touchdown] = 0.0
     r[touchdown] = 0.0
-    coast = params.climb_speed * params.tau_z  # the lag carries the climb on by v·τ after the command stops
+    coast = params.climb_speed * g.tau_z  # the lag carries the climb on by v·τ after the command stops
     climbed = (mode == _TAKEOFF) & (p[:, 2] - state.ground >= params.takeoff_height - coast)
     mode[climbed] = _FLYING
 

@@ -164,7 +164,7 @@ def simulated_drone(args: argparse.Namespace) -> Iterator[tuple[object, int]]:
     from sim_backend.tello_sim import SimTellos, start_in_thread
     from sim_backend.world import World, line_start
 
-    world = World([args.drone], line_start(1), params=tello_params(args))
+    world = World([args.drone], line_start(1), params=tello_params(args.param, [args.drone]))
     noise = Faults(noise_std=SIM_MOCAP_NOISE_M)
     with SimTellos(world) as sim, FakeNatNetServer(world, command_port=0, data_port=0, faults=noise) as mocap:
         thread, stop = start_in_thread(sim)

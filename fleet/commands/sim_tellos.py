@@ -5,6 +5,8 @@ Prints `NAME HOST:PORT` per drone once all listen, then serves SDK 2.0 commands 
 (base port 0: ephemeral ports) and starts on the floor at (0, (k − 1)·spacing, 0) facing +x.
 With --mocap-port the drones' true poses are also streamed by the fake Motive server (unicast, 120 Hz, Motive's
 default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigid bodies 1..N named tello<k>.
+--param [NAME:]KEY=VALUE sets how the drones fly (sim_backend.tello_model.TelloParams), each drone's gains, τ and
+dead times on their own with NAME: (`--param tello3:delay_xy=0.3 --param tau_xy=0.8`; later items win).
 --fault NAME:KEY=VALUE[,…] injects faults, times in simulator seconds (0 = when the drones started; printed on
 stderr on the monotonic clock): a drone's datagram loss, silence, battery, drift (sim_backend.tello_sim.Faults)
 and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream (StreamFaults).
@@ -56,17 +58,36 @@ def add_tello_param_option(p: argparse.ArgumentParser) -> None:
         "--param",
         action="append",
         default=[],
-        metavar="NAME=VALUE",
-        help="override a simulated-Tello value (sim_backend.tello_model.TelloParams: gain_xy, tau_xy, "
-        "command_timeout, …)",
+        metavar="[DRONE:]NAME=VALUE",
+        help="override a simulated-Tello value (sim_backend.tello_model.TelloParams: gain_xy, tau_xy, delay_xy, "
+        "command_timeout, …) for every drone, or with DRONE: a gain, tau or delay for that one (tello3:delay_xy=0.3)",
     )
 
 
-def tello_params(args: argparse.Namespace):
+def tello_params(items: list[str], names: list[str], option: str = "--param") -> list:
+    """--param items, in order, → one TelloParams per drone: NAME=VALUE for all, DRONE:NAME=VALUE for one (its
+    response: tello.response.KEYS). A bad item is an InputError naming it (and `option`)."""
+    from planner.errors import InputError
     from sim_backend.methods import parse_assignments
     from sim_backend.tello_model import TelloParams
+    from tello import response
 
-    return TelloParams().with_overrides(parse_assignments(args.param))
+    each = dict.fromkeys(names, TelloParams())
+    for item in items:
+        key = item.partition("=")[0]
+        drone, sep, name = key.rpartition(":")
+        if sep and drone not in each:
+            raise InputError(f"{option} {item}: no drone named {drone!r} (have {', '.join(names)})")
+        if sep and name not in response.KEYS:
+            raise InputError(f"{option} {item}: per drone only {', '.join(response.KEYS)}")
+        targets = [drone] if sep else names
+        try:
+            change = parse_assignments([item.removeprefix(f"{drone}:") if sep else item])
+            for target in targets:
+                each[target] = each[target].with_overrides(change)
+        except InputError as exc:
+            raise InputError(f"{option} {item}: {exc}") from None
+    return [each[name] for name in names]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -146,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         names,
         line_start(args.count, args.spacing),
         0.0,
-        tello_params(args),
+        tello_params(args.param, names),
         [f.battery for f in each],
         args.physics_hz,
         [(f.drift_vx, f.drift_vy, 0.0) for f in each],

@@ -1,9 +1,10 @@
 """rc → velocity calibration by step tests under mocap, and writing the result into the lab config (TOML).
 
-Model per channel (what `sim_backend.tello_model` simulates): after a dead time d, the velocity along the
-channel's axis follows v̇ = (K·rc/100 − v)/τ from its value v0 at the step's onset, so the displacement is
-x(s) = x0 + v0·s for s < d, and after it x0 + v0·d + v∞·(s − d) + (v0 − v∞)·τ·(1 − e^{−(s−d)/τ}),
-with v∞ = K·rc/100.
+Model per channel (what `sim_backend.tello_model` simulates): the velocity along the channel's axis follows
+v̇ = (K·rc/100 − v)/τ, the sticks acting a dead time d after they were sent. A step follows centred sticks, so for
+s < d after its onset the velocity still decays from its value v0 there, and then rises to v∞ = K·rc/100: the
+displacement is x(s) = x0 + v0·τ·(1 − e^{−s/τ}) for s < d, and after it
+x0 + v0·τ·(1 − e^{−d/τ}) + v∞·(s − d) + (v_d − v∞)·τ·(1 − e^{−(s−d)/τ}), with v_d = v0·e^{−d/τ}.
 Fitting positions (not differentiated velocities) keeps mocap noise out of the estimate. K is the speed at
 full stick [m/s, or rad/s for yaw], τ the time constant [s]. Keep the amplitude small enough that the
 acceleration limit is not reached (K·A/100/τ below ≈ 1.5 m/s²): a limited rise looks like a longer τ.
@@ -36,6 +37,7 @@ from scipy.optimize import curve_fit
 
 from mocap import axes
 from planner.errors import InputError
+from tello import response
 
 Array = npt.NDArray[np.float64]
 PoseReader = Callable[[], "tuple[Array, float] | None"]  # () -> (position (3,) [m, world], ψ [rad]) or None
@@ -63,7 +65,7 @@ class CalibrationPlan:
 
     axes: tuple[str, ...] = ("xy", "z", "yaw")
     amplitude: int = 40  # rc units of each step
-    duration: float = 2.5  # s each step is held (≥ 4 τ)
+    duration: float = 2.5  # s each step is held (≥ dead time + 3 τ)
     settle: float = 1.5  # s of rc 0 before each step
     sample_hz: float = 100.0  # pose sampling rate
     rc_hz: float = 20.0  # rc repetition rate (a lost datagram must not end a step)
@@ -106,7 +108,7 @@ class StepFit:
 
 @dataclass(frozen=True)
 class AxisCalibration:
-    """An axis' gain and τ: the means over its steps' fits."""
+    """An axis' gain, τ and dead time: the means over its steps' fits."""
 
     axis: str
     gain: float
@@ -119,7 +121,9 @@ def step_response(s: Array, x0: float, v0: float, v_inf: float, tau: float, dela
     """Displacement x(s) of the module docstring's model, s (K,) seconds since the onset."""
     after = np.maximum(s - delay, 0.0)
     before = np.minimum(s, delay)
-    return x0 + v0 * before + v_inf * after + (v0 - v_inf) * tau * (1.0 - np.exp(-after / tau))
+    v_d = v0 * np.exp(-delay / tau)  # the centred sticks act until the dead time has passed
+    x_d = v0 * tau * (1.0 - np.exp(-before / tau))
+    return x0 + x_d + v_inf * after + (v_d - v_inf) * tau * (1.0 - np.exp(-after / tau))
 
 
 def fit_step(t: Array, x: Array, rc: int) -> StepFit:
@@ -131,12 +135,18 @@ def fit_step(t: Array, x: Array, rc: int) -> StepFit:
         raise InputError("a step fit needs a non-zero rc amplitude")
     tail = t >= t[-1] - 0.25 * (t[-1] - t[0])
     slope = np.polyfit(t[tail], x[tail], 1)[0] if tail.sum() >= 2 else 0.0
-    guess = [x[0], 0.0, slope, 0.3, 0.02]
-    lower, upper = [-np.inf, -np.inf, -np.inf, 0.01, 0.0], [np.inf, np.inf, np.inf, 5.0, 0.5]
+    guess = [x[0], 0.0, slope, 0.3, 0.05]
+    lower = [-np.inf, -np.inf, -np.inf, 0.01, 0.0]
+    upper = [np.inf, np.inf, np.inf, response.TAU_MAX_S, response.DELAY_MAX_S]
     try:
         popt, _ = curve_fit(step_response, t, x, p0=guess, bounds=(lower, upper), maxfev=5000)
     except RuntimeError as exc:
         raise InputError(f"step fit did not converge: {exc}") from None
+    if popt[3] >= 0.99 * upper[3] or popt[4] >= 0.99 * upper[4]:
+        raise InputError(
+            f"step fit: τ {popt[3]:.2f} s or dead time {popt[4]:.2f} s at the fit's bound (≤ {upper[3]:g}, "
+            f"≤ {upper[4]:g} s): the drone did not follow the step, or the step was too short"
+        )
     rmse = float(np.sqrt(np.mean((step_response(t, *popt) - x) ** 2)))
     return StepFit(gain=float(popt[2] * 100.0 / rc), tau=float(popt[3]), delay=float(popt[4]), rmse=rmse)
 

@@ -30,7 +30,7 @@ from typing import Annotated, Any, Literal, NotRequired
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import ConfigDict, Discriminator, Field, Tag, TypeAdapter, ValidationError, with_config
+from pydantic import AfterValidator, ConfigDict, Discriminator, Field, Tag, TypeAdapter, ValidationError, with_config
 from typing_extensions import TypedDict, is_typeddict  # pydantic needs typing_extensions' TypedDict before 3.12
 
 from common.addresses import AddressError, parse_ipv4, parse_port
@@ -44,6 +44,7 @@ from planner.obstacles import Obstacles
 from planner.params import GRFParams, preset
 from planner.shapes import RegionView, check_stencil
 from planner.trajectory import Route, SCurve, Static
+from tello import response
 
 VERSION = 1  # the `version` key of the file
 TELLO_PORT = 8889
@@ -465,17 +466,29 @@ class _DroneTable(TypedDict):
     start: _XY
 
 
+def _response_value(key: str) -> Any:
+    """A float the drone's response key `key` may be (tello.response.problem: τ and dead time in their ranges)."""
+
+    def check(value: float) -> float:
+        reason = response.problem(key, value)
+        if reason is not None:
+            raise ValueError(reason)
+        return value
+
+    return Annotated[float, AfterValidator(check)]
+
+
 @with_config(_STRICT)
 class _CalibrationTable(TypedDict, total=False):
     gain_xy: _Positive
-    tau_xy: _Positive
-    delay_xy: _NonNegative
+    tau_xy: _response_value("tau_xy")  # type: ignore[valid-type]
+    delay_xy: _response_value("delay_xy")  # type: ignore[valid-type]
     gain_z: _Positive
-    tau_z: _Positive
-    delay_z: _NonNegative
+    tau_z: _response_value("tau_z")  # type: ignore[valid-type]
+    delay_z: _response_value("delay_z")  # type: ignore[valid-type]
     gain_yaw: _Positive
-    tau_yaw: _Positive
-    delay_yaw: _NonNegative
+    tau_yaw: _response_value("tau_yaw")  # type: ignore[valid-type]
+    delay_yaw: _response_value("delay_yaw")  # type: ignore[valid-type]
     calibrated_at: datetime | date | str
 
 
@@ -969,6 +982,12 @@ def example_text(n: int = 10, *, sim: bool = False, spacing: float = 0.5, base_p
     )
 
 
-def dryrun_config(n: int, *, spacing: float = 0.5, base_port: int = 12001) -> LabConfig:
-    """The example config with n simulated drones (`tello-fleet sim-tellos` addresses, loopback mocap)."""
-    return loads(example_text(n, sim=True, spacing=spacing, base_port=base_port), source="<dry run>")
+def dryrun_config(
+    n: int, *, spacing: float = 0.5, base_port: int = 12001, calibration: Mapping[str, Mapping[str, float]] = {}
+) -> LabConfig:
+    """The example config with n simulated drones (`tello-fleet sim-tellos` addresses, loopback mocap) and the
+    `[calibration.<drone>]` tables given (drone → key → value), read as a lab file's are."""
+    text = example_text(n, sim=True, spacing=spacing, base_port=base_port)
+    for drone, values in calibration.items():
+        text += f"\n[calibration.{drone}]\n" + "".join(f"{key} = {float(v)!r}\n" for key, v in values.items())
+    return loads(text, source="<dry run>")

@@ -296,7 +296,22 @@ BAD = [
     (
         "version = 1",
         "version = 1\n[calibration.tello2]\ndelay_z = -0.1",
-        "calibration.tello2.delay_z: must be ≥ 0, got -0.1",
+        "calibration.tello2.delay_z: must be within [0, 1] s, got -0.1",
+    ),
+    (  # a dead time or lag no Tello has: a unit or a digit wrong (tello.response)
+        "version = 1",
+        "version = 1\n[calibration.tello2]\ndelay_xy = 30.0",
+        "calibration.tello2.delay_xy: must be within [0, 1] s, got 30.0",
+    ),
+    (
+        "version = 1",
+        "version = 1\n[calibration.tello3]\ntau_xy = -0.8",
+        "calibration.tello3.tau_xy: must be within (0, 3] s",
+    ),
+    (
+        "version = 1",
+        "version = 1\n[calibration.tello3]\ntau_z = 8.0",
+        "calibration.tello3.tau_z: must be within (0, 3] s",
     ),
     (
         "version = 1",

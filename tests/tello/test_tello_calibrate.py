@@ -28,16 +28,16 @@ from sim_backend.tello_model import TelloParams
 from sim_backend.world import World, line_start
 from tello.sdk import Command
 
-TRUE = TelloParams(gain_xy=0.7, tau_xy=0.35, gain_z=0.45, tau_z=0.25, gain_yaw=1.3, tau_yaw=0.18)
+TRUE = TelloParams(
+    gain_xy=0.7, tau_xy=0.35, delay_xy=0.3, gain_z=0.45, tau_z=0.25, delay_z=0.2, gain_yaw=1.3, tau_yaw=0.18
+)
 
 
-@pytest.mark.slow
-def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -> None:
-    """All three axes on a simulated clock, poses through the world's PoseSource with 1 mm / 0.3° noise."""
-    world = World(["tello7"], line_start(1), yaw0=2.5, params=TRUE)
+def steps_on(world: World, plan: CalibrationPlan, seed: int = 3) -> dict:
+    """The plan's step tests flown by drone 0 of `world` on its own clock, poses with 1 mm / 0.3° noise; the fits."""
     world.command(0, Command("takeoff"))
     world.step_to(4.0)
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     exact = pose_reader(world, 1, lambda: world.t)
 
     def noisy():
@@ -45,20 +45,50 @@ def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -
         return p + rng.normal(0, 0.001, 3), yaw + rng.normal(0, math.radians(0.3))
 
     records = run_step_tests(
-        CalibrationPlan(duration=2.0, settle=1.0),
+        plan,
         lambda rc: world.command(0, Command("rc", rc)),
         noisy,
         clock=lambda: world.t,
         sleep=lambda dt: world.step_to(world.t + dt),
     )
-    assert [r.test.name for r in records] == ["forward", "back", "right", "left", "up", "down", "cw", "ccw"]
-    axes = fit_axes(records)
-    for axis, gain, tau in (("xy", 0.7, 0.35), ("z", 0.45, 0.25), ("yaw", 1.3, 0.18)):
+    assert [r.test.name for r in records] == [t.name for t in plan.tests()]
+    return fit_axes(records)
+
+
+@pytest.mark.slow
+def test_tello_calibrate_recovers_gains_and_time_constants_under_mocap_noise() -> None:
+    """All three axes on a simulated clock, poses through the world's PoseSource with 1 mm / 0.3° noise."""
+    world = World(["tello7"], line_start(1), yaw0=2.5, params=TRUE)
+    axes = steps_on(world, CalibrationPlan(duration=2.0, settle=1.0))
+    # yaw's 2.9 rad/s² first rise is near its 3.14 rad/s² limit: a limited rise reads as ≈ 30 ms of dead time
+    cases = (("xy", 0.7, 0.35, 0.3, 0.02), ("z", 0.45, 0.25, 0.2, 0.02), ("yaw", 1.3, 0.18, 0.0, 0.05))
+    for axis, gain, tau, delay, tol in cases:
         assert axes[axis].gain == pytest.approx(gain, rel=0.10), axis
         assert axes[axis].tau == pytest.approx(tau, rel=0.10), axis
+        assert axes[axis].delay == pytest.approx(delay, abs=tol), axis
     assert world.state.rc[0].tolist() == [0, 0, 0, 0]  # the plan ends with the sticks centred
     p_end = world.pose(0)[0]
     assert np.linalg.norm(p_end[:2]) < 0.1  # stepped both ways: back near the start
+
+
+def test_tello_calibrate_measures_a_tellos_dead_time() -> None:
+    """A Tello's reported velocity is still 0 ≈ 0.3 s after a command (DJITelloPy#96): gain 1.2, τ 0.8 s and
+    dead time 0.3 s come back within 3 %, 5 % and 20 ms (the fit's model is the simulator's)."""
+    world = World(["tello3"], line_start(1), yaw0=-1.0, params=TelloParams(gain_xy=1.2, tau_xy=0.8, delay_xy=0.3))
+    xy = steps_on(world, CalibrationPlan(axes=("xy",)))["xy"]
+    assert xy.gain == pytest.approx(1.2, rel=0.03) and xy.tau == pytest.approx(0.8, rel=0.05)
+    assert xy.delay == pytest.approx(0.3, abs=0.02)
+    assert all(f.delay == pytest.approx(0.3, abs=0.03) for f in xy.fits)  # each step on its own too
+    values = calibration_values({"xy": xy}, WHEN)
+    assert values["delay_xy"] == pytest.approx(0.3, abs=0.02)
+
+
+def test_tello_calibrate_refuses_a_fit_at_its_bounds() -> None:
+    """A drone that hardly moves in the step (a τ longer than any Tello's) is no calibration to write."""
+    t = np.arange(0, 2.0, 0.01)
+    x = step_response(t, 0.0, 0.0, 0.4, 40.0, 0.0)
+    with pytest.raises(InputError, match="at the fit's bound"):
+        fit_step(t, x + np.random.default_rng(1).normal(0, 0.0005, t.size), rc=40)
 
 
 def test_tello_calibrate_fit_step_finds_delay_and_initial_velocity() -> None:
@@ -159,15 +189,17 @@ def test_tello_calibrate_cli_against_a_simulated_drone(tmp_path: Path) -> None:
         "--config",
         str(config),
         "--param",
-        "gain_xy=0.7",
+        "gain_xy=1.2",
         "--param",
-        "tau_xy=0.35",
+        "tau_xy=0.8",
+        "--param",
+        "tello2:delay_xy=0.3",
         "--axes",
         "xy",
         "--duration",
-        "1.6",
+        "2.5",
         "--settle",
-        "0.8",
+        "1.5",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
     if proc.returncode == 1 and "8889" in proc.stderr:
@@ -176,5 +208,7 @@ def test_tello_calibrate_cli_against_a_simulated_drone(tmp_path: Path) -> None:
     assert "tello2 xy: gain" in proc.stdout
     doc = tomllib.loads(config.read_text())
     cal = doc["calibration"]["tello2"]
-    assert cal["gain_xy"] == pytest.approx(0.7, rel=0.10) and cal["tau_xy"] == pytest.approx(0.35, rel=0.10)
+    assert cal["gain_xy"] == pytest.approx(1.2, rel=0.05) and cal["tau_xy"] == pytest.approx(0.8, rel=0.10)
+    # on the wire: the rc socket, the simulator's physics period and the mocap's frame add a few ms at most
+    assert cal["delay_xy"] == pytest.approx(0.3, abs=0.04)
     assert doc["calibration"]["tello1"]["gain_xy"] == 1.0 and doc["fleet"]["drones"] == ["tello1", "tello2"]

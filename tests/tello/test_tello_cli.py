@@ -88,6 +88,11 @@ def test_tello_cli_sim_tellos_streams_true_poses_over_natnet(sim_tellos) -> None
         (["sim-tellos", "--param", "gian_xy=1"], "unknown Tello parameter 'gian_xy'"),
         (["sim-tellos", "--host-ip", "10.1.2.3"], "--host-ip must be a loopback address"),
         (["sim-tellos", "--count", "0"], "--count"),
+        (["sim-tellos", "--count", "2", "--param", "tello3:delay_xy=0.3"], "--param tello3:delay_xy=0.3: no drone"),
+        (["sim-tellos", "--param", "tello1:takeoff_height=1"], "per drone only gain_xy, tau_xy, delay_xy"),
+        (["sim-tellos", "--param", "tello1:delay_xy=5"], "tello1:delay_xy=5: TelloParams.delay_xy must be within"),
+        (["sim-tellos", "--param", "tau_xy=-0.8"], "--param tau_xy=-0.8: TelloParams.tau_xy must be"),
+        (["dryrun", "--sim-param", "tello2:tau_xy=40"], "--sim-param tello2:tau_xy=40: TelloParams.tau_xy must be"),
         (["calibrate", "tello1", "--config", "lab.toml"], "one of the arguments --address --sim is required"),
         (["calibrate", "tello 1", "--config", "lab.toml", "--sim"], "bare TOML key"),
         (["calibrate", "tello1", "--config", "lab.toml", "--address", "tello.local"], "--address must be IP[:PORT]"),
@@ -101,3 +106,26 @@ def test_tello_cli_bad_options_give_one_line_errors(args: list[str], culprit: st
     assert proc.returncode == 2
     assert culprit in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "lab.toml").exists()
+
+
+def test_tello_cli_params_per_drone_in_calibrate_names_later_items_win() -> None:
+    from fleet.commands.sim_tellos import tello_params
+
+    names = ["tello1", "tello2", "tello3"]
+    each = tello_params(["tau_xy=0.8", "tello3:delay_xy=0.3", "tello1:gain_xy=1.2", "tello1:gain_xy=0.9"], names)
+    assert [p.tau_xy for p in each] == [0.8, 0.8, 0.8]
+    assert [p.delay_xy for p in each] == [0.0, 0.0, 0.3] and [p.gain_xy for p in each] == [0.9, 1.0, 1.0]
+    assert tello_params(["command_timeout=4"], names)[1].command_timeout == 4.0
+
+
+def test_tello_cli_dryrun_flies_the_configs_calibration_unless_told_otherwise() -> None:
+    from fleet.commands.dryrun.world import calibrated_response
+    from fleet.commands.sim_tellos import tello_params
+    from fleet.hub.config import dryrun_config
+
+    cfg = dryrun_config(3, calibration={"tello2": {"gain_xy": 1.2, "tau_xy": 0.8, "delay_xy": 0.3}})
+    items = calibrated_response(cfg)
+    assert items == ("tello2:gain_xy=1.2", "tello2:tau_xy=0.8", "tello2:delay_xy=0.3")
+    each = tello_params([*items, "tello2:delay_xy=0.1"], list(cfg.names))  # a --sim-param after them wins
+    assert (each[1].gain_xy, each[1].tau_xy, each[1].delay_xy) == (1.2, 0.8, 0.1) and each[0].delay_xy == 0.0
+    assert cfg.drone("tello2").rc.k_v == pytest.approx(100 / 1.2)  # and the planner's sticks follow the gain

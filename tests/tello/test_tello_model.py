@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -107,6 +108,63 @@ def test_tello_model_first_order_lag_with_gain_and_accel_limit() -> None:
     assert (v_before - world.state.v[0, 0]) / 0.2 == pytest.approx(1.55, rel=0.02)
 
 
+def test_tello_model_dead_time_holds_new_sticks_back_then_the_lag_follows() -> None:
+    """DJITelloPy#96: nothing moves for the dead time after a command, then the velocity ramps with τ."""
+    world = airborne_world(params=TelloParams(gain_xy=1.2, tau_xy=0.8, delay_xy=0.3))
+    world.command(0, Command("rc", (0, 40, 30, 0)))  # forward, and up (no vertical dead time)
+    t0 = world.t
+    world.step_to(t0 + 0.29)
+    assert world.state.v[0, 0] == 0.0 and world.report(0).vgx == 0  # the drone's own report says 0 too
+    assert world.state.v[0, 2] > 0.05  # the vertical channel answers at once
+    world.step_to(t0 + 0.3 + 0.8)  # one τ after the dead time: 1 − 1/e of 0.48 m/s
+    assert world.state.v[0, 0] == pytest.approx(0.48 * (1 - math.exp(-1)), rel=0.02)
+    world.command(0, Command("rc", (0, 0, 0, 0)))
+    v = world.state.v[0, 0]
+    world.step_to(world.t + 0.25)  # the old sticks go on acting through the dead time
+    assert world.state.v[0, 0] > v
+    world.step_to(world.t + 6.0)
+    assert abs(world.state.v[0, 0]) < 1e-3 and world.state.rc[0].tolist() == [0, 0, 0, 0]
+
+
+def test_tello_model_stop_drops_the_sticks_still_in_their_dead_time() -> None:
+    world = airborne_world(params=TelloParams(delay_xy=0.5))
+    world.command(0, Command("rc", (0, 100, 0, 0)))
+    world.step_to(world.t + 0.2)
+    assert world.command(0, Command("stop")) == "ok"
+    world.step_to(world.t + 2.0)
+    assert np.abs(world.state.v[0, :2]).max() < 1e-12 and world.state.rc[0].tolist() == [0, 0, 0, 0]
+
+
+def test_tello_model_each_drone_flies_its_own_gain_tau_and_dead_time() -> None:
+    base = TelloParams()
+    each = [base, replace(base, gain_xy=1.2), replace(base, tau_xy=0.8, delay_xy=0.3)]
+    world = airborne_world(3, each)
+    for i in range(3):
+        world.command(i, Command("rc", (0, 50, 0, 0)))
+    t0 = world.t
+    world.step_to(t0 + 0.5)
+    v = world.state.v[:, 0]
+    assert v[0] == pytest.approx(0.5 * (1 - math.exp(-1)), rel=0.02)  # τ 0.5: one τ
+    assert v[1] == pytest.approx(1.2 * v[0], rel=1e-9)  # the same lag, 1.2× the gain
+    assert v[2] == pytest.approx(0.5 * (1 - math.exp(-0.2 / 0.8)), rel=0.03)  # 0.2 s past its dead time, τ 0.8
+    world.step_to(t0 + 8.0)
+    assert world.state.v[:, 0] == pytest.approx([0.5, 0.6, 0.5], rel=1e-3)
+    with pytest.raises(InputError, match="may differ only in gain_xy"):
+        World(["a", "b"], line_start(2), params=[base, replace(base, takeoff_height=1.5)])
+    with pytest.raises(InputError, match="2 drones but 3 TelloParams"):
+        World(["a", "b"], line_start(2), params=each)
+
+
+def test_tello_model_default_fleet_is_the_single_params_fleet_to_the_bit() -> None:
+    """Per-drone parameters that all agree fly the path of one shared set (scalar arithmetic): the same bits."""
+    one, each = airborne_world(2), airborne_world(2, [TelloParams()] * 2)
+    for world in (one, each):
+        world.command(0, Command("rc", (30, 70, -20, 40)))
+        world.command(1, Command("forward", ("50",)))
+        world.step_to(world.t + 3.0)
+    assert one.state.p.tobytes() == each.state.p.tobytes() and one.state.v.tobytes() == each.state.v.tobytes()
+
+
 def test_tello_model_keeps_last_rc_until_zero_rc() -> None:
     world = airborne_world()
     world.command(0, Command("rc", (0, 40, 0, 0)))
@@ -208,6 +266,12 @@ def test_tello_model_report_reflects_the_flight() -> None:
 def test_tello_model_bad_params_name_the_field() -> None:
     with pytest.raises(InputError, match="tau_xy"):
         TelloParams(tau_xy=0.0)
+    with pytest.raises(InputError, match=r"TelloParams.tau_xy must be within \(0, 3\] s, got 30"):
+        TelloParams(tau_xy=30.0)
+    with pytest.raises(InputError, match="TelloParams.delay_z must be a finite number ≥ 0, got -0.1"):
+        TelloParams(delay_z=-0.1)
+    with pytest.raises(InputError, match="TelloParams.delay_xy must be within"):
+        TelloParams().with_overrides({"delay_xy": "3"})
     with pytest.raises(InputError, match="unknown Tello parameter 'gian_xy'"):
         TelloParams().with_overrides({"gian_xy": "1"})
     assert TelloParams().with_overrides({"gain_xy": "0.7"}).gain_xy == 0.7

@@ -57,7 +57,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "delay=MS,jitter=MS,loss=P[,burst=N] (sim-tellos --link)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated radio and loss faults")
-    p.add_argument("--sim-param", action="append", default=[], metavar="NAME=VALUE", help="a sim-tellos --param")
+    p.add_argument(
+        "--sim-param",
+        action="append",
+        default=[],
+        metavar="[DRONE:]NAME=VALUE",
+        help="a sim-tellos --param: how the simulated drones fly, e.g. tau_xy=0.8, tello3:delay_xy=0.3",
+    )
     p.add_argument(
         "--mocap-replay",
         metavar="FILE",
@@ -138,10 +144,11 @@ def run(args: argparse.Namespace) -> int:
     for name, _ in args.kill_planner + args.stop_planner:
         if name not in names:
             raise InputError(f"--kill-planner/--stop-planner: no drone {name!r}; drones: tello1…tello{args.drones}")
-    from fleet.commands.sim_tellos import links_of
+    from fleet.commands.sim_tellos import links_of, tello_params
     from fleet.hub.landing import summary_line as not_landed_line
 
     links_of(args.link, names)  # a bad --link fails here, named
+    tello_params(args.sim_param, names, "--sim-param")  # and a bad --sim-param
     faults = DryRunFaults(
         sim=tuple(args.fault),
         sim_params=tuple(args.sim_param),

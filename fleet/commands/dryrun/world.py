@@ -70,7 +70,8 @@ class DryRunFaults:
     sim          : sim-tellos --fault specs in simulator time (seconds after sim-tellos started), e.g.
                    'tello2:silent_after=20', 'tello3:drift_vx=0.8,drift_after=12', 'tello1:untracked_after=12',
                    'mocap:pause_after=12,pause_for=4' (sim_backend.tello_sim.Faults, StreamFaults)
-    sim_params   : sim-tellos --param NAME=VALUE (all simulated drones)
+    sim_params   : sim-tellos --param [DRONE:]NAME=VALUE (how the simulated drones fly; after those of the config's
+                   calibration, so they win)
     planner_kill / planner_stop : drone -> mission time [s] (0 = take-off done) when its planner gets SIGKILL / SIGSTOP
     """
 
@@ -95,7 +96,7 @@ def mission_of(letters: str, n: int, hold_s: float, spacing: float = 0.5, height
 
 
 def build_config(
-    n: int,
+    cfg: LabConfig,
     endpoints: list[tuple[str, str, int]],
     mocap_port: int,
     hub: str,
@@ -103,10 +104,9 @@ def build_config(
     failsafe: Mapping[str, Any] = {},
     cert_dir: Path | None = None,
 ) -> LabConfig:
-    """The dry-run LabConfig: fleet.hub.config.dryrun_config(n) with the simulator's endpoints (name, host, port),
-    its mocap command port, the hub endpoint, the mission (None: the lab's S, Y, S, U), failsafe overrides and
-    the certificate directory (None: the config's)."""
-    cfg = dryrun_config(n)
+    """The dry-run LabConfig: `cfg` (fleet.hub.config.dryrun_config) with the simulator's endpoints (name, host,
+    port), its mocap command port, the hub endpoint, the mission (None: the lab's S, Y, S, U), failsafe overrides
+    and the certificate directory (None: the config's)."""
     by_name = {name: (host, port) for name, host, port in endpoints}
     drones = tuple(dataclasses.replace(d, host=by_name[d.name][0], port=by_name[d.name][1]) for d in cfg.drones)
     return dataclasses.replace(
@@ -120,6 +120,15 @@ def build_config(
         ),
         mission=mission or cfg.mission,
         failsafe=dataclasses.replace(cfg.failsafe, **{**DRYRUN_FAILSAFE, **failsafe}),
+    )
+
+
+def calibrated_response(cfg: LabConfig) -> tuple[str, ...]:
+    """sim-tellos --param items that make each simulated drone fly as its `[calibration.<drone>]` table says."""
+    from tello import response
+
+    return tuple(
+        f"{d.name}:{key}={value!r}" for d in cfg.drones for key, value in d.calibration.items() if key in response.KEYS
     )
 
 
@@ -159,10 +168,11 @@ def sim_command(n: int, *args: str) -> list[str]:
 
 
 def start_sim(
-    n: int, out: Path, faults: DryRunFaults, state_port: int
+    n: int, out: Path, faults: DryRunFaults, state_port: int, params: tuple[str, ...] = ()
 ) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
     """Start `tello-fleet sim-tellos` (ephemeral drone ports, state to 127.0.0.1:state_port, fake mocap on a free
-    port); its endpoints, mocap port and time origin (time.monotonic() [s] at simulator time 0)."""
+    port; its --param items: `params`, then the faults'); its endpoints, mocap port and time origin
+    (time.monotonic() [s] at simulator time 0)."""
     cmd = sim_command(
         n,
         "--mocap-port",
@@ -176,7 +186,7 @@ def start_sim(
     )
     for spec in faults.sim:
         cmd += ["--fault", spec]
-    for spec in faults.sim_params:
+    for spec in (*params, *faults.sim_params):
         cmd += ["--param", spec]
     for spec in faults.link:
         cmd += ["--link", spec]
@@ -282,6 +292,7 @@ def dry_run(
     console: Callable[[Any], contextlib.AbstractContextManager[Any]] | None = None,
     kernel: str = "numba",
     link_ports: tuple[int, int] | None = None,
+    calibration: Mapping[str, Mapping[str, float]] = {},
 ) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
@@ -290,23 +301,26 @@ def dry_run(
     certificates made in DIR/certs) — every zenoh link of a dry run is mutual TLS, as in the lab;
     console(manager): a context manager around the flight (fleet.hub.console.watch);
     kernel: the planners' implementation (planner.plan.KERNELS);
-    link_ports: the drone link's UDP (control, state) ports (default: free ones, free_link_ports)."""
+    link_ports: the drone link's UDP (control, state) ports (default: free ones, free_link_ports);
+    calibration: the config's `[calibration.<drone>]` tables (drone → key → value): the planners read them, and
+    the simulated drones fly them (unless faults.sim_params say otherwise)."""
     from fleet.hub import recording
     from fleet.hub.flight_report import write_report
     from fleet.hub.manager import Manager, ManagerOptions
     from fleet.wire import bus, certs
 
+    base = dryrun_config(n, calibration=calibration)
     out.mkdir(parents=True, exist_ok=True)
     if certs_dir is None:
         certs_dir = out / "certs"
-        certs.create(certs_dir, dryrun_config(n).names)
+        certs.create(certs_dir, base.names)
     link_ports = link_ports or free_link_ports()
-    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults, link_ports[1])
+    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults, link_ports[1], calibrated_response(base))
     replay, replay_frames = None, None
     try:
         if mocap_replay is not None:
             replay, mocap_port, replay_frames = start_replay(mocap_replay, out)
-        cfg = build_config(n, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
+        cfg = build_config(base, endpoints, mocap_port, hub or bus.free_endpoint(), mission, failsafe, certs_dir)
         options = ManagerOptions(
             out, viewer=viewer, on_tick=planner_faults(faults), planner_args=("--kernel", kernel), link_ports=link_ports
         )
