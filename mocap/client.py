@@ -110,6 +110,7 @@ class NatNetClient:
         self._version: natnet.Version | None = None
         self._models: dict[int, str] = {}  # rigid body id -> name, the latest model definitions
         self._models_pending = False  # a frame said the models changed; their definitions are not in yet
+        self._models_bit = False  # the latest frame's "tracked models changed" bit
         self._models_asked = -math.inf  # monotonic [s] of the last NAT_REQUEST_MODELDEF sent without waiting
         self._command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._data: socket.socket | None = None
@@ -353,7 +354,9 @@ class NatNetClient:
         with self._lock:
             if changed:
                 self._counts["models_changed"] += 1
-                self._models_pending = True
+            # a change sets the bit on a run of frames: its first frame received starts the re-read
+            self._models_pending |= changed and not self._models_bit
+            self._models_bit = changed
             pending = self._models_pending
             due = now - self._models_asked >= (MODELS_RETRY_S if pending else MODELS_REFRESH_S)
             if due:

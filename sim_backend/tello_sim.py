@@ -109,18 +109,62 @@ class Faults:
 
 @dataclass(frozen=True)
 class StreamFaults:
-    """Faults of the mocap stream (target MOCAP): no frame is sent for pause_for [s] from pause_after [s] on."""
+    """Faults of the mocap stream (target MOCAP), times [s]: no frame for pause_for from pause_after on; what a
+    Motive user does to the rigid bodies mid-stream (bodies by their drone number k, body id k): the streaming
+    ids of swap_a and swap_b exchanged at swap_after, body `recreate` re-created under a new id at
+    recreate_after, body `rename` renamed '<name>-renamed' at rename_after for rename_for."""
 
     pause_after: float | None = None
     pause_for: float = math.inf
+    swap_after: float | None = None
+    swap_a: float = 1
+    swap_b: float = 2
+    recreate_after: float | None = None
+    recreate: float = 1
+    rename_after: float | None = None
+    rename: float = 1
+    rename_for: float = math.inf
 
     def __post_init__(self) -> None:
         _window(self.pause_after, self.pause_for, "pause")
+        _window(self.rename_after, self.rename_for, "rename")
+        for name in ("swap_after", "recreate_after"):
+            if getattr(self, name) is not None and not getattr(self, name) >= 0:
+                raise InputError(f"fault {name} must be ≥ 0 s, got {getattr(self, name)}")
+        for name in ("swap_a", "swap_b", "recreate", "rename"):
+            if not (getattr(self, name) >= 1 and float(getattr(self, name)).is_integer()):
+                raise InputError(f"fault {name} must be a drone number ≥ 1, got {getattr(self, name)}")
+        if self.swap_after is not None and self.swap_a == self.swap_b:
+            raise InputError(f"fault swap_a and swap_b must differ, got {self.swap_a:g} twice")
 
     @property
     def pause(self) -> tuple[float, float] | None:
         """The window [t0, t1) [s] without frames, or None."""
         return _window(self.pause_after, self.pause_for, "pause")
+
+    def model_changes(self, bodies: list[tuple[int, str]]) -> list[tuple[float, dict[int, int], dict[int, str]]]:
+        """The rigid-body changes as (t [s], {body id: new streaming id}, {body id: new name}), in time order;
+        InputError naming a body number the world does not have."""
+        names = dict(bodies)
+        out: list[tuple[float, dict[int, int], dict[int, str]]] = []
+
+        def body(value: float, key: str) -> int:
+            if int(value) not in names:
+                raise InputError(f"fault mocap:{key}={value:g}: no body {value:g} (have 1..{len(names)})")
+            return int(value)
+
+        if self.swap_after is not None:
+            a, b = body(self.swap_a, "swap_a"), body(self.swap_b, "swap_b")
+            out.append((self.swap_after, {a: b, b: a}, {}))
+        if self.recreate_after is not None:
+            k = body(self.recreate, "recreate")
+            out.append((self.recreate_after, {k: max(names) + 100 + k}, {}))
+        if self.rename_after is not None:
+            k = body(self.rename, "rename")
+            out.append((self.rename_after, {}, {k: f"{names[k]}-renamed"}))
+            if math.isfinite(self.rename_for):
+                out.append((self.rename_after + self.rename_for, {}, {k: names[k]}))
+        return sorted(out, key=lambda c: c[0])
 
 
 def parse_fault(text: str) -> tuple[str, Faults | StreamFaults]:

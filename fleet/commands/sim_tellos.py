@@ -9,7 +9,9 @@ default Y-up stream) on 127.0.0.1:PORT (0: a free port, printed on stderr), rigi
 dead times on their own with NAME: (`--param tello3:delay_xy=0.3 --param tau_xy=0.8`; later items win).
 --fault NAME:KEY=VALUE[,…] injects faults, times in simulator seconds (0 = when the drones started; printed on
 stderr on the monotonic clock): a drone's datagram loss, silence, battery, drift (sim_backend.tello_sim.Faults)
-and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream (StreamFaults).
+and loss of its mocap body; `mocap:pause_after=S,pause_for=D` pauses the stream, `mocap:swap_after=S`,
+`recreate_after=S`, `rename_after=S` renumber, re-create or rename rigid bodies as a Motive user does mid-stream
+(StreamFaults).
 --link [NAME:][up:|down:]SPEC impairs the radio (sim_backend.radio): SPEC is typical, bad or
 delay=MS,jitter=MS,loss=P[,burst=N]; without NAME every drone, without up/down both directions (up: to the drone).
 --rc-log FILE writes one JSON line {"drone", "recv_ns", "rc"} per rc datagram a drone accepts (receipt stamped
@@ -108,7 +110,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "garbage=P (a reply replaced by non-ASCII bytes), hostile=RATE (hostile datagrams/s from the drone), "
         "battery=PCT, "
         "drift_vx=V,drift_vy=V[,drift_after=S] (drifts while airborne [m/s]), untracked_after=S[,untracked_for=D] "
-        "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames)",
+        "(mocap loses its body); NAME mocap: pause_after=S[,pause_for=D] (no frames), "
+        "swap_after=S[,swap_a=K,swap_b=K] (two bodies' streaming ids exchanged), recreate_after=S[,recreate=K] "
+        "(a body re-created under a new id), rename_after=S[,rename=K,rename_for=D] (a body renamed)",
     )
     p.add_argument(
         "--link",
@@ -174,8 +178,9 @@ def run(args: argparse.Namespace) -> int:
         [f.drift_after for f in each],
     )
     lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each, strict=True) if f.untracked}
-    if args.mocap_port is None and (lost or stream.pause):
-        raise InputError("mocap faults (untracked_after, mocap:pause_after) need --mocap-port")
+    changes = stream.model_changes(world.bodies())
+    if args.mocap_port is None and (lost or stream.pause or changes):
+        raise InputError("mocap faults (untracked_after, mocap:pause_after, swap, recreate, rename) need --mocap-port")
     stop = threading.Event()
     threading.Thread(target=_stop_when_orphaned, args=(stop, os.getppid()), name="orphan-watch", daemon=True).start()
     with ExitStack() as stack:
@@ -200,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
             )
         )
         if args.mocap_port is not None:  # on the simulator's clock: frame timestamps are simulator time
-            from mocap.fake_server import FakeNatNetServer
+            from mocap.fake_server import FakeNatNetServer, ModelChange
             from mocap.fake_server import Faults as MocapFaults
 
             mocap = stack.enter_context(
@@ -208,7 +213,11 @@ def run(args: argparse.Namespace) -> int:
                     world,
                     command_port=args.mocap_port,
                     data_port=0,
-                    faults=MocapFaults(lose_tracking=lost, pause=stream.pause),
+                    faults=MocapFaults(
+                        lose_tracking=lost,
+                        pause=stream.pause,
+                        model_changes=tuple(ModelChange(t, ids, names) for t, ids, names in changes),
+                    ),
                     clock=sim.now,
                     t0=0.0,
                     on_frame=on_frame,

@@ -32,7 +32,15 @@ import zenoh
 
 from fleet.hub.turns import TurnDealer
 from fleet.hub.velocity import CVState, VelocityFilterParams, cv_step
-from fleet.hub.watchdog import BodyKey, IdentityConfig, IdentityWatch, MocapWatchdog, WatchdogConfig, describe
+from fleet.hub.watchdog import (
+    TEXT_PREFIX,
+    BodyKey,
+    IdentityConfig,
+    IdentityWatch,
+    MocapWatchdog,
+    WatchdogConfig,
+    describe,
+)
 from fleet.wire import bus
 from fleet.wire.messages import MocapHealth, SwarmState, WatchdogEvent, WatchdogKind
 from mocap import axes
@@ -258,7 +266,8 @@ class StatePublisher:
         """An event as the line logged for it (fleet.hub.watchdog.describe; an identity event with its reason)."""
         text = self._identity_text.get((ev.subject, ev.active, ev.stamp_ns))
         if ev.kind is WatchdogKind.IDENTITY and text is not None:
-            return f"mocap identity {self.drone_map.drones[ev.subject]} {'in doubt' if ev.active else 'ok'}: {text}"
+            state = "raised" if ev.active else "cleared"
+            return f"{TEXT_PREFIX}IDENTITY {self.drone_map.drones[ev.subject]} {state}: {text}"
         return describe(ev, self.drone_map.drones, self._names)
 
     def _emit(self, events: list[WatchdogEvent]) -> None:

@@ -19,7 +19,7 @@ import numpy.typing as npt
 from fleet.wire.messages import WatchdogEvent, WatchdogKind
 from planner.errors import InputError
 
-TEXT_PREFIX = "mocap watchdog "  # how describe()'s line of a RATE, BODY_AGE or LATENCY event begins
+TEXT_PREFIX = "mocap watchdog "  # how describe()'s line of a RATE, BODY_AGE, LATENCY or IDENTITY event begins
 
 
 def describe(ev: WatchdogEvent, drones: Sequence[str], names: Mapping[int, str]) -> str:
@@ -27,10 +27,7 @@ def describe(ev: WatchdogEvent, drones: Sequence[str], names: Mapping[int, str])
     drones: drone names by id, names: rigid-body names by streaming id."""
     if ev.kind is WatchdogKind.UNKNOWN_BODY:
         return f"mocap: rigid body {ev.subject} ({names.get(ev.subject, 'unnamed')}) is not in the drone map: ignored"
-    if ev.kind is WatchdogKind.IDENTITY:
-        state = "in doubt" if ev.active else "confirmed"
-        return f"mocap identity {drones[ev.subject]} {state}" + (f": jumped {ev.value:.2f} m" if ev.value else "")
-    subject = f" {drones[ev.subject]}" if ev.kind is WatchdogKind.BODY_AGE else ""
+    subject = f" {drones[ev.subject]}" if ev.kind in (WatchdogKind.BODY_AGE, WatchdogKind.IDENTITY) else ""
     state = "raised" if ev.active else "cleared"
     return f"{TEXT_PREFIX}{ev.kind.name}{subject} {state}: {ev.value:.4g} (limit {ev.limit:.4g})"
 

@@ -87,3 +87,63 @@ def test_config_is_checked():
         WatchdogConfig(rate_band_hz=(140.0, 80.0))
     with pytest.raises(InputError, match="max_age_s"):
         WatchdogConfig(max_age_s=0.0)
+
+
+def _walk(watch, frames, pending=()):
+    """Feed (t [s], keys, positions) frames at their times; the trust per frame and every event."""
+    trust, events = [], []
+    for k, (t, keys, p) in enumerate(frames):
+        tr, ev = watch.judge(int(t * 1e9), keys, np.array(p, float), np.ones(len(keys), bool), k in pending)
+        trust.append(tr.tolist())
+        events += [(round(t, 3), *e) for e in ev]
+    return trust, events
+
+
+def test_identity_swap_confirmed_where_the_drones_were():
+    from fleet.hub.watchdog import IdentityConfig, IdentityWatch
+
+    w = IdentityWatch(["a", "b"], IdentityConfig(confirm_s=0.5))
+    a, b = (0.0, 0.0, 1.0), (0.6, 0.0, 1.0)
+    frames = [(k / 100, [(1, "a"), (2, "b")], [a, b]) for k in range(10)]
+    frames += [(0.10, [(1, "a"), (2, "b")], [b, a])]  # stale names: the ids already exchanged
+    frames += [(0.10 + k / 100, [(2, "a"), (1, "b")], [a, b]) for k in range(1, 80)]  # new definitions
+    trust, events = _walk(w, frames, pending={10})
+    assert trust[10] == [False, False]  # names may be stale: nobody's pose used
+    assert trust[11] == [False, False] and trust[-1] == [True, True]
+    raised = [e for e in events if e[2]]
+    assert [(e[1], e[3]) for e in raised] == [(0, "rigid body 1 'a' → 2 'a'"), (1, "rigid body 2 'b' → 1 'b'")]
+    cleared = [e for e in events if not e[2]]
+    assert [e[1] for e in cleared] == [0, 1] and all(0.6 <= e[0] <= 0.62 for e in cleared)  # 0.5 s after 0.11
+    assert w.doubts() == {}
+
+
+def test_identity_of_a_body_that_jumps_onto_another_is_never_confirmed_there():
+    from fleet.hub.watchdog import IdentityWatch
+
+    w = IdentityWatch(["a", "b"])
+    a, b = (0.0, 0.0, 1.0), (0.6, 0.0, 1.0)
+    frames = [(k / 100, [(1, "a"), (2, "b")], [a, b]) for k in range(10)]
+    frames += [(0.1 + k / 100, [(1, "a"), (2, "b")], [b, a]) for k in range(300)]  # names swapped for good
+    trust, events = _walk(w, frames)
+    assert [(e[1], e[2], e[3]) for e in events] == [
+        (0, True, "body jumped 0.60 m, onto b's pose"),
+        (1, True, "body jumped 0.60 m, onto a's pose"),
+    ]
+    assert events[0][4] == pytest.approx(0.6)
+    assert trust[-1] == [False, False] and set(w.doubts()) == {0, 1}  # 3 s later: still in doubt (they land)
+
+
+def test_identity_holds_through_noise_a_short_loss_and_overdue_definitions():
+    from fleet.hub.watchdog import IdentityConfig, IdentityWatch
+
+    rng = np.random.default_rng(1)
+    w = IdentityWatch(["a"])
+    frames = [(k / 120, [(1, "a")], [(0.4 * k / 120 + rng.normal(0, 0.002), 0.0, 1.0)]) for k in range(240)]
+    del frames[100:130]  # 0.25 s untracked, flying on at 0.4 m/s
+    trust, events = _walk(w, frames)
+    assert events == [] and all(t == [True] for t in trust)
+    late = IdentityWatch(["a"], IdentityConfig(pending_s=0.25))
+    frames = [(k / 100, [(1, "a")], [(0.0, 0.0, 1.0)]) for k in range(60)]
+    trust, events = _walk(late, frames, pending=set(range(10, 60)))
+    assert [(e[0], e[1], e[2]) for e in events] == [(0.36, 0, True)]  # overdue 0.25 s after the first pending
+    assert "not read within 0.25 s" in events[0][3]
