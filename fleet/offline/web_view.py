@@ -91,8 +91,9 @@ def _url_host(host: str) -> str:
         return host
 
 
-def _bindable(bind: str, port: int) -> int:
-    """`port` on `bind` (0: a free one, chosen by the system); InputError when it is taken or not this machine's."""
+def _bindable(bind: str, port: int, flag: str) -> int:
+    """`port` (option `flag`) on `bind` (0: a free one, chosen by the system); InputError when it is taken or
+    not this machine's."""
     family = socket.AF_INET6 if ipaddress.ip_address(bind).version == 6 else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server's own listener: TIME_WAIT is free
@@ -101,7 +102,7 @@ def _bindable(bind: str, port: int) -> int:
         except OSError as exc:
             if exc.errno == errno.EADDRNOTAVAIL:
                 raise InputError(f"--bind {bind}: not an address of this machine") from None
-            raise InputError(f"port {port} on {bind} is busy: pick another (0: any free port)") from None
+            raise InputError(f"{flag} {port}: the port is busy on {bind}: pick another (0: any free port)") from None
         return int(s.getsockname()[1])
 
 
@@ -118,10 +119,10 @@ def choose(bind: str, http_port: int, data_port: int) -> WebView:
             raise InputError(f"{flag} {port}: not a TCP port (0 to 65535; 0: any free port)")
     if http_port == data_port != 0:
         raise InputError(f"--port and --data-port are both {http_port}: the viewer and its data need a port each")
-    http = _bindable(bind, http_port)
-    data = _bindable(bind, data_port)
+    http = _bindable(bind, http_port, "--port")
+    data = _bindable(bind, data_port, "--data-port")
     while data == http:  # the system handed out the port just probed for the viewer again
-        data = _bindable(bind, 0)
+        data = _bindable(bind, 0, "--data-port")
     return WebView(bind, http, data)
 
 

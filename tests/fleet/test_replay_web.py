@@ -168,8 +168,8 @@ def test_bad_web_options_are_one_line(recording, capsys):
         busy.listen()
         port = str(busy.getsockname()[1])
         cases = [
-            (["--web", "--port", port], f"port {port} on 127.0.0.1 is busy", "0: any free"),
-            (["--web", "--port", "0", "--data-port", port], f"port {port} on 127.0.0.1 is busy"),
+            (["--web", "--port", port], f"--port {port}: the port is busy on 127.0.0.1", "0: any free"),
+            (["--web", "--port", "0", "--data-port", port], f"--data-port {port}: the port is busy"),
             (["--web", "--port", "70000"], "--port 70000: not a TCP port"),
             (["--web", "--port", "5000", "--data-port", "5000"], "both 5000"),
             (["--web", "--bind", "lab"], "--bind 'lab': not an IP address"),
