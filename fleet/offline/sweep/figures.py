@@ -14,13 +14,13 @@ from fleet.offline.sweep.study import Study, objective_points, pareto
 from fleet.offline.sweep.task import SERIES
 from viz.plots import plot_bands, plt, save
 
-HEAT = ("entering_rate_final", "coverage_rate_final", "d_min", "rms_jerk")
+HEAT = ("entering_rate_final", "coverage_rate_final", "d_min", "rms_jerk")  # the metrics of heatmaps and overview
 MAX_SERIES_SETTINGS = 10  # more lines than this in one plot are not read
 
 
 def draw_all(out: Path, st: Study) -> list[str]:
     """Every figure the study has data for; their file names."""
-    names = [against(out, st, axis) for axis in st.axes]
+    names = [n for n in (overview(out, st),) if n] + [against(out, st, axis) for axis in st.axes]
     names += [n for a, b in itertools.combinations(list(st.axes)[:5], 2) if (n := heatmap(out, st, a, b))]
     names += [n for n in (pareto_fronts(out, st), *(series(out, st, key) for key in SERIES)) if n]
     return names
@@ -58,16 +58,46 @@ def against(out: Path, st: Study, axis: str) -> str:
         else:
             pts = [(x_of[repr(r.get(axis))], r.get(metric)) for r in st.rows if isinstance(r.get(metric), (int, float))]
             ax.plot([p[0] for p in pts], [p[1] for p in pts], ".", ms=3, alpha=0.6)
-        labels = _positions(values)[1]
-        if labels is not None:
-            ax.set_xticks(range(len(labels)), labels, rotation=30, fontsize=7)
+        _x_axis(ax, axis, _positions(values)[0], _positions(values)[1])
         ax.set_title(metric, fontsize=9)
-        ax.set_xlabel(axis, fontsize=8)
-        ax.grid(alpha=0.3)
     fig.suptitle(f"against {axis} (mean ± std over seeds; other axes at their reference)", fontsize=10)
     name = f"param_{axis}.png"
     save(fig, out / name)
     return name
+
+
+def overview(out: Path, st: Study) -> str | None:
+    """overview.png: a row per axis, a column per HEAT metric, mean ± std over seeds (the other axes at their
+    reference): the study at a glance."""
+    metrics = [m for m in HEAT if m in st.metrics]
+    axes = [a for a in st.axes if len(st.along(a)) >= 2]
+    if not metrics or not axes:
+        return None
+    fig, grid = plt.subplots(
+        len(axes), len(metrics), figsize=(3.2 * len(metrics), 2.4 * len(axes)), dpi=100, squeeze=False
+    )
+    for row, axis in zip(grid, axes, strict=True):
+        settings = st.along(axis)
+        x, labels = _positions([s.rows[0].get(axis) for s in settings])
+        for ax, metric in zip(row, metrics, strict=True):
+            ax.errorbar(
+                x, [s.mean(metric) for s in settings], [s.std(metric) for s in settings], marker="o", ms=3, capsize=3
+            )
+            _x_axis(ax, axis, x, labels)
+            ax.set_ylabel(metric, fontsize=8)
+    fig.suptitle("mean ± std over seeds, the other axes at their reference", fontsize=10)
+    save(fig, out / "overview.png")
+    return "overview.png"
+
+
+def _x_axis(ax: Any, axis: str, x: list[float], labels: list[str] | None) -> None:
+    """Label the x axis; text values by name, numbers spanning 20× or more on a log scale."""
+    if labels is not None:
+        ax.set_xticks(range(len(labels)), labels, rotation=30, fontsize=7)
+    elif min(x) > 0 and max(x) >= 20 * min(x):
+        ax.set_xscale("log")
+    ax.set_xlabel(axis, fontsize=8)
+    ax.grid(alpha=0.3)
 
 
 def heatmap(out: Path, st: Study, a: str, b: str) -> str | None:
