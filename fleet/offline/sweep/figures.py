@@ -19,7 +19,9 @@ MAX_SERIES_SETTINGS = 10  # more lines than this in one plot are not read
 
 
 def draw_all(out: Path, st: Study) -> list[str]:
-    """Every figure the study has data for; their file names."""
+    """Every figure the study has data for (those of an earlier report removed); their file names."""
+    for old in out.glob("*.png"):
+        old.unlink()
     names = [n for n in (overview(out, st),) if n] + [against(out, st, axis) for axis in st.axes]
     names += [n for a, b in itertools.combinations(list(st.axes)[:5], 2) if (n := heatmap(out, st, a, b))]
     names += [n for n in (pareto_fronts(out, st), *(series(out, st, key) for key in SERIES)) if n]
@@ -106,7 +108,8 @@ def heatmap(out: Path, st: Study, a: str, b: str) -> str | None:
     va, vb = st.axes[a], st.axes[b]
     ia, ib = {repr(v): i for i, v in enumerate(va)}, {repr(v): i for i, v in enumerate(vb)}
     cells = {(ia[repr(s.rows[0].get(a))], ib[repr(s.rows[0].get(b))]): s for s in settings}
-    if len({i for i, _ in cells}) < 2 or len({j for _, j in cells}) < 2 or len(cells) < 4:
+    ref = (ia[repr(st.reference(a))], ib[repr(st.reference(b))])
+    if not any(i != ref[0] and j != ref[1] for i, j in cells):  # a cross through the reference is no map
         return None
     metrics = [m for m in HEAT if m in st.metrics]
     if not metrics:
