@@ -53,6 +53,7 @@ class World:
         physics_hz: float = 200.0,
         drift: npt.ArrayLike | None = None,
         drift_after: npt.ArrayLike | None = None,
+        bodies: Sequence[tuple[int, str]] | None = None,
     ) -> None:
         if len(set(names)) != len(names) or not names:
             raise InputError(f"drone names must be unique and not empty, got {list(names)}")
@@ -75,7 +76,11 @@ class World:
         self._state = TelloState.on_ground(np.asarray(p0, float), yaw0, self.params, battery)
         if self._state.n != len(self.names):
             raise InputError(f"{len(self.names)} names but {self._state.n} start positions")
-        self._ids = np.arange(1, len(self.names) + 1, dtype=np.int64)
+        bodies = bodies or [(k + 1, name) for k, name in enumerate(self.names)]
+        if len(bodies) != len(self.names) or len({i for i, _ in bodies}) != len(bodies):
+            raise InputError(f"bodies must be one (unique id, name) per drone, got {list(bodies)}")
+        self._ids = np.array([int(i) for i, _ in bodies], dtype=np.int64)
+        self._body_names = tuple(str(name) for _, name in bodies)
         n = len(self.names)
         self._drift = np.zeros((n, 3)) if drift is None else np.asarray(drift, float)
         self._drift_after = np.zeros(n) if drift_after is None else np.asarray(drift_after, float)
@@ -156,7 +161,7 @@ class World:
     # --- PoseSource (read by the fake Motive server) ---
     def bodies(self) -> list[tuple[int, str]]:
         """Mocap rigid bodies: (streaming id, name), one per drone."""
-        return [(int(i), name) for i, name in zip(self._ids, self.names, strict=True)]
+        return [(int(i), name) for i, name in zip(self._ids, self._body_names, strict=True)]
 
     def sample(self, t: float) -> tuple[npt.NDArray[np.int64], Array, Array, npt.NDArray[np.bool_]]:
         """The poses of the latest physics step (at most one physics period old in a real-time server); t [s] on
@@ -169,3 +174,11 @@ class World:
         half = 0.5 * state.yaw
         quats = np.column_stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)])
         return self._ids.copy(), state.p.copy(), quats, np.ones(len(self._ids), dtype=bool)
+
+
+def lab_bodies(refs: Sequence[str | int]) -> list[tuple[int, str]]:
+    """Mocap bodies standing for a lab's `[[drones]] body` refs: a streaming id keeps its id, a name gets the
+    smallest id no other body has."""
+    taken = {r for r in refs if isinstance(r, int)}
+    free = (k for k in range(1, 10_000) if k not in taken)
+    return [(r, f"body{r}") if isinstance(r, int) else (next(free), r) for r in refs]

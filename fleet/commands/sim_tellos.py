@@ -128,6 +128,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="also serve the true poses as Motive does on this command port (0: any free port)",
     )
+    p.add_argument(
+        "--layout",
+        type=Path,
+        metavar="FILE",
+        help='JSON {"version": 1, "drones": [{"name", "start": [x, y], "body": name or id}]}: the drones of a '
+        "lab config (overrides --count and --spacing)",
+    )
     p.add_argument("--rc-log", type=Path, metavar="FILE", help="JSON lines: every rc datagram received, stamped")
     p.add_argument(
         "--frame-log",
@@ -158,7 +165,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--host-ip must be a loopback address: {exc}") from None
     if args.frame_log is not None and args.mocap_port is None:
         raise InputError("--frame-log needs --mocap-port (the frames are the fake mocap's)")
-    names = [f"tello{k}" for k in range(1, args.count + 1)]
+    names, starts, bodies = [f"tello{k}" for k in range(1, args.count + 1)], None, None
+    if args.layout is not None:
+        names, starts, bodies = read_layout(args.layout)
     faults: dict[str, Faults] = {}
     stream = StreamFaults()
     for name, parsed in (parse_fault(text) for text in args.fault):
@@ -169,13 +178,14 @@ def run(args: argparse.Namespace) -> int:
     each = [faults.get(n, Faults()) for n in names]
     world = World(
         names,
-        line_start(args.count, args.spacing),
+        line_start(len(names), args.spacing) if starts is None else starts,
         0.0,
         tello_params(args.param, names),
         [f.battery for f in each],
         args.physics_hz,
         [(f.drift_vx, f.drift_vy, 0.0) for f in each],
         [f.drift_after for f in each],
+        bodies=bodies,
     )
     lost = {i: f.untracked for (i, _), f in zip(world.bodies(), each, strict=True) if f.untracked}
     changes = stream.model_changes(world.bodies())
@@ -235,6 +245,35 @@ def run(args: argparse.Namespace) -> int:
         realtime.settle()
         sim.serve(stop)
     return 0
+
+
+LAYOUT_VERSION = 1
+
+
+def read_layout(path: Path):
+    """--layout FILE -> (names, start positions (n, 3) on the floor, mocap bodies); InputError naming the file."""
+    import numpy as np
+
+    from planner.errors import InputError
+    from sim_backend.world import lab_bodies
+
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if doc.get("version") != LAYOUT_VERSION:
+            raise ValueError(f"version must be {LAYOUT_VERSION}, got {doc.get('version')!r}")
+        drones = doc["drones"]
+        names = [str(d["name"]) for d in drones]
+        starts = np.array([[float(d["start"][0]), float(d["start"][1]), 0.0] for d in drones])
+        refs = [d["body"] if isinstance(d["body"], int) else str(d["body"]) for d in drones]
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise InputError(f"--layout {path}: {exc}") from None
+    return names, starts, lab_bodies(refs)
+
+
+def write_layout(path: Path, drones) -> None:
+    """The --layout file of a lab config's drones (fleet.hub.config.DroneConfig)."""
+    rows = [{"name": d.name, "start": list(d.start), "body": d.body} for d in drones]
+    path.write_text(json.dumps({"version": LAYOUT_VERSION, "drones": rows}, indent=1) + "\n", encoding="utf-8")
 
 
 def _stop_when_orphaned(stop, parent: int) -> None:

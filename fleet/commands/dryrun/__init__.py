@@ -28,6 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__ + exit_code_table(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument(
+        "--config",
+        metavar="LAB.toml",
+        help="fly this lab config as the lab will (its drones, start positions, mission, obstacles, calibration, "
+        "planner), only its addresses replaced by the simulator's; refused as `fly` refuses it",
+    )
     p.add_argument("--drones", type=positive_int, default=10, help="number of drones (default 10)")
     p.add_argument("--mission", default="lab", help="'lab' (S, Y, S, U) or the letters to form (default lab)")
     p.add_argument("--hold", type=positive_float, default=25.0, help="seconds each letter is held (LETTERS only)")
@@ -139,11 +145,18 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("djitellopy").setLevel(logging.WARNING)
     if args.drones > 250:
         raise InputError(f"--drones must be at most 250, got {args.drones}")
+    lab = None
+    if args.config is not None:
+        from fleet.hub.config import load
+
+        lab = load(args.config)  # as `fly` loads it: a bad config is one line naming the key, exit 2
+        if args.mission != "lab":
+            raise InputError("--mission: the lab config's mission flies with --config; give one or the other")
     mission = None if args.mission == "lab" else mission_of(args.mission, args.drones, args.hold)
-    names = [f"tello{k}" for k in range(1, args.drones + 1)]
+    names = list(lab.names) if lab is not None else [f"tello{k}" for k in range(1, args.drones + 1)]
     for name, _ in args.kill_planner + args.stop_planner:
         if name not in names:
-            raise InputError(f"--kill-planner/--stop-planner: no drone {name!r}; drones: tello1…tello{args.drones}")
+            raise InputError(f"--kill-planner/--stop-planner: no drone {name!r}; drones: {', '.join(names)}")
     from fleet.commands.sim_tellos import links_of, tello_params
     from fleet.hub.landing import summary_line as not_landed_line
 
@@ -167,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
         mocap_replay=replay,
         kernel=args.kernel,
         console=lambda manager: watch(manager, expected_s=STARTUP_S + manager.cfg.mission.duration),
+        lab=lab,
     )
     print(summary_line(summary, args.out))
     print(f"dryrun: {outcome_line(summary)}")

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.hub.config import LabConfig, dryrun_config
+from fleet.hub.config import LabConfig, MocapConfig, dryrun_config
 from fleet.hub.mission import Form, Land, MissionPlan, ShapeSource, TakeOff
 from planner.errors import InputError
 from planner.trajectory import Static
@@ -112,7 +112,7 @@ def build_config(
     return dataclasses.replace(
         cfg,
         drones=drones,
-        mocap=dataclasses.replace(cfg.mocap, command_port=mocap_port),
+        mocap=_fake_mocap(cfg.mocap, mocap_port),
         zenoh=(
             dataclasses.replace(cfg.zenoh, endpoint=hub)
             if cert_dir is None
@@ -121,6 +121,14 @@ def build_config(
         mission=mission or cfg.mission,
         failsafe=dataclasses.replace(cfg.failsafe, **{**DRYRUN_FAILSAFE, **failsafe}),
     )
+
+
+def _fake_mocap(lab: MocapConfig, port: int) -> MocapConfig:
+    """The lab's [mocap] pointed at the fake Motive on loopback (unicast NatNet): a libmotioncapture lab reads it
+    over NatNet here (its optitrack backend needs Motive's multicast; no other system has a stand-in)."""
+    if lab.kind != "natnet":
+        log.warning("the lab's mocap is %s %s: this dry run reads the fake Motive over NatNet", lab.kind, lab.system)
+    return MocapConfig(command_port=port, up_axis="y")
 
 
 def calibrated_response(cfg: LabConfig) -> tuple[str, ...]:
@@ -168,7 +176,12 @@ def sim_command(n: int, *args: str) -> list[str]:
 
 
 def start_sim(
-    n: int, out: Path, faults: DryRunFaults, state_port: int, params: tuple[str, ...] = ()
+    n: int,
+    out: Path,
+    faults: DryRunFaults,
+    state_port: int,
+    params: tuple[str, ...] = (),
+    layout: Path | None = None,
 ) -> tuple[subprocess.Popen, list[tuple[str, str, int]], int, float]:
     """Start `tello-fleet sim-tellos` (ephemeral drone ports, state to 127.0.0.1:state_port, fake mocap on a free
     port; its --param items: `params`, then the faults'); its endpoints, mocap port and time origin
@@ -184,6 +197,8 @@ def start_sim(
         "--frame-log",
         str(out / MOCAP_FRAMES),
     )
+    if layout is not None:  # a lab's drones: names, start positions, mocap bodies
+        cmd += ["--layout", str(layout)]
     for spec in faults.sim:
         cmd += ["--fault", spec]
     for spec in (*params, *faults.sim_params):
@@ -293,6 +308,7 @@ def dry_run(
     kernel: str = "numba",
     link_ports: tuple[int, int] | None = None,
     calibration: Mapping[str, Mapping[str, float]] = {},
+    lab: LabConfig | None = None,
 ) -> dict[str, Any]:
     """Run the dry run and write its outputs to `out`; returns the summary (also DIR/summary.json).
     hub: the zenoh hub's endpoint (default: a free loopback tls/ port), for a caller that listens in;
@@ -303,19 +319,28 @@ def dry_run(
     kernel: the planners' implementation (planner.plan.KERNELS);
     link_ports: the drone link's UDP (control, state) ports (default: free ones, free_link_ports);
     calibration: the config's `[calibration.<drone>]` tables (drone → key → value): the planners read them, and
-    the simulated drones fly them (unless faults.sim_params say otherwise)."""
+    the simulated drones fly them (unless faults.sim_params say otherwise);
+    lab: a lab's own config, flown as it is (drones at its start positions, its mission, arena, obstacles,
+    calibration, planner and failsafe settings) with only its addresses replaced by the simulator's (n is its
+    number of drones)."""
+    from fleet.commands.sim_tellos import write_layout
     from fleet.hub import recording
     from fleet.hub.flight_report import write_report
     from fleet.hub.manager import Manager, ManagerOptions
     from fleet.wire import bus, certs
 
-    base = dryrun_config(n, calibration=calibration)
+    base = dryrun_config(n, calibration=calibration) if lab is None else lab
+    n = len(base.drones)
     out.mkdir(parents=True, exist_ok=True)
+    layout = None
+    if lab is not None:
+        layout = out / "layout.json"
+        write_layout(layout, lab.drones)
     if certs_dir is None:
         certs_dir = out / "certs"
         certs.create(certs_dir, base.names)
     link_ports = link_ports or free_link_ports()
-    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults, link_ports[1], calibrated_response(base))
+    sim, endpoints, mocap_port, sim_t0 = start_sim(n, out, faults, link_ports[1], calibrated_response(base), layout)
     replay, replay_frames = None, None
     try:
         if mocap_replay is not None:
